@@ -1,0 +1,347 @@
+r"""Planar vehicle kinematics on SE(2): Dubins car and kinematic bicycle.
+
+One source of truth for the robot's motion model: the differentiable MPC
+(:mod:`ikap_drake.mpc`) steps and linearises it, and the Drake plants
+(:mod:`ikap_drake.systems`) integrate its vector field.
+
+Conventions:
+    A pose ``X_WB`` is a tensor ``(..., 3)`` holding ``(x, y, yaw)`` of body B
+    in frame W (meters, meters, radians). Yaw is *not* wrapped by the steps so
+    that trajectories stay continuous; compare headings with :func:`wrap_angle`.
+    An input ``u`` is ``(..., 2)``. Every function broadcasts over leading
+    dimensions and works in float32 and float64.
+
+Each model first maps its input to a body twist ``(v, omega)`` (forward speed
+in m/s, yaw rate in rad/s). The turning-radius limit lives in this map, as a
+smooth saturation, because the LQR solvers used for MPC cannot bound inputs:
+
+.. math::
+
+    \text{Dubins:}\quad \omega = \omega_{\max}\tanh(u_\omega/\omega_{\max}),
+    \qquad \omega_{\max} = \sqrt{v^2 + \epsilon^2}/R_{\min}
+
+    \text{bicycle:}\quad \delta = \delta_{\max}\tanh(u_\delta/\delta_{\max}),
+    \qquad \omega = v\tan\delta / L, \qquad R_{\min} = L/\tan\delta_{\max}
+
+so the path curvature :math:`|\omega / v|` never exceeds :math:`1/R_{\min}`
+(the Dubins form allows a negligible turn in place, :math:`\epsilon/R_{\min}`,
+so that the map stays smooth at :math:`v = 0`). An optional speed limit is
+:math:`v = v_{\max}\tanh(u_v/v_{\max})`.
+
+The discrete step holds the twist constant over ``dt``, which is exact on
+SE(2): the body moves along a circular arc (a line when ``omega = 0``),
+
+.. math::
+
+    \mathbf{X}_{t+1} = \mathbf{X}_t \exp\big(dt\,[v, 0, \omega]^\wedge\big).
+"""
+
+from __future__ import annotations
+
+import abc
+import math
+from dataclasses import dataclass
+
+import torch
+
+__all__ = [
+    "DubinsCar",
+    "KinematicBicycle",
+    "VehicleModel",
+    "compose",
+    "inverse",
+    "relative",
+    "se2_step",
+    "se2_step_jacobians",
+    "transform_points",
+    "wrap_angle",
+]
+
+# Below this |phi| the arc coefficients use their Taylor series; the
+# truncation error there is < 1e-12, and float32 cancellation is avoided.
+_SERIES_THRESHOLD = 0.1
+# The Dubins turn-rate bound at zero speed is _EPSILON_SPEED / R_min.
+_EPSILON_SPEED = 1e-3
+
+
+def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
+    """Wraps angles (radians) into [-pi, pi)."""
+    return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+def _arc_coefficients(phi: torch.Tensor):
+    """Returns S = sin(phi)/phi, C = (1-cos(phi))/phi and their derivatives."""
+    small = phi.abs() < _SERIES_THRESHOLD
+    p = torch.where(small, torch.ones_like(phi), phi)
+    sin, cos = torch.sin(p), torch.cos(p)
+    p2 = phi * phi
+    S = torch.where(small, 1 - p2 / 6 * (1 - p2 / 20 * (1 - p2 / 42)), sin / p)
+    C = torch.where(small, phi / 2 * (1 - p2 / 12 * (1 - p2 / 30 * (1 - p2 / 56))),
+                    (1 - cos) / p)
+    dS = torch.where(small, -phi / 3 * (1 - p2 / 10 * (1 - p2 / 28)),
+                     (p * cos - sin) / (p * p))
+    dC = torch.where(small, 0.5 - p2 / 8 * (1 - p2 / 18 * (1 - p2 / 40)),
+                     (p * sin - (1 - cos)) / (p * p))
+    return S, C, dS, dC
+
+
+def se2_step(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
+             dt: float) -> torch.Tensor:
+    """Exact SE(2) motion under a body twist held for ``dt`` seconds.
+
+    Args:
+        X: poses (..., 3) as (x, y, yaw).
+        v: forward speeds (...), m/s.
+        omega: yaw rates (...), rad/s.
+        dt: step, seconds.
+
+    Returns:
+        next poses (..., 3).
+    """
+    phi = omega * dt
+    S, C, _, _ = _arc_coefficients(phi)
+    a, b = v * dt * S, v * dt * C  # displacement in the body frame
+    cos, sin = torch.cos(X[..., 2]), torch.sin(X[..., 2])
+    return torch.stack((X[..., 0] + cos * a - sin * b,
+                        X[..., 1] + sin * a + cos * b,
+                        X[..., 2] + phi), dim=-1)
+
+
+def se2_step_jacobians(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
+                       dt: float):
+    """Jacobians of :func:`se2_step`.
+
+    Returns:
+        ``(X_next, A, G)``: next poses (..., 3), ``A = dX_next/dX`` (..., 3, 3)
+        and ``G = dX_next/d(v, omega)`` (..., 3, 2).
+    """
+    phi = omega * dt
+    S, C, dS, dC = _arc_coefficients(phi)
+    a, b = v * dt * S, v * dt * C
+    cos, sin = torch.cos(X[..., 2]), torch.sin(X[..., 2])
+    dx, dy = cos * a - sin * b, sin * a + cos * b
+    X_next = torch.stack((X[..., 0] + dx, X[..., 1] + dy, X[..., 2] + phi), -1)
+    zero, one = torch.zeros_like(dx), torch.ones_like(dx)
+    A = torch.stack((torch.stack((one, zero, -dy), -1),
+                     torch.stack((zero, one, dx), -1),
+                     torch.stack((zero, zero, one), -1)), -2)
+    da_dv, db_dv = dt * S, dt * C
+    da_dw, db_dw = v * dt * dt * dS, v * dt * dt * dC
+    G = torch.stack((torch.stack((cos * da_dv - sin * db_dv,
+                                  cos * da_dw - sin * db_dw), -1),
+                     torch.stack((sin * da_dv + cos * db_dv,
+                                  sin * da_dw + cos * db_dw), -1),
+                     torch.stack((zero, dt * one), -1)), -2)
+    return X_next, A, G
+
+
+def compose(X_AB: torch.Tensor, X_BC: torch.Tensor) -> torch.Tensor:
+    """Returns ``X_AC = X_AB * X_BC`` for poses (..., 3)."""
+    cos, sin = torch.cos(X_AB[..., 2]), torch.sin(X_AB[..., 2])
+    return torch.stack((X_AB[..., 0] + cos * X_BC[..., 0] - sin * X_BC[..., 1],
+                        X_AB[..., 1] + sin * X_BC[..., 0] + cos * X_BC[..., 1],
+                        X_AB[..., 2] + X_BC[..., 2]), dim=-1)
+
+
+def inverse(X_AB: torch.Tensor) -> torch.Tensor:
+    """Returns ``X_BA`` for poses (..., 3)."""
+    cos, sin = torch.cos(X_AB[..., 2]), torch.sin(X_AB[..., 2])
+    x, y = X_AB[..., 0], X_AB[..., 1]
+    return torch.stack((-cos * x - sin * y, sin * x - cos * y, -X_AB[..., 2]), -1)
+
+
+def relative(X_WA: torch.Tensor, X_WB: torch.Tensor) -> torch.Tensor:
+    """Returns ``X_AB``, the pose of B seen from A, given both in W."""
+    return compose(inverse(X_WA), X_WB)
+
+
+def transform_points(X_AB: torch.Tensor, p_BQ: torch.Tensor) -> torch.Tensor:
+    """Returns ``p_AQ`` for points ``p_BQ`` (..., N, 2) and poses (..., 3)."""
+    cos = torch.cos(X_AB[..., 2]).unsqueeze(-1)
+    sin = torch.sin(X_AB[..., 2]).unsqueeze(-1)
+    x, y = p_BQ[..., 0], p_BQ[..., 1]
+    return torch.stack((X_AB[..., 0:1] + cos * x - sin * y,
+                        X_AB[..., 1:2] + sin * x + cos * y), dim=-1)
+
+
+def _saturate(z: torch.Tensor, limit: float | None):
+    """Returns ``limit*tanh(z/limit)`` and its derivative (identity if None)."""
+    if limit is None:
+        return z, torch.ones_like(z)
+    t = torch.tanh(z / limit)
+    return limit * t, 1 - t * t
+
+
+def _unsaturate(y: torch.Tensor, limit: float | None, margin: float = 0.99):
+    """Inverse of :func:`_saturate`, clipping ``|y|`` to ``margin * limit``."""
+    if limit is None:
+        return y
+    return limit * torch.atanh(torch.clamp(y / limit, -margin, margin))
+
+
+class VehicleModel(abc.ABC):
+    """A planar vehicle whose input maps to a body twist (v, omega).
+
+    Subclasses define :meth:`twist_and_jacobian` and :meth:`input_for_twist`;
+    everything else (vector field, exact step, Jacobians) follows.
+    """
+
+    state_size = 3
+    input_size = 2
+
+    @property
+    @abc.abstractmethod
+    def min_turning_radius(self) -> float | None:
+        """Smallest radius of any path the model can drive, meters (None: 0)."""
+
+    @abc.abstractmethod
+    def twist_and_jacobian(self, u: torch.Tensor):
+        """Maps inputs (..., 2) to ``(v, omega, J)``; ``J = d(v, omega)/du``
+        (..., 2, 2)."""
+
+    @abc.abstractmethod
+    def input_for_twist(self, v: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
+        """An input (..., 2) whose twist is ``(v, omega)``, or the closest
+        feasible one (curvature clipped just inside the limit)."""
+
+    def twist(self, u: torch.Tensor):
+        """Body twist ``(v, omega)`` produced by inputs (..., 2)."""
+        v, omega, _ = self.twist_and_jacobian(u)
+        return v, omega
+
+    def time_derivatives(self, X: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """Continuous-time vector field (..., 3): (v cos yaw, v sin yaw, omega)."""
+        v, omega = self.twist(u)
+        return torch.stack((v * torch.cos(X[..., 2]), v * torch.sin(X[..., 2]),
+                            omega), dim=-1)
+
+    def step(self, X: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
+        """Exact step (..., 3) with ``u`` held for ``dt`` seconds."""
+        v, omega = self.twist(u)
+        return se2_step(X, v, omega, dt)
+
+    def step_and_jacobians(self, X: torch.Tensor, u: torch.Tensor, dt: float):
+        """Returns ``(X_next, A, B)`` with ``A = dX_next/dX`` (..., 3, 3) and
+        ``B = dX_next/du`` (..., 3, 2), analytic."""
+        v, omega, J = self.twist_and_jacobian(u)
+        X_next, A, G = se2_step_jacobians(X, v, omega, dt)
+        return X_next, A, G @ J
+
+    def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
+        """Raises ValueError unless ``X``/``u`` end in the state/input size."""
+        for name, value, size in (("state", X, self.state_size),
+                                  ("input", u, self.input_size)):
+            if value is not None and (value.ndim == 0 or value.shape[-1] != size):
+                raise ValueError(f"{type(self).__name__}: {name} must have shape "
+                                 f"(..., {size}), got {tuple(value.shape)}")
+
+
+def _check_positive(owner: str, **values):
+    for name, value in values.items():
+        if value is not None and not (math.isfinite(value) and value > 0):
+            raise ValueError(f"{owner}: {name} must be a positive finite number "
+                             f"or None, got {value!r}")
+
+
+@dataclass(frozen=True)
+class DubinsCar(VehicleModel):
+    """Unicycle with input (speed v in m/s, turn rate in rad/s).
+
+    Args:
+        turning_radius: minimum turning radius R_min in meters, enforced as
+            ``|omega| <= |v| / R_min`` by a smooth saturation; None: no limit.
+        max_speed: optional speed limit in m/s (smooth, symmetric).
+    """
+
+    turning_radius: float | None = None
+    max_speed: float | None = None
+
+    def __post_init__(self):
+        _check_positive("DubinsCar", turning_radius=self.turning_radius,
+                        max_speed=self.max_speed)
+
+    @property
+    def min_turning_radius(self):
+        return self.turning_radius
+
+    def _max_turn_rate(self, v):
+        """omega_max(v) and its derivative with respect to v."""
+        norm = torch.sqrt(v * v + _EPSILON_SPEED ** 2)
+        return norm / self.turning_radius, v / (norm * self.turning_radius)
+
+    def twist_and_jacobian(self, u):
+        self.check(u=u)
+        v, dv = _saturate(u[..., 0], self.max_speed)
+        if self.turning_radius is None:
+            omega, dw_du, dw_dv = u[..., 1], torch.ones_like(v), torch.zeros_like(v)
+        else:
+            w_max, dwmax_dv = self._max_turn_rate(v)
+            z = u[..., 1] / w_max
+            t = torch.tanh(z)
+            omega, dw_du = w_max * t, 1 - t * t
+            dw_dv = dwmax_dv * (t - z * dw_du) * dv
+        J = torch.stack((torch.stack((dv, torch.zeros_like(v)), -1),
+                         torch.stack((dw_dv, dw_du), -1)), -2)
+        return v, omega, J
+
+    def input_for_twist(self, v, omega):
+        u_v = _unsaturate(v, self.max_speed)
+        v = _saturate(u_v, self.max_speed)[0]
+        if self.turning_radius is None:
+            return torch.stack((u_v, omega), -1)
+        return torch.stack((u_v, _unsaturate(omega, self._max_turn_rate(v)[0])), -1)
+
+
+@dataclass(frozen=True)
+class KinematicBicycle(VehicleModel):
+    """Kinematic bicycle about the rear axle: input (speed v in m/s,
+    front steering angle in rad), ``omega = v tan(delta) / L``.
+
+    Args:
+        wheelbase: L in meters.
+        max_steering: delta_max in radians, in (0, pi/2); the steering is
+            saturated smoothly, so ``R_min = L / tan(delta_max)``.
+        max_speed: optional speed limit in m/s (smooth, symmetric).
+    """
+
+    wheelbase: float = 0.5
+    max_steering: float = math.atan(0.5 / 1.46)
+    max_speed: float | None = None
+
+    def __post_init__(self):
+        _check_positive("KinematicBicycle", wheelbase=self.wheelbase,
+                        max_speed=self.max_speed)
+        if not 0 < self.max_steering < math.pi / 2:
+            raise ValueError("KinematicBicycle: max_steering must lie in (0, pi/2) "
+                             f"radians, got {self.max_steering!r}")
+
+    @classmethod
+    def from_turning_radius(cls, turning_radius: float, wheelbase: float = 0.5,
+                            max_speed: float | None = None) -> "KinematicBicycle":
+        """The bicycle whose minimum turning radius is ``turning_radius`` (m)."""
+        _check_positive("KinematicBicycle", turning_radius=turning_radius)
+        return cls(wheelbase, math.atan(wheelbase / turning_radius), max_speed)
+
+    @property
+    def min_turning_radius(self):
+        return self.wheelbase / math.tan(self.max_steering)
+
+    def twist_and_jacobian(self, u):
+        self.check(u=u)
+        v, dv = _saturate(u[..., 0], self.max_speed)
+        delta, ddelta = _saturate(u[..., 1], self.max_steering)
+        tan = torch.tan(delta)
+        omega = v * tan / self.wheelbase
+        J = torch.stack((torch.stack((dv, torch.zeros_like(v)), -1),
+                         torch.stack((tan / self.wheelbase * dv,
+                                      v * (1 + tan * tan) / self.wheelbase * ddelta),
+                                     -1)), -2)
+        return v, omega, J
+
+    def input_for_twist(self, v, omega):
+        u_v = _unsaturate(v, self.max_speed)
+        v = _saturate(u_v, self.max_speed)[0]
+        # Steering that yields omega at speed v; at v = 0 the limit is taken.
+        delta = torch.atan2(torch.where(v < 0, -omega, omega) * self.wheelbase,
+                            v.abs())
+        return torch.stack((u_v, _unsaturate(delta, self.max_steering)), -1)

@@ -1,0 +1,171 @@
+import math
+
+import pytest
+import torch
+
+from ikap_drake.kinematics import (DubinsCar, KinematicBicycle, compose, inverse,
+                                   relative, se2_step, se2_step_jacobians,
+                                   transform_points, wrap_angle)
+
+MODELS = [DubinsCar(), DubinsCar(turning_radius=1.46), DubinsCar(1.0, max_speed=2.0),
+          KinematicBicycle(), KinematicBicycle(0.3, 0.6, max_speed=3.0)]
+
+
+def test_step_matches_closed_form_arc():
+    v, omega, dt = 1.3, 0.7, 0.9
+    X = torch.tensor([[0.0, 0.0, 0.0]], dtype=torch.float64)
+    X_next = se2_step(X, torch.tensor([v], dtype=torch.float64),
+                      torch.tensor([omega], dtype=torch.float64), dt)[0]
+    radius, phi = v / omega, omega * dt
+    expected = torch.tensor([radius * math.sin(phi), radius * (1 - math.cos(phi)), phi],
+                            dtype=torch.float64)
+    torch.testing.assert_close(X_next, expected, rtol=0, atol=1e-12)
+
+
+def test_step_matches_closed_form_line_in_rotated_frame():
+    X = torch.tensor([2.0, -1.0, 2.5], dtype=torch.float64)
+    X_next = se2_step(X, torch.tensor(0.8, dtype=torch.float64),
+                      torch.tensor(0.0, dtype=torch.float64), 2.0)
+    expected = torch.tensor([2.0 + 1.6 * math.cos(2.5), -1.0 + 1.6 * math.sin(2.5), 2.5],
+                            dtype=torch.float64)
+    torch.testing.assert_close(X_next, expected, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("omega", [0.0, 1e-7, 1e-3, 0.5, -3.0])
+def test_step_is_exact_under_subdivision(omega):
+    """A constant twist for dt equals ten steps of dt/10 (Euler would not)."""
+    X = torch.tensor([0.3, 0.2, -0.4], dtype=torch.float64)
+    v, w = torch.tensor(1.7, dtype=torch.float64), torch.tensor(omega, dtype=torch.float64)
+    one = se2_step(X, v, w, 1.0)
+    many = X
+    for _ in range(10):
+        many = se2_step(many, v, w, 0.1)
+    torch.testing.assert_close(one, many, rtol=0, atol=1e-12)
+
+
+def test_step_float32_small_angle_series_is_accurate():
+    """Near omega*dt = 0.1 (the series switch) float32 keeps ~1e-7 accuracy."""
+    X = torch.zeros(3)
+    for phi in (0.0999, 0.1001, 1e-4):
+        out = se2_step(X, torch.tensor(1.0), torch.tensor(phi), 1.0)
+        ref = se2_step(X.double(), torch.tensor(1.0).double(),
+                       torch.tensor(phi).double(), 1.0)
+        assert (out.double() - ref).abs().max() < 1e-6
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: repr(m))
+def test_jacobians_match_jacrev(model, dtype):
+    torch.manual_seed(0)
+    X = torch.randn(7, 3, dtype=dtype)
+    u = torch.randn(7, 2, dtype=dtype)
+    u[0] = torch.tensor([1.0, 0.0])  # straight line
+    u[1] = torch.tensor([0.5, 1e-5])  # near-straight, series branch
+    u[2, 0] = 0.0  # standing still
+    X_next, A, B = model.step_and_jacobians(X, u, 0.1)
+    A_ref, B_ref = torch.func.vmap(torch.func.jacrev(
+        lambda x, uu: model.step(x, uu, 0.1), argnums=(0, 1)))(X, u)
+    tol = 1e-12 if dtype == torch.float64 else 2e-6
+    torch.testing.assert_close(A, A_ref, rtol=0, atol=tol)
+    torch.testing.assert_close(B, B_ref, rtol=0, atol=tol)
+    torch.testing.assert_close(X_next, model.step(X, u, 0.1), rtol=0, atol=tol)
+    assert X_next.dtype == A.dtype == B.dtype == dtype
+
+
+@pytest.mark.parametrize("model", MODELS, ids=lambda m: repr(m))
+def test_time_derivatives_are_the_limit_of_the_step(model):
+    X = torch.tensor([[0.4, -0.2, 1.1]], dtype=torch.float64)
+    u = torch.tensor([[0.9, 0.4]], dtype=torch.float64)
+    h = 1e-6
+    finite_difference = (model.step(X, u, h) - X) / h
+    torch.testing.assert_close(model.time_derivatives(X, u), finite_difference,
+                               rtol=0, atol=1e-5)
+
+
+def test_wrap_angle():
+    angles = torch.tensor([0.0, math.pi - 1e-9, math.pi + 0.1, -math.pi - 0.1, 7.0, -20.0],
+                          dtype=torch.float64)
+    wrapped = wrap_angle(angles)
+    assert torch.all(wrapped >= -math.pi) and torch.all(wrapped < math.pi)
+    torch.testing.assert_close(torch.sin(wrapped), torch.sin(angles))
+    torch.testing.assert_close(torch.cos(wrapped), torch.cos(angles))
+    assert wrap_angle(torch.tensor(math.pi + 0.1)).item() == pytest.approx(-math.pi + 0.1)
+
+
+def test_steps_keep_yaw_continuous():
+    X = torch.tensor([0.0, 0.0, 3.0])
+    X_next = se2_step(X, torch.tensor(1.0), torch.tensor(2.0), 0.5)
+    assert X_next[2].item() == pytest.approx(4.0)  # not wrapped to 4 - 2 pi
+
+
+@pytest.mark.parametrize("model", [DubinsCar(turning_radius=1.46), DubinsCar(0.5, 1.0),
+                                   KinematicBicycle.from_turning_radius(1.46),
+                                   KinematicBicycle(0.8, 1.2)], ids=repr)
+def test_saturation_honours_min_turning_radius(model):
+    torch.manual_seed(1)
+    u = torch.randn(10_000, 2, dtype=torch.float64) * torch.tensor([3.0, 50.0],
+                                                                   dtype=torch.float64)
+    v, omega = model.twist(u)
+    # |omega| <= sqrt(v^2 + eps^2) / R_min, eps = 1e-3 m/s (a bicycle: eps = 0).
+    assert torch.all(omega.abs() <= torch.sqrt(v * v + 1e-6) / model.min_turning_radius)
+    moving = v.abs() > 0.1
+    curvature = (omega[moving] / v[moving]).abs()
+    assert curvature.max() <= 1 / model.min_turning_radius * (1 + 1e-4)
+    # ... and the limit is approached, not just respected.
+    assert curvature.max() >= 0.95 / model.min_turning_radius
+
+
+def test_bicycle_turning_radius_relation():
+    bicycle = KinematicBicycle.from_turning_radius(1.46, wheelbase=0.4)
+    assert bicycle.min_turning_radius == pytest.approx(1.46)
+    assert math.tan(bicycle.max_steering) == pytest.approx(0.4 / 1.46)
+
+
+@pytest.mark.parametrize("model", MODELS, ids=repr)
+def test_input_for_twist_round_trip(model):
+    v = torch.tensor([0.5, 1.0, -0.7, 1.2], dtype=torch.float64)
+    radius = 3.0 * (model.min_turning_radius or 1.0)
+    omega = torch.tensor([0.0, 1.0, -0.7, -1.2], dtype=torch.float64) / radius
+    v_out, omega_out = model.twist(model.input_for_twist(v, omega))
+    torch.testing.assert_close(v_out, v, rtol=0, atol=1e-9)
+    torch.testing.assert_close(omega_out, omega, rtol=0, atol=1e-9)
+
+
+def test_input_for_infeasible_twist_is_clipped_inside_the_limit():
+    model = DubinsCar(turning_radius=2.0)
+    v, omega = model.twist(model.input_for_twist(torch.tensor([1.0]), torch.tensor([5.0])))
+    assert torch.isfinite(omega).all()
+    assert 0.9 * 0.5 < omega.item() <= 0.5
+
+
+def test_frame_algebra():
+    torch.manual_seed(2)
+    X_WA, X_AB = torch.randn(2, 5, 3, dtype=torch.float64)
+    X_WB = compose(X_WA, X_AB)
+    torch.testing.assert_close(relative(X_WA, X_WB)[..., :2], X_AB[..., :2])
+    torch.testing.assert_close(wrap_angle(relative(X_WA, X_WB)[..., 2] - X_AB[..., 2]),
+                               torch.zeros(5, dtype=torch.float64), atol=1e-12, rtol=0)
+    torch.testing.assert_close(compose(X_WA, inverse(X_WA)),
+                               torch.zeros(5, 3, dtype=torch.float64), atol=1e-12, rtol=0)
+    p_BQ = torch.randn(5, 4, 2, dtype=torch.float64)
+    p_WQ = transform_points(X_WB, p_BQ)
+    p_WQ_two_steps = transform_points(X_WA, transform_points(X_AB, p_BQ))
+    torch.testing.assert_close(p_WQ, p_WQ_two_steps)
+
+
+def test_bad_shapes_and_parameters_raise_clear_errors():
+    with pytest.raises(ValueError, match=r"input must have shape \(\.\.\., 2\)"):
+        DubinsCar().step(torch.zeros(3), torch.zeros(3), 0.1)
+    with pytest.raises(ValueError, match="turning_radius must be a positive"):
+        DubinsCar(turning_radius=-1.0)
+    with pytest.raises(ValueError, match=r"max_steering must lie in \(0, pi/2\)"):
+        KinematicBicycle(0.5, 2.0)
+    with pytest.raises(ValueError, match="wheelbase"):
+        KinematicBicycle(float("nan"), 0.3)
+
+
+def test_se2_step_jacobians_broadcast_over_leading_dims():
+    X = torch.randn(4, 6, 3)
+    v, omega = torch.randn(4, 6), torch.randn(4, 6)
+    X_next, A, G = se2_step_jacobians(X, v, omega, 0.2)
+    assert X_next.shape == (4, 6, 3) and A.shape == (4, 6, 3, 3) and G.shape == (4, 6, 3, 2)
