@@ -1,0 +1,157 @@
+r"""Perception and planning networks of iKap (Sec. III-B), after iPlanner.
+
+The perception network encodes depth into :math:`\mathcal{O}_t \in
+\mathbb{R}^{C \times M}` with a ResNet layout *without* normalisation layers
+(as iPlanner's ``PerceptNet``; iPlanner keeps a BatchNorm only on the strided
+shortcuts, dropped here so that training and deployment compute the same
+function at any batch size) and bias-free convolutions. The planning network
+embeds the goal :math:`\mathbf{p}^g_t \in \mathbb{R}^2` (robot frame, meters)
+with one linear layer into :math:`C^*` channels tiled over the M cells,
+concatenates (:math:`C' = C + C^*`), and maps the result through convolutions
+and fully connected layers to n key points (robot frame, meters) and, from
+the first fully connected layer, a collision logit (the fear head).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+from torch import nn
+
+from ikap_drake.planning._config import PlannerConfig
+from ikap_drake.planning._depth import check_depth, preprocess_depth
+
+__all__ = ["NetworkOutput", "PerceptionNetwork", "PlannerNetwork", "PlanningHead"]
+
+
+class NetworkOutput(NamedTuple):
+    """What :class:`PlannerNetwork` predicts."""
+
+    keypoints: torch.Tensor
+    """(B, n, 2) key points (x forward, y left) in the robot frame, meters."""
+    collision_logit: torch.Tensor
+    """(B,) logit of the collision probability (use BCE-with-logits on it)."""
+
+
+class _BasicBlock(nn.Module):
+    """Two 3x3 convolutions with a residual shortcut (1x1 conv when reshaping)."""
+
+    def __init__(self, in_channels: int, out_channels: int, stride: int):
+        super().__init__()
+        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, 1, bias=False)
+        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False)
+        self.downsample = (nn.Conv2d(in_channels, out_channels, 1, stride, bias=False)
+                           if stride != 1 or in_channels != out_channels else None)
+
+    def forward(self, x):
+        identity = x if self.downsample is None else self.downsample(x)
+        out = self.conv2(torch.relu(self.conv1(x)))
+        return torch.relu(out + identity)
+
+
+class PerceptionNetwork(nn.Module):
+    """Depth image (B, input_channels, H, W) -> feature map (B, C, h, w)."""
+
+    def __init__(self, config: PlannerConfig):
+        super().__init__()
+        self.stem = nn.Conv2d(config.input_channels, config.stem_channels,
+                              config.stem_kernel, config.stem_stride,
+                              config.stem_kernel // 2, bias=False)
+        self.pool = (nn.MaxPool2d(3, 2, 1) if config.stem_max_pool else nn.Identity())
+        stages, channels = [], config.stem_channels
+        for width, blocks, stride in zip(config.stage_channels, config.stage_blocks,
+                                         config.stage_strides):
+            layers = [_BasicBlock(channels, width, stride)]
+            layers += [_BasicBlock(width, width, 1) for _ in range(blocks - 1)]
+            stages.append(nn.Sequential(*layers))
+            channels = width
+        self.stages = nn.Sequential(*stages)
+        for module in self.modules():
+            if isinstance(module, nn.Conv2d):  # as iPlanner (and torchvision ResNet)
+                nn.init.kaiming_normal_(module.weight, mode="fan_out",
+                                        nonlinearity="relu")
+
+    def forward(self, image):
+        return self.stages(self.pool(torch.relu(self.stem(image))))
+
+
+class PlanningHead(nn.Module):
+    """Feature map (B, C, h, w) and goal (B, 2) -> :class:`NetworkOutput`."""
+
+    def __init__(self, config: PlannerConfig):
+        super().__init__()
+        self.num_keypoints = config.num_keypoints
+        self.goal_encoder = nn.Linear(2, config.goal_channels)
+        convs, channels = [], config.stage_channels[-1] + config.goal_channels
+        for width, kernel, padding in zip(config.head_channels, config.head_kernels,
+                                          config.head_paddings):
+            convs += [nn.Conv2d(channels, width, kernel, 1, padding), nn.ReLU()]
+            channels = width
+        self.convs = nn.Sequential(*convs)
+        flat = config.head_output_shape[0] * config.head_output_shape[1] \
+            * config.head_output_shape[2]
+        first, *rest = config.fc_features
+        self.trunk = nn.Sequential(nn.Linear(flat, first), nn.ReLU())
+        layers, width = [], first
+        for features in rest:
+            layers += [nn.Linear(width, features), nn.ReLU()]
+            width = features
+        layers.append(nn.Linear(width, 2 * config.num_keypoints))
+        self.keypoint_mlp = nn.Sequential(*layers)
+        self.fear_mlp = nn.Sequential(nn.Linear(first, config.fear_features), nn.ReLU(),
+                                      nn.Linear(config.fear_features, 1))
+
+    def forward(self, features, goal):
+        goal_features = self.goal_encoder(goal)[:, :, None, None]
+        tiled = goal_features.expand(-1, -1, features.shape[2], features.shape[3])
+        x = self.convs(torch.cat((features, tiled), dim=1))
+        shared = self.trunk(torch.flatten(x, 1))
+        keypoints = self.keypoint_mlp(shared).view(-1, self.num_keypoints, 2)
+        return NetworkOutput(keypoints, self.fear_mlp(shared).squeeze(-1))
+
+
+class PlannerNetwork(nn.Module):
+    """Raw depth and goal -> key points and collision logit: the trained part.
+
+    Depth preprocessing (:func:`~ikap_drake.planning.preprocess_depth`) is the
+    first layer, so the module goes from sensor output to prediction.
+
+    Args:
+        config: the layout; see :class:`~ikap_drake.planning.PlannerConfig`.
+
+    Example:
+        >>> net = PlannerNetwork(preset("cpu"))
+        >>> out = net(torch.full((1, 90, 160), 3.0), torch.tensor([[5.0, 1.0]]))
+        >>> out.keypoints.shape, out.collision_logit.shape
+        (torch.Size([1, 5, 2]), torch.Size([1]))
+    """
+
+    def __init__(self, config: PlannerConfig):
+        super().__init__()
+        if not isinstance(config, PlannerConfig):
+            raise ValueError(f"PlannerNetwork needs a PlannerConfig, got "
+                             f"{type(config).__name__}")
+        self.config = config
+        self.perception = PerceptionNetwork(config)
+        self.head = PlanningHead(config)
+
+    def forward(self, depth: torch.Tensor, goal: torch.Tensor) -> NetworkOutput:
+        """
+        Args:
+            depth: raw depth (B, 1, H, W) or (B, H, W), meters (any size).
+            goal: (B, 2) goal position in the robot frame, meters.
+        """
+        depth = check_depth(depth)
+        if (not isinstance(goal, torch.Tensor) or goal.dim() != 2
+                or goal.shape != (depth.shape[0], 2) or not goal.is_floating_point()):
+            described = (f"{tuple(goal.shape)} {goal.dtype}" if isinstance(
+                goal, torch.Tensor) else type(goal).__name__)
+            raise ValueError(f"goal must be a float tensor of shape ({depth.shape[0]}, 2) "
+                             f"(batch of depth, x/y in meters), got {described}")
+        dtype = self.head.goal_encoder.weight.dtype
+        config = self.config
+        image = preprocess_depth(depth.to(dtype), (config.input_height, config.input_width),
+                                 config.max_depth, config.resize, config.normalize_depth,
+                                 config.input_channels)
+        return self.head(self.perception(image), goal.to(dtype))

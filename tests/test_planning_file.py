@@ -1,0 +1,135 @@
+import pytest
+import torch
+
+from ikap_drake.planning import (FILE_FORMAT, Planner, PlannerFileError, PlannerNetwork,
+                                 load_planner, preset, save_planner)
+
+
+@pytest.fixture
+def network():
+    torch.manual_seed(0)
+    return PlannerNetwork(preset("cpu"))
+
+
+@pytest.fixture
+def saved(tmp_path, network):
+    return save_planner(tmp_path / "planner.pt", network, "ikap", {"seed": 3})
+
+
+def test_round_trip_gives_identical_outputs(tmp_path, network):
+    planner = Planner(network, num_poses=31)
+    path = save_planner(tmp_path / "sub" / "planner.pt", planner, "iplanner",
+                        {"seed": 7, "data": "default", "epochs": [1, 2]})
+    loaded = load_planner(path)
+    assert loaded.kind == "iplanner" and loaded.num_poses == 31
+    assert loaded.metadata == {"seed": 7, "data": "default", "epochs": [1, 2]}
+    assert loaded.config == planner.config
+    depth = torch.rand(2, 1, 180, 320) * 11
+    goal = torch.tensor([[4.0, 1.0], [2.0, -3.0]])
+    for a, b in zip(loaded.plan(depth, goal), planner.plan(depth, goal)):
+        assert torch.equal(a, b)
+    assert [p.name for p in path.parent.iterdir()] == ["planner.pt"]  # no temp left
+
+
+def test_saving_overwrites_and_network_and_planner_write_the_same(tmp_path, network):
+    path = tmp_path / "planner.pt"
+    save_planner(path, Planner(network), "ikap")
+    first = torch.load(path, weights_only=True)
+    save_planner(path, network, "ikap")
+    second = torch.load(path, weights_only=True)
+    assert first.keys() == second.keys() and first["config"] == second["config"]
+    assert first["format"] == FILE_FORMAT and first["metadata"] == {}
+    assert all(torch.equal(first["state_dict"][k], v)
+               for k, v in second["state_dict"].items())
+
+
+def test_truncated_file(tmp_path, saved):
+    data = saved.read_bytes()
+    saved.write_bytes(data[: len(data) // 2])
+    with pytest.raises(PlannerFileError, match="truncated, corrupted"):
+        load_planner(saved)
+
+
+def test_garbage_file(tmp_path):
+    path = tmp_path / "planner.pt"
+    path.write_bytes(b"this is not a torch file" * 10)
+    with pytest.raises(PlannerFileError, match="not a readable torch file"):
+        load_planner(path)
+
+
+def test_pickled_module_is_refused(tmp_path, network):
+    path = tmp_path / "module.pt"
+    torch.save(network, path)
+    with pytest.raises(PlannerFileError, match="pickled code"):
+        load_planner(path)
+
+
+@pytest.mark.parametrize("payload", [{"state_dict": {}}, [1, 2],
+                                     {"format": "ikap_drake.checkpoint"}])
+def test_not_a_planner_file(tmp_path, payload):
+    path = tmp_path / "other.pt"
+    torch.save(payload, path)
+    with pytest.raises(PlannerFileError, match="not a planner file"):
+        load_planner(path)
+
+
+def edit(path, **changes):
+    payload = torch.load(path, weights_only=True)
+    payload.update(changes)
+    torch.save(payload, path)
+    return payload
+
+
+def test_wrong_version(saved):
+    edit(saved, version=2)
+    with pytest.raises(PlannerFileError, match="version 2; this code reads version 1"):
+        load_planner(saved)
+
+
+def test_unknown_config_field(saved):
+    config = torch.load(saved, weights_only=True)["config"]
+    edit(saved, config={**config, "attention_heads": 4})
+    with pytest.raises(PlannerFileError, match="invalid config.*attention_heads"):
+        load_planner(saved)
+
+
+def test_missing_entry(saved):
+    payload = torch.load(saved, weights_only=True)
+    del payload["state_dict"]
+    torch.save(payload, saved)
+    with pytest.raises(PlannerFileError, match=r"lacks the entries \['state_dict'\]"):
+        load_planner(saved)
+
+
+def test_weights_that_do_not_fit_the_config(saved):
+    config = torch.load(saved, weights_only=True)["config"]
+    edit(saved, config={**config, "goal_channels": 8})
+    with pytest.raises(PlannerFileError, match="weights do not match its config"):
+        load_planner(saved)
+
+
+def test_missing_file_and_bad_arguments(tmp_path, network):
+    with pytest.raises(FileNotFoundError):
+        load_planner(tmp_path / "absent.pt")
+    with pytest.raises(ValueError, match="JSON-serialisable"):
+        save_planner(tmp_path / "p.pt", network, "ikap", {"tensor": torch.zeros(1)})
+    with pytest.raises(ValueError, match="metadata must be a dict"):
+        save_planner(tmp_path / "p.pt", network, "ikap", [1])
+    with pytest.raises(ValueError, match="kind must be a non-empty string"):
+        save_planner(tmp_path / "p.pt", network, "")
+    with pytest.raises(ValueError, match="Planner or PlannerNetwork"):
+        save_planner(tmp_path / "p.pt", torch.nn.Linear(2, 2), "ikap")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_failed_save_keeps_the_previous_file(saved, network, monkeypatch):
+    def crash(payload, file):
+        file.write(b"half a file")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(torch, "save", crash)
+    with pytest.raises(KeyboardInterrupt):
+        save_planner(saved, network, "iplanner")
+    monkeypatch.undo()
+    assert load_planner(saved).kind == "ikap"
+    assert [p.name for p in saved.parent.iterdir()] == [saved.name]
