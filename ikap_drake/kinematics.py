@@ -51,14 +51,17 @@ __all__ = [
     "compose",
     "inverse",
     "relative",
+    "se2_rollout",
+    "se2_rollout_jacobian",
     "se2_step",
     "se2_step_jacobians",
     "transform_points",
     "wrap_angle",
 ]
 
-# Below this |phi| the arc coefficients use their Taylor series; the
-# truncation error there is < 1e-12, and float32 cancellation is avoided.
+# Below this |phi| the derivatives of the arc coefficients use their Taylor
+# series: the truncation error there is < 1e-11, and float32 cancellation
+# is avoided.
 _SERIES_THRESHOLD = 0.1
 # The Dubins turn-rate bound at zero speed is _EPSILON_SPEED / R_min.
 _EPSILON_SPEED = 1e-3
@@ -70,19 +73,23 @@ def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
 
 
 def _arc_coefficients(phi: torch.Tensor):
-    """Returns S = sin(phi)/phi, C = (1-cos(phi))/phi and their derivatives."""
+    """Returns S = sin(phi)/phi and C = (1-cos(phi))/phi = sin(phi/2) S(phi/2),
+    both free of cancellation at phi = 0 (torch.sinc is)."""
+    half = 0.5 * phi
+    return torch.sinc(phi / math.pi), torch.sin(half) * torch.sinc(half / math.pi)
+
+
+def _arc_derivatives(phi: torch.Tensor):
+    """Returns dS/dphi and dC/dphi, by their Taylor series for small |phi|."""
     small = phi.abs() < _SERIES_THRESHOLD
     p = torch.where(small, torch.ones_like(phi), phi)
     sin, cos = torch.sin(p), torch.cos(p)
     p2 = phi * phi
-    S = torch.where(small, 1 - p2 / 6 * (1 - p2 / 20 * (1 - p2 / 42)), sin / p)
-    C = torch.where(small, phi / 2 * (1 - p2 / 12 * (1 - p2 / 30 * (1 - p2 / 56))),
-                    (1 - cos) / p)
-    dS = torch.where(small, -phi / 3 * (1 - p2 / 10 * (1 - p2 / 28)),
+    dS = torch.where(small, phi * (-1 / 3 + p2 * (1 / 30 - p2 / 840)),
                      (p * cos - sin) / (p * p))
-    dC = torch.where(small, 0.5 - p2 / 8 * (1 - p2 / 18 * (1 - p2 / 40)),
-                     (p * sin - (1 - cos)) / (p * p))
-    return S, C, dS, dC
+    dC = torch.where(small, 0.5 + p2 * (-1 / 8 + p2 * (1 / 144 - p2 / 5760)),
+                     (p * sin + cos - 1) / (p * p))
+    return dS, dC
 
 
 def se2_step(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
@@ -99,7 +106,7 @@ def se2_step(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
         next poses (..., 3).
     """
     phi = omega * dt
-    S, C, _, _ = _arc_coefficients(phi)
+    S, C = _arc_coefficients(phi)
     a, b = v * dt * S, v * dt * C  # displacement in the body frame
     cos, sin = torch.cos(X[..., 2]), torch.sin(X[..., 2])
     return torch.stack((X[..., 0] + cos * a - sin * b,
@@ -116,7 +123,8 @@ def se2_step_jacobians(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
         and ``G = dX_next/d(v, omega)`` (..., 3, 2).
     """
     phi = omega * dt
-    S, C, dS, dC = _arc_coefficients(phi)
+    S, C = _arc_coefficients(phi)
+    dS, dC = _arc_derivatives(phi)
     a, b = v * dt * S, v * dt * C
     cos, sin = torch.cos(X[..., 2]), torch.sin(X[..., 2])
     dx, dy = cos * a - sin * b, sin * a + cos * b
@@ -133,6 +141,77 @@ def se2_step_jacobians(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
                                   sin * da_dw + cos * db_dw), -1),
                      torch.stack((zero, dt * one), -1)), -2)
     return X_next, A, G
+
+
+def se2_rollout(X_init: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
+                dt: float) -> torch.Tensor:
+    """Poses after each of T constant twists, without a loop over time.
+
+    The heading integrates independently of the position (yaw_t = yaw_0 +
+    dt * sum omega), so the T exact arcs are cumulative sums.
+
+    Args:
+        X_init: initial poses (..., 3).
+        v, omega: twists (..., T), m/s and rad/s, each held for ``dt`` s
+            (leading dimensions broadcast with those of ``X_init``).
+
+    Returns:
+        poses (..., T+1, 3), the first being ``X_init``; equal to T calls of
+        :func:`se2_step`.
+    """
+    batch = torch.broadcast_shapes(X_init.shape[:-1], v.shape[:-1], omega.shape[:-1])
+    X_init = X_init.expand(batch + (3,))
+    phi = omega * dt
+    S, C = _arc_coefficients(phi)
+    yaw = torch.cat((X_init[..., 2:], X_init[..., 2:] + torch.cumsum(phi, dim=-1)), -1)
+    a, b = v * dt * S, v * dt * C
+    cos, sin = torch.cos(yaw[..., :-1]), torch.sin(yaw[..., :-1])
+    steps = torch.stack((cos * a - sin * b, sin * a + cos * b), dim=-1)
+    p = torch.cat((X_init[..., None, :2],
+                   X_init[..., None, :2] + torch.cumsum(steps, dim=-2)), dim=-2)
+    return torch.cat((p, yaw.unsqueeze(-1)), dim=-1)
+
+
+def se2_rollout_jacobian(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
+                         dt: float, input_jacobian: torch.Tensor | None = None
+                         ) -> torch.Tensor:
+    r"""Sensitivity of a rollout to every twist (or input), in closed form.
+
+    On SE(2) the state Jacobians compose exactly: a heading change at step
+    s+1 swings every later position about :math:`\mathbf{p}_{s+1}`, so for
+    :math:`t > s`
+
+    .. math::
+
+        \frac{\partial\mathbf{p}_t}{\partial\xi_s} = \mathbf{G}^p_s
+        + \mathbf{J}(\mathbf{p}_t - \mathbf{p}_{s+1})\,\mathbf{G}^\psi_s,
+        \qquad \frac{\partial\psi_t}{\partial\xi_s} = \mathbf{G}^\psi_s,
+
+    with :math:`\mathbf{G}_s` the step Jacobian of :func:`se2_step_jacobians`
+    and :math:`\mathbf{J}` the 90-degree rotation.
+
+    Args:
+        X: the rollout (..., T+1, 3) of :func:`se2_rollout`.
+        v, omega: its twists (..., T).
+        input_jacobian: optional ``d(v_s, omega_s)/du_s`` (..., T, 2, m); then
+            the result is with respect to the inputs ``u_s``.
+
+    Returns:
+        ``dX_t / d(v_s, omega_s)`` (or ``dX_t/du_s``) as (..., T+1, 3, T, m),
+        zero for t <= s.
+    """
+    _, _, G = se2_step_jacobians(X[..., :-1, :], v, omega, dt)  # (..., T, 3, 2)
+    if input_jacobian is not None:
+        G = G @ input_jacobian
+    T = v.shape[-1]
+    # Laid out (..., t, i, s, j) directly, so that callers can flatten (s, j).
+    G = G.transpose(-2, -3)  # (..., 3, T, m)
+    offset = X[..., :, None, :2] - X[..., None, 1:, :2]  # p_t - p_{s+1}: (..., T+1, T, 2)
+    later = torch.ones(T + 1, T, dtype=X.dtype, device=X.device).tril(-1)[..., None]
+    heading = G[..., None, 2, :, :] * later  # (..., T+1, T, m)
+    return torch.stack((G[..., None, 0, :, :] * later - offset[..., 1:] * heading,
+                        G[..., None, 1, :, :] * later + offset[..., :1] * heading,
+                        heading), dim=-3)
 
 
 def compose(X_AB: torch.Tensor, X_BC: torch.Tensor) -> torch.Tensor:
@@ -164,8 +243,13 @@ def transform_points(X_AB: torch.Tensor, p_BQ: torch.Tensor) -> torch.Tensor:
                         X_AB[..., 1:2] + sin * x + cos * y), dim=-1)
 
 
-def _saturate(z: torch.Tensor, limit: float | None):
-    """Returns ``limit*tanh(z/limit)`` and its derivative (identity if None)."""
+def _saturate(z: torch.Tensor, limit: float | None) -> torch.Tensor:
+    """Returns ``limit*tanh(z/limit)`` (identity if ``limit`` is None)."""
+    return z if limit is None else limit * torch.tanh(z / limit)
+
+
+def _saturate_and_derivative(z: torch.Tensor, limit: float | None):
+    """Returns :func:`_saturate` and its derivative."""
     if limit is None:
         return z, torch.ones_like(z)
     t = torch.tanh(z / limit)
@@ -182,8 +266,9 @@ def _unsaturate(y: torch.Tensor, limit: float | None, margin: float = 0.99):
 class VehicleModel(abc.ABC):
     """A planar vehicle whose input maps to a body twist (v, omega).
 
-    Subclasses define :meth:`twist_and_jacobian` and :meth:`input_for_twist`;
-    everything else (vector field, exact step, Jacobians) follows.
+    Subclasses define :meth:`twist`, :meth:`twist_and_jacobian` and
+    :meth:`input_for_twist`; everything else (vector field, exact step,
+    Jacobians) follows.
     """
 
     state_size = 3
@@ -195,6 +280,10 @@ class VehicleModel(abc.ABC):
         """Smallest radius of any path the model can drive, meters (None: 0)."""
 
     @abc.abstractmethod
+    def twist(self, u: torch.Tensor):
+        """Body twist ``(v, omega)``, each (...), produced by inputs (..., 2)."""
+
+    @abc.abstractmethod
     def twist_and_jacobian(self, u: torch.Tensor):
         """Maps inputs (..., 2) to ``(v, omega, J)``; ``J = d(v, omega)/du``
         (..., 2, 2)."""
@@ -203,11 +292,6 @@ class VehicleModel(abc.ABC):
     def input_for_twist(self, v: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
         """An input (..., 2) whose twist is ``(v, omega)``, or the closest
         feasible one (curvature clipped just inside the limit)."""
-
-    def twist(self, u: torch.Tensor):
-        """Body twist ``(v, omega)`` produced by inputs (..., 2)."""
-        v, omega, _ = self.twist_and_jacobian(u)
-        return v, omega
 
     def time_derivatives(self, X: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Continuous-time vector field (..., 3): (v cos yaw, v sin yaw, omega)."""
@@ -226,6 +310,19 @@ class VehicleModel(abc.ABC):
         v, omega, J = self.twist_and_jacobian(u)
         X_next, A, G = se2_step_jacobians(X, v, omega, dt)
         return X_next, A, G @ J
+
+    def rollout(self, X_init: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
+        """Poses (..., T+1, 3) from ``X_init`` (..., 3) under inputs (..., T, 2)
+        each held ``dt`` seconds: exact and without a loop over time."""
+        v, omega = self.twist(u)
+        return se2_rollout(X_init, v, omega, dt)
+
+    def rollout_and_jacobian(self, X_init: torch.Tensor, u: torch.Tensor, dt: float):
+        """Returns the rollout (..., T+1, 3) and its Jacobian with respect to
+        every input, ``dX_t/du_s`` (..., T+1, 3, T, 2), zero for t <= s."""
+        v, omega, J = self.twist_and_jacobian(u)
+        X = se2_rollout(X_init, v, omega, dt)
+        return X, se2_rollout_jacobian(X, v, omega, dt, input_jacobian=J)
 
     def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
         """Raises ValueError unless ``X``/``u`` end in the state/input size."""
@@ -269,9 +366,17 @@ class DubinsCar(VehicleModel):
         norm = torch.sqrt(v * v + _EPSILON_SPEED ** 2)
         return norm / self.turning_radius, v / (norm * self.turning_radius)
 
+    def twist(self, u):
+        self.check(u=u)
+        v = _saturate(u[..., 0], self.max_speed)
+        if self.turning_radius is None:
+            return v, u[..., 1]
+        w_max = self._max_turn_rate(v)[0]
+        return v, w_max * torch.tanh(u[..., 1] / w_max)
+
     def twist_and_jacobian(self, u):
         self.check(u=u)
-        v, dv = _saturate(u[..., 0], self.max_speed)
+        v, dv = _saturate_and_derivative(u[..., 0], self.max_speed)
         if self.turning_radius is None:
             omega, dw_du, dw_dv = u[..., 1], torch.ones_like(v), torch.zeros_like(v)
         else:
@@ -286,7 +391,7 @@ class DubinsCar(VehicleModel):
 
     def input_for_twist(self, v, omega):
         u_v = _unsaturate(v, self.max_speed)
-        v = _saturate(u_v, self.max_speed)[0]
+        v = _saturate(u_v, self.max_speed)
         if self.turning_radius is None:
             return torch.stack((u_v, omega), -1)
         return torch.stack((u_v, _unsaturate(omega, self._max_turn_rate(v)[0])), -1)
@@ -326,10 +431,15 @@ class KinematicBicycle(VehicleModel):
     def min_turning_radius(self):
         return self.wheelbase / math.tan(self.max_steering)
 
+    def twist(self, u):
+        self.check(u=u)
+        v = _saturate(u[..., 0], self.max_speed)
+        return v, v * torch.tan(_saturate(u[..., 1], self.max_steering)) / self.wheelbase
+
     def twist_and_jacobian(self, u):
         self.check(u=u)
-        v, dv = _saturate(u[..., 0], self.max_speed)
-        delta, ddelta = _saturate(u[..., 1], self.max_steering)
+        v, dv = _saturate_and_derivative(u[..., 0], self.max_speed)
+        delta, ddelta = _saturate_and_derivative(u[..., 1], self.max_steering)
         tan = torch.tan(delta)
         omega = v * tan / self.wheelbase
         J = torch.stack((torch.stack((dv, torch.zeros_like(v)), -1),
@@ -340,7 +450,7 @@ class KinematicBicycle(VehicleModel):
 
     def input_for_twist(self, v, omega):
         u_v = _unsaturate(v, self.max_speed)
-        v = _saturate(u_v, self.max_speed)[0]
+        v = _saturate(u_v, self.max_speed)
         # Steering that yields omega at speed v; at v = 0 the limit is taken.
         delta = torch.atan2(torch.where(v < 0, -omega, omega) * self.wheelbase,
                             v.abs())

@@ -1,0 +1,460 @@
+r"""Batched, differentiable trajectory-tracking MPC with PyPose as reference.
+
+The lower level of iKap (paper Sec. III-C, Eq. 2-4): given reference poses
+:math:`\mathbf{x}^{\text{ref}}_{0:T}` in the robot frame, find inputs
+:math:`\mathbf{u}_{0:T-1}` of a vehicle model :math:`\mathbf{F}` that solve
+
+.. math::
+
+    \min_{\mathbf{u}} \sum_{t=0}^{T-1}\big(\tilde{\mathbf{x}}_t^\top\mathbf{Q}
+    \tilde{\mathbf{x}}_t + \mathbf{u}_t^\top\mathbf{R}\mathbf{u}_t\big)
+    + \tilde{\mathbf{x}}_T^\top\mathbf{Q}_T\tilde{\mathbf{x}}_T
+    \quad\text{s.t.}\quad \mathbf{x}_{t+1} = \mathbf{F}(\mathbf{x}_t, \mathbf{u}_t),
+    \ \mathbf{x}_0 = \mathbf{x}_{\text{init}},
+
+with :math:`\tilde{\mathbf{x}}_t = \mathbf{x}_t - \mathbf{x}^{\text{ref}}_t`, its
+heading component wrapped to :math:`[-\pi, \pi)`.
+
+Two solvers share that problem and its Gauss-Newton (iLQR) linearisation:
+
+* ``solver="batched"`` (default): Gauss-Newton in the inputs. The vehicle
+  models' rollouts and their Jacobians :math:`\mathbf{S}_t = \partial
+  \mathbf{x}_t/\partial\mathbf{u}` are closed-form on SE(2) (see
+  :meth:`~ikap_drake.kinematics.VehicleModel.rollout_and_jacobian`), so each
+  iteration is a few batched tensor operations with no loop over time or
+  batch: the step solves the condensed LQR
+  :math:`(\sum_t\mathbf{S}_t^\top\mathbf{Q}_t\mathbf{S}_t + \bar{\mathbf{R}} +
+  \mu\mathbf{I})\,\delta\mathbf{u} = -\mathbf{g}` by Cholesky, with a
+  per-sample Levenberg-Marquardt damping :math:`\mu`, line search and
+  convergence test. This is the same LQR subproblem PyPose's Riccati
+  recursion solves, with the states eliminated.
+* ``solver="pypose"``: stock :class:`pypose.module.LQR` on a
+  :class:`VehicleSystem` (analytic A/B), full steps, and PyPose's own
+  gradient: one LQR pass with autograd at the converged point. The reference.
+
+Gradients (Amos et al. 2018, Differentiable MPC for End-to-end Planning and
+Control, Sec. 4): the batched solver's backward is the implicit function
+theorem at the fixed point, one Cholesky solve with the saved factor,
+:math:`\nabla_{\mathbf{x}^{\text{ref}}_t}\ell = \mathbf{Q}_t\mathbf{S}_t
+\mathbf{H}^{-1}(\nabla_{\mathbf{u}}\ell + \sum_t\mathbf{S}_t^\top
+\nabla_{\mathbf{x}_t}\ell)`, equal to differentiating PyPose's final LQR pass.
+
+Gradient approximation:
+    Both solvers differentiate the LQR *approximation* at the converged point,
+    whose Hessian is the Gauss-Newton one: it drops the dynamics' curvature
+    weighted by the tracking residual (:math:`\sum_t \tilde{\mathbf{x}}_t^\top
+    \mathbf{Q}_t\nabla^2_{\mathbf{u}}\mathbf{x}_t`, i.e. the costate-weighted
+    :math:`\nabla^2\mathbf{F}` of the KKT system). The gradients are exact for
+    linear dynamics and for references tracked exactly; otherwise they deviate
+    in proportion to the residual (measured in ``tests/test_mpc.py``).
+    Gradients flow to the reference only, not to ``x_init``, the weights or the
+    model.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import pypose as pp
+import torch
+
+from ikap_drake.kinematics import VehicleModel, wrap_angle
+
+__all__ = [
+    "MpcSolution",
+    "TrackingMPC",
+    "VehicleSystem",
+    "stock_pypose_mpc",
+    "warm_start_inputs",
+]
+
+_LINE_SEARCH_STEPS = (1.0, 0.5, 0.25, 0.1, 0.03)
+# Levenberg-Marquardt damping of the Gauss-Newton Hessian: a sample counts as
+# converged only with damping at most _DAMPING_CONVERGED, and as stalled once
+# a step fails with damping above _DAMPING_MAX.
+_DAMPING_CONVERGED = 1e-3
+_DAMPING_MAX = 1e3
+
+
+class VehicleSystem(pp.module.NLS):
+    """A :class:`~ikap_drake.kinematics.VehicleModel` stepped every ``dt``
+    seconds, as a PyPose NLS whose linearisation is the model's analytic
+    Jacobians (no cross-batch autograd Jacobians).
+
+    Args:
+        model: the vehicle model.
+        dt: step, seconds.
+    """
+
+    def __init__(self, model: VehicleModel, dt: float):
+        super().__init__()
+        self.model, self.dt = model, float(dt)
+
+    def state_transition(self, state, input, t=None):
+        return self.model.step(state, input, self.dt)
+
+    def observation(self, state, input, t=None):
+        return state
+
+    def set_refpoint(self, state=None, input=None, t=None):
+        self._ref_state, self._ref_input = state, input
+        self._ref_f, self._A, self._B = self.model.step_and_jacobians(state, input, self.dt)
+        self._ref_g = state
+        return self
+
+    @property
+    def A(self):
+        return self._A
+
+    @property
+    def B(self):
+        return self._B
+
+
+class _AutogradVehicleSystem(pp.module.NLS):
+    """The model as a stock PyPose NLS: Jacobians by autograd (B = 1 only)."""
+
+    def __init__(self, model: VehicleModel, dt: float):
+        super().__init__()
+        self.model, self.dt = model, float(dt)
+
+    def state_transition(self, state, input, t=None):
+        return self.model.step(state, input, self.dt)
+
+    def observation(self, state, input, t=None):
+        return state
+
+
+class MpcSolution(NamedTuple):
+    """Result of :class:`TrackingMPC`.
+
+    Attributes:
+        states: (B, T+1, 3) optimised poses, ``states[:, 0] == x_init``.
+        inputs: (B, T, 2) optimised inputs.
+        cost: (B,) the tracking cost of Eq. 2 at the solution.
+        converged: (B,) bool, whether the sample met the tolerance.
+        iterations: (B,) int, accepted Gauss-Newton steps per sample.
+    """
+
+    states: torch.Tensor
+    inputs: torch.Tensor
+    cost: torch.Tensor
+    converged: torch.Tensor
+    iterations: torch.Tensor
+
+
+def warm_start_inputs(model: VehicleModel, reference: torch.Tensor, dt: float) -> torch.Tensor:
+    """Inputs (B, T, 2) that drive the constant-twist arc through each pair of
+    consecutive reference positions, turning by the reference heading change
+    (exact for references made of feasible arcs; curvature clipped to the
+    model's limit otherwise)."""
+    dp = reference[..., 1:, :2] - reference[..., :-1, :2]
+    dyaw = wrap_angle(reference[..., 1:, 2] - reference[..., :-1, 2])
+    half = 0.5 * dyaw
+    chord_heading = reference[..., :-1, 2] + half
+    chord = dp[..., 0] * torch.cos(chord_heading) + dp[..., 1] * torch.sin(chord_heading)
+    # An arc of length s turning by 2*half has chord s*sinc(half); a reference
+    # behind the robot gives chord < 0, i.e. reversing.
+    sinc = torch.sinc(half / torch.pi).clamp_min(0.2)
+    return model.input_for_twist(chord / (dt * sinc), dyaw / dt)
+
+
+def _symmetric_sqrt(weight: torch.Tensor) -> torch.Tensor:
+    values, vectors = torch.linalg.eigh(weight)
+    return vectors @ torch.diag(values.clamp_min(0).sqrt()) @ vectors.mT
+
+
+def _as_weight(value, size: int, name: str) -> torch.Tensor:
+    weight = torch.as_tensor(value, dtype=torch.float64)
+    if weight.shape == (size,):
+        weight = torch.diag(weight)
+    if weight.shape != (size, size) or not torch.isfinite(weight).all():
+        raise ValueError(f"TrackingMPC: {name} must be a finite ({size},) diagonal or "
+                         f"({size}, {size}) matrix, got shape {tuple(weight.shape)}")
+    weight = 0.5 * (weight + weight.mT)
+    if torch.linalg.eigvalsh(weight).min() < -1e-12:
+        raise ValueError(f"TrackingMPC: {name} must be positive semi-definite")
+    return weight
+
+
+def _tracking_error(states, reference):
+    e = states - reference
+    return torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1)
+
+
+class TrackingMPC(torch.nn.Module):
+    r"""Batched, differentiable MPC that tracks reference poses with a vehicle
+    model (see the module docstring for the problem and the gradient).
+
+    Args:
+        model: vehicle model, e.g. ``DubinsCar(turning_radius=1.0)``.
+        dt: time between reference poses, seconds.
+        Q: (3,) or (3, 3) state weight (x, y, yaw), positive semi-definite.
+        R: (2,) or (2, 2) input weight, positive definite.
+        Q_terminal: weight of the final state error; default ``Q``.
+        max_iterations: Gauss-Newton iteration cap per solve.
+        tolerance: a sample has converged when its (undamped) Gauss-Newton step
+            changes no input by more than this, in input units.
+        solver: ``"batched"`` or ``"pypose"`` (stock ``pypose.module.LQR``).
+
+    Example:
+        >>> import torch
+        >>> from ikap_drake.kinematics import DubinsCar
+        >>> from ikap_drake.mpc import TrackingMPC
+        >>> mpc = TrackingMPC(DubinsCar(turning_radius=1.0), dt=0.1)
+        >>> t = torch.linspace(0, 2.5, 26)
+        >>> reference = torch.stack((t, torch.zeros_like(t), torch.zeros_like(t)), -1)
+        >>> solution = mpc(reference.unsqueeze(0))
+        >>> print(solution.states.shape, solution.inputs.shape)
+        torch.Size([1, 26, 3]) torch.Size([1, 25, 2])
+        >>> print(f"{solution.inputs[0, 0, 0].item():.2f}")
+        1.00
+    """
+
+    def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
+                 R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
+                 tolerance: float = 1e-3, solver: str = "batched"):
+        super().__init__()
+        if not isinstance(model, VehicleModel):
+            raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
+        if not dt > 0:
+            raise ValueError(f"TrackingMPC: dt must be positive seconds, got {dt!r}")
+        if solver not in ("batched", "pypose"):
+            raise ValueError(f"TrackingMPC: solver must be 'batched' or 'pypose', "
+                             f"got {solver!r}")
+        if int(max_iterations) < 1:
+            raise ValueError("TrackingMPC: max_iterations must be >= 1")
+        self.model, self.dt, self.solver = model, float(dt), solver
+        self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
+        self.register_buffer("Q", _as_weight(Q, 3, "Q"))
+        self.register_buffer("R", _as_weight(R, 2, "R"))
+        self.register_buffer("Q_terminal", self.Q.clone() if Q_terminal is None
+                             else _as_weight(Q_terminal, 3, "Q_terminal"))
+        if torch.linalg.eigvalsh(self.R).min() <= 0:
+            raise ValueError("TrackingMPC: R must be positive definite")
+        self.system = VehicleSystem(model, dt)
+
+    def tracking_cost(self, states, inputs, reference) -> torch.Tensor:
+        """Eq. 2 for states (..., T+1, 3), inputs (..., T, 2): cost (...)."""
+        e = _tracking_error(states, reference)
+        stage = ((e[..., :-1, :] @ self.Q.to(e)) * e[..., :-1, :]).sum((-1, -2))
+        terminal = ((e[..., -1, :] @ self.Q_terminal.to(e)) * e[..., -1, :]).sum(-1)
+        effort = ((inputs @ self.R.to(e)) * inputs).sum((-1, -2))
+        return stage + terminal + effort
+
+    def forward(self, reference: torch.Tensor, x_init: torch.Tensor | None = None,
+                u_init: torch.Tensor | None = None) -> MpcSolution:
+        """Solves the MPC for each reference.
+
+        Args:
+            reference: (B, T+1, 3) poses (x, y, yaw) at times ``t * dt``,
+                usually in the robot frame at the planning instant.
+            x_init: (B, 3) or (3,) initial state; default zeros.
+            u_init: optional (B, T, 2) initial inputs; default
+                :func:`warm_start_inputs`.
+
+        Returns:
+            :class:`MpcSolution`; ``states`` and ``inputs`` carry gradients to
+            ``reference``.
+        """
+        reference, x_init, u_init = self._check(reference, x_init, u_init)
+        if self.solver == "pypose":
+            return self._solve_pypose(reference, x_init, u_init)
+        return MpcSolution(*_ImplicitMPC.apply(reference, x_init, u_init, self))
+
+    def _check(self, reference, x_init, u_init):
+        if not torch.is_tensor(reference) or reference.ndim != 3 \
+                or reference.shape[-1] != 3 or reference.shape[1] < 2:
+            shape = tuple(reference.shape) if torch.is_tensor(reference) else type(reference)
+            raise ValueError("TrackingMPC: reference must be a tensor of shape (B, T+1, 3) "
+                             f"with T >= 1, got {shape}")
+        if not reference.is_floating_point():
+            raise ValueError(f"TrackingMPC: reference must be floating point, got "
+                             f"{reference.dtype}")
+        if not torch.isfinite(reference).all():
+            raise ValueError("TrackingMPC: reference contains NaN or inf")
+        B, T = reference.shape[0], reference.shape[1] - 1
+        x_init = reference.new_zeros(B, 3) if x_init is None else \
+            torch.as_tensor(x_init).to(reference)
+        if x_init.shape == (3,):
+            x_init = x_init.expand(B, 3)
+        if x_init.shape != (B, 3) or not torch.isfinite(x_init).all():
+            raise ValueError(f"TrackingMPC: x_init must be finite with shape (3,) or "
+                             f"({B}, 3), got {tuple(x_init.shape)}")
+        if u_init is None:
+            with torch.no_grad():
+                u_init = warm_start_inputs(self.model, reference.detach(), self.dt)
+        elif u_init.shape != (B, T, 2) or not torch.isfinite(u_init).all():
+            raise ValueError(f"TrackingMPC: u_init must be finite with shape ({B}, {T}, 2), "
+                             f"got {tuple(u_init.shape)}")
+        return reference, x_init.detach(), u_init.detach().to(reference)
+
+    def _linearise(self, reference, x_init, u, R):
+        """Gauss-Newton system about inputs ``u`` (B, T, 2), with ``R`` the
+        input weight of all steps (2T, 2T): the rollout, its Jacobian S
+        (B, T+1, 3, T, 2), the condensed Hessian H (B, 2T, 2T) and gradient g
+        (B, 2T), both halved."""
+        B, T = u.shape[:2]
+        x, S = self.model.rollout_and_jacobian(x_init, u, self.dt)
+        S_flat = S[:, 1:].reshape(B, T, 3, 2 * T)
+        QS = (self._state_weights(T, u) @ S_flat).view(B, 3 * T, 2 * T)
+        e = _tracking_error(x[:, 1:], reference[:, 1:]).reshape(B, 1, 3 * T)
+        H = torch.baddbmm(R, S_flat.view(B, 3 * T, 2 * T).mT, QS)
+        g = (e @ QS).squeeze(1) + u.reshape(B, 2 * T) @ R
+        return x, S, H, g
+
+    def _state_weights(self, T, like):
+        """Q_t for t = 1..T: (T, 3, 3)."""
+        return torch.cat((self.Q.expand(T - 1, 3, 3), self.Q_terminal[None])).to(like)
+
+    def _solve_batched(self, reference, x_init, u):
+        """Damped Gauss-Newton with a line search over
+        :data:`_LINE_SEARCH_STEPS` and per-sample convergence; converged
+        samples leave the batch. Returns the solution, per-sample status, and
+        the Cholesky factor of the undamped Hessian and the Jacobian S at the
+        solution, for the backward pass."""
+        B, T = u.shape[:2]
+        cost = self.tracking_cost(self.model.rollout(x_init, u, self.dt), u, reference)
+        wild = ~torch.isfinite(cost)
+        if wild.any():  # a warm start that overflows: start those from rest
+            u = torch.where(wild[:, None, None], torch.zeros_like(u), u)
+            cost = self.tracking_cost(self.model.rollout(x_init, u, self.dt), u, reference)
+        states = u.new_empty(B, T + 1, 3)
+        jacobians = u.new_empty(B, T + 1, 3, T, 2)
+        factors = u.new_empty(B, 2 * T, 2 * T)
+        converged = torch.zeros(B, dtype=torch.bool, device=u.device)
+        iterations = torch.zeros(B, dtype=torch.long, device=u.device)
+        damping = torch.zeros_like(cost)
+        stalled = torch.zeros(B, dtype=torch.bool, device=u.device)
+        steps = torch.tensor(_LINE_SEARCH_STEPS).to(u)
+        identity = torch.eye(2 * T, dtype=u.dtype, device=u.device)
+        R = torch.kron(identity[:T, :T], self.R.to(u))
+        index = torch.arange(B, device=u.device)  # samples still iterating
+        for iteration in range(self.max_iterations + 1):
+            ref, u_i, mu = reference[index], u[index], damping[index]
+            x, S, H, g = self._linearise(ref, x_init[index], u_i, R)
+            factor = torch.linalg.cholesky_ex(H + mu[:, None, None] * identity)[0]
+            du = -torch.cholesky_solve(g.unsqueeze(-1), factor).view(-1, T, 2)
+            small = (du.abs().amax((-1, -2)) <= self.tolerance) & (mu <= _DAMPING_CONVERGED)
+            done = small | stalled[index] | (iteration == self.max_iterations)
+            if done.any():
+                finished = index[done]
+                converged[finished] = small[done]
+                states[finished], jacobians[finished] = x[done], S[done]
+                factors[finished] = torch.where(
+                    (mu[done] > 0)[:, None, None],
+                    torch.linalg.cholesky_ex(H[done])[0], factor[done])
+                index, ref, u_i, du = index[~done], ref[~done], u_i[~done], du[~done]
+                if index.numel() == 0:
+                    break
+            candidates = u_i + steps.view(-1, 1, 1, 1) * du  # (L, b, T, 2)
+            costs = self.tracking_cost(self.model.rollout(x_init[index], candidates, self.dt),
+                                       candidates, ref)
+            best_cost, best = torch.where(torch.isfinite(costs), costs, torch.inf).min(0)
+            improved = best_cost < cost[index]
+            u[index] = torch.where(improved[:, None, None],
+                                   candidates[best, torch.arange(index.numel())], u_i)
+            cost[index] = torch.where(improved, best_cost, cost[index])
+            iterations[index] += improved
+            # Long steps relax the damping; short or failed ones stiffen it,
+            # and a sample that fails even when fully damped has stalled.
+            mu = damping[index]
+            mu = torch.where(improved & (steps[best] >= 0.5), mu / 10, (10 * mu).clamp_min(1e-3))
+            damping[index] = torch.where(mu < 1e-6, 0.0, mu)
+            stalled[index] = ~improved & (mu > _DAMPING_MAX)
+        return states, u, cost, converged, iterations, factors, jacobians
+
+    def _problem(self, reference, states):
+        """PyPose's ``(Q, p)`` (B, T+1, 5, 5), (B, T+1, 5) about ``states``,
+        with the reference heading unwrapped to within pi of the states so the
+        quadratic is exact. The extra input u_T moves nothing (its optimum is
+        0): it is how a terminal cost fits PyPose's LQR."""
+        B, N = reference.shape[:2]
+        C = reference.new_zeros(N, 5, 5)
+        C[:, :3, :3] = 2 * self.Q.to(reference)
+        C[-1, :3, :3] = 2 * self.Q_terminal.to(reference)
+        C[:, 3:, 3:] = 2 * self.R.to(reference)
+        C = C.expand(B, N, 5, 5)
+        near = states.detach() - _tracking_error(states.detach(), reference.detach())
+        target = torch.cat((reference[..., :2], reference[..., 2:] + near[..., 2:]
+                            - reference[..., 2:].detach(), reference.new_zeros(B, N, 2)), -1)
+        return C, -(C @ target.unsqueeze(-1)).squeeze(-1)
+
+    def _solve_pypose(self, reference, x_init, u_init):
+        """Stock pypose.module.LQR Newton steps, then PyPose's differentiable pass."""
+        B, N = reference.shape[:2]
+        u = torch.cat((u_init, torch.zeros_like(u_init[:, :1])), dim=1)
+        iterations = torch.zeros(B, dtype=torch.long, device=reference.device)
+        active = torch.ones(B, dtype=torch.bool, device=reference.device)
+        with torch.no_grad():
+            x = self.model.rollout(x_init, u_init, self.dt)
+            for _ in range(self.max_iterations):
+                lqr = pp.module.LQR(self.system, *self._problem(reference, x), N)
+                x_new, u_new, _ = lqr(x_init, self.dt, u_traj=u)
+                step = (u_new - u)[:, :-1].abs().amax((-1, -2))
+                x = torch.where(active[:, None, None], x_new[:, :-1], x)
+                u = torch.where(active[:, None, None], u_new, u)
+                iterations += active
+                active &= step > self.tolerance
+                if not active.any():
+                    break
+        lqr = pp.module.LQR(self.system, *self._problem(reference, x), N)
+        x, u, _ = lqr(x_init, self.dt, u_traj=u)
+        x, u = x[:, :-1], u[:, :-1]
+        cost = self.tracking_cost(x.detach(), u.detach(), reference.detach())
+        return MpcSolution(x, u, cost, ~active, iterations)
+
+
+class _ImplicitMPC(torch.autograd.Function):
+    """Forward: the batched Gauss-Newton solve. Backward: the implicit
+    function theorem at its fixed point (see the module docstring)."""
+
+    @staticmethod
+    def forward(ctx, reference, x_init, u_init, mpc):
+        with torch.no_grad():
+            x, u, cost, converged, iterations, factor, S = mpc._solve_batched(
+                reference, x_init, u_init)
+        ctx.save_for_backward(factor, S)
+        ctx.mpc = mpc
+        ctx.mark_non_differentiable(cost, converged, iterations)
+        return x, u, cost, converged, iterations
+
+    @staticmethod
+    def backward(ctx, grad_states, grad_inputs, *_):
+        factor, S = ctx.saved_tensors
+        B, T = grad_inputs.shape[:2]
+        w = grad_inputs.reshape(B, 2 * T) + torch.einsum("btic,bti->bc",
+                                                         S.reshape(B, T + 1, 3, 2 * T),
+                                                         grad_states)
+        z = torch.cholesky_solve(w.unsqueeze(-1), factor)
+        grad_reference = torch.cat((torch.zeros_like(grad_states[:, :1]), (
+            ctx.mpc._state_weights(T, z) @ (S[:, 1:].reshape(B, T, 3, 2 * T) @ z.unsqueeze(1))
+        ).squeeze(-1)), dim=1)
+        return grad_reference, None, None, None
+
+
+def stock_pypose_mpc(mpc: TrackingMPC, reference: torch.Tensor,
+                     x_init: torch.Tensor | None = None, iterations: int = 10):
+    """Solves ``mpc``'s problem for ONE reference (1, T+1, 3) with stock
+    :class:`pypose.module.MPC` as shipped (autograd Jacobians, its own
+    stepper), ``iterations`` LQR passes in all, the last with gradients.
+
+    The heading error is not wrapped here (PyPose's cost is plain quadratic);
+    use references whose headings stay within pi of the solution.
+
+    Returns:
+        ``(states (1, T+1, 3), inputs (1, T, 2))``, differentiable.
+    """
+    reference, x_init, u_init = mpc._check(reference, x_init, None)
+    if reference.shape[0] != 1:
+        raise ValueError("stock_pypose_mpc: PyPose's MPC solves one sample (B = 1); "
+                         f"got B = {reference.shape[0]}")
+    C, p = mpc._problem(reference, reference)
+    # tol=-inf and unlimited patience: exactly `iterations` passes.
+    stepper = pp.utils.ReduceToBason(steps=iterations, patience=iterations + 1,
+                                     tol=-float("inf"))
+    system = _AutogradVehicleSystem(mpc.model, mpc.dt)
+    solver = pp.module.MPC(system, C, p, reference.shape[1], stepper=stepper)
+    u = torch.cat((u_init, torch.zeros_like(u_init[:, :1])), dim=1)
+    x, u, _ = solver(mpc.dt, x_init, u_init=u)
+    return x[:, :-1], u[:, :-1]
