@@ -92,6 +92,19 @@ def _arc_derivatives(phi: torch.Tensor):
     return dS, dC
 
 
+def _arc_second_derivatives(phi: torch.Tensor):
+    """Returns d2S/dphi2 and d2C/dphi2, by their Taylor series for small |phi|."""
+    small = phi.abs() < _SERIES_THRESHOLD
+    p = torch.where(small, torch.ones_like(phi), phi)
+    sin, cos = torch.sin(p), torch.cos(p)
+    p2 = phi * phi
+    d2S = torch.where(small, -1 / 3 + p2 * (1 / 10 - p2 * (1 / 168 - p2 / 6480)),
+                      ((2 - p * p) * sin - 2 * p * cos) / (p * p * p))
+    d2C = torch.where(small, phi * (-1 / 4 + p2 * (1 / 36 - p2 * (1 / 960 - p2 / 50400))),
+                      ((p * p - 2) * cos - 2 * p * sin + 2) / (p * p * p))
+    return d2S, d2C
+
+
 def se2_step(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
              dt: float) -> torch.Tensor:
     """Exact SE(2) motion under a body twist held for ``dt`` seconds.
@@ -256,6 +269,14 @@ def _saturate_and_derivative(z: torch.Tensor, limit: float | None):
     return limit * t, 1 - t * t
 
 
+def _saturate_derivatives(z: torch.Tensor, limit: float | None):
+    """Returns :func:`_saturate` and its first and second derivatives."""
+    if limit is None:
+        return z, torch.ones_like(z), torch.zeros_like(z)
+    t = torch.tanh(z / limit)
+    return limit * t, 1 - t * t, -2 * t * (1 - t * t) / limit
+
+
 def _unsaturate(y: torch.Tensor, limit: float | None, margin: float = 0.99):
     """Inverse of :func:`_saturate`, clipping ``|y|`` to ``margin * limit``."""
     if limit is None:
@@ -287,6 +308,11 @@ class VehicleModel(abc.ABC):
     def twist_and_jacobian(self, u: torch.Tensor):
         """Maps inputs (..., 2) to ``(v, omega, J)``; ``J = d(v, omega)/du``
         (..., 2, 2)."""
+
+    @abc.abstractmethod
+    def twist_hessians(self, u: torch.Tensor):
+        """Returns ``(v, omega, J, H_v, H_omega)``: the twist, its Jacobian and
+        the Hessians of v and omega with respect to u, each (..., 2, 2)."""
 
     @abc.abstractmethod
     def input_for_twist(self, v: torch.Tensor, omega: torch.Tensor) -> torch.Tensor:
@@ -323,6 +349,71 @@ class VehicleModel(abc.ABC):
         v, omega, J = self.twist_and_jacobian(u)
         X = se2_rollout(X_init, v, omega, dt)
         return X, se2_rollout_jacobian(X, v, omega, dt, input_jacobian=J)
+
+    def rollout_weighted_hessian(self, X_init: torch.Tensor, u: torch.Tensor, dt: float,
+                                 weights: torch.Tensor) -> torch.Tensor:
+        r"""Hessian of :math:`\sum_t \boldsymbol{\lambda}_t^\top\mathbf{X}_t(\mathbf{u})`
+        with respect to all inputs, in closed form.
+
+        This is the curvature a Gauss-Newton method drops (with
+        :math:`\boldsymbol{\lambda}_t = \mathbf{Q}_t\tilde{\mathbf{x}}_t`).
+        Positions are :math:`\mathbf{p}_t = \mathbf{p}_0 + \sum_{s<t}
+        \mathbf{R}(\psi_s)\mathbf{d}_s(\xi_s)` with body displacements
+        :math:`\mathbf{d}_s` and headings :math:`\psi_s = \psi_0 + dt\sum_{r<s}
+        \omega_r`, so the weighted sum is :math:`\sum_s \boldsymbol{\Lambda}_s^\top
+        \mathbf{R}(\psi_s)\mathbf{d}_s + dt\,\Lambda^\psi_s\omega_s` with the
+        suffix sums :math:`\boldsymbol{\Lambda}_s = \sum_{t>s}\boldsymbol{\lambda}_t`,
+        whose second derivatives follow term by term.
+
+        Args:
+            X_init: (..., 3); u: (..., T, 2); weights: (..., T+1, 3).
+
+        Returns:
+            (..., 2T, 2T), symmetric, ordered like ``u.reshape(..., 2T)``.
+        """
+        v, omega, J, H_v, H_omega = self.twist_hessians(u)
+        X = se2_rollout(X_init, v, omega, dt)
+        T = v.shape[-1]
+        suffix = torch.flip(torch.cumsum(torch.flip(weights[..., 1:, :], (-2,)), -2), (-2,))
+        cos, sin = torch.cos(X[..., :-1, 2]), torch.sin(X[..., :-1, 2])
+        mu_a = cos * suffix[..., 0] + sin * suffix[..., 1]  # body-frame position weight
+        mu_b = -sin * suffix[..., 0] + cos * suffix[..., 1]
+        S, C = _arc_coefficients(omega * dt)
+        dS, dC = _arc_derivatives(omega * dt)
+        d2S, d2C = _arc_second_derivatives(omega * dt)
+        a, b = v * dt * S, v * dt * C
+        psi = mu_a * a + mu_b * b  # the step's weighted displacement
+        swing = mu_b * a - mu_a * b  # its derivative with respect to the heading
+        # derivatives of psi with respect to the twist (v, omega) of its own step
+        dpsi = torch.stack((dt * (mu_a * S + mu_b * C),
+                            v * dt * dt * (mu_a * dS + mu_b * dC)), -1)
+        dswing = torch.stack((dt * (mu_b * S - mu_a * C),
+                              v * dt * dt * (mu_b * dS - mu_a * dC)), -1)
+        cross = dt * dt * (mu_a * dS + mu_b * dC)
+        own = torch.stack((torch.stack((torch.zeros_like(cross), cross), -1),
+                           torch.stack((cross, v * dt ** 3 * (mu_a * d2S + mu_b * d2C)), -1)),
+                          -2)
+        # a heading change at step r < s turns every later step s
+        later = torch.ones(T, T, dtype=X.dtype, device=X.device).triu(1)  # r < s
+        tail = torch.flip(torch.cumsum(torch.flip(psi, (-1,)), -1), (-1,))  # sum_{s>=k} psi_s
+        tail = torch.cat((tail[..., 1:], torch.zeros_like(tail[..., :1])), -1)  # s > k
+        index = torch.arange(T, device=X.device)
+        last = torch.maximum(index[:, None], index[None, :])
+        H = X.new_zeros(X.shape[:-2] + (T, 2, T, 2))
+        H[..., :, 1, :, 1] = -dt * dt * tail[..., last]
+        coupling = dt * later[..., None] * dswing[..., None, :, :]  # (..., r, s, xi_s)
+        H[..., :, 1, :, :] += coupling
+        H[..., :, :, :, 1] += coupling.movedim(-3, -1)
+        # (indices split by a slice put the indexed dimension first)
+        H[..., index, :, index, :] += own.movedim(-3, 0)
+        # chain rule through the input-to-twist map
+        gradient_omega = dt * (torch.flip(torch.cumsum(torch.flip(swing, (-1,)), -1), (-1,))
+                               - swing + suffix[..., 2])
+        H_u = torch.einsum("...rai,...rasb,...sbj->...risj", J, H, J)
+        H_u[..., index, :, index, :] += (dpsi[..., 0, None, None] * H_v
+                                         + (dpsi[..., 1] + gradient_omega)[..., None, None]
+                                         * H_omega).movedim(-3, 0)
+        return H_u.reshape(X.shape[:-2] + (2 * T, 2 * T))
 
     def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
         """Raises ValueError unless ``X``/``u`` end in the state/input size."""
@@ -389,6 +480,35 @@ class DubinsCar(VehicleModel):
                          torch.stack((dw_dv, dw_du), -1)), -2)
         return v, omega, J
 
+    def twist_hessians(self, u):
+        self.check(u=u)
+        v, dv, d2v = _saturate_derivatives(u[..., 0], self.max_speed)
+        zero = torch.zeros_like(v)
+        H_v = torch.stack((torch.stack((d2v, zero), -1), torch.stack((zero, zero), -1)), -2)
+        if self.turning_radius is None:
+            J = torch.stack((torch.stack((dv, zero), -1),
+                             torch.stack((zero, torch.ones_like(v)), -1)), -2)
+            return v, u[..., 1], J, H_v, torch.zeros_like(H_v)
+        norm = torch.sqrt(v * v + _EPSILON_SPEED ** 2)
+        w = norm / self.turning_radius  # omega_max(v) and its derivatives in v
+        dw = v / (norm * self.turning_radius)
+        d2w = _EPSILON_SPEED ** 2 / (norm ** 3 * self.turning_radius)
+        z = u[..., 1] / w
+        t = torch.tanh(z)
+        sech2 = 1 - t * t
+        omega = w * t
+        F_w = t - z * sech2  # derivatives of w tanh(u/w) in (w, u)
+        F_ww = -2 * t * z * z * sech2 / w
+        F_wu = 2 * t * z * sech2 / w
+        F_uu = -2 * t * sech2 / w
+        dw_du = dw * dv
+        J = torch.stack((torch.stack((dv, zero), -1),
+                         torch.stack((F_w * dw_du, sech2), -1)), -2)
+        H_vv = F_ww * dw_du * dw_du + F_w * (d2w * dv * dv + dw * d2v)
+        H_omega = torch.stack((torch.stack((H_vv, F_wu * dw_du), -1),
+                               torch.stack((F_wu * dw_du, F_uu), -1)), -2)
+        return v, omega, J, H_v, H_omega
+
     def input_for_twist(self, v, omega):
         u_v = _unsaturate(v, self.max_speed)
         v = _saturate(u_v, self.max_speed)
@@ -447,6 +567,23 @@ class KinematicBicycle(VehicleModel):
                                       v * (1 + tan * tan) / self.wheelbase * ddelta),
                                      -1)), -2)
         return v, omega, J
+
+    def twist_hessians(self, u):
+        self.check(u=u)
+        v, dv, d2v = _saturate_derivatives(u[..., 0], self.max_speed)
+        delta, ddelta, d2delta = _saturate_derivatives(u[..., 1], self.max_steering)
+        L = self.wheelbase
+        tan = torch.tan(delta)
+        sec2 = 1 + tan * tan
+        zero = torch.zeros_like(v)
+        J = torch.stack((torch.stack((dv, zero), -1),
+                         torch.stack((tan / L * dv, v * sec2 / L * ddelta), -1)), -2)
+        H_v = torch.stack((torch.stack((d2v, zero), -1), torch.stack((zero, zero), -1)), -2)
+        mixed = sec2 / L * dv * ddelta
+        H_omega = torch.stack((torch.stack((tan / L * d2v, mixed), -1),
+                               torch.stack((mixed, v / L * sec2 * (2 * tan * ddelta * ddelta
+                                                                   + d2delta)), -1)), -2)
+        return v, v * tan / L, J, H_v, H_omega
 
     def input_for_twist(self, v, omega):
         u_v = _unsaturate(v, self.max_speed)

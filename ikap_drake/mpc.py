@@ -15,19 +15,32 @@ The lower level of iKap (paper Sec. III-C, Eq. 2-4): given reference poses
 with :math:`\tilde{\mathbf{x}}_t = \mathbf{x}_t - \mathbf{x}^{\text{ref}}_t`, its
 heading component wrapped to :math:`[-\pi, \pi)`.
 
-Two solvers share that problem and its Gauss-Newton (iLQR) linearisation:
+Two solvers share that problem:
 
-* ``solver="batched"`` (default): Gauss-Newton in the inputs. The vehicle
-  models' rollouts and their Jacobians :math:`\mathbf{S}_t = \partial
-  \mathbf{x}_t/\partial\mathbf{u}` are closed-form on SE(2) (see
-  :meth:`~ikap_drake.kinematics.VehicleModel.rollout_and_jacobian`), so each
-  iteration is a few batched tensor operations with no loop over time or
-  batch: the step solves the condensed LQR
-  :math:`(\sum_t\mathbf{S}_t^\top\mathbf{Q}_t\mathbf{S}_t + \bar{\mathbf{R}} +
-  \mu\mathbf{I})\,\delta\mathbf{u} = -\mathbf{g}` by Cholesky, with a
-  per-sample Levenberg-Marquardt damping :math:`\mu`, line search and
-  convergence test. This is the same LQR subproblem PyPose's Riccati
-  recursion solves, with the states eliminated.
+* ``solver="batched"`` (default): Newton's method in the inputs. The vehicle
+  models' rollouts, their Jacobians :math:`\mathbf{S}_t = \partial
+  \mathbf{x}_t/\partial\mathbf{u}` and the curvature term below are
+  closed-form on SE(2) (see
+  :meth:`~ikap_drake.kinematics.VehicleModel.rollout_and_jacobian` and
+  :meth:`~ikap_drake.kinematics.VehicleModel.rollout_weighted_hessian`), so
+  an iteration is a few batched tensor operations with no loop over time or
+  batch. The step solves the condensed system
+  :math:`(\mathbf{H} + \mu\mathbf{I})\,\delta\mathbf{u} = -\mathbf{g}` by
+  Cholesky, with
+
+  .. math::
+
+      \mathbf{H} = \underbrace{\textstyle\sum_t\mathbf{S}_t^\top\mathbf{Q}_t
+      \mathbf{S}_t + \bar{\mathbf{R}}}_{\text{Gauss-Newton (iLQR)}}
+      + \textstyle\sum_t (\mathbf{Q}_t\tilde{\mathbf{x}}_t)^\top
+      \nabla^2_{\mathbf{u}}\mathbf{x}_t,
+
+  a per-sample Levenberg-Marquardt damping :math:`\mu`, a batched line search
+  and convergence test; a sample whose :math:`\mathbf{H}` is not positive
+  definite steps with the Gauss-Newton part for that iteration.
+  ``hessian="gauss-newton"`` drops the curvature term everywhere: that is the
+  LQR subproblem PyPose's (and mpc.pytorch's) iLQR solves, with the states
+  eliminated.
 * ``solver="pypose"``: stock :class:`pypose.module.LQR` on a
   :class:`VehicleSystem` (analytic A/B), full steps, and PyPose's own
   gradient: one LQR pass with autograd at the converged point. The reference.
@@ -37,18 +50,21 @@ Control, Sec. 4): the batched solver's backward is the implicit function
 theorem at the fixed point, one Cholesky solve with the saved factor,
 :math:`\nabla_{\mathbf{x}^{\text{ref}}_t}\ell = \mathbf{Q}_t\mathbf{S}_t
 \mathbf{H}^{-1}(\nabla_{\mathbf{u}}\ell + \sum_t\mathbf{S}_t^\top
-\nabla_{\mathbf{x}_t}\ell)`, equal to differentiating PyPose's final LQR pass.
+\nabla_{\mathbf{x}_t}\ell)`.
 
-Gradient approximation:
-    Both solvers differentiate the LQR *approximation* at the converged point,
-    whose Hessian is the Gauss-Newton one: it drops the dynamics' curvature
-    weighted by the tracking residual (:math:`\sum_t \tilde{\mathbf{x}}_t^\top
-    \mathbf{Q}_t\nabla^2_{\mathbf{u}}\mathbf{x}_t`, i.e. the costate-weighted
-    :math:`\nabla^2\mathbf{F}` of the KKT system). The gradients are exact for
-    linear dynamics and for references tracked exactly; otherwise they deviate
-    in proportion to the residual (measured in ``tests/test_mpc.py``).
-    Gradients flow to the reference only, not to ``x_init``, the weights or the
-    model.
+What the gradient drops:
+    With ``hessian="newton"`` nothing: it is the exact derivative of the
+    converged solution (it matches central differences to ~1e-5, see
+    ``tests/test_mpc.py``), as long as the solve converged and H is positive
+    definite there (else the Gauss-Newton H is used). With
+    ``hessian="gauss-newton"``, and in PyPose's and mpc.pytorch's MPC, the
+    KKT matrix lacks the residual-weighted curvature
+    :math:`\sum_t(\mathbf{Q}_t\tilde{\mathbf{x}}_t)^\top\nabla^2_{\mathbf{u}}
+    \mathbf{x}_t` (the costate-weighted :math:`\nabla^2\mathbf{F}`): exact for
+    linear dynamics and references tracked exactly, otherwise off in
+    proportion to the residual (2.5 % on a mildly curved reference, 25 % on
+    a wiggly one, measured). Gradients flow to the reference only, not to
+    ``x_init``, the weights or the model.
 """
 
 from __future__ import annotations
@@ -69,7 +85,7 @@ __all__ = [
 ]
 
 _LINE_SEARCH_STEPS = (1.0, 0.5, 0.25, 0.1, 0.03)
-# Levenberg-Marquardt damping of the Gauss-Newton Hessian: a sample counts as
+# Levenberg-Marquardt damping of the Hessian: a sample counts as
 # converged only with damping at most _DAMPING_CONVERGED, and as stalled once
 # a step fails with damping above _DAMPING_MAX.
 _DAMPING_CONVERGED = 1e-3
@@ -133,7 +149,7 @@ class MpcSolution(NamedTuple):
         inputs: (B, T, 2) optimised inputs.
         cost: (B,) the tracking cost of Eq. 2 at the solution.
         converged: (B,) bool, whether the sample met the tolerance.
-        iterations: (B,) int, accepted Gauss-Newton steps per sample.
+        iterations: (B,) int, accepted Newton steps per sample.
     """
 
     states: torch.Tensor
@@ -177,6 +193,17 @@ def _as_weight(value, size: int, name: str) -> torch.Tensor:
     return weight
 
 
+def _factor(H, H_fallback, damping):
+    """Cholesky factors of ``H + damping``, using ``H_fallback + damping``
+    (positive definite) for the samples where that is not positive definite."""
+    factor, info = torch.linalg.cholesky_ex(H + damping)
+    indefinite = info != 0
+    if indefinite.any():
+        fallback = torch.linalg.cholesky_ex(H_fallback + damping)[0]
+        factor = torch.where(indefinite[:, None, None], fallback, factor)
+    return factor
+
+
 def _tracking_error(states, reference):
     e = states - reference
     return torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1)
@@ -192,10 +219,12 @@ class TrackingMPC(torch.nn.Module):
         Q: (3,) or (3, 3) state weight (x, y, yaw), positive semi-definite.
         R: (2,) or (2, 2) input weight, positive definite.
         Q_terminal: weight of the final state error; default ``Q``.
-        max_iterations: Gauss-Newton iteration cap per solve.
-        tolerance: a sample has converged when its (undamped) Gauss-Newton step
+        max_iterations: Newton iteration cap per solve.
+        tolerance: a sample has converged when its (undamped) Newton step
             changes no input by more than this, in input units.
         solver: ``"batched"`` or ``"pypose"`` (stock ``pypose.module.LQR``).
+        hessian: ``"newton"`` (exact) or ``"gauss-newton"`` (iLQR, as PyPose),
+            for the batched solver's steps and gradient.
 
     Example:
         >>> import torch
@@ -213,7 +242,7 @@ class TrackingMPC(torch.nn.Module):
 
     def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
                  R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
-                 tolerance: float = 1e-3, solver: str = "batched"):
+                 tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton"):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
@@ -222,9 +251,12 @@ class TrackingMPC(torch.nn.Module):
         if solver not in ("batched", "pypose"):
             raise ValueError(f"TrackingMPC: solver must be 'batched' or 'pypose', "
                              f"got {solver!r}")
+        if hessian not in ("newton", "gauss-newton"):
+            raise ValueError(f"TrackingMPC: hessian must be 'newton' or 'gauss-newton', "
+                             f"got {hessian!r}")
         if int(max_iterations) < 1:
             raise ValueError("TrackingMPC: max_iterations must be >= 1")
-        self.model, self.dt, self.solver = model, float(dt), solver
+        self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
         self.register_buffer("Q", _as_weight(Q, 3, "Q"))
         self.register_buffer("R", _as_weight(R, 2, "R"))
@@ -290,25 +322,32 @@ class TrackingMPC(torch.nn.Module):
         return reference, x_init.detach(), u_init.detach().to(reference)
 
     def _linearise(self, reference, x_init, u, R):
-        """Gauss-Newton system about inputs ``u`` (B, T, 2), with ``R`` the
-        input weight of all steps (2T, 2T): the rollout, its Jacobian S
-        (B, T+1, 3, T, 2), the condensed Hessian H (B, 2T, 2T) and gradient g
-        (B, 2T), both halved."""
+        """Newton system about inputs ``u`` (B, T, 2), with ``R`` the input
+        weight of all steps (2T, 2T). Returns the rollout, its Jacobian S
+        (B, T+1, 3, T, 2), the gradient g (B, 2T), the Gauss-Newton Hessian
+        and the exact one (the same tensor with ``hessian="gauss-newton"``),
+        (B, 2T, 2T) each; g and the Hessians are halved."""
         B, T = u.shape[:2]
         x, S = self.model.rollout_and_jacobian(x_init, u, self.dt)
         S_flat = S[:, 1:].reshape(B, T, 3, 2 * T)
-        QS = (self._state_weights(T, u) @ S_flat).view(B, 3 * T, 2 * T)
-        e = _tracking_error(x[:, 1:], reference[:, 1:]).reshape(B, 1, 3 * T)
+        weights = self._state_weights(T, u)
+        QS = (weights @ S_flat).view(B, 3 * T, 2 * T)
+        e = _tracking_error(x[:, 1:], reference[:, 1:])
         H = torch.baddbmm(R, S_flat.view(B, 3 * T, 2 * T).mT, QS)
-        g = (e @ QS).squeeze(1) + u.reshape(B, 2 * T) @ R
-        return x, S, H, g
+        g = (e.reshape(B, 1, 3 * T) @ QS).squeeze(1) + u.reshape(B, 2 * T) @ R
+        if self.hessian == "gauss-newton":
+            return x, S, g, H, H
+        costate = torch.cat((torch.zeros_like(e[:, :1]),
+                             (weights @ e.unsqueeze(-1)).squeeze(-1)), dim=1)
+        return x, S, g, H, H + self.model.rollout_weighted_hessian(x_init, u, self.dt,
+                                                                   costate)
 
     def _state_weights(self, T, like):
         """Q_t for t = 1..T: (T, 3, 3)."""
         return torch.cat((self.Q.expand(T - 1, 3, 3), self.Q_terminal[None])).to(like)
 
     def _solve_batched(self, reference, x_init, u):
-        """Damped Gauss-Newton with a line search over
+        """Damped Newton (or Gauss-Newton) with a line search over
         :data:`_LINE_SEARCH_STEPS` and per-sample convergence; converged
         samples leave the batch. Returns the solution, per-sample status, and
         the Cholesky factor of the undamped Hessian and the Jacobian S at the
@@ -332,8 +371,8 @@ class TrackingMPC(torch.nn.Module):
         index = torch.arange(B, device=u.device)  # samples still iterating
         for iteration in range(self.max_iterations + 1):
             ref, u_i, mu = reference[index], u[index], damping[index]
-            x, S, H, g = self._linearise(ref, x_init[index], u_i, R)
-            factor = torch.linalg.cholesky_ex(H + mu[:, None, None] * identity)[0]
+            x, S, g, H_gauss_newton, H = self._linearise(ref, x_init[index], u_i, R)
+            factor = _factor(H, H_gauss_newton, mu[:, None, None] * identity)
             du = -torch.cholesky_solve(g.unsqueeze(-1), factor).view(-1, T, 2)
             small = (du.abs().amax((-1, -2)) <= self.tolerance) & (mu <= _DAMPING_CONVERGED)
             done = small | stalled[index] | (iteration == self.max_iterations)
@@ -343,7 +382,7 @@ class TrackingMPC(torch.nn.Module):
                 states[finished], jacobians[finished] = x[done], S[done]
                 factors[finished] = torch.where(
                     (mu[done] > 0)[:, None, None],
-                    torch.linalg.cholesky_ex(H[done])[0], factor[done])
+                    _factor(H[done], H_gauss_newton[done], 0.0), factor[done])
                 index, ref, u_i, du = index[~done], ref[~done], u_i[~done], du[~done]
                 if index.numel() == 0:
                     break
@@ -406,7 +445,7 @@ class TrackingMPC(torch.nn.Module):
 
 
 class _ImplicitMPC(torch.autograd.Function):
-    """Forward: the batched Gauss-Newton solve. Backward: the implicit
+    """Forward: the batched Newton solve. Backward: the implicit
     function theorem at its fixed point (see the module docstring)."""
 
     @staticmethod

@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from ikap_drake.kinematics import (DubinsCar, KinematicBicycle, compose, inverse,
-                                   relative, se2_step, se2_step_jacobians,
+                                   relative, se2_rollout, se2_step, se2_step_jacobians,
                                    transform_points, wrap_angle)
 
 MODELS = [DubinsCar(), DubinsCar(turning_radius=1.46), DubinsCar(1.0, max_speed=2.0),
@@ -169,3 +169,64 @@ def test_se2_step_jacobians_broadcast_over_leading_dims():
     v, omega = torch.randn(4, 6), torch.randn(4, 6)
     X_next, A, G = se2_step_jacobians(X, v, omega, 0.2)
     assert X_next.shape == (4, 6, 3) and A.shape == (4, 6, 3, 3) and G.shape == (4, 6, 3, 2)
+    assert se2_rollout(X[:, 0], v, omega, 0.2).shape == (4, 7, 3)
+    # a batch of inputs over one initial pose broadcasts
+    assert se2_rollout(X[0, 0], v, omega, 0.2).shape == (4, 7, 3)
+
+
+@pytest.mark.parametrize("model", MODELS, ids=repr)
+def test_twist_hessians_match_autograd(model):
+    torch.manual_seed(4)
+    u = torch.randn(6, 2, dtype=torch.float64)
+    v, omega, J, H_v, H_omega = model.twist_hessians(u)
+    twist = lambda x: torch.stack(model.twist(x))  # noqa: E731
+    torch.testing.assert_close(J, torch.func.vmap(torch.func.jacrev(twist))(u))
+    H = torch.func.vmap(torch.func.hessian(twist))(u)
+    torch.testing.assert_close(H_v, H[:, 0])
+    torch.testing.assert_close(H_omega, H[:, 1])
+
+
+@pytest.mark.parametrize("model", MODELS, ids=repr)
+def test_rollout_and_jacobian_match_steps_and_jacrev(model):
+    torch.manual_seed(5)
+    X0, u = torch.randn(3, 3, dtype=torch.float64), torch.randn(3, 7, 2, dtype=torch.float64)
+    X, S = model.rollout_and_jacobian(X0, u, 0.1)
+    stepped = [X0]
+    for t in range(7):
+        stepped.append(model.step(stepped[-1], u[:, t], 0.1))
+    torch.testing.assert_close(X, torch.stack(stepped, 1), atol=1e-12, rtol=0)
+    reference = torch.func.vmap(torch.func.jacrev(lambda x0, w: model.rollout(x0, w, 0.1),
+                                                  argnums=1))(X0, u)
+    torch.testing.assert_close(S, reference, atol=1e-12, rtol=0)
+
+
+@pytest.mark.parametrize("model", MODELS, ids=repr)
+def test_rollout_weighted_hessian_matches_autograd(model):
+    torch.manual_seed(6)
+    X0, u = torch.randn(2, 3, dtype=torch.float64), torch.randn(2, 5, 2, dtype=torch.float64)
+    weights = torch.randn(2, 6, 3, dtype=torch.float64)
+    H = model.rollout_weighted_hessian(X0, u, 0.1, weights)
+    total = lambda x0, w, lam: (model.rollout(x0, w.view(5, 2), 0.1) * lam).sum()  # noqa
+    reference = torch.func.vmap(torch.func.hessian(total, argnums=1))(X0, u.reshape(2, 10),
+                                                                      weights)
+    torch.testing.assert_close(H, reference, atol=1e-11, rtol=0)
+    torch.testing.assert_close(H, H.mT)
+
+
+def test_rollout_weighted_hessian_at_zero_turn_rate():
+    """At omega = 0 (the series branch) compare with central differences of
+    the analytic gradient, since autograd's sinc'' is inexact at 0."""
+    model = DubinsCar(turning_radius=1.0)
+    X0 = torch.tensor([0.2, -0.1, 0.4], dtype=torch.float64)
+    u = torch.tensor([[1.0, 0.0], [0.8, 0.0], [1.2, 0.3]], dtype=torch.float64)
+    weights = torch.randn(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(7))
+
+    def gradient(w):
+        _, S = model.rollout_and_jacobian(X0, w.view(3, 2), 0.1)
+        return torch.einsum("tisj,ti->sj", S, weights).reshape(6)
+
+    h = 1e-6
+    numeric = torch.stack([(gradient(u.reshape(6) + h * e) - gradient(u.reshape(6) - h * e))
+                           / (2 * h) for e in torch.eye(6, dtype=torch.float64)], -1)
+    torch.testing.assert_close(model.rollout_weighted_hessian(X0, u, 0.1, weights), numeric,
+                               atol=1e-8, rtol=0)

@@ -138,7 +138,8 @@ def test_batched_solver_agrees_with_stock_pypose_at_convergence():
     """Same problem, same fixed point and the same (PyPose) gradient."""
     model = DubinsCar()
     reference = wiggly(12)
-    batched = TrackingMPC(model, DT, tolerance=1e-11, max_iterations=60)
+    batched = TrackingMPC(model, DT, tolerance=1e-11, max_iterations=60,
+                          hessian="gauss-newton")
     torch.manual_seed(1)
     w_states, w_inputs = torch.randn(1, 13, 3).double(), torch.randn(1, 12, 2).double()
     solution, gradient = reference_gradient(batched, reference, w_states, w_inputs)
@@ -160,7 +161,7 @@ def test_gradients_match_mpc_pytorch():
     mpt = pytest.importorskip("mpc.mpc")
     model = DubinsCar(turning_radius=1.0)
     reference = wiggly(12)
-    mpc = TrackingMPC(model, DT, tolerance=1e-11, max_iterations=60)
+    mpc = TrackingMPC(model, DT, tolerance=1e-11, max_iterations=60, hessian="gauss-newton")
     torch.manual_seed(2)
     w_states, w_inputs = torch.randn(1, 13, 3).double(), torch.randn(1, 12, 2).double()
     solution, gradient = reference_gradient(mpc, reference, w_states, w_inputs)
@@ -195,41 +196,52 @@ def central_differences(mpc, reference, w_states, w_inputs, eps=1e-6):
     return grad
 
 
-def test_gradient_is_exact_when_the_reference_is_tracked_exactly():
-    """The Gauss-Newton gradient drops only residual-weighted curvature: with a
-    feasible reference and no effort cost it equals finite differences."""
+def curved_reference(steps=8):
+    inputs = torch.stack((torch.full((steps,), 1.0),
+                          0.3 * torch.sin(torch.arange(steps) * 0.5)), -1).double().unsqueeze(0)
     model = DubinsCar(turning_radius=1.0)
-    inputs = torch.stack((torch.full((8,), 1.0), 0.3 * torch.sin(torch.arange(8) * 0.5)),
-                         -1).double().unsqueeze(0)
-    reference = model.rollout(torch.zeros(1, 3, dtype=torch.float64), inputs, DT)
-    mpc = TrackingMPC(model, DT, R=(1e-8, 1e-8), tolerance=1e-12, max_iterations=100)
-    torch.manual_seed(3)
-    w_states, w_inputs = torch.randn(1, 9, 3).double(), torch.randn(1, 8, 2).double()
+    return model, model.rollout(torch.zeros(1, 3, dtype=torch.float64), inputs, DT)
+
+
+def fd_relative_error(mpc, reference, seed=3):
+    torch.manual_seed(seed)
+    w_states = torch.randn(reference.shape).double()
+    w_inputs = torch.randn(1, reference.shape[1] - 1, 2).double()
     _, gradient = reference_gradient(mpc, reference, w_states, w_inputs)
     numeric = central_differences(mpc, reference, w_states, w_inputs)
-    assert (gradient - numeric).norm() / numeric.norm() < 1e-4
+    # r_0 enters only the warm start, not the converged solution
+    return ((gradient[:, 1:] - numeric[:, 1:]).norm() / numeric.norm()).item()
 
 
-def test_gradient_against_finite_differences_with_a_tracking_residual():
-    """With effort cost and a curved reference the dropped term is O(residual):
-    measured 2.5 % relative error here (tolerance 5 %)."""
-    model = DubinsCar(turning_radius=1.0)
-    inputs = torch.stack((torch.full((8,), 1.0), 0.3 * torch.sin(torch.arange(8) * 0.5)),
-                         -1).double().unsqueeze(0)
-    reference = model.rollout(torch.zeros(1, 3, dtype=torch.float64), inputs, DT)
+def test_newton_gradient_matches_finite_differences():
+    model, reference = curved_reference()
     mpc = TrackingMPC(model, DT, tolerance=1e-12, max_iterations=100)
-    torch.manual_seed(3)
-    w_states, w_inputs = torch.randn(1, 9, 3).double(), torch.randn(1, 8, 2).double()
-    _, gradient = reference_gradient(mpc, reference, w_states, w_inputs)
-    numeric = central_differences(mpc, reference, w_states, w_inputs)
-    assert (gradient[:, 1:] - numeric[:, 1:]).norm() / numeric.norm() < 0.05
+    assert fd_relative_error(mpc, reference) < 1e-4  # measured 2.5e-5
+    # Gauss-Newton is off by 25 % here; Newton's 2.4e-4 is the finite
+    # differences' own noise (the solve converges to ~1e-10).
+    assert fd_relative_error(mpc, wiggly(10)) < 1e-3
 
 
-def test_gradcheck_on_a_tiny_exactly_trackable_horizon():
+def test_gauss_newton_gradient_is_exact_only_without_residual():
+    """The Gauss-Newton (PyPose) gradient drops residual-weighted curvature: it
+    equals finite differences for a reference tracked exactly (no effort
+    cost), and is off by a few percent with a residual (measured 2.5 %)."""
+    model, reference = curved_reference()
+    exact = TrackingMPC(model, DT, R=(1e-8, 1e-8), tolerance=1e-12, max_iterations=100,
+                        hessian="gauss-newton")
+    assert fd_relative_error(exact, reference) < 1e-4
+    residual = TrackingMPC(model, DT, tolerance=1e-12, max_iterations=100,
+                           hessian="gauss-newton")
+    assert 1e-3 < fd_relative_error(residual, reference) < 0.05
+
+
+def test_gradcheck_on_a_tiny_horizon():
     model = DubinsCar(turning_radius=1.5)
     inputs = torch.tensor([[[1.0, 0.2], [0.9, -0.1], [1.1, 0.3]]], dtype=torch.float64)
     reference = model.rollout(torch.zeros(1, 3, dtype=torch.float64), inputs, DT)
-    mpc = TrackingMPC(model, DT, R=(1e-9, 1e-9), tolerance=1e-13, max_iterations=100)
+    reference = reference + 0.05 * torch.randn(reference.shape, dtype=torch.float64,
+                                               generator=torch.Generator().manual_seed(0))
+    mpc = TrackingMPC(model, DT, tolerance=1e-13, max_iterations=100)
     # r_0 only enters the warm start, not the converged solution: check r_1..r_T.
     head = reference[:, :1]
     assert torch.autograd.gradcheck(
@@ -278,6 +290,8 @@ def test_bad_arguments_raise_clear_errors():
         TrackingMPC(DubinsCar(), DT)(torch.zeros(2, 5, 3), x_init=torch.zeros(3, 3))
     with pytest.raises(ValueError, match="u_init must be finite with shape"):
         TrackingMPC(DubinsCar(), DT)(torch.zeros(2, 5, 3), u_init=torch.zeros(2, 5, 2))
+    with pytest.raises(ValueError, match="hessian must be 'newton' or 'gauss-newton'"):
+        TrackingMPC(DubinsCar(), DT, hessian="exact")
     with pytest.raises(ValueError, match="solver must be 'batched' or 'pypose'"):
         TrackingMPC(DubinsCar(), DT, solver="fast")
     with pytest.raises(ValueError, match="R must be positive definite"):
