@@ -1,0 +1,131 @@
+"""Generate and inspect self-supervised navigation datasets rendered in Drake.
+
+  python -m ikap_drake.data generate --envs forest,garage,indoor,campus \\
+      --frames 1000 --seed 0 --out data/ikap [--workers 2] [--worlds-per-env 4] \\
+      [--resolution 160x90]
+  python -m ikap_drake.data info data/ikap [--json]
+
+`generate` builds --worlds-per-env seeded worlds of each env, drives a Dubins
+car (turning radius 1 m, 1 m/s) through each, renders a depth frame every
+0.5 m with a Drake RgbdSensor and stores frames, poses, goals, world files and
+ESDF maps (format: README "Dataset"). --frames counts frames PER ENV. An
+interrupted run resumes when the same command is run again; finished shards
+are kept.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+from ikap_drake.data._format import read_manifest
+from ikap_drake.data._generate import DEFAULT_ENVS, generate
+from ikap_drake.systems import DepthCameraConfig
+from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
+
+
+def _resolution(text: str) -> tuple[int, int]:
+    match = re.fullmatch(r"(\d+)x(\d+)", text.strip())
+    if not match or min(int(match[1]), int(match[2])) < 1:
+        raise argparse.ArgumentTypeError(f"resolution must be WIDTHxHEIGHT, e.g. 160x90 or "
+                                         f"640x360, got {text!r}")
+    return int(match[1]), int(match[2])
+
+
+def _envs(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    unknown = [name for name in names if name not in WORLD_FAMILIES]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(f"unknown env names {unknown or '(none)'}; valid: "
+                                         f"{', '.join(sorted(WORLD_FAMILIES))}")
+    return names
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m ikap_drake.data", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    commands = parser.add_subparsers(dest="command", required=True)
+    gen = commands.add_parser("generate", help="generate or resume a dataset")
+    gen.add_argument("--envs", type=_envs, default=DEFAULT_ENVS,
+                     help="comma-separated env names (default: all four)")
+    gen.add_argument("--frames", type=int, default=1000, help="frames PER ENV (default 1000)")
+    gen.add_argument("--seed", type=int, default=0, help="base seed of the worlds (default 0)")
+    gen.add_argument("--out", type=Path, required=True, help="dataset directory")
+    gen.add_argument("--workers", type=int, default=1,
+                     help="processes, each with its own Drake Diagram (default 1)")
+    gen.add_argument("--worlds-per-env", type=int, default=4,
+                     help="distinct worlds per env (default 4)")
+    gen.add_argument("--resolution", type=_resolution, default=(160, 90),
+                     help="depth image WIDTHxHEIGHT (default 160x90; the paper: 640x360)")
+    gen.add_argument("--world-size", type=float, default=DEFAULT_WORLD_SIZE,
+                     help=f"side of each square world in meters (default {DEFAULT_WORLD_SIZE:g})")
+    gen.add_argument("--shard-size", type=int, default=256, help="frames per shard (default 256)")
+    gen.add_argument("--quiet", action="store_true", help="no progress bar")
+    info = commands.add_parser("info", help="summarise a dataset")
+    info.add_argument("dir", type=Path, help="dataset directory")
+    info.add_argument("--json", action="store_true", help="print JSON only")
+    return parser
+
+
+def _summary(root: Path, manifest: dict) -> dict:
+    settings = manifest["settings"]
+    worlds = Counter(w["env"] for w in manifest["worlds"])
+    frames = Counter()
+    done = Counter()
+    for shard in manifest["shards"]:
+        env = manifest["worlds"][shard["world_id"]]["env"]
+        frames[env] += shard["num_frames"]
+        done[env] += shard["num_frames"] if shard["sha256"] else 0
+    size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    camera = settings["camera"]
+    return {"dir": str(root), "complete": sum(done.values()) == manifest["num_frames"],
+            "frames": manifest["num_frames"], "frames_done": sum(done.values()),
+            "bytes": size, "resolution": f"{camera['width']}x{camera['height']}",
+            "seed": settings["seed"],
+            "envs": {env: {"worlds": worlds[env], "frames": frames[env],
+                           "frames_done": done[env]} for env in settings["envs"]}}
+
+
+def _print_summary(summary: dict) -> None:
+    print(f"{summary['dir']}: {summary['frames_done']}/{summary['frames']} frames, "
+          f"{summary['resolution']} depth, seed {summary['seed']}, "
+          f"{summary['bytes'] / 1e6:.1f} MB, {'complete' if summary['complete'] else 'INCOMPLETE'}")
+    print("| env | worlds | frames | done |\n| --- | ---: | ---: | ---: |")
+    for env, row in summary["envs"].items():
+        print(f"| {env} | {row['worlds']} | {row['frames']} | {row['frames_done']} |")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "info":
+            summary = _summary(args.dir, read_manifest(args.dir))
+            if not args.json:
+                _print_summary(summary)
+            print(json.dumps(summary))
+            return 0
+        width, height = args.resolution
+        start = time.perf_counter()
+        manifest = generate(args.out, envs=args.envs, frames_per_env=args.frames,
+                            seed=args.seed, workers=args.workers,
+                            worlds_per_env=args.worlds_per_env,
+                            camera=DepthCameraConfig(width=width, height=height),
+                            world_size=args.world_size, shard_size=args.shard_size,
+                            progress=not args.quiet)
+    except ValueError as error:
+        parser.error(str(error))
+    except KeyboardInterrupt:
+        print("interrupted; run the same command again to resume", file=sys.stderr)
+        return 130
+    seconds = time.perf_counter() - start
+    summary = _summary(args.out, manifest)
+    summary["seconds"] = round(seconds, 3)
+    _print_summary(summary)
+    print(json.dumps(summary))
+    return 0

@@ -1,0 +1,158 @@
+import math
+
+import numpy as np
+import pytest
+from pydrake.geometry import FrameId, FramePoseVector
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.systems.framework import DiagramBuilder
+
+from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, VehiclePoseSource,
+                                add_world_and_depth_camera)
+from ikap_drake.worlds import Box, Cylinder, World
+
+BOUNDS = (-10.0, -10.0, 10.0, 10.0)
+
+
+def rays_W(camera: DepthCameraConfig, X_WB):
+    """Camera centre and per-pixel ray directions in W, scaled so that the
+    ray parameter is the Z-depth (the camera-frame z component is 1)."""
+    x, y, yaw = X_WB
+    X_WC = RigidTransform(RotationMatrix.MakeZRotation(yaw), [x, y, 0.0]) @ camera.X_BC()
+    cx, cy = camera.principal_point
+    u, v = np.meshgrid(np.arange(camera.width), np.arange(camera.height))
+    f = camera.focal_length
+    rays_C = np.stack(((u - cx) / f, (v - cy) / f, np.ones_like(u, dtype=float)), axis=-1)
+    return X_WC.translation(), rays_C @ X_WC.rotation().matrix().T
+
+
+def ray_cast(camera, X_WB, cylinders=(), wall_x=None):
+    """Analytic Z-depth of ground z = 0, vertical cylinders and a wall plane
+    x = wall_x (facing -x); +inf where nothing is hit within the range."""
+    c, d = rays_W(camera, X_WB)
+    depth = np.full(d.shape[:2], np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ground = np.where(d[..., 2] < 0, -c[2] / d[..., 2], np.inf)
+        depth = np.minimum(depth, ground)
+        if wall_x is not None:
+            t = np.where(d[..., 0] > 0, (wall_x - c[0]) / d[..., 0], np.inf)
+            depth = np.minimum(depth, np.where(c[2] + t * d[..., 2] <= 3.0, t, np.inf))
+        for (px, py), radius, height in cylinders:
+            ox, oy = c[0] - px, c[1] - py
+            a = d[..., 0] ** 2 + d[..., 1] ** 2
+            b = 2 * (ox * d[..., 0] + oy * d[..., 1])
+            disc = b * b - 4 * a * (ox * ox + oy * oy - radius ** 2)
+            t = (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a)
+            z = c[2] + t * d[..., 2]
+            hit = (disc >= 0) & (t > 0) & (z >= 0) & (z <= height)
+            depth = np.minimum(depth, np.where(hit, t, np.inf))
+    depth[depth > camera.depth_max] = np.inf
+    depth[depth < camera.depth_min] = 0.0
+    return depth
+
+
+def test_camera_config_validates_and_round_trips():
+    camera = DepthCameraConfig()
+    assert (camera.width, camera.height, camera.horizontal_fov_deg) == (160, 90, 87.0)
+    info = camera.camera_info()
+    assert info.fov_x() == pytest.approx(math.radians(87.0))
+    # Square pixels: the vertical field of view follows from the aspect ratio.
+    assert math.tan(info.fov_y() / 2) == pytest.approx(math.tan(math.radians(43.5)) * 90 / 160)
+    assert DepthCameraConfig.from_dict(camera.describe()) == camera
+    with pytest.raises(ValueError, match="width must be a positive integer"):
+        DepthCameraConfig(width=0)
+    with pytest.raises(ValueError, match="depth_min < depth_max"):
+        DepthCameraConfig(depth_min=5.0, depth_max=1.0)
+    with pytest.raises(ValueError, match="unknown fields"):
+        DepthCameraConfig.from_dict({"colour": True})
+
+
+def test_pose_source_outputs_the_vehicle_frame_pose():
+    frame_id = FrameId.get_new_id()
+    system = VehiclePoseSource(frame_id)
+    assert system.num_input_ports() == 1 and system.num_output_ports() == 1
+    assert system.get_X_WB_input_port().get_name() == "X_WB"
+    assert system.get_X_WB_input_port().size() == 3
+    assert system.get_geometry_pose_output_port().get_name() == "geometry_pose"
+    context = system.CreateDefaultContext()
+    system.get_X_WB_input_port().FixValue(context, [1.5, -2.0, 0.8])
+    poses = system.get_geometry_pose_output_port().Eval(context)
+    assert isinstance(poses, FramePoseVector)
+    X_WB = poses.value(frame_id)
+    np.testing.assert_allclose(X_WB.translation(), [1.5, -2.0, 0.0])
+    np.testing.assert_allclose(X_WB.rotation().matrix()[:2, 0], [math.cos(0.8), math.sin(0.8)])
+
+
+@pytest.mark.parametrize("pitch_deg", [0.0, 6.0])  # 6 deg: the axis meets the wall first
+def test_a_wall_renders_at_its_distance(pitch_deg):
+    camera = DepthCameraConfig(width=64, height=36, pitch_deg=pitch_deg)
+    wall = Box((3.1, 0.0), 0.0, (0.2, 12.0, 3.0), "wall")  # front face at x = 3.0
+    renderer = DepthRenderer(World("test", 0, BOUNDS, (wall,)), camera)
+    depth = renderer.render([0.0, 0.0, 0.0])
+    centre = depth[17:19, 31:33]
+    # Z-depth of the optical axis' hit point: 3 / cos(pitch).
+    assert np.abs(centre - 3.0 / math.cos(math.radians(pitch_deg))).max() < 0.01
+    expected = ray_cast(camera, [0.0, 0.0, 0.0], wall_x=3.0)
+    finite = np.isfinite(expected) & (expected > 0)
+    assert np.abs(depth[finite] - expected[finite]).max() < 0.01
+    # The same scene seen from a moved and turned vehicle.
+    moved = DepthRenderer(World("test", 0, BOUNDS, (Box((2.0 + 3.1 * math.cos(0.5),
+                                                          -1.0 + 3.1 * math.sin(0.5)), 0.5,
+                                                         (0.2, 12.0, 3.0)),)), camera)
+    np.testing.assert_allclose(moved.render([2.0, -1.0, 0.5]), depth, atol=0.01)
+
+
+def test_a_cylinder_silhouette_matches_an_analytic_ray_cast():
+    camera = DepthCameraConfig(width=160, height=90)
+    cylinders = [((4.0, 0.6), 0.5, 2.0), ((6.5, -1.5), 0.3, 1.0)]
+    world = World("test", 0, BOUNDS, tuple(Cylinder(c, r, h) for c, r, h in cylinders))
+    X_WB = [0.2, -0.1, 0.05]
+    depth = DepthRenderer(world, camera).render(X_WB)
+    expected = ray_cast(camera, X_WB, cylinders)
+    ground = ray_cast(camera, X_WB)
+    on_cylinder = expected < ground
+    with np.errstate(invalid="ignore"):  # inf - inf where nothing is hit
+        seen = np.abs(depth - expected) < 0.02
+        rendered_cylinder = (np.abs(depth - ground) > 0.02) | (np.isinf(ground)
+                                                               & np.isfinite(depth))
+    assert on_cylinder.sum() > 400
+    intersection = (on_cylinder & rendered_cylinder).sum()
+    union = (on_cylinder | rendered_cylinder).sum()
+    assert intersection / union > 0.97
+    # Disagreements only on silhouette edges: every wrong pixel touches a
+    # pixel of the other class in the analytic image.
+    wrong = np.argwhere(on_cylinder != rendered_cylinder)
+    padded = np.pad(on_cylinder, 1, mode="edge")
+    for i, j in wrong:
+        window = padded[i:i + 3, j:j + 3]
+        assert window.any() and not window.all()
+    assert seen[on_cylinder & rendered_cylinder].mean() > 0.98
+
+
+def test_depth_is_zero_when_too_close_and_inf_without_a_return():
+    camera = DepthCameraConfig(width=32, height=18, depth_min=0.5, pitch_deg=-10.0)
+    wall = Box((0.5, 0.0), 0.0, (0.2, 0.6, 0.6))  # front face 0.4 m ahead, 0.6 m high
+    depth = DepthRenderer(World("test", 0, BOUNDS, (wall,)), camera).render([0.0, 0.0, 0.0])
+    assert (depth[8:10, 15:17] == 0).all()  # closer than depth_min
+    assert np.isinf(depth[0]).all()  # camera tilted up: sky above the wall
+    assert np.isfinite(depth[-1, 0])  # ground near the robot
+    assert not np.isnan(depth).any()
+
+
+def test_world_and_camera_builder_moves_the_body_for_collision_queries():
+    world = World("test", 0, BOUNDS, (Box((2.0, 0.0), 0.0, (1.0, 1.0, 1.0)),))
+    builder = DiagramBuilder()
+    rig = add_world_and_depth_camera(builder, world=world,
+                                     camera=DepthCameraConfig(width=16, height=9))
+    builder.ExportInput(rig.get_X_WB_input_port(), "X_WB")
+    builder.ExportOutput(rig.scene_graph.get_query_output_port(), "query")
+    builder.ExportOutput(rig.get_depth_image_output_port(), "depth")
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    query = diagram.GetOutputPort("query")
+    inputs = diagram.get_input_port(0)
+    inputs.FixValue(context, [0.0, 0.0, 0.0])
+    assert query.Eval(context).ComputePointPairPenetration() == []
+    inputs.FixValue(context, [1.7, 0.0, 1.0])  # body (radius 0.3) overlaps the box
+    assert len(query.Eval(context).ComputePointPairPenetration()) == 1
+    # The body has no perception role: the camera inside it sees the box.
+    assert np.isfinite(diagram.GetOutputPort("depth").Eval(context).data).any()
