@@ -1,7 +1,8 @@
 """Depth rendering and dataset generation throughput, in frames per second.
 
-    python benchmarks/data.py [--frames 250] [--worlds-per-env 2] [--seed 0]
-                              [--resolution 160x90] [--full-resolution 640x360]
+    python benchmarks/data.py [--frames 500] [--worlds-per-env 2] [--seed 0]
+                              [--repeats 3] [--resolution 160x90]
+                              [--full-resolution 640x360]
 
 1. end-to-end: ``ikap_drake.data.generate`` into a temporary directory, one
    process, wall clock (world generation, ESDF, exploration, Diagram builds,
@@ -12,8 +13,9 @@
 3. end-to-end with 2 worker processes (both cores), for reference.
 
 The ratio is end-to-end seconds per frame over pure rendering seconds per
-frame at the training resolution, in the same run (target: <= 2). Prints a
-Markdown table and a final JSON line.
+frame at the training resolution, in the same run (target: <= 2); the two are
+measured alternately ``--repeats`` times and the medians reported, since the
+machine may be shared. Prints a Markdown table and a final JSON line.
 """
 
 from __future__ import annotations
@@ -56,9 +58,13 @@ def _pure_rendering(root: Path, camera: DepthCameraConfig) -> tuple[int, float]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=250, help="frames per env (default 250)")
-    parser.add_argument("--worlds-per-env", type=int, default=2)
+    parser.add_argument("--frames", type=int, default=500, help="frames per env (default 500)")
+    parser.add_argument("--worlds-per-env", type=int, default=2,
+                        help="worlds per env (default 2: 250 frames per world, as the "
+                             "default dataset)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--repeats", type=int, default=3,
+                        help="alternating end-to-end / rendering runs; medians are reported")
     parser.add_argument("--resolution", type=_resolution, default=(160, 90),
                         help="training resolution WxH (default 160x90)")
     parser.add_argument("--full-resolution", type=_resolution, default=(640, 360),
@@ -70,36 +76,40 @@ def main() -> None:
                    seed=args.seed, camera=train, progress=False)
     # Warm up VTK/EGL once so that no measurement pays for it.
     DepthRenderer(make_world("garage", 0, size=10.0), train).render([0.0, 0.0, 0.0])
+    e2e, render = [], []
     with tempfile.TemporaryDirectory() as tmp:
-        root = Path(tmp) / "single"
-        start = time.perf_counter()
-        manifest = generate(root, **options)
-        e2e_seconds = time.perf_counter() - start
+        for repeat in range(args.repeats):
+            root = Path(tmp) / f"run{repeat}"
+            start = time.perf_counter()
+            manifest = generate(root, **options)
+            e2e.append(time.perf_counter() - start)
+            render.append(_pure_rendering(root, train)[1])
         frames = manifest["num_frames"]
-        _, render_train = _pure_rendering(root, train)
-        _, render_full = _pure_rendering(root, full)
+        render_full = _pure_rendering(root, full)[1]
         start = time.perf_counter()
         generate(Path(tmp) / "parallel", workers=2, **options)
-        parallel_seconds = time.perf_counter() - start
+        parallel = time.perf_counter() - start
+    e2e_seconds, render_seconds = float(np.median(e2e)), float(np.median(render))
     rows = [
-        (f"pure rendering {train.width}x{train.height}", frames / render_train),
+        (f"pure rendering {train.width}x{train.height}", frames / render_seconds),
         (f"pure rendering {full.width}x{full.height}", frames / render_full),
         (f"end-to-end generate {train.width}x{train.height}, 1 process", frames / e2e_seconds),
-        (f"end-to-end generate {train.width}x{train.height}, 2 workers",
-         frames / parallel_seconds),
+        (f"end-to-end generate {train.width}x{train.height}, 2 workers", frames / parallel),
     ]
-    ratio = e2e_seconds / render_train
+    ratios = [e / r for e, r in zip(e2e, render)]
+    ratio = e2e_seconds / render_seconds
     print(f"{frames} frames ({args.frames} per env x 4 envs, {args.worlds_per_env} worlds "
-          f"per env), seed {args.seed}\n")
+          f"per env), seed {args.seed}, medians of {args.repeats} runs\n")
     print("| measurement | frames/s | ms/frame |\n| --- | ---: | ---: |")
     for name, fps in rows:
         print(f"| {name} | {fps:.1f} | {1e3 / fps:.2f} |")
     print(f"\nend-to-end / pure rendering time at {train.width}x{train.height}: {ratio:.2f}x "
-          f"(target <= 2)")
+          f"(per run: {', '.join(f'{r:.2f}' for r in ratios)}; target <= 2)")
     print(json.dumps({
-        "frames": frames, "render_fps_train": frames / render_train,
-        "render_fps_full": frames / render_full, "e2e_fps_1_process": frames / e2e_seconds,
-        "e2e_fps_2_workers": frames / parallel_seconds, "e2e_over_render": ratio,
+        "frames": frames, "repeats": args.repeats,
+        "render_fps_train": frames / render_seconds, "render_fps_full": frames / render_full,
+        "e2e_fps_1_process": frames / e2e_seconds, "e2e_fps_2_workers": frames / parallel,
+        "e2e_over_render": ratio, "e2e_over_render_per_run": ratios,
         "train_resolution": [train.width, train.height],
         "full_resolution": [full.width, full.height]}))
 

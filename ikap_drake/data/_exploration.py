@@ -251,9 +251,12 @@ def plan_frames(world: World, esdf: Esdf, num_frames: int, rng: np.random.Genera
         per_trajectory = count / len(trajectories) if trajectories else \
             sum(config.path_distance) / 2 / config.frame_spacing
         wanted = math.ceil(1.2 * (num_frames - count) / max(per_trajectory, 1.0))
+        # One search serves two trajectories: one leaving its start cell and
+        # one arriving there (a path from it, driven backwards).
         pairs = sample_start_goal(world, rng, num_pairs=min(config.batch, wanted), grid=grid,
                                   min_distance=config.path_distance[0],
-                                  max_distance=config.path_distance[1])
+                                  max_distance=config.path_distance[1], goals_per_start=2)
+        pairs = [pair.reversed() if k % 2 else pair for k, pair in enumerate(pairs)]
         driven = drive_paths([p.path_W for p in pairs], np.stack([p.X_WS for p in pairs]),
                              esdf, config)
         for trajectory in driven:

@@ -69,13 +69,13 @@ def world_seed(base_seed: int, env: str, world_index: int, *, split: str = "trai
 def encode_depth(depth: np.ndarray) -> np.ndarray:
     """float depth in meters (0 too close, +inf no return) -> uint16 counts."""
     depth = np.asarray(depth, dtype=np.float32)
-    if np.isnan(depth).any() or (depth < 0).any():
+    if not depth.min(initial=0.0) >= 0:  # also false for NaN
         raise ValueError("depth images must not hold NaN or negative values")
-    counts = np.clip(np.rint(np.where(np.isinf(depth), 0, depth) / DEPTH_UNIT),
-                     1, _DEPTH_MAX_COUNT).astype(np.uint16)
+    counts = np.rint(depth * np.float32(1 / DEPTH_UNIT))
+    np.clip(counts, 1, _DEPTH_MAX_COUNT, out=counts)
     counts[depth == 0] = DEPTH_TOO_CLOSE
-    counts[np.isinf(depth)] = DEPTH_NO_RETURN
-    return counts
+    counts[depth == np.inf] = DEPTH_NO_RETURN
+    return counts.astype(np.uint16)
 
 
 def decode_depth(counts: np.ndarray) -> np.ndarray:

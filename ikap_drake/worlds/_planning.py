@@ -74,7 +74,7 @@ class PlanningGrid:
         (computed once)."""
         h, w = self.free.shape
         index = np.arange(h * w).reshape(h, w)
-        free, penalty = self.free.ravel(), self.penalty().ravel()
+        free, penalty = self.free.ravel(), self.penalty().ravel().astype(np.float64)
         rows, cols, costs = [], [], []
         for di, dj in _NEIGHBOURS:
             a = index[max(0, -di):h - max(0, di), max(0, -dj):w - max(0, dj)].ravel()
@@ -191,11 +191,24 @@ class StartGoal:
     path_W: np.ndarray
     length: float
 
+    @classmethod
+    def along(cls, path_W: np.ndarray) -> "StartGoal":
+        """The pair at the ends of ``path_W``, starting along its first meter."""
+        steps = np.linalg.norm(np.diff(path_W, axis=0), axis=1)
+        ahead = path_W[min(len(path_W) - 1, int(np.searchsorted(np.cumsum(steps), 1.0)) + 1)]
+        yaw = math.atan2(ahead[1] - path_W[0, 1], ahead[0] - path_W[0, 0])
+        return cls(np.array([*path_W[0], yaw]), path_W[-1].copy(), path_W, float(steps.sum()))
+
+    def reversed(self) -> "StartGoal":
+        """The same path driven from the goal to the start (collision-free too,
+        not necessarily the cheapest that way)."""
+        return StartGoal.along(self.path_W[::-1].copy())
+
 
 def sample_start_goal(world: World, rng: np.random.Generator, *, num_pairs: int = 1,
                       grid: PlanningGrid | None = None, min_distance: float = 5.0,
-                      max_distance: float = math.inf, max_tries: int = 50,
-                      **grid_options) -> list[StartGoal]:
+                      max_distance: float = math.inf, goals_per_start: int = 1,
+                      max_tries: int = 50, **grid_options) -> list[StartGoal]:
     """Samples start/goal pairs joined by a collision-free grid path.
 
     The start is a uniformly drawn free cell; the goal is drawn uniformly from
@@ -210,7 +223,8 @@ def sample_start_goal(world: World, rng: np.random.Generator, *, num_pairs: int 
         grid: a precomputed planning grid; else built with ``grid_options``
             (see :func:`make_planning_grid`).
         min_distance, max_distance: straight-line start-goal distance, meters.
-        max_tries: start draws per pair before giving up.
+        goals_per_start: consecutive pairs sharing a start (and one search).
+        max_tries: start draws per search before giving up.
 
     Raises:
         ValueError: if no pair can be found in ``max_tries`` draws.
@@ -219,30 +233,26 @@ def sample_start_goal(world: World, rng: np.random.Generator, *, num_pairs: int 
     cells = np.argwhere(grid.free)
     if len(cells) == 0:
         raise ValueError(f"world {world.family}/{world.seed} has no free cell for the robot")
-    graph = grid.graph
     w = grid.free.shape[1]
     pairs = []
-    for _ in range(num_pairs):
+    while len(pairs) < num_pairs:
         for _ in range(max_tries):
             start = cells[rng.integers(len(cells))]
-            cost, parent = csgraph.dijkstra(graph, indices=start[0] * w + start[1],
+            cost, parent = csgraph.dijkstra(grid.graph, indices=start[0] * w + start[1],
                                             return_predecessors=True)
             straight = np.hypot(*(cells - start).T) * grid.resolution
             reachable = np.isfinite(cost[cells[:, 0] * w + cells[:, 1]])
             choices = cells[reachable & (straight >= min_distance) & (straight <= max_distance)]
-            if len(choices) == 0:
-                continue
-            goal = choices[rng.integers(len(choices))]
-            path = [goal[0] * w + goal[1]]
-            while parent[path[-1]] >= 0:
-                path.append(parent[path[-1]])
-            path_W = grid.to_point(np.array([divmod(i, w) for i in reversed(path)]))
-            length = float(np.linalg.norm(np.diff(path_W, axis=0), axis=1).sum())
-            ahead = path_W[min(len(path_W) - 1, max(1, int(1.0 / grid.resolution)))]
-            yaw = math.atan2(ahead[1] - path_W[0, 1], ahead[0] - path_W[0, 0])
-            pairs.append(StartGoal(np.array([*path_W[0], yaw]), path_W[-1], path_W, length))
-            break
+            if len(choices):
+                break
         else:
             raise ValueError(f"no start/goal pair {min_distance}-{max_distance} m apart found "
                              f"in world {world.family}/{world.seed} after {max_tries} draws")
+        count = min(goals_per_start, num_pairs - len(pairs), len(choices))
+        for goal in choices[rng.choice(len(choices), size=count, replace=False)]:
+            path = [goal[0] * w + goal[1]]
+            while parent[path[-1]] >= 0:
+                path.append(parent[path[-1]])
+            pairs.append(StartGoal.along(grid.to_point(
+                np.array([divmod(i, w) for i in reversed(path)]))))
     return pairs
