@@ -175,3 +175,15 @@ def test_docstring_examples():
     for module in (_config, _networks, _reference):
         result = doctest.testmod(module, extraglobs={"torch": torch, "preset": preset})
         assert result.attempted > 0 and result.failed == 0, module.__name__
+
+
+def test_goal_line_prior_puts_an_untrained_plan_on_the_segment_to_the_goal():
+    network = PlannerNetwork(preset("cpu", keypoint_prior="goal_line"))
+    torch.nn.init.zeros_(network.head.keypoint_mlp[-1].weight)
+    torch.nn.init.zeros_(network.head.keypoint_mlp[-1].bias)
+    goal = torch.tensor([[5.0, -2.5]])
+    keypoints = network(torch.full((1, 90, 160), 4.0), goal).keypoints
+    expected = torch.arange(1, 6).float()[:, None] / 5 * goal
+    torch.testing.assert_close(keypoints[0], expected)
+    with pytest.raises(ValueError, match="keypoint_prior must be one of"):
+        preset("cpu", keypoint_prior="spiral")

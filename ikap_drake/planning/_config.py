@@ -11,6 +11,7 @@ from dataclasses import dataclass
 __all__ = ["PRESETS", "PlannerConfig", "preset"]
 
 RESIZE_MODES = ("valid_min", "nearest")
+KEYPOINT_PRIORS = ("none", "goal_line")
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,11 @@ class PlannerConfig:
     """Hidden width of the fear (collision probability) head."""
     num_keypoints: int = 5
     """n: key points predicted, each (x, y) in the robot frame, meters."""
+    keypoint_prior: str = "none"
+    """``"none"``: the head outputs the key points (iPlanner); ``"goal_line"``:
+    it outputs offsets from evenly spaced points on the segment from the robot
+    to the goal (key point i of n at (i/n) * goal), so an untrained network
+    already heads for the goal and training learns the deviations."""
     num_poses: int = 26
     """Poses of the dense reference, origin included (T + 1)."""
 
@@ -102,6 +108,9 @@ class PlannerConfig:
         if self.resize not in RESIZE_MODES:
             raise ValueError(f"PlannerConfig.resize must be one of {RESIZE_MODES}, "
                              f"got {self.resize!r}")
+        if self.keypoint_prior not in KEYPOINT_PRIORS:
+            raise ValueError(f"PlannerConfig.keypoint_prior must be one of "
+                             f"{KEYPOINT_PRIORS}, got {self.keypoint_prior!r}")
         for group in (("stage_channels", "stage_blocks", "stage_strides"),
                       ("head_channels", "head_kernels", "head_paddings")):
             lengths = {name: len(getattr(self, name)) for name in group}
@@ -180,15 +189,17 @@ def _conv_size(size: int, kernel: int, stride: int, padding: int) -> int:
 PRESETS: dict[str, PlannerConfig] = {
     # iPlanner / iKap sizes: ~53 M parameters, ~10 GMAC per frame.
     "paper": PlannerConfig(),
-    # 1x90x160 normalised depth -> 128 x 6 x 10 feature map (M = 60); ~1 M
-    # parameters, ~0.1 GMAC: plans in a few ms on one CPU thread.
+    # 1x90x160 normalised depth -> 128 x 6 x 10 feature map (M = 60); ~1.5 M
+    # parameters, ~0.06 GMAC: plans in a few ms on one CPU thread. Key points
+    # are offsets from the segment to the goal, which trains in minutes here.
     "cpu": PlannerConfig(
         input_height=90, input_width=160, input_channels=1, normalize_depth=True,
         stem_channels=16, stem_kernel=5,
         stage_channels=(16, 32, 64, 128), stage_blocks=(1, 1, 2, 2),
         stage_strides=(1, 2, 2, 1),
         goal_channels=16, head_channels=(128, 64), head_kernels=(3, 3),
-        head_paddings=(1, 0), fc_features=(256, 128), fear_features=64),
+        head_paddings=(1, 0), fc_features=(256, 128), fear_features=64,
+        keypoint_prior="goal_line"),
 }
 
 

@@ -82,6 +82,7 @@ class PlanningHead(nn.Module):
     def __init__(self, config: PlannerConfig):
         super().__init__()
         self.num_keypoints = config.num_keypoints
+        self.keypoint_prior = config.keypoint_prior
         self.goal_encoder = nn.Linear(2, config.goal_channels)
         convs, channels = [], config.stage_channels[-1] + config.goal_channels
         for width, kernel, padding in zip(config.head_channels, config.head_kernels,
@@ -108,6 +109,10 @@ class PlanningHead(nn.Module):
         x = self.convs(torch.cat((features, tiled), dim=1))
         shared = self.trunk(torch.flatten(x, 1))
         keypoints = self.keypoint_mlp(shared).view(-1, self.num_keypoints, 2)
+        if self.keypoint_prior == "goal_line":
+            fractions = torch.arange(1, self.num_keypoints + 1, dtype=goal.dtype,
+                                     device=goal.device) / self.num_keypoints
+            keypoints = keypoints + fractions[:, None] * goal[:, None, :]
         return NetworkOutput(keypoints, self.fear_mlp(shared).squeeze(-1))
 
 

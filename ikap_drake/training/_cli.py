@@ -1,0 +1,96 @@
+"""Train an iKap (bi-level, through the differentiable MPC) or iPlanner planner.
+
+With no arguments this runs the embedded default: it generates (once, into the
+cache ``$IKAP_DRAKE_CACHE`` or ``~/.cache/ikap_drake``) a small dataset in four
+procedural Drake world families, trains the ``cpu`` network preset as iKap and
+writes the run into ``runs/ikap__cpu__s0``: ``checkpoint.pt``, ``planner.pt``,
+``metrics.csv``, ``loss_curves.png``, ``summary.md``/``summary.json`` and
+``config.json``.
+
+Settings come from the defaults, then ``--config FILE`` (a JSON object of
+TrainConfig fields), then the flags. Interrupt at any time and continue with
+the same command plus ``--resume``. Multi-GPU / multi-node: launch with
+``torchrun --nproc_per_node N -m ikap_drake.training ...`` (``--batch-size``
+is the global batch).
+
+examples:
+  python -m ikap_drake.training
+  python -m ikap_drake.training --planner iplanner
+  python -m ikap_drake.training --preset paper --device cuda --data DIR --epochs 50
+  python -m ikap_drake.training --out runs/mine --resume
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+
+from ikap_drake.planning import PRESETS
+from ikap_drake.training._config import PLANNERS, TrainConfig
+from ikap_drake.training._loop import TrainingDiverged, train
+
+__all__ = ["main"]
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m ikap_drake.training", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add = parser.add_argument
+    add("--planner", choices=PLANNERS,
+        help="ikap: bi-level, through the Dubins-car MPC; iplanner: the baseline, no MPC "
+             "(default: ikap)")
+    add("--preset", choices=tuple(PRESETS), help="network preset (default: cpu)")
+    add("--config", metavar="FILE", help="JSON object of TrainConfig fields "
+        "(see ikap_drake/training/_config.py); flags override it")
+    add("--data", metavar="DIR", help="dataset made by `python -m ikap_drake.data generate` "
+        "(default: the embedded default dataset, generated into the cache once)")
+    add("--out", metavar="DIR", help="run directory (default: runs/<planner>__<preset>__s<seed>)")
+    add("--epochs", type=int, help="passes over the training items (default: 6)")
+    add("--max-steps", type=int, help="stop after this many optimiser steps")
+    add("--batch-size", type=int, help="items per step over all processes (default: 64)")
+    add("--lr", type=float, help="peak AdamW learning rate (default: 1e-3)")
+    add("--seed", type=int, help="seed of the initialisation and item order (default: 0)")
+    add("--device", help="torch device, e.g. cpu, cuda, cuda:1 (default: cpu)")
+    add("--workers", type=int, help="DataLoader worker processes (default: 0)")
+    add("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    add("--resume", action="store_true",
+        help="continue the run in --out from its checkpoint.pt")
+    add("--quiet", action="store_true", help="no progress bars")
+    return parser
+
+
+_FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
+                "seed", "device", "workers", "threads")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    try:
+        config = TrainConfig.from_json_file(args.config) if args.config else TrainConfig()
+        changes = {name: getattr(args, name) for name in _FLAG_FIELDS
+                   if getattr(args, name) is not None}
+        config = config.replace(**changes)
+    except ValueError as error:
+        parser.error(str(error))
+    command = shlex.join(["python", "-m", "ikap_drake.training",
+                          *(sys.argv[1:] if argv is None else argv)])
+    try:
+        summary = train(config, resume=args.resume, progress=not args.quiet, command=command)
+    except TrainingDiverged as error:
+        sys.exit(f"error: training diverged: {error}")
+    except ValueError as error:
+        sys.exit(f"error: {error}")
+    except KeyboardInterrupt:
+        sys.exit(f"interrupted; continue with: {command} --resume")
+    final = summary["final"]
+    if final is None:
+        print(f"stopped after {summary['steps']} steps, before the first epoch ended; "
+              f"continue with --resume")
+        return
+    print(f"{summary['steps']} steps in {summary['seconds'] / 60:.1f} min; validation: "
+          f"U {final['val_total']:.3f}, reference collisions "
+          f"{final['val_reference_collision_rate']:.1%}, tracked collisions "
+          f"{final['val_tracked_collision_rate']:.1%}, tracking residual "
+          f"{final['val_tracking_residual']:.3f} m -> {config.run_dir}")

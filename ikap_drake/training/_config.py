@@ -1,0 +1,195 @@
+"""The one configuration object of a training run."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ikap_drake.planning import PRESETS, PlannerConfig, preset
+
+__all__ = ["PLANNERS", "TrainConfig", "default_data_dir"]
+
+PLANNERS = ("ikap", "iplanner")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that determines a training run (serialised with its results).
+
+    ``planner="ikap"`` trains through the differentiable MPC (the paper's
+    bi-level problem); ``planner="iplanner"`` is the baseline: the same network,
+    data and costs, evaluated on the reference itself, without the kinematic
+    model and without the tracking term.
+    """
+
+    planner: str = "ikap"
+    """``"ikap"`` (bi-level, through the MPC) or ``"iplanner"`` (no MPC)."""
+    preset: str = "cpu"
+    """Network preset of :mod:`ikap_drake.planning` (``cpu`` or ``paper``)."""
+    network: dict = field(default_factory=dict)
+    """Overrides of :class:`~ikap_drake.planning.PlannerConfig` fields."""
+
+    data: str | None = None
+    """Dataset directory (``python -m ikap_drake.data generate``); None: the
+    embedded default, generated once into the cache (see ``data_*``)."""
+    data_frames_per_env: int = 1500
+    """Frames per world family of the embedded default dataset."""
+    data_worlds_per_env: int = 4
+    """Worlds per family of the embedded default dataset (validation splits by world)."""
+    data_seed: int = 0
+    """Base world seed of the embedded default dataset."""
+    val_fraction: float = 0.25
+    """Share of each family's worlds held out for validation."""
+    val_items: int = 1024
+    """Validation items per epoch, a fixed random subset of the held-out worlds'."""
+
+    out: str | None = None
+    """Run directory; None: ``runs/<planner>__<preset>__s<seed>``."""
+    epochs: int = 6
+    """Passes over the training items."""
+    max_steps: int | None = None
+    """Stop after this many optimiser steps in all (None: no limit)."""
+    batch_size: int = 64
+    """Items per optimiser step (over all processes)."""
+    lr: float = 1e-3
+    """Peak AdamW learning rate (cosine decay after a linear warm-up)."""
+    weight_decay: float = 1e-3
+    """AdamW weight decay."""
+    warmup_steps: int = 100
+    """Linear learning-rate warm-up, steps."""
+    grad_clip: float = 5.0
+    """Gradient norm clip (0: none)."""
+    seed: int = 0
+    """Seeds the network initialisation and the item order."""
+    device: str = "cpu"
+    """Torch device, e.g. ``cpu`` or ``cuda``."""
+    workers: int = 0
+    """DataLoader worker processes (0: load in the training process)."""
+    threads: int | None = None
+    """Torch CPU threads (None: torch's default)."""
+    checkpoint_seconds: float = 60.0
+    """Write a checkpoint at least this often (and after every epoch), seconds."""
+
+    horizon: int = 25
+    """T: reference and MPC steps; the reference has T + 1 poses."""
+    dt: float = 0.1
+    """Time between reference poses, seconds."""
+    turning_radius: float = 1.46
+    """Minimum turning radius of the Dubins car in the MPC, meters."""
+    mpc_state_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
+    """Q: MPC weight of the (x, y, yaw) error."""
+    mpc_input_weight: tuple[float, float] = (0.01, 0.01)
+    """R: MPC weight of the (speed, turn rate) inputs."""
+    mpc_iterations: int = 10
+    """Newton iteration cap of the MPC per training step."""
+    mpc_tolerance: float = 1e-3
+    """MPC convergence tolerance on the input step."""
+    mpc_hessian: str = "newton"
+    """``newton`` (exact gradient) or ``gauss-newton`` (PyPose's iLQR)."""
+
+    alpha: float = 1.0
+    """Weight of the fear cost C_F (Eq. 7)."""
+    beta: float = 2.0
+    """Weight of the environment cost C_E (Eq. 8)."""
+    gamma: float = 1.0
+    """Weight of the trajectory cost C_T (Eq. 9)."""
+    gamma_goal: float = 4.0
+    """gamma_1: goal term of C_T."""
+    gamma_straight: float = 1.5
+    """gamma_2: straight, uniform path term of C_T."""
+    gamma_tracking: float = 1.0
+    """gamma_3: reference-vs-feasible tracking term of C_T (ikap only)."""
+    safety_distance: float = 1.0
+    """ESDF distance beyond which the environment cost is zero, meters."""
+    robot_radius: float = 0.3
+    """A path point closer than this to an obstacle is a collision, meters."""
+
+    def __post_init__(self):
+        def fail(message):
+            raise ValueError(f"TrainConfig: {message}")
+
+        if self.planner not in PLANNERS:
+            fail(f"planner must be one of {', '.join(PLANNERS)}, got {self.planner!r}")
+        if self.preset not in PRESETS:
+            fail(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        preset(self.preset, **self.network)  # validates the overrides
+        for name in ("epochs", "batch_size", "horizon", "mpc_iterations", "val_items",
+                     "data_frames_per_env", "data_worlds_per_env"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                fail(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
+        if self.max_steps is not None and not (isinstance(self.max_steps, int)
+                                               and self.max_steps >= 1):
+            fail(f"max_steps must be an integer >= 1 or None, got {self.max_steps!r}")
+        for name in ("lr", "dt", "turning_radius", "safety_distance", "robot_radius",
+                     "checkpoint_seconds"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                fail(f"{name} must be a positive number, got {value!r}")
+        for name in ("weight_decay", "grad_clip", "alpha", "beta", "gamma", "gamma_goal",
+                     "gamma_straight", "gamma_tracking", "warmup_steps", "workers"):
+            value = getattr(self, name)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                fail(f"{name} must be a non-negative number, got {value!r}")
+        if not 0 < self.val_fraction < 1:
+            fail(f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
+        if self.mpc_hessian not in ("newton", "gauss-newton"):
+            fail(f"mpc_hessian must be 'newton' or 'gauss-newton', got {self.mpc_hessian!r}")
+        if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
+            fail(f"threads must be an integer >= 1 or None, got {self.threads!r}")
+
+    @property
+    def planner_config(self) -> PlannerConfig:
+        """The network config: the preset, the overrides and ``num_poses = T + 1``."""
+        return preset(self.preset, **{**self.network, "num_poses": self.horizon + 1})
+
+    @property
+    def run_dir(self) -> Path:
+        return Path(self.out if self.out is not None
+                    else Path("runs") / f"{self.planner}__{self.preset}__s{self.seed}")
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrainConfig":
+        """Builds a config from plain data (e.g. JSON); unknown keys are an error."""
+        if not isinstance(data, dict):
+            raise ValueError(f"TrainConfig: expected a JSON object, got {type(data).__name__}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"TrainConfig: unknown field(s) {', '.join(unknown)}; valid "
+                             f"fields: {', '.join(sorted(names))}")
+        hints = typing.get_type_hints(cls)
+        values = {k: tuple(v) if isinstance(v, list) and "tuple" in str(hints[k]) else v
+                  for k, v in data.items()}
+        return cls(**values)
+
+    @classmethod
+    def from_json_file(cls, path: str | os.PathLike) -> "TrainConfig":
+        try:
+            text = Path(path).read_text()
+        except OSError as error:
+            raise ValueError(f"cannot read config file {path}: {error.strerror}") from None
+        try:
+            return cls.from_dict(json.loads(text))
+        except json.JSONDecodeError as error:
+            raise ValueError(f"config file {path} is not valid JSON: {error}") from None
+
+    def replace(self, **changes) -> "TrainConfig":
+        return dataclasses.replace(self, **changes)
+
+
+def default_data_dir(config: TrainConfig) -> Path:
+    """Cache directory of the embedded default dataset for ``config``:
+    ``$IKAP_DRAKE_CACHE`` (default ``$XDG_CACHE_HOME/ikap_drake`` or
+    ``~/.cache/ikap_drake``) / ``data-<frames>x<worlds>-s<seed>``."""
+    root = os.environ.get("IKAP_DRAKE_CACHE") or Path(
+        os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ikap_drake"
+    return Path(root) / (f"data-{config.data_frames_per_env}x{config.data_worlds_per_env}"
+                         f"-s{config.data_seed}")

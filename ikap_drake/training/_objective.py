@@ -1,0 +1,93 @@
+"""The bi-level objective: planner output -> (MPC) -> upper-level cost terms."""
+
+from __future__ import annotations
+
+import torch
+
+from ikap_drake.costs import (collision_labels, environment_cost, fear_cost, goal_cost,
+                              straight_path_cost, tracking_cost)
+from ikap_drake.kinematics import DubinsCar, transform_points
+from ikap_drake.mpc import TrackingMPC
+from ikap_drake.planning import PlanResult
+from ikap_drake.training._config import TrainConfig
+from ikap_drake.worlds import sample_esdf
+
+__all__ = ["TERMS", "UpperLevelObjective", "VALIDATION_METRICS"]
+
+TERMS = ("total", "fear", "environment", "goal", "straight", "tracking")
+VALIDATION_METRICS = ("reference_collision_rate", "tracked_collision_rate",
+                      "reference_goal_distance", "tracked_goal_distance",
+                      "tracking_residual", "mpc_converged")
+
+
+class UpperLevelObjective:
+    """Per-sample upper-level cost U (paper Eq. 6-9) of a batch of plans.
+
+    For ``ikap`` the lower level runs: the differentiable MPC (Dubins car,
+    x0 = 0) tracks the planned reference, and the fear label, environment and
+    straight-path terms are evaluated on the feasible trajectory, plus the
+    tracking term between reference and trajectory. For ``iplanner`` they are
+    evaluated on the reference itself and there is no tracking term and no MPC.
+
+    Args:
+        config: the run's :class:`TrainConfig`.
+    """
+
+    def __init__(self, config: TrainConfig):
+        self.config = config
+        self.mpc = TrackingMPC(DubinsCar(turning_radius=config.turning_radius), config.dt,
+                               Q=config.mpc_state_weight, R=config.mpc_input_weight,
+                               max_iterations=config.mpc_iterations,
+                               tolerance=config.mpc_tolerance, hessian=config.mpc_hessian)
+
+    def to(self, device) -> "UpperLevelObjective":
+        self.mpc.to(device)
+        return self
+
+    def esdf_distance(self, batch: dict, p_B: torch.Tensor) -> torch.Tensor:
+        """ESDF distances (B, N) of robot-frame points p_B (B, N, 2)."""
+        return sample_esdf(batch["esdf"], batch["esdf_origin_W"], batch["esdf_resolution"],
+                           transform_points(batch["X_WB"], p_B))
+
+    def __call__(self, plan: PlanResult, batch: dict) -> dict[str, torch.Tensor]:
+        """Returns the cost terms, each (B,), and ``total`` = U."""
+        c = self.config
+        keypoints, reference = plan.keypoints, plan.reference
+        if c.planner == "ikap":
+            path = self.mpc(reference).states
+            tracking = tracking_cost(path, reference)
+        else:
+            path = reference
+            tracking = torch.zeros_like(plan.collision_logit)
+        path_distance = self.esdf_distance(batch, path[..., 1:, :2])
+        fear = fear_cost(plan.collision_logit, collision_labels(path_distance, c.robot_radius))
+        environment = environment_cost(self.esdf_distance(batch, keypoints), path_distance,
+                                       c.safety_distance)
+        goal = goal_cost(keypoints[:, -1], batch["goal_B"])
+        straight = straight_path_cost(path[..., :2], keypoints[:, -1])
+        trajectory = c.gamma_goal * goal + c.gamma_straight * straight
+        if c.planner == "ikap":
+            trajectory = trajectory + c.gamma_tracking * tracking
+        total = c.alpha * fear + c.beta * environment + c.gamma * trajectory
+        return {"total": total, "fear": fear, "environment": environment, "goal": goal,
+                "straight": straight, "tracking": tracking}
+
+    @torch.no_grad()
+    def metrics(self, plan: PlanResult, batch: dict) -> dict[str, torch.Tensor]:
+        """Validation metrics (B,) from the ESDF, the same for both planners:
+        whether the reference and its MPC-tracked trajectory collide, their
+        final distances to the goal, the mean tracking residual and whether
+        the MPC converged."""
+        solution = self.mpc(plan.reference)
+        collides = [collision_labels(self.esdf_distance(batch, p[..., 1:, :2]),
+                                     self.config.robot_radius)
+                    for p in (plan.reference, solution.states)]
+        goal = batch["goal_B"]
+        return {
+            "reference_collision_rate": collides[0],
+            "tracked_collision_rate": collides[1],
+            "reference_goal_distance": (plan.reference[:, -1, :2] - goal).norm(dim=-1),
+            "tracked_goal_distance": (solution.states[:, -1, :2] - goal).norm(dim=-1),
+            "tracking_residual": tracking_cost(solution.states, plan.reference),
+            "mpc_converged": solution.converged.to(goal.dtype),
+        }

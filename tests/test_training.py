@@ -1,0 +1,282 @@
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+
+import pytest
+import torch
+from torch.utils.data import DataLoader
+
+from ikap_drake.data import NavigationDataset, generate
+from ikap_drake.planning import Planner, PlannerNetwork, load_planner
+from ikap_drake.training import (CheckpointError, TrainConfig, TrainingDiverged,
+                                 UpperLevelObjective, load_checkpoint, train)
+from ikap_drake.training import _loop
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory):
+    root = tmp_path_factory.mktemp("data") / "tiny"
+    generate(root, envs=("forest", "indoor"), frames_per_env=40, worlds_per_env=2, seed=0,
+             progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def batch(tiny_data):
+    dataset = NavigationDataset(tiny_data)
+    return next(iter(DataLoader(dataset, batch_size=8, shuffle=False)))
+
+
+def tiny_config(tiny_data, out, **changes):
+    return TrainConfig(data=str(tiny_data), out=str(out), batch_size=8, epochs=1,
+                       val_items=8, threads=1, warmup_steps=2, **changes)
+
+
+def make_planner(config, seed=0):
+    torch.manual_seed(seed)
+    return Planner(PlannerNetwork(config.planner_config), num_poses=config.horizon + 1)
+
+
+def graph_names(tensor):
+    seen, stack, names = set(), [tensor.grad_fn], set()
+    while stack:
+        node = stack.pop()
+        if node is None or node in seen:
+            continue
+        seen.add(node)
+        names.add(type(node).__name__)
+        stack.extend(next_node for next_node, _ in node.next_functions)
+    return names
+
+
+@pytest.mark.parametrize("planner", ["ikap", "iplanner"])
+def test_a_few_steps_lower_the_loss_on_a_fixed_batch(batch, planner):
+    config = TrainConfig(planner=planner)
+    model, objective = make_planner(config), UpperLevelObjective(config)
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+    losses = []
+    for _ in range(15):
+        loss = objective(model(batch["depth"], batch["goal_B"]), batch)["total"].mean()
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.9 * losses[0]
+
+
+def test_gradients_reach_every_parameter_through_the_mpc(batch):
+    config = TrainConfig()
+    model, objective = make_planner(config), UpperLevelObjective(config)
+    plan = model(batch["depth"], batch["goal_B"])
+    # only the MPC trajectory carries this loss back to the network
+    states = objective.mpc(plan.reference).states
+    (states[..., :2] ** 2).sum().backward()
+    for name, parameter in model.named_parameters():
+        if "fear" in name:  # the collision head does not shape the path
+            continue
+        assert parameter.grad is not None and torch.isfinite(parameter.grad).all(), name
+        assert parameter.grad.abs().sum() > 0, name
+    model.zero_grad()
+    objective(model(batch["depth"], batch["goal_B"]), batch)["total"].mean().backward()
+    for name, parameter in model.named_parameters():
+        assert torch.isfinite(parameter.grad).all() and parameter.grad.abs().sum() > 0, name
+
+
+def test_objective_is_the_weighted_sum_of_its_terms(batch):
+    config = TrainConfig(alpha=0.3, beta=1.7, gamma=0.9, gamma_goal=2.0, gamma_straight=0.4,
+                         gamma_tracking=1.3)
+    terms = UpperLevelObjective(config)(make_planner(config)(batch["depth"], batch["goal_B"]),
+                                        batch)
+    expected = 0.3 * terms["fear"] + 1.7 * terms["environment"] + 0.9 * (
+        2.0 * terms["goal"] + 0.4 * terms["straight"] + 1.3 * terms["tracking"])
+    torch.testing.assert_close(terms["total"], expected)
+    assert (terms["tracking"] > 0).all()
+
+
+def test_iplanner_mode_has_no_mpc_in_its_graph(batch):
+    for planner, has_mpc in (("iplanner", False), ("ikap", True)):
+        config = TrainConfig(planner=planner)
+        total = UpperLevelObjective(config)(
+            make_planner(config)(batch["depth"], batch["goal_B"]), batch)["total"].sum()
+        assert ("_ImplicitMPCBackward" in graph_names(total)) == has_mpc, planner
+    terms = UpperLevelObjective(TrainConfig(planner="iplanner"))(
+        make_planner(config)(batch["depth"], batch["goal_B"]), batch)
+    assert (terms["tracking"] == 0).all()
+
+
+def test_train_writes_the_run_directory(tiny_data, tmp_path):
+    summary = train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
+    run = tmp_path / "run"
+    for name in ("checkpoint.pt", "planner.pt", "metrics.csv", "loss_curves.png",
+                 "summary.md", "summary.json", "config.json"):
+        assert (run / name).is_file(), name
+    assert summary["steps"] == summary["train_items"] // 8
+    header = (run / "metrics.csv").read_text().splitlines()[0].split(",")
+    for column in ("train_fear", "val_environment", "val_tracked_collision_rate",
+                   "val_tracking_residual"):
+        assert column in header
+    planner = load_planner(run / "planner.pt")
+    assert planner.kind == "ikap"
+    checkpoint = load_checkpoint(run / "checkpoint.pt")
+    assert checkpoint["step"] == summary["steps"] and checkpoint["epoch"] == 1
+    assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())) == \
+        tiny_config(tiny_data, run)
+
+
+def test_killed_run_resumes_to_the_same_weights(tiny_data, tmp_path, monkeypatch):
+    config = dict(checkpoint_seconds=1e-9)  # a checkpoint after every step
+    train(tiny_config(tiny_data, tmp_path / "straight", **config), progress=False)
+    reference = load_checkpoint(tmp_path / "straight" / "checkpoint.pt")
+
+    calls = {"n": 0}
+    original = UpperLevelObjective.__call__
+
+    def interrupted(self, plan, batch):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt  # killed in the middle of step 3
+        return original(self, plan, batch)
+
+    monkeypatch.setattr(UpperLevelObjective, "__call__", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_config(tiny_data, tmp_path / "killed", **config), progress=False)
+    partial = load_checkpoint(tmp_path / "killed" / "checkpoint.pt")
+    assert partial["step"] == 2 and partial["batch_in_epoch"] == 2
+    assert partial["optimizer"]["state"][0]["step"].item() == 2
+    monkeypatch.setattr(UpperLevelObjective, "__call__", original)
+    with pytest.raises(ValueError, match="pass --resume"):
+        train(tiny_config(tiny_data, tmp_path / "killed", **config), progress=False)
+    train(tiny_config(tiny_data, tmp_path / "killed", **config), resume=True, progress=False)
+    resumed = load_checkpoint(tmp_path / "killed" / "checkpoint.pt")
+    assert resumed["step"] == reference["step"]
+    for key, value in reference["state_dict"].items():
+        torch.testing.assert_close(resumed["state_dict"][key], value, rtol=1e-5, atol=1e-6)
+    assert resumed["optimizer"]["state"][0]["step"] == reference["optimizer"]["state"][0]["step"]
+
+
+def test_resume_refuses_a_different_configuration(tiny_data, tmp_path):
+    train(tiny_config(tiny_data, tmp_path / "run", max_steps=1), progress=False)
+    with pytest.raises(CheckpointError, match="lr: 0.001 there, 0.01 now"):
+        train(tiny_config(tiny_data, tmp_path / "run", max_steps=2, lr=0.01), resume=True,
+              progress=False)
+
+
+def test_non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint(
+        tiny_data, tmp_path, monkeypatch):
+    original = UpperLevelObjective.__call__
+    calls = {"n": 0}
+
+    def diverging(self, plan, batch):
+        terms = original(self, plan, batch)
+        calls["n"] += 1
+        if calls["n"] == 2:
+            terms["total"] = terms["total"] * math.nan
+        return terms
+
+    monkeypatch.setattr(UpperLevelObjective, "__call__", diverging)
+    with pytest.raises(TrainingDiverged, match="non-finite loss at step 1"):
+        train(tiny_config(tiny_data, tmp_path / "run", checkpoint_seconds=1e-9),
+              progress=False)
+    checkpoint = load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert checkpoint["step"] == 1
+    assert all(torch.isfinite(v).all() for v in checkpoint["state_dict"].values())
+
+
+def test_corrupted_checkpoints_give_clear_errors(tiny_data, tmp_path):
+    train(tiny_config(tiny_data, tmp_path / "run", max_steps=1), progress=False)
+    path = tmp_path / "run" / "checkpoint.pt"
+    good = path.read_bytes()
+    path.write_bytes(good[: len(good) // 2])
+    with pytest.raises(CheckpointError, match="truncated or corrupted"):
+        load_checkpoint(path)
+    torch.save({"something": "else"}, path)
+    with pytest.raises(CheckpointError, match="not an ikap_drake training checkpoint"):
+        load_checkpoint(path)
+    with pytest.raises(CheckpointError, match="no checkpoint at"):
+        load_checkpoint(tmp_path / "missing.pt")
+
+
+def test_config_json_round_trip_and_errors(tmp_path):
+    config = TrainConfig(planner="iplanner", network={"num_keypoints": 4},
+                         mpc_state_weight=(2.0, 2.0, 0.5))
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+    with pytest.raises(ValueError, match="unknown field.*bogus"):
+        TrainConfig.from_dict({"bogus": 1})
+    with pytest.raises(ValueError, match="planner must be one of ikap, iplanner"):
+        TrainConfig(planner="dwa")
+    with pytest.raises(ValueError, match="batch_size must be an integer >= 1"):
+        TrainConfig(batch_size=0)
+    bad = tmp_path / "bad.json"
+    bad.write_text("{not json")
+    with pytest.raises(ValueError, match="not valid JSON"):
+        TrainConfig.from_json_file(bad)
+
+
+def run_cli(*args, env=None):
+    return subprocess.run([sys.executable, "-m", "ikap_drake.training", *args],
+                          capture_output=True, text=True, timeout=600,
+                          env={**os.environ, **(env or {})})
+
+
+def test_cli_help_and_bad_arguments():
+    result = run_cli("--help")
+    assert result.returncode == 0 and "--resume" in result.stdout and "torchrun" in result.stdout
+    result = run_cli("--preset", "huge")
+    assert result.returncode == 2 and "invalid choice: 'huge'" in result.stderr
+    result = run_cli("--batch-size", "0", "--data", "nowhere")
+    assert result.returncode == 2 and "batch_size must be an integer >= 1" in result.stderr
+    result = run_cli("--data", "/nonexistent/data", "--out", "/tmp/ikap_no_run", "--quiet")
+    assert result.returncode == 1 and "error:" in result.stderr
+
+
+def test_cli_smoke_run_and_resume_of_a_corrupted_checkpoint(tiny_data, tmp_path):
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"val_items": 8, "warmup_steps": 1}))
+    args = ("--data", str(tiny_data), "--out", str(tmp_path / "run"), "--batch-size", "8",
+            "--max-steps", "2", "--threads", "1", "--config", str(config), "--quiet")
+    result = run_cli(*args)
+    assert result.returncode == 0, result.stderr
+    assert "2 steps" in result.stdout
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"garbage")
+    result = run_cli(*args, "--resume")
+    assert result.returncode == 1 and "truncated or corrupted" in result.stderr
+
+
+@pytest.mark.skipif(shutil.which("torchrun") is None and not os.path.exists(
+    os.path.join(os.path.dirname(sys.executable), "torchrun")), reason="torchrun missing")
+def test_ddp_with_two_cpu_processes_matches_one_process(tiny_data, tmp_path):
+    """gloo, 2 processes x 4 items == 1 process x 8 items, step for step."""
+    torchrun = os.path.join(os.path.dirname(sys.executable), "torchrun")
+    common = ["--data", str(tiny_data), "--batch-size", "8", "--max-steps", "2",
+              "--threads", "1", "--quiet", "--config"]
+    config = tmp_path / "config.json"
+    config.write_text(json.dumps({"val_items": 8, "warmup_steps": 1}))
+    result = subprocess.run(
+        [torchrun if os.path.exists(torchrun) else "torchrun", "--standalone",
+         "--nproc_per_node=2", "-m", "ikap_drake.training", *common, str(config), "--out",
+         str(tmp_path / "ddp")], capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    single = run_cli(*common, str(config), "--out", str(tmp_path / "single"))
+    assert single.returncode == 0, single.stderr
+    ddp = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")
+    one = load_checkpoint(tmp_path / "single" / "checkpoint.pt")
+    assert ddp["step"] == one["step"] == 2
+    for key, value in one["state_dict"].items():
+        torch.testing.assert_close(ddp["state_dict"][key], value, rtol=1e-3, atol=1e-4)
+
+
+def test_checkpoint_loading_uses_weights_only(tiny_data, tmp_path, monkeypatch):
+    calls = []
+    original = torch.load
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs.get("weights_only"))
+        return original(*args, **kwargs)
+
+    train(tiny_config(tiny_data, tmp_path / "run", max_steps=1), progress=False)
+    monkeypatch.setattr(_loop.torch, "load", spy)
+    load_checkpoint(tmp_path / "run" / "checkpoint.pt")
+    assert calls == [True]
