@@ -47,6 +47,7 @@ import torch
 __all__ = [
     "DubinsCar",
     "KinematicBicycle",
+    "RolloutLinearization",
     "VehicleModel",
     "compose",
     "inverse",
@@ -343,15 +344,45 @@ class VehicleModel(abc.ABC):
         v, omega = self.twist(u)
         return se2_rollout(X_init, v, omega, dt)
 
-    def rollout_and_jacobian(self, X_init: torch.Tensor, u: torch.Tensor, dt: float):
-        """Returns the rollout (..., T+1, 3) and its Jacobian with respect to
-        every input, ``dX_t/du_s`` (..., T+1, 3, T, 2), zero for t <= s."""
-        v, omega, J = self.twist_and_jacobian(u)
-        X = se2_rollout(X_init, v, omega, dt)
-        return X, se2_rollout_jacobian(X, v, omega, dt, input_jacobian=J)
+    def linearize_rollout(self, X_init: torch.Tensor, u: torch.Tensor, dt: float, *,
+                          second_order: bool = False) -> "RolloutLinearization":
+        """The rollout of inputs (..., T, 2) from ``X_init`` (..., 3), its
+        Jacobian with respect to every input and, with ``second_order``, what
+        :meth:`RolloutLinearization.weighted_hessian` needs."""
+        return RolloutLinearization(self, X_init, u, dt, second_order)
 
-    def rollout_weighted_hessian(self, X_init: torch.Tensor, u: torch.Tensor, dt: float,
-                                 weights: torch.Tensor) -> torch.Tensor:
+    def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
+        """Raises ValueError unless ``X``/``u`` end in the state/input size."""
+        for name, value, size in (("state", X, self.state_size),
+                                  ("input", u, self.input_size)):
+            if value is not None and (value.ndim == 0 or value.shape[-1] != size):
+                raise ValueError(f"{type(self).__name__}: {name} must have shape "
+                                 f"(..., {size}), got {tuple(value.shape)}")
+
+
+class RolloutLinearization:
+    r"""A rollout ``X`` (..., T+1, 3), its input Jacobian ``S = dX_t/du_s``
+    (..., T+1, 3, T, 2) (zero for t <= s) and, if made with
+    ``second_order``, the closed-form weighted Hessian of
+    :meth:`weighted_hessian`.
+
+    Made by :meth:`VehicleModel.linearize_rollout`. The models' speed depends
+    on the speed command ``u[..., 0]`` only, which the Hessian's chain rule
+    uses.
+    """
+
+    def __init__(self, model: VehicleModel, X_init: torch.Tensor, u: torch.Tensor, dt: float,
+                 second_order: bool):
+        if second_order:
+            v, omega, J, self._H_v, self._H_omega = model.twist_hessians(u)
+        else:
+            v, omega, J = model.twist_and_jacobian(u)
+        self.X = se2_rollout(X_init, v, omega, dt)
+        self.S = se2_rollout_jacobian(self.X, v, omega, dt, input_jacobian=J)
+        self._v, self._omega, self._J, self._dt = v, omega, J, dt
+        self._second_order = second_order
+
+    def weighted_hessian(self, weights: torch.Tensor) -> torch.Tensor:
         r"""Hessian of :math:`\sum_t \boldsymbol{\lambda}_t^\top\mathbf{X}_t(\mathbf{u})`
         with respect to all inputs, in closed form.
 
@@ -366,62 +397,56 @@ class VehicleModel(abc.ABC):
         whose second derivatives follow term by term.
 
         Args:
-            X_init: (..., 3); u: (..., T, 2); weights: (..., T+1, 3).
+            weights: :math:`\boldsymbol{\lambda}` (..., T+1, 3).
 
         Returns:
             (..., 2T, 2T), symmetric, ordered like ``u.reshape(..., 2T)``.
         """
-        v, omega, J, H_v, H_omega = self.twist_hessians(u)
-        X = se2_rollout(X_init, v, omega, dt)
+        if not self._second_order:
+            raise ValueError("weighted_hessian needs linearize_rollout(..., second_order=True)")
+        v, omega, J, dt, X = self._v, self._omega, self._J, self._dt, self.X
         T = v.shape[-1]
         suffix = torch.flip(torch.cumsum(torch.flip(weights[..., 1:, :], (-2,)), -2), (-2,))
         cos, sin = torch.cos(X[..., :-1, 2]), torch.sin(X[..., :-1, 2])
         mu_a = cos * suffix[..., 0] + sin * suffix[..., 1]  # body-frame position weight
         mu_b = -sin * suffix[..., 0] + cos * suffix[..., 1]
-        S, C = _arc_coefficients(omega * dt)
-        dS, dC = _arc_derivatives(omega * dt)
-        d2S, d2C = _arc_second_derivatives(omega * dt)
+        phi = omega * dt
+        S, C = _arc_coefficients(phi)
+        dS, dC = _arc_derivatives(phi)
+        d2S, d2C = _arc_second_derivatives(phi)
         a, b = v * dt * S, v * dt * C
         psi = mu_a * a + mu_b * b  # the step's weighted displacement
         swing = mu_b * a - mu_a * b  # its derivative with respect to the heading
-        # derivatives of psi with respect to the twist (v, omega) of its own step
-        dpsi = torch.stack((dt * (mu_a * S + mu_b * C),
-                            v * dt * dt * (mu_a * dS + mu_b * dC)), -1)
-        dswing = torch.stack((dt * (mu_b * S - mu_a * C),
-                              v * dt * dt * (mu_b * dS - mu_a * dC)), -1)
-        cross = dt * dt * (mu_a * dS + mu_b * dC)
-        own = torch.stack((torch.stack((torch.zeros_like(cross), cross), -1),
-                           torch.stack((cross, v * dt ** 3 * (mu_a * d2S + mu_b * d2C)), -1)),
-                          -2)
-        # a heading change at step r < s turns every later step s
-        later = torch.ones(T, T, dtype=X.dtype, device=X.device).triu(1)  # r < s
-        tail = torch.flip(torch.cumsum(torch.flip(psi, (-1,)), -1), (-1,))  # sum_{s>=k} psi_s
+        # derivatives of psi and swing with respect to the step's own twist
+        dpsi_v, dpsi_w = dt * (mu_a * S + mu_b * C), v * dt * dt * (mu_a * dS + mu_b * dC)
+        dswing_v = dt * (mu_b * S - mu_a * C)
+        dswing_w = v * dt * dt * (mu_b * dS - mu_a * dC)
+        own_vw = dt * dt * (mu_a * dS + mu_b * dC)
+        own_ww = v * dt ** 3 * (mu_a * d2S + mu_b * d2C)
+        # Twist Hessian blocks (..., r, s): a heading change at r < s turns
+        # every later step s; the v-v block is zero.
+        later = torch.ones(T, T, dtype=X.dtype, device=X.device).triu(1)  # [r < s]
+        tail = torch.flip(torch.cumsum(torch.flip(psi, (-1,)), -1), (-1,))  # sum_{s>=k}
         tail = torch.cat((tail[..., 1:], torch.zeros_like(tail[..., :1])), -1)  # s > k
         index = torch.arange(T, device=X.device)
         last = torch.maximum(index[:, None], index[None, :])
-        H = X.new_zeros(X.shape[:-2] + (T, 2, T, 2))
-        H[..., :, 1, :, 1] = -dt * dt * tail[..., last]
-        coupling = dt * later[..., None] * dswing[..., None, :, :]  # (..., r, s, xi_s)
-        H[..., :, 1, :, :] += coupling
-        H[..., :, :, :, 1] += coupling.movedim(-3, -1)
-        # (indices split by a slice put the indexed dimension first)
-        H[..., index, :, index, :] += own.movedim(-3, 0)
-        # chain rule through the input-to-twist map
-        gradient_omega = dt * (torch.flip(torch.cumsum(torch.flip(swing, (-1,)), -1), (-1,))
-                               - swing + suffix[..., 2])
-        H_u = torch.einsum("...rai,...rasb,...sbj->...risj", J, H, J)
-        H_u[..., index, :, index, :] += (dpsi[..., 0, None, None] * H_v
-                                         + (dpsi[..., 1] + gradient_omega)[..., None, None]
-                                         * H_omega).movedim(-3, 0)
-        return H_u.reshape(X.shape[:-2] + (2 * T, 2 * T))
-
-    def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
-        """Raises ValueError unless ``X``/``u`` end in the state/input size."""
-        for name, value, size in (("state", X, self.state_size),
-                                  ("input", u, self.input_size)):
-            if value is not None and (value.ndim == 0 or value.shape[-1] != size):
-                raise ValueError(f"{type(self).__name__}: {name} must have shape "
-                                 f"(..., {size}), got {tuple(value.shape)}")
+        H_wv = torch.diag_embed(own_vw) + dt * later * dswing_v[..., None, :]
+        upper = dt * later * dswing_w[..., None, :]
+        H_ww = (torch.diag_embed(own_ww) + upper + upper.mT - dt * dt * tail[..., last])
+        # chain rule through the input-to-twist map J = [[v_u, 0], [w_u, w_d]]
+        v_u, w_u, w_d = J[..., 0, 0], J[..., 1, 0], J[..., 1, 1]
+        grad_w = dpsi_w + dt * (torch.flip(torch.cumsum(torch.flip(swing, (-1,)), -1), (-1,))
+                                - swing + suffix[..., 2])
+        own_u = dpsi_v[..., None, None] * self._H_v + grad_w[..., None, None] * self._H_omega
+        cross = w_u[..., :, None] * H_ww + v_u[..., :, None] * H_wv.mT  # rows: u_v at r
+        H_00 = cross * w_u[..., None, :] + (w_u[..., :, None] * H_wv) * v_u[..., None, :]
+        H_01 = cross * w_d[..., None, :]
+        H_11 = w_d[..., :, None] * H_ww * w_d[..., None, :]
+        H_00 = H_00 + torch.diag_embed(own_u[..., 0, 0])
+        H_01 = H_01 + torch.diag_embed(own_u[..., 0, 1])
+        H_11 = H_11 + torch.diag_embed(own_u[..., 1, 1])
+        H = torch.stack((torch.stack((H_00, H_01), -1), torch.stack((H_01.mT, H_11), -1)), -3)
+        return H.reshape(X.shape[:-2] + (2 * T, 2 * T))
 
 
 def _check_positive(owner: str, **values):

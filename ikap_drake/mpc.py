@@ -21,8 +21,8 @@ Two solvers share that problem:
   models' rollouts, their Jacobians :math:`\mathbf{S}_t = \partial
   \mathbf{x}_t/\partial\mathbf{u}` and the curvature term below are
   closed-form on SE(2) (see
-  :meth:`~ikap_drake.kinematics.VehicleModel.rollout_and_jacobian` and
-  :meth:`~ikap_drake.kinematics.VehicleModel.rollout_weighted_hessian`), so
+  :meth:`~ikap_drake.kinematics.VehicleModel.linearize_rollout` and
+  :meth:`~ikap_drake.kinematics.RolloutLinearization.weighted_hessian`), so
   an iteration is a few batched tensor operations with no loop over time or
   batch. The step solves the condensed system
   :math:`(\mathbf{H} + \mu\mathbf{I})\,\delta\mathbf{u} = -\mathbf{g}` by
@@ -328,7 +328,9 @@ class TrackingMPC(torch.nn.Module):
         and the exact one (the same tensor with ``hessian="gauss-newton"``),
         (B, 2T, 2T) each; g and the Hessians are halved."""
         B, T = u.shape[:2]
-        x, S = self.model.rollout_and_jacobian(x_init, u, self.dt)
+        rollout = self.model.linearize_rollout(x_init, u, self.dt,
+                                               second_order=self.hessian == "newton")
+        x, S = rollout.X, rollout.S
         S_flat = S[:, 1:].reshape(B, T, 3, 2 * T)
         weights = self._state_weights(T, u)
         QS = (weights @ S_flat).view(B, 3 * T, 2 * T)
@@ -339,8 +341,7 @@ class TrackingMPC(torch.nn.Module):
             return x, S, g, H, H
         costate = torch.cat((torch.zeros_like(e[:, :1]),
                              (weights @ e.unsqueeze(-1)).squeeze(-1)), dim=1)
-        return x, S, g, H, H + self.model.rollout_weighted_hessian(x_init, u, self.dt,
-                                                                   costate)
+        return x, S, g, H, H + rollout.weighted_hessian(costate)
 
     def _state_weights(self, T, like):
         """Q_t for t = 1..T: (T, 3, 3)."""

@@ -187,10 +187,11 @@ def test_twist_hessians_match_autograd(model):
 
 
 @pytest.mark.parametrize("model", MODELS, ids=repr)
-def test_rollout_and_jacobian_match_steps_and_jacrev(model):
+def test_rollout_and_its_jacobian_match_steps_and_jacrev(model):
     torch.manual_seed(5)
     X0, u = torch.randn(3, 3, dtype=torch.float64), torch.randn(3, 7, 2, dtype=torch.float64)
-    X, S = model.rollout_and_jacobian(X0, u, 0.1)
+    rollout = model.linearize_rollout(X0, u, 0.1)
+    X, S = rollout.X, rollout.S
     stepped = [X0]
     for t in range(7):
         stepped.append(model.step(stepped[-1], u[:, t], 0.1))
@@ -201,11 +202,11 @@ def test_rollout_and_jacobian_match_steps_and_jacrev(model):
 
 
 @pytest.mark.parametrize("model", MODELS, ids=repr)
-def test_rollout_weighted_hessian_matches_autograd(model):
+def test_weighted_rollout_hessian_matches_autograd(model):
     torch.manual_seed(6)
     X0, u = torch.randn(2, 3, dtype=torch.float64), torch.randn(2, 5, 2, dtype=torch.float64)
     weights = torch.randn(2, 6, 3, dtype=torch.float64)
-    H = model.rollout_weighted_hessian(X0, u, 0.1, weights)
+    H = model.linearize_rollout(X0, u, 0.1, second_order=True).weighted_hessian(weights)
     total = lambda x0, w, lam: (model.rollout(x0, w.view(5, 2), 0.1) * lam).sum()  # noqa
     reference = torch.func.vmap(torch.func.hessian(total, argnums=1))(X0, u.reshape(2, 10),
                                                                       weights)
@@ -213,7 +214,7 @@ def test_rollout_weighted_hessian_matches_autograd(model):
     torch.testing.assert_close(H, H.mT)
 
 
-def test_rollout_weighted_hessian_at_zero_turn_rate():
+def test_weighted_rollout_hessian_at_zero_turn_rate():
     """At omega = 0 (the series branch) compare with central differences of
     the analytic gradient, since autograd's sinc'' is inexact at 0."""
     model = DubinsCar(turning_radius=1.0)
@@ -222,11 +223,18 @@ def test_rollout_weighted_hessian_at_zero_turn_rate():
     weights = torch.randn(4, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(7))
 
     def gradient(w):
-        _, S = model.rollout_and_jacobian(X0, w.view(3, 2), 0.1)
+        S = model.linearize_rollout(X0, w.view(3, 2), 0.1).S
         return torch.einsum("tisj,ti->sj", S, weights).reshape(6)
 
     h = 1e-6
     numeric = torch.stack([(gradient(u.reshape(6) + h * e) - gradient(u.reshape(6) - h * e))
                            / (2 * h) for e in torch.eye(6, dtype=torch.float64)], -1)
-    torch.testing.assert_close(model.rollout_weighted_hessian(X0, u, 0.1, weights), numeric,
+    rollout = model.linearize_rollout(X0, u, 0.1, second_order=True)
+    torch.testing.assert_close(rollout.weighted_hessian(weights), numeric,
                                atol=1e-8, rtol=0)
+
+
+def test_weighted_hessian_needs_a_second_order_linearization():
+    rollout = DubinsCar().linearize_rollout(torch.zeros(3), torch.zeros(4, 2), 0.1)
+    with pytest.raises(ValueError, match="second_order=True"):
+        rollout.weighted_hessian(torch.zeros(5, 3))
