@@ -13,9 +13,10 @@
 3. end-to-end with 2 worker processes (both cores), for reference.
 
 The ratio is end-to-end seconds per frame over pure rendering seconds per
-frame at the training resolution, in the same run (target: <= 2); the two are
-measured alternately ``--repeats`` times and the medians reported, since the
-machine may be shared. Prints a Markdown table and a final JSON line.
+frame at the training resolution (target: <= 2). The two are measured one
+after the other ``--repeats`` times; the table gives median rates and the
+ratio is the median of the per-run ratios, in wall clock and in this
+process' CPU time (less sensitive to other processes on a shared machine). Prints a Markdown table and a final JSON line.
 """
 
 from __future__ import annotations
@@ -38,21 +39,21 @@ def _resolution(text: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
-def _pure_rendering(root: Path, camera: DepthCameraConfig) -> tuple[int, float]:
-    """Renders every stored pose of the dataset at ``root``; (frames, seconds)."""
+def _pure_rendering(root: Path, camera: DepthCameraConfig) -> tuple[float, float]:
+    """Renders every stored pose of the dataset at ``root``; (wall, CPU) seconds."""
     manifest = read_manifest(root)
-    frames, seconds = 0, 0.0
+    seconds, cpu_seconds = 0.0, 0.0
     for world in manifest["worlds"]:
         renderer = DepthRenderer(load_world(root / world["world_file"]), camera)
         poses = np.concatenate([np.load(root / s["file"])["X_WB"] for s in manifest["shards"]
                                 if s["world_id"] == world["world_id"]])
         renderer.render(poses[0])
-        start = time.perf_counter()
+        start, cpu_start = time.perf_counter(), time.process_time()
         for X_WB in poses:
             renderer.render(X_WB)
         seconds += time.perf_counter() - start
-        frames += len(poses)
-    return frames, seconds
+        cpu_seconds += time.process_time() - cpu_start
+    return seconds, cpu_seconds
 
 
 def main() -> None:
@@ -76,40 +77,43 @@ def main() -> None:
                    seed=args.seed, camera=train, progress=False)
     # Warm up VTK/EGL once so that no measurement pays for it.
     DepthRenderer(make_world("garage", 0, size=10.0), train).render([0.0, 0.0, 0.0])
-    e2e, render = [], []
+    e2e, render = [], []  # (wall, CPU) seconds per run
     with tempfile.TemporaryDirectory() as tmp:
         for repeat in range(args.repeats):
             root = Path(tmp) / f"run{repeat}"
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             manifest = generate(root, **options)
-            e2e.append(time.perf_counter() - start)
-            render.append(_pure_rendering(root, train)[1])
+            e2e.append((time.perf_counter() - start, time.process_time() - cpu_start))
+            render.append(_pure_rendering(root, train))
         frames = manifest["num_frames"]
-        render_full = _pure_rendering(root, full)[1]
+        render_full = _pure_rendering(root, full)[0]
         start = time.perf_counter()
         generate(Path(tmp) / "parallel", workers=2, **options)
         parallel = time.perf_counter() - start
-    e2e_seconds, render_seconds = float(np.median(e2e)), float(np.median(render))
+    e2e_seconds, render_seconds = np.median(e2e, 0)[0], np.median(render, 0)[0]
     rows = [
         (f"pure rendering {train.width}x{train.height}", frames / render_seconds),
         (f"pure rendering {full.width}x{full.height}", frames / render_full),
         (f"end-to-end generate {train.width}x{train.height}, 1 process", frames / e2e_seconds),
         (f"end-to-end generate {train.width}x{train.height}, 2 workers", frames / parallel),
     ]
-    ratios = [e / r for e, r in zip(e2e, render)]
-    ratio = e2e_seconds / render_seconds
+    ratios = [e[0] / r[0] for e, r in zip(e2e, render)]
+    ratio = float(np.median(ratios))
+    cpu_ratio = float(np.median([e[1] / r[1] for e, r in zip(e2e, render)]))
     print(f"{frames} frames ({args.frames} per env x 4 envs, {args.worlds_per_env} worlds "
           f"per env), seed {args.seed}, medians of {args.repeats} runs\n")
     print("| measurement | frames/s | ms/frame |\n| --- | ---: | ---: |")
     for name, fps in rows:
         print(f"| {name} | {fps:.1f} | {1e3 / fps:.2f} |")
     print(f"\nend-to-end / pure rendering time at {train.width}x{train.height}: {ratio:.2f}x "
-          f"(per run: {', '.join(f'{r:.2f}' for r in ratios)}; target <= 2)")
+          f"wall clock (per run: {', '.join(f'{r:.2f}' for r in ratios)}), {cpu_ratio:.2f}x "
+          "CPU time of this process; target <= 2")
     print(json.dumps({
         "frames": frames, "repeats": args.repeats,
         "render_fps_train": frames / render_seconds, "render_fps_full": frames / render_full,
         "e2e_fps_1_process": frames / e2e_seconds, "e2e_fps_2_workers": frames / parallel,
         "e2e_over_render": ratio, "e2e_over_render_per_run": ratios,
+        "e2e_over_render_cpu_time": cpu_ratio,
         "train_resolution": [train.width, train.height],
         "full_resolution": [full.width, full.height]}))
 

@@ -156,3 +156,18 @@ def test_world_and_camera_builder_moves_the_body_for_collision_queries():
     assert len(query.Eval(context).ComputePointPairPenetration()) == 1
     # The body has no perception role: the camera inside it sees the box.
     assert np.isfinite(diagram.GetOutputPort("depth").Eval(context).data).any()
+
+
+def test_set_world_swaps_obstacles_exactly():
+    camera = DepthCameraConfig(width=48, height=27)
+    first = World("test", 0, BOUNDS, (Box((3.0, 0.5), 0.3, (1.0, 2.0, 1.5)),))
+    second = World("test", 1, BOUNDS, (Cylinder((2.0, -0.4), 0.4, 2.0),
+                                       Cylinder((5.0, 1.0), 0.3, 2.0)))
+    renderer = DepthRenderer(first, camera)
+    X_WB = [0.1, 0.0, 0.05]
+    seen_first = renderer.render(X_WB)
+    renderer.set_world(second)
+    np.testing.assert_array_equal(renderer.render(X_WB), DepthRenderer(second, camera).render(X_WB))
+    assert not np.array_equal(renderer.render(X_WB), seen_first)
+    renderer.set_world(World("test", 2, BOUNDS))  # ground only
+    np.testing.assert_allclose(renderer.render(X_WB), ray_cast(camera, X_WB), atol=0.01)

@@ -224,21 +224,33 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
         return
     rng = np.random.default_rng([task.seed, 1])
     plan = plan_frames(world, esdf, task.num_frames, rng, settings.exploration)
-    renderer = DepthRenderer(world, settings.camera)
+    renderer = _renderer(settings.camera)
+    renderer.set_world(world)
     for index, start, count, file in task.shards:
-        depth = np.empty((count, settings.camera.height, settings.camera.width), np.uint16)
+        depth = np.empty((count, settings.camera.height, settings.camera.width), np.float32)
         for k in range(count):
-            depth[k] = encode_depth(renderer.render(plan.X_WB[start + k]))
+            depth[k] = renderer.render(plan.X_WB[start + k])
             if k % 16 == 15:
                 report(("frames", 16))
         report(("frames", count % 16))
         frames = slice(start, start + count)
         sha = write_file(root / file, npz_bytes({
-            "depth": depth, "X_WB": plan.X_WB[frames], "goals_B": plan.goals_B[frames],
+            "depth": encode_depth(depth), "X_WB": plan.X_WB[frames],
+            "goals_B": plan.goals_B[frames],
             "goal_kind": plan.goal_kind[frames],
             "world_id": np.full(count, task.world_id, np.int32),
             "trajectory_id": plan.trajectory_id[frames]}))
         report(("shard", index, sha))
+
+
+_renderers: dict[DepthCameraConfig, DepthRenderer] = {}
+
+
+def _renderer(camera: DepthCameraConfig) -> DepthRenderer:
+    """This process' renderer for ``camera``, reused from world to world."""
+    if camera not in _renderers:
+        _renderers[camera] = DepthRenderer(camera=camera)
+    return _renderers[camera]
 
 
 _report_queue = None

@@ -12,7 +12,7 @@ from pydrake.math import RigidTransform, RotationMatrix
 
 from ikap_drake.worlds._world import Box, World
 
-__all__ = ["WorldGeometry", "register_world"]
+__all__ = ["WorldGeometry", "obstacle_instances", "register_world"]
 
 _COLOURS = {
     "tree": (0.35, 0.25, 0.15), "rock": (0.5, 0.5, 0.5), "log": (0.45, 0.3, 0.2),
@@ -54,6 +54,30 @@ def _illustration(colour) -> IllustrationProperties:
     return properties
 
 
+def obstacle_instances(world: World) -> list[GeometryInstance]:
+    """One anchored ``GeometryInstance`` per obstacle of ``world`` (pose X_WG,
+    shape, name ``<tag>_<index>``) carrying perception, proximity and
+    illustration properties, so that registering it assigns all three roles;
+    usable with ``SceneGraph.RegisterAnchoredGeometry`` or, on a Context,
+    ``RegisterGeometry(context, source_id, scene_graph.world_frame_id(), ...)``."""
+    instances = []
+    for index, obstacle in enumerate(world.obstacles):
+        if isinstance(obstacle, Box):
+            shape = DrakeBox(*obstacle.size)
+            rotation = RotationMatrix.MakeZRotation(obstacle.yaw)
+        else:
+            shape = DrakeCylinder(obstacle.radius, obstacle.height)
+            rotation = RotationMatrix()
+        X_WG = RigidTransform(rotation, [*obstacle.center, obstacle.height / 2])
+        instance = GeometryInstance(X_WG, shape, f"{obstacle.tag}_{index}")
+        colour = _COLOURS.get(obstacle.tag, _DEFAULT_COLOUR)
+        instance.set_perception_properties(_perception(colour, _OBSTACLE_LABEL))
+        instance.set_proximity_properties(ProximityProperties())
+        instance.set_illustration_properties(_illustration(colour))
+        instances.append(instance)
+    return instances
+
+
 def register_world(scene_graph: SceneGraph, world: World, *,
                    source_name: str = "world") -> WorldGeometry:
     """Registers ``world`` as anchored geometry of a new source.
@@ -74,20 +98,6 @@ def register_world(scene_graph: SceneGraph, world: World, *,
         source_id, GeometryInstance(RigidTransform(), HalfSpace(), "ground"))
     scene_graph.AssignRole(source_id, ground_id, _perception(colour, _GROUND_LABEL))
     scene_graph.AssignRole(source_id, ground_id, _illustration(colour))
-    ids = []
-    for index, obstacle in enumerate(world.obstacles):
-        if isinstance(obstacle, Box):
-            shape = DrakeBox(*obstacle.size)
-            rotation = RotationMatrix.MakeZRotation(obstacle.yaw)
-        else:
-            shape = DrakeCylinder(obstacle.radius, obstacle.height)
-            rotation = RotationMatrix()
-        X_WG = RigidTransform(rotation, [*obstacle.center, obstacle.height / 2])
-        geometry_id = scene_graph.RegisterAnchoredGeometry(
-            source_id, GeometryInstance(X_WG, shape, f"{obstacle.tag}_{index}"))
-        colour = _COLOURS.get(obstacle.tag, _DEFAULT_COLOUR)
-        scene_graph.AssignRole(source_id, geometry_id, _perception(colour, _OBSTACLE_LABEL))
-        scene_graph.AssignRole(source_id, geometry_id, ProximityProperties())
-        scene_graph.AssignRole(source_id, geometry_id, _illustration(colour))
-        ids.append(geometry_id)
-    return WorldGeometry(source_id, ground_id, tuple(ids))
+    ids = tuple(scene_graph.RegisterAnchoredGeometry(source_id, instance)
+                for instance in obstacle_instances(world))
+    return WorldGeometry(source_id, ground_id, ids)
