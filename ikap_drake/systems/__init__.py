@@ -4,11 +4,30 @@
 - :class:`DepthCameraConfig`, :func:`add_world_and_depth_camera`
   (:class:`DepthCameraRig` handles) and :class:`DepthRenderer`: a headless
   RenderEngineVtk depth camera on the vehicle.
+- :class:`DubinsPlant`, :class:`BicyclePlant` (:class:`VehiclePlant`): the
+  shared kinematics as continuous-time plants.
+- :class:`PlannerSystem` (a trained network) and :class:`ScriptedPlanner`:
+  fixed-rate planners writing a :class:`ReferencePath` in the world frame.
+- :class:`PidTracker`, :class:`MpcTracker`: fixed-rate trackers with the
+  same ports.
+- :class:`EpisodeMonitor` (:class:`MonitorConfig`, :class:`Outcome`) and
+  :class:`ReferencePathLogger`: how an episode ends and what it planned;
+  :class:`ReferencePathVisualizer` draws the current plan in Meshcat.
 """
 
 from ikap_drake.systems._camera import (DepthCameraConfig, DepthCameraRig, DepthRenderer,
                                         add_world_and_depth_camera)
+from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
+                                             PidTrackerConfig, relative_poses)
+from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
+from ikap_drake.systems._planner_system import PlannerSystem, ScriptedPlanner, compose_poses
+from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
+from ikap_drake.systems._recording import ReferencePathLogger
+from ikap_drake.systems._reference_path import (PathProjection, ReferencePath,
+                                                point_at_arc_length, project_onto_path)
+from ikap_drake.systems._timing import WallTimer
+from ikap_drake.systems._visualization import ReferencePathVisualizer
 
 __all__ = [
     "DepthCameraConfig",
@@ -17,4 +36,26 @@ __all__ = [
     "VehiclePoseSource",
     "add_world_and_depth_camera",
     "planar_to_rigid_transform",
+    # closed loop
+    "BicyclePlant",
+    "DubinsPlant",
+    "EpisodeMonitor",
+    "MonitorConfig",
+    "MpcTracker",
+    "MpcTrackerConfig",
+    "Outcome",
+    "PathProjection",
+    "PidTracker",
+    "PidTrackerConfig",
+    "PlannerSystem",
+    "ReferencePath",
+    "ReferencePathLogger",
+    "ReferencePathVisualizer",
+    "ScriptedPlanner",
+    "VehiclePlant",
+    "WallTimer",
+    "compose_poses",
+    "point_at_arc_length",
+    "project_onto_path",
+    "relative_poses",
 ]

@@ -1,0 +1,159 @@
+"""Closed-loop simulation speed: simulated seconds per wall second.
+
+One episode per row in a seeded forest world with the full loop of
+``ikap_drake.diagrams.build_closed_loop``: RgbdSensor depth rendered at the
+planner rate, the ``cpu`` planner network (untrained weights: the latency is
+that of a trained one) at 10 Hz, each controller (PID, MPC) at 50 Hz, the
+bicycle plant and the monitors. The end conditions are switched off so that
+every episode runs the same simulated time (the untrained planner would
+soon collide). The baseline row per controller replaces the planner by the
+network-free ScriptedPlanner (no rendering, no network), which isolates the
+cost of the controller and of Drake.
+
+Wall time is split into rendering (evaluating the camera inside the planner
+update), network (``Planner.plan``), controller (its updates) and the rest
+(integration, monitors, loggers, Drake's event handling). The machine is
+shared with other jobs: each row is repeated and the medians are reported.
+The target is >= 10x real time. Prints a table and a final JSON line.
+
+Example:
+    python benchmarks/closed_loop.py
+    python benchmarks/closed_loop.py --repeats 5 --duration 30 --camera 640x360
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
+from ikap_drake.planning import Planner, PlannerNetwork, preset
+from ikap_drake.systems import DepthCameraConfig, MonitorConfig, ScriptedPlanner
+from ikap_drake.worlds import WORLD_FAMILIES, make_world, sample_start_goal
+
+TARGET_REALTIME_FACTOR = 10.0
+PARTS = ("render", "network", "controller", "other")
+
+
+def resolution(text: str) -> tuple[int, int]:
+    """Parses ``WIDTHxHEIGHT`` (pixels) into (width, height)."""
+    try:
+        width, height = (int(part) for part in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected WIDTHxHEIGHT such as 160x90, got {text!r}") from None
+    if width < 1 or height < 1:
+        raise argparse.ArgumentTypeError(f"resolution must be positive, got {text!r}")
+    return width, height
+
+
+def positive(kind):
+    def parse(text):
+        value = kind(text)
+        if value <= 0:
+            raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
+        return value
+    return parse
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--world", default="forest", choices=sorted(WORLD_FAMILIES),
+                        help="world family (default forest)")
+    parser.add_argument("--world-size", type=positive(float), default=30.0,
+                        help="side of the world, meters (default 30)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="world, start/goal and network seed (default 0)")
+    parser.add_argument("--duration", type=positive(float), default=20.0,
+                        help="simulated seconds per episode (default 20)")
+    parser.add_argument("--repeats", type=positive(int), default=3,
+                        help="episodes per row; medians are reported (default 3)")
+    parser.add_argument("--controllers", nargs="+", default=["pid", "mpc"],
+                        choices=["pid", "mpc"], help="controllers to time")
+    parser.add_argument("--camera", type=resolution, default=(160, 90),
+                        help="depth image WIDTHxHEIGHT (default 160x90, the cpu "
+                             "preset's input)")
+    parser.add_argument("--threads", type=positive(int), default=1,
+                        help="torch threads (default 1)")
+    return parser.parse_args(argv)
+
+
+def time_row(loop, start_goal, duration, repeats, label):
+    """Runs ``repeats`` episodes; returns per-episode realtime factors and
+    per-part wall milliseconds per simulated second, and per-call ms."""
+    factors, parts, calls = [], {p: [] for p in PARTS}, {}
+    # A short untimed episode first: torch's and VTK's first calls are slow.
+    run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG, max_time=1.0)
+    for _ in tqdm(range(repeats), desc=label, leave=False):
+        result = run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG,
+                             max_time=duration)
+        factors.append(result.realtime_factor)
+        for part in PARTS:
+            parts[part].append(1e3 * result.timings[part] / result.time)
+        timers = {"render": getattr(loop.planner, "render_timer", None),
+                  "network": getattr(loop.planner, "network_timer", None),
+                  "controller": loop.controller.timer}
+        for name, timer in timers.items():
+            if timer is not None and timer.count:
+                calls.setdefault(name, []).append(1e3 * timer.seconds / timer.count)
+    return {"realtime_factor": statistics.median(factors),
+            "realtime_factors": factors,
+            "ms_per_simulated_second": {p: statistics.median(v) for p, v in parts.items()},
+            "ms_per_call": {name: statistics.median(v) for name, v in calls.items()}}
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    world = make_world(args.world, args.seed, size=args.world_size)
+    start_goal = sample_start_goal(world, np.random.default_rng(args.seed), min_distance=10.0)[0]
+    planner = Planner(PlannerNetwork(preset("cpu")))
+    width, height = args.camera
+    # No end conditions: every episode simulates the full duration.
+    monitor = MonitorConfig(goal_tolerance=None, deadlock_window=None,
+                            untrackable_duration=None)
+    rows = {}
+    for controller in args.controllers:
+        config = ClosedLoopConfig(controller=controller, plant=PlantConfig("bicycle", 1.46),
+                                  camera=DepthCameraConfig(width=width, height=height),
+                                  monitor=monitor, collision_check="esdf")
+        for name, block in ((f"{controller} + scripted planner (baseline)",
+                             ScriptedPlanner(path_W=start_goal.path_W)),
+                            (f"{controller} + cpu planner + depth", planner)):
+            loop = build_closed_loop(world=world, planner=block, config=config)
+            rows[name] = time_row(loop, start_goal, args.duration, args.repeats, name)
+
+    print(f"\nClosed loop, {args.world} world {args.world_size:g} m (seed {args.seed}), "
+          f"{args.duration:g} s simulated x {args.repeats}, camera {width}x{height}, "
+          f"{args.threads} torch thread(s); medians")
+    header = ("| loop | sim s / wall s | render | network | controller | other "
+              "| ms per call (render / network / controller) |")
+    print(header)
+    print("|" + "---|" * 7)
+    for name, row in rows.items():
+        ms = row["ms_per_simulated_second"]
+        per_call = " / ".join(f"{row['ms_per_call'][k]:.2f}" if k in row["ms_per_call"]
+                              else "-" for k in ("render", "network", "controller"))
+        print(f"| {name} | {row['realtime_factor']:.1f}x | " +
+              " | ".join(f"{ms[p]:.1f}" for p in PARTS) + f" | {per_call} |")
+    print("(render, network, controller, other: wall ms per simulated second)")
+    full = {name: row["realtime_factor"] for name, row in rows.items() if "cpu planner" in name}
+    summary = {"benchmark": "closed_loop", "world": args.world, "world_size": args.world_size,
+               "seed": args.seed, "duration": args.duration, "repeats": args.repeats,
+               "camera": [width, height], "threads": args.threads,
+               "target_realtime_factor": TARGET_REALTIME_FACTOR,
+               "meets_target": {name: factor >= TARGET_REALTIME_FACTOR
+                                for name, factor in full.items()},
+               "rows": rows}
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()

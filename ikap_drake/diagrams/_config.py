@@ -1,0 +1,143 @@
+"""The one configuration object of a closed loop, JSON round-trippable."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
+from ikap_drake.systems import (DepthCameraConfig, MonitorConfig, MpcTracker, MpcTrackerConfig,
+                                PidTracker, PidTrackerConfig, VehiclePlant)
+
+__all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig"]
+
+PLANTS = ("dubins", "bicycle")
+CONTROLLERS = ("pid", "mpc")
+COLLISION_CHECKS = ("esdf", "scene_graph", "both", "none")
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Which vehicle the loop drives.
+
+    Args:
+        kind: ``"dubins"`` (input: speed, turn rate) or ``"bicycle"``
+            (input: speed, steering angle).
+        turning_radius: R_min in meters; for the bicycle it sets
+            ``max_steering = atan(wheelbase / R_min)``; None (Dubins only):
+            no limit.
+        wheelbase: the bicycle's L, meters.
+        max_speed: optional speed limit, m/s.
+    """
+
+    kind: str = "bicycle"
+    turning_radius: float | None = 1.46
+    wheelbase: float = 0.5
+    max_speed: float | None = None
+
+    def __post_init__(self):
+        if self.kind not in PLANTS:
+            raise ValueError(f"PlantConfig: kind must be one of {PLANTS}, got {self.kind!r}")
+        if self.kind == "bicycle" and self.turning_radius is None:
+            raise ValueError("PlantConfig: the bicycle needs a turning_radius (meters)")
+        self.make_model()  # the models validate the numbers
+
+    def make_model(self) -> VehicleModel:
+        if self.kind == "dubins":
+            return DubinsCar(self.turning_radius, self.max_speed)
+        return KinematicBicycle.from_turning_radius(self.turning_radius, self.wheelbase,
+                                                    self.max_speed)
+
+    def make_plant(self) -> VehiclePlant:
+        return VehiclePlant(self.make_model())
+
+    def to_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+@dataclass(frozen=True)
+class ClosedLoopConfig:
+    """Everything that fixes a closed loop except the world and the planner.
+
+    Args:
+        controller: ``"pid"`` or ``"mpc"``.
+        plant: the vehicle.
+        pid, mpc: the controllers' settings (only the chosen one is used).
+        planner_period: planning period, seconds (10 Hz); None plans once.
+        reference_dt: time between reference poses, seconds.
+        camera: the depth camera.
+        monitor: the episode's end conditions.
+        collision_check: ``"esdf"`` (the world's signed distance field),
+            ``"scene_graph"`` (penetration of the vehicle body), ``"both"``
+            or ``"none"`` (e.g. for timing runs).
+        log_period: sampling period of the executed path, seconds.
+    """
+
+    controller: str = "mpc"
+    plant: PlantConfig = field(default_factory=PlantConfig)
+    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
+    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+    planner_period: float | None = 0.1
+    reference_dt: float = 0.1
+    camera: DepthCameraConfig = field(default_factory=DepthCameraConfig)
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)
+    collision_check: str = "esdf"
+    log_period: float = 0.02
+
+    def __post_init__(self):
+        if self.controller not in CONTROLLERS:
+            raise ValueError(f"ClosedLoopConfig: controller must be one of {CONTROLLERS}, "
+                             f"got {self.controller!r}")
+        if self.collision_check not in COLLISION_CHECKS:
+            raise ValueError(f"ClosedLoopConfig: collision_check must be one of "
+                             f"{COLLISION_CHECKS}, got {self.collision_check!r}")
+        for name in ("reference_dt", "log_period", "planner_period"):
+            value = getattr(self, name)
+            if value is None and name == "planner_period":
+                continue
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise ValueError(f"ClosedLoopConfig: {name} must be positive seconds, "
+                                 f"got {value!r}")
+
+    def make_controller(self, model: VehicleModel):
+        """The configured tracker for the plant ``model``."""
+        if self.controller == "pid":
+            return PidTracker(model, self.pid)
+        return MpcTracker(model, self.mpc)
+
+    @property
+    def control_period(self) -> float:
+        return self.pid.period if self.controller == "pid" else self.mpc.period
+
+    def with_controller(self, controller: str) -> "ClosedLoopConfig":
+        """This config with another controller (everything else unchanged)."""
+        return replace(self, controller=controller)
+
+    def to_dict(self) -> dict:
+        return {"controller": self.controller, "plant": self.plant.to_dict(),
+                "pid": self.pid.to_dict(), "mpc": self.mpc.to_dict(),
+                "planner_period": self.planner_period, "reference_dt": self.reference_dt,
+                "camera": self.camera.to_dict(), "monitor": self.monitor.to_dict(),
+                "collision_check": self.collision_check, "log_period": self.log_period}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "ClosedLoopConfig":
+        """Inverse of :meth:`to_dict`; missing fields take their defaults."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"ClosedLoopConfig: unknown fields {unknown}; valid: "
+                             f"{sorted(known)}")
+        nested = {"plant": PlantConfig, "pid": PidTrackerConfig, "mpc": MpcTrackerConfig,
+                  "monitor": MonitorConfig}
+        values = {}
+        for name, value in data.items():
+            if name in nested:
+                try:
+                    value = nested[name](**value)
+                except TypeError as error:
+                    raise ValueError(f"ClosedLoopConfig.{name}: {error}") from None
+            elif name == "camera":
+                value = DepthCameraConfig.from_dict(value)
+            values[name] = value
+        return cls(**values)

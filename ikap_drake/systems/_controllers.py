@@ -1,0 +1,369 @@
+r"""Fixed-rate path trackers: a lookahead PID and a receding-horizon MPC.
+
+Both read the vehicle ``state`` X_WB and the planner's ``reference_path`` (a
+:class:`~ikap_drake.systems.ReferencePath` in the world frame) and hold the
+plant input ``actuation`` between updates (discrete state, zero-order hold),
+so they swap without rewiring and never form an algebraic loop. Both drive
+any :class:`~ikap_drake.kinematics.VehicleModel`:
+
+- :class:`PidTracker` computes a desired body twist (speed, curvature) and
+  turns it into the plant's input with the model's ``input_for_twist``
+  (curvature clipped just inside :math:`1/R_{\min}`), so the same gains drive
+  the Dubins car and the bicycle.
+- :class:`MpcTracker` optimises the plant model's own inputs with
+  :class:`~ikap_drake.mpc.TrackingMPC`, whose model saturates exactly as the
+  plant does.
+
+With an empty reference (no plan yet) both output zero actuation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from pydrake.common.value import Value
+from pydrake.systems.framework import LeafSystem
+
+from ikap_drake.kinematics import VehicleModel, wrap_angle
+from ikap_drake.mpc import TrackingMPC
+from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
+                                                project_onto_path)
+from ikap_drake.systems._timing import WallTimer
+
+__all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig",
+           "relative_poses"]
+
+# Fractions of the Gauss-Newton step tried by MpcTracker (0: keep the inputs).
+_STEP_FRACTIONS = (1.0, 0.5, 0.25, 0.0)
+
+
+def relative_poses(X_WB: np.ndarray, X_WP: np.ndarray) -> np.ndarray:
+    """Poses X_BP (..., 3) of P seen from B, given X_WB (3,) and X_WP (..., 3)
+    (numpy twin of :func:`ikap_drake.kinematics.relative`)."""
+    cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
+    dx, dy = X_WP[..., 0] - X_WB[0], X_WP[..., 1] - X_WB[1]
+    return np.stack((cos * dx + sin * dy, -sin * dx + cos * dy, X_WP[..., 2] - X_WB[2]), -1)
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def _check_positive(owner: str, **values) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+            raise ValueError(f"{owner}: {name} must be a positive number, got {value!r}")
+
+
+def _check_non_negative(owner: str, **values) -> None:
+    for name, value in values.items():
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ValueError(f"{owner}: {name} must be a non-negative number, got {value!r}")
+
+
+class _Tracker(LeafSystem):
+    """Ports, state and the periodic update shared by the trackers; a
+    subclass implements ``_control(time, X_WB, reference, memory)``."""
+
+    def __init__(self, model: VehicleModel, period: float, initial_memory: np.ndarray):
+        super().__init__()
+        if not isinstance(model, VehicleModel):
+            raise ValueError(f"{type(self).__name__} needs a VehicleModel, got "
+                             f"{type(model).__name__}")
+        self.model, self.period = model, float(period)
+        self._initial_memory = np.asarray(initial_memory, dtype=np.float64)
+        self._state_port = self.DeclareVectorInputPort("state", 3)
+        self._reference_path_port = self.DeclareAbstractInputPort(
+            "reference_path", Value(ReferencePath.empty()))
+        self._actuation_index = self.DeclareDiscreteState(2)
+        self._memory_index = self.DeclareDiscreteState(self._initial_memory)
+        self._actuation_port = self.DeclareStateOutputPort("actuation", self._actuation_index)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
+        self.timer = WallTimer()
+        """Wall time spent in the control updates."""
+
+    def get_state_input_port(self):
+        return self._state_port
+
+    def get_reference_path_input_port(self):
+        return self._reference_path_port
+
+    def get_actuation_output_port(self):
+        return self._actuation_port
+
+    def _update(self, context, discrete_state):
+        with self.timer:
+            reference = self._reference_path_port.Eval(context)
+            if reference.is_empty:
+                actuation, memory = np.zeros(2), self._initial_memory
+            else:
+                actuation, memory = self._control(
+                    context.get_time(), self._state_port.Eval(context), reference,
+                    context.get_discrete_state(self._memory_index).value())
+            discrete_state.get_mutable_vector(self._actuation_index).SetFromVector(actuation)
+            discrete_state.get_mutable_vector(self._memory_index).SetFromVector(memory)
+
+    def _input_for_twist(self, v: float, omega: float) -> np.ndarray:
+        with torch.inference_mode():
+            return self.model.input_for_twist(torch.tensor(v, dtype=torch.float64),
+                                              torch.tensor(omega, dtype=torch.float64)).numpy()
+
+
+@dataclass(frozen=True)
+class PidTrackerConfig:
+    """Gains of :class:`PidTracker`.
+
+    Args:
+        period: control period, seconds (default 50 Hz).
+        lookahead_distance: L, how far along the path the aim point lies, m.
+        kp: proportional gain, curvature (1/m) per radian of aim angle;
+            ``2 / L`` is pure pursuit for small angles.
+        ki: integral gain, 1/m per rad s.
+        kd: derivative gain, 1/m per rad/s.
+        integral_limit: bound on the integral of the aim angle, rad s
+            (anti-windup).
+        speed_gain: along-track gain, (m/s) per meter the vehicle lags the
+            time-parameterised reference.
+        max_speed: speed command bound, m/s.
+    """
+
+    period: float = 0.02
+    lookahead_distance: float = 1.0
+    kp: float = 2.0
+    ki: float = 0.1
+    kd: float = 0.05
+    integral_limit: float = 0.5
+    speed_gain: float = 1.0
+    max_speed: float = 2.0
+
+    def __post_init__(self):
+        _check_positive("PidTrackerConfig", period=self.period,
+                        lookahead_distance=self.lookahead_distance, max_speed=self.max_speed)
+        _check_non_negative("PidTrackerConfig", kp=self.kp, ki=self.ki, kd=self.kd,
+                            integral_limit=self.integral_limit, speed_gain=self.speed_gain)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class PidTracker(_Tracker):
+    r"""Heading / cross-track PID toward a lookahead point on the reference.
+
+    .. pydrake_system::
+
+        name: PidTracker
+        input_ports:
+        - state
+        - reference_path
+        output_ports:
+        - actuation
+
+    Every ``period`` seconds, with B the vehicle at p_WB and heading psi:
+
+    1. project p_WB onto the reference polyline: arc length :math:`s^*`;
+    2. aim at the point A at arc length :math:`s^* + L` (the path end if
+       closer) and take the aim angle
+       :math:`\alpha = \angle(p_{WA} - p_{WB}) - \psi` (wrapped). It mixes
+       heading and cross-track error: on a straight path
+       :math:`\alpha = \Delta\psi - \arctan(d / L)` for a lateral offset d;
+    3. curvature :math:`\kappa = k_p\alpha + k_i\int\alpha\,dt + k_d\dot\alpha`
+       (integral clamped to ``integral_limit``);
+    4. speed :math:`v = \text{clip}(v_{ref}(t) + k_s (s_{ref}(t) - s^*), 0,
+       v_{\max})` with :math:`s_{ref}(t)`, :math:`v_{ref}(t)` the arc length
+       and speed of the time-parameterised reference at time t, so the
+       vehicle keeps to the plan's schedule; it only drives forward;
+    5. ``actuation = model.input_for_twist(v, kappa v)``: the model clips the
+       curvature just inside its limit and maps the twist to its own input
+       (turn rate for the Dubins car, steering angle for the bicycle).
+
+    Args:
+        model: the plant's vehicle model.
+        config: the gains.
+    """
+
+    def __init__(self, model: VehicleModel, config: PidTrackerConfig = PidTrackerConfig()):
+        # memory: (has previous aim angle, previous aim angle, integral)
+        super().__init__(model, config.period, np.zeros(3))
+        self.config = config
+
+    def _control(self, time, X_WB, reference, memory):
+        c = self.config
+        points = reference.X_WP[:, :2]
+        arc_lengths = reference.arc_lengths()
+        projection = project_onto_path(points, X_WB[:2], arc_lengths)
+        aim = point_at_arc_length(points, arc_lengths,
+                                  projection.arc_length + c.lookahead_distance)
+        alpha = _wrap(math.atan2(aim[1] - X_WB[1], aim[0] - X_WB[0]) - X_WB[2])
+        has_previous, previous, integral = memory
+        integral = min(max(integral + alpha * c.period, -c.integral_limit), c.integral_limit)
+        derivative = _wrap(alpha - previous) / c.period if has_previous else 0.0
+        curvature = c.kp * alpha + c.ki * integral + c.kd * derivative
+        # The schedule: where and how fast the reference is at this time.
+        last = reference.num_poses - 1
+        index = min(max((time - reference.start_time) / reference.dt, 0.0), float(last))
+        i = min(int(index), max(last - 1, 0))
+        if last > 0:
+            v_reference = (arc_lengths[i + 1] - arc_lengths[i]) / reference.dt
+            s_reference = arc_lengths[i] + (index - i) * (arc_lengths[i + 1] - arc_lengths[i])
+        else:
+            v_reference, s_reference = 0.0, 0.0
+        v = v_reference + c.speed_gain * (s_reference - projection.arc_length)
+        v = min(max(v, 0.0), c.max_speed)
+        return self._input_for_twist(v, curvature * v), np.array([1.0, alpha, integral])
+
+
+@dataclass(frozen=True)
+class MpcTrackerConfig:
+    """Settings of :class:`MpcTracker`.
+
+    Args:
+        period: control period, seconds (default 50 Hz).
+        dt: MPC step, seconds (the reference's 0.1 s by default).
+        horizon: MPC steps T (prediction ``T * dt`` seconds).
+        Q, R, Q_terminal: :class:`~ikap_drake.mpc.TrackingMPC` weights on
+            (x, y, yaw) errors and on the inputs.
+        iterations_per_step: Gauss-Newton steps per control update
+            (1: real-time iteration).
+        first_solve_iterations: iteration cap of the cold first solve.
+        tolerance: the first solve's convergence tolerance, input units.
+    """
+
+    period: float = 0.02
+    dt: float = 0.1
+    horizon: int = 15
+    Q: tuple[float, float, float] = (1.0, 1.0, 0.1)
+    R: tuple[float, float] = (0.01, 0.01)
+    Q_terminal: tuple[float, float, float] | None = None
+    iterations_per_step: int = 1
+    first_solve_iterations: int = 20
+    tolerance: float = 1e-3
+
+    def __post_init__(self):
+        _check_positive("MpcTrackerConfig", period=self.period, dt=self.dt,
+                        tolerance=self.tolerance)
+        for name in ("horizon", "iterations_per_step", "first_solve_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"MpcTrackerConfig: {name} must be an integer >= 1, "
+                                 f"got {value!r}")
+        for name in ("Q", "R", "Q_terminal"):
+            value = getattr(self, name)
+            if value is not None:
+                object.__setattr__(self, name, tuple(float(x) for x in value))
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+class MpcTracker(_Tracker):
+    r"""Receding-horizon MPC on the plant's own model, by real-time iteration.
+
+    .. pydrake_system::
+
+        name: MpcTracker
+        input_ports:
+        - state
+        - reference_path
+        output_ports:
+        - actuation
+
+    Every ``period`` seconds at time t: sample the reference at
+    :math:`t + k\,dt`, k = 0..T (held after its last pose), express it in the
+    vehicle frame B and improve the inputs :math:`\mathbf{u}_{0:T-1}` of
+    :class:`~ikap_drake.mpc.TrackingMPC`'s problem (same model, weights and
+    wrapped heading error, :math:`x_0 = 0`); output :math:`\mathbf{u}_0`.
+
+    Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
+    solution, shifted by the elapsed time (linear interpolation, last input
+    held), is the linearisation point, and each update takes
+    ``iterations_per_step`` full Gauss-Newton steps of the condensed problem
+
+    .. math::
+
+        (\textstyle\sum_t \mathbf{S}_t^\top\mathbf{Q}_t\mathbf{S}_t + \bar{\mathbf{R}})
+        \,\delta\mathbf{u} = -(\textstyle\sum_t \mathbf{S}_t^\top\mathbf{Q}_t
+        \tilde{\mathbf{x}}_t + \bar{\mathbf{R}}\mathbf{u}),
+
+    with :math:`\mathbf{S}_t = \partial\mathbf{x}_t/\partial\mathbf{u}` from
+    the model's closed-form ``linearize_rollout``; the iterates converge
+    over consecutive updates while the reference moves slowly, and its fixed
+    point is the MPC's optimum. The first update of an episode (and any
+    update whose step is not finite) solves cold with ``TrackingMPC`` itself,
+    up to ``first_solve_iterations``.
+
+    The inputs are the model's own (unsaturated) inputs; the plant applies
+    the same saturation the MPC predicted with, so the speed and
+    turning-radius limits hold by construction.
+
+    Args:
+        model: the plant's vehicle model.
+        config: the settings.
+
+    Attributes:
+        cold_solves: how many updates solved cold (for profiling).
+    """
+
+    def __init__(self, model: VehicleModel, config: MpcTrackerConfig = MpcTrackerConfig()):
+        T = config.horizon
+        # memory: (time of the last solve, NaN before the first; its T inputs)
+        super().__init__(model, config.period, np.concatenate(([math.nan], np.zeros(2 * T))))
+        self.config = config
+        self.mpc = TrackingMPC(model, config.dt, Q=config.Q, R=config.R,
+                               Q_terminal=config.Q_terminal,
+                               max_iterations=config.first_solve_iterations,
+                               tolerance=config.tolerance)
+        # Q_t for t = 1..T, as TrackingMPC weighs them: (T, 3, 3)
+        self._weights = torch.cat((self.mpc.Q.expand(T - 1, 3, 3), self.mpc.Q_terminal[None]))
+        self._input_weight = torch.kron(torch.eye(T, dtype=torch.float64), self.mpc.R)
+        self._x_init = torch.zeros(1, 3, dtype=torch.float64)
+        self._fractions = torch.tensor(_STEP_FRACTIONS, dtype=torch.float64).view(-1, 1, 1)
+        self._steps = np.arange(T + 1) * config.dt
+        self._knots = np.arange(T)
+        self.cold_solves = 0
+
+    def _gauss_newton_step(self, target: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
+        """One Gauss-Newton step of the MPC problem from inputs u (1, T, 2),
+        with a backtracking choice among the step fractions
+        :data:`_STEP_FRACTIONS` (0 included, so the cost never rises)."""
+        T = self.config.horizon
+        rollout = self.model.linearize_rollout(self._x_init, u, self.config.dt)
+        x, S = rollout.X, rollout.S[:, 1:].reshape(1, T, 3, 2 * T)
+        QS = (self._weights @ S).view(1, 3 * T, 2 * T)
+        e = x[:, 1:] - target[:, 1:]
+        e = torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1).view(1, 1, 3 * T)
+        H = torch.baddbmm(self._input_weight, S.view(1, 3 * T, 2 * T).mT, QS)
+        g = (e @ QS).view(1, 2 * T) + u.view(1, 2 * T) @ self._input_weight
+        factor, info = torch.linalg.cholesky_ex(H)
+        if info.item() != 0:
+            return u
+        du = torch.cholesky_solve(g.unsqueeze(-1), factor).view(1, T, 2)
+        candidates = u - self._fractions * du  # (L, T, 2)
+        costs = self.mpc.tracking_cost(
+            self.model.rollout(self._x_init, candidates, self.config.dt), candidates, target)
+        best = int(torch.argmin(torch.nan_to_num(costs, nan=math.inf)))
+        return candidates[best:best + 1]
+
+    def _control(self, time, X_WB, reference, memory):
+        T = self.config.horizon
+        X_BP = relative_poses(X_WB, reference.sample(time + self._steps))
+        target = torch.from_numpy(X_BP).unsqueeze(0)
+        u = None
+        with torch.inference_mode():
+            if not math.isnan(memory[0]):
+                previous = memory[1:].reshape(T, 2)
+                shifted = self._knots + (time - memory[0]) / self.config.dt
+                u = torch.from_numpy(np.stack(
+                    [np.interp(shifted, self._knots, previous[:, i]) for i in range(2)],
+                    axis=-1)).unsqueeze(0)
+                for _ in range(self.config.iterations_per_step):
+                    u = self._gauss_newton_step(target, u)
+                if not torch.isfinite(u).all():
+                    u = None
+            if u is None:
+                self.cold_solves += 1
+                u = self.mpc(target).inputs
+        inputs = u[0].numpy()
+        return inputs[0], np.concatenate(([time], inputs.ravel()))

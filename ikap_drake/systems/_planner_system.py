@@ -1,0 +1,227 @@
+r"""Planner blocks: a trained network (:class:`PlannerSystem`) or a scripted
+path (:class:`ScriptedPlanner`), with the same ports so they swap.
+
+A planner samples its inputs at a fixed rate (or once, at initialization)
+and holds its output in abstract state: ``reference_path`` is a
+:class:`~ikap_drake.systems.ReferencePath` of world poses
+:math:`X_{WP_i} = X_{WB}(t_0)\,X_{BP_i}` whose pose i belongs to time
+:math:`t_0 + i\,dt`, :math:`t_0` the planning instant.
+
+Being state, the outputs do not depend on the inputs at the same instant,
+so the loop camera -> planner -> controller -> plant -> camera has no
+algebraic loop. Drake applies unrestricted updates (planners) before
+discrete ones (controllers) at the same instant, so a controller that
+updates at a planning instant already tracks the new plan. (Event times are
+``k * period`` in floating point: ``3 * 0.1 != 15 * 0.02``, so at some
+planning instants the 50 Hz controller runs 4e-17 s earlier and sees the
+new plan one control period, 20 ms, later.)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from pydrake.common.value import Value
+from pydrake.systems.framework import LeafSystem
+from pydrake.systems.sensors import ImageDepth32F
+
+from ikap_drake.planning import Planner
+from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
+                                                project_onto_path)
+from ikap_drake.systems._timing import WallTimer
+
+__all__ = ["PlannerSystem", "ScriptedPlanner", "compose_poses"]
+
+
+def compose_poses(X_WB: np.ndarray, X_BP: np.ndarray) -> np.ndarray:
+    """Poses X_WP (..., 3) from X_WB (3,) and X_BP (..., 3) (numpy twin of
+    :func:`ikap_drake.kinematics.compose`)."""
+    cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
+    x, y = X_BP[..., 0], X_BP[..., 1]
+    return np.stack((X_WB[0] + cos * x - sin * y, X_WB[1] + sin * x + cos * y,
+                     X_WB[2] + X_BP[..., 2]), -1)
+
+
+class _PlannerBase(LeafSystem):
+    """Ports, state and the update schedule shared by the planners; a
+    subclass implements ``_plan(context, X_WB, p_WG) -> (X_WP, probability)``."""
+
+    def __init__(self, period: float | None, reference_dt: float):
+        super().__init__()
+        if period is not None and not (math.isfinite(period) and period > 0):
+            raise ValueError(f"{type(self).__name__}: period must be positive seconds or "
+                             f"None (plan once), got {period!r}")
+        if not (math.isfinite(reference_dt) and reference_dt > 0):
+            raise ValueError(f"{type(self).__name__}: reference_dt must be positive "
+                             f"seconds, got {reference_dt!r}")
+        self.period, self.reference_dt = period, float(reference_dt)
+        self._depth_image_port = self.DeclareAbstractInputPort(
+            "depth_image", Value(ImageDepth32F()))
+        self._state_port = self.DeclareVectorInputPort("state", 3)
+        self._goal_port = self.DeclareVectorInputPort("goal", 2)
+        self._path_index = self.DeclareAbstractState(Value(ReferencePath.empty()))
+        self._probability_index = self.DeclareDiscreteState(1)
+        self._reference_path_port = self.DeclareStateOutputPort("reference_path",
+                                                                self._path_index)
+        self._collision_probability_port = self.DeclareStateOutputPort(
+            "collision_probability", self._probability_index)
+        if period is None:
+            self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
+        else:
+            self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+
+    def get_depth_image_input_port(self):
+        return self._depth_image_port
+
+    def get_state_input_port(self):
+        return self._state_port
+
+    def get_goal_input_port(self):
+        return self._goal_port
+
+    def get_reference_path_output_port(self):
+        return self._reference_path_port
+
+    def get_collision_probability_output_port(self):
+        return self._collision_probability_port
+
+    def _update(self, context, state):
+        X_WB = self._state_port.Eval(context)
+        X_WP, probability = self._plan(context, X_WB, self._goal_port.Eval(context))
+        state.get_mutable_abstract_state(self._path_index).set_value(
+            ReferencePath(X_WP, context.get_time(), self.reference_dt))
+        state.get_mutable_discrete_state(self._probability_index).SetFromVector([probability])
+
+
+class PlannerSystem(_PlannerBase):
+    """A trained depth-to-path planner (iKap or iPlanner) at a fixed rate.
+
+    .. pydrake_system::
+
+        name: PlannerSystem
+        input_ports:
+        - depth_image
+        - state
+        - goal
+        output_ports:
+        - reference_path
+        - collision_probability
+
+    ``depth_image`` is an ``ImageDepth32F`` in meters (connect RgbdSensor's
+    ``depth_image_32f``); ``state`` is X_WB = (x, y, yaw); ``goal`` is the
+    goal position p_WG = (x, y) in W, meters. Each update evaluates the
+    camera (so a plain ``RgbdSensor`` renders only at the planner's rate),
+    expresses the goal in the vehicle frame, runs :meth:`Planner.plan` and
+    stores the reference in world poses (module docstring).
+    ``collision_probability`` (1) is the network's predicted probability that
+    the path meets an obstacle.
+
+    Args:
+        planner: the :class:`~ikap_drake.planning.Planner` (e.g. from
+            ``load_planner``); run under ``torch.inference_mode``.
+        period: planning period, seconds (default 10 Hz); None plans once,
+            at initialization.
+        reference_dt: time between reference poses, seconds: the MPC step the
+            planner was trained with (0.1 s).
+
+    Attributes:
+        render_timer, network_timer: wall time spent rendering the depth
+            image and running the network.
+    """
+
+    def __init__(self, planner: Planner, period: float | None = 0.1,
+                 reference_dt: float = 0.1):
+        if not isinstance(planner, Planner):
+            raise ValueError(f"PlannerSystem needs a Planner (see load_planner), got "
+                             f"{type(planner).__name__}")
+        super().__init__(period, reference_dt)
+        self.planner = planner.eval()
+        self.render_timer, self.network_timer = WallTimer(), WallTimer()
+
+    def _plan(self, context, X_WB, p_WG):
+        with self.render_timer:
+            image = self._depth_image_port.Eval(context)
+            depth = torch.tensor(image.data[:, :, 0])  # a copy: the cache is reused
+        cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
+        dx, dy = p_WG[0] - X_WB[0], p_WG[1] - X_WB[1]
+        p_BG = torch.tensor([[cos * dx + sin * dy, -sin * dx + cos * dy]])
+        with self.network_timer:
+            result = self.planner.plan(depth[None], p_BG)
+            X_BP = result.reference[0].double().numpy()
+            probability = float(result.collision_probability[0])
+        return compose_poses(X_WB, X_BP), probability
+
+
+class ScriptedPlanner(_PlannerBase):
+    """A network-free planner: a straight line to the goal, or a given path.
+
+    .. pydrake_system::
+
+        name: ScriptedPlanner
+        input_ports:
+        - depth_image
+        - state
+        - goal
+        output_ports:
+        - reference_path
+        - collision_probability
+
+    The ports are those of :class:`PlannerSystem`; ``depth_image`` is never
+    evaluated (it may stay unconnected) and ``collision_probability`` is 0.
+    Each update lays ``num_poses`` poses ``speed * reference_dt`` meters
+    apart (stopping at the end) along
+
+    - without ``path_W``: the segment from the vehicle's position to the goal;
+    - with ``path_W``: the polyline, starting from the vehicle's closest point
+      on it (the ``goal`` input is then ignored).
+
+    Headings follow the path's segments.
+
+    Args:
+        path_W: optional (K, 2) polyline in W, meters.
+        speed: speed along the path, m/s.
+        num_poses: poses of each reference (T + 1).
+        period: planning period, seconds; None plans once, at initialization.
+        reference_dt: time between poses, seconds.
+    """
+
+    def __init__(self, path_W=None, speed: float = 1.0, num_poses: int = 26,
+                 period: float | None = 0.1, reference_dt: float = 0.1):
+        super().__init__(period, reference_dt)
+        if path_W is not None:
+            path_W = np.asarray(path_W, dtype=np.float64)
+            if path_W.ndim != 2 or path_W.shape[1] != 2 or len(path_W) < 2 \
+                    or not np.isfinite(path_W).all():
+                raise ValueError(f"ScriptedPlanner: path_W must be a finite (K, 2) array "
+                                 f"with K >= 2, got shape {path_W.shape}")
+        if not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"ScriptedPlanner: speed must be positive m/s, got {speed!r}")
+        if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
+            raise ValueError(f"ScriptedPlanner: num_poses must be an int >= 2, got "
+                             f"{num_poses!r}")
+        self.path_W, self.speed, self.num_poses = path_W, float(speed), num_poses
+        if path_W is not None:
+            steps = np.linalg.norm(np.diff(path_W, axis=0), axis=1)
+            self._arc_lengths = np.concatenate(([0.0], np.cumsum(steps)))
+
+    def _plan(self, context, X_WB, p_WG):
+        if self.path_W is None:
+            points = np.stack((X_WB[:2], np.asarray(p_WG, dtype=np.float64)))
+            arc_lengths = np.array([0.0, np.linalg.norm(points[1] - points[0])])
+            start = 0.0
+        else:
+            points, arc_lengths = self.path_W, self._arc_lengths
+            start = project_onto_path(points, X_WB[:2], arc_lengths).arc_length
+        s = np.minimum(start + self.speed * self.reference_dt * np.arange(self.num_poses),
+                       arc_lengths[-1])
+        positions = np.stack([point_at_arc_length(points, arc_lengths, value)
+                              for value in s])
+        segment = np.clip(np.searchsorted(arc_lengths, s, side="right") - 1, 0,
+                          len(points) - 2)
+        step = points[segment + 1] - points[segment]
+        yaw = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+        # Start the headings within pi of the vehicle's, as a network would.
+        yaw += 2 * math.pi * np.round((X_WB[2] - yaw[0]) / (2 * math.pi))
+        return np.column_stack((positions, yaw)), 0.0
