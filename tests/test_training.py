@@ -159,7 +159,7 @@ def test_killed_run_resumes_to_the_same_weights(tiny_data, tmp_path, monkeypatch
 
 def test_resume_refuses_a_different_configuration(tiny_data, tmp_path):
     train(tiny_config(tiny_data, tmp_path / "run", max_steps=1), progress=False)
-    with pytest.raises(CheckpointError, match="lr: 0.001 there, 0.01 now"):
+    with pytest.raises(CheckpointError, match="lr: 0.002 there, 0.01 now"):
         train(tiny_config(tiny_data, tmp_path / "run", max_steps=2, lr=0.01), resume=True,
               progress=False)
 

@@ -46,10 +46,10 @@ def _parser() -> argparse.ArgumentParser:
     add("--data", metavar="DIR", help="dataset made by `python -m ikap_drake.data generate` "
         "(default: the embedded default dataset, generated into the cache once)")
     add("--out", metavar="DIR", help="run directory (default: runs/<planner>__<preset>__s<seed>)")
-    add("--epochs", type=int, help="passes over the training items (default: 6)")
+    add("--epochs", type=int, help="passes over the training items (default: 10)")
     add("--max-steps", type=int, help="stop after this many optimiser steps")
     add("--batch-size", type=int, help="items per step over all processes (default: 64)")
-    add("--lr", type=float, help="peak AdamW learning rate (default: 1e-3)")
+    add("--lr", type=float, help="peak AdamW learning rate (default: 2e-3)")
     add("--seed", type=int, help="seed of the initialisation and item order (default: 0)")
     add("--device", help="torch device, e.g. cpu, cuda, cuda:1 (default: cpu)")
     add("--workers", type=int, help="DataLoader worker processes (default: 0)")

@@ -37,7 +37,7 @@ class TrainConfig:
     data: str | None = None
     """Dataset directory (``python -m ikap_drake.data generate``); None: the
     embedded default, generated once into the cache (see ``data_*``)."""
-    data_frames_per_env: int = 1500
+    data_frames_per_env: int = 3000
     """Frames per world family of the embedded default dataset."""
     data_worlds_per_env: int = 4
     """Worlds per family of the embedded default dataset (validation splits by world)."""
@@ -50,13 +50,13 @@ class TrainConfig:
 
     out: str | None = None
     """Run directory; None: ``runs/<planner>__<preset>__s<seed>``."""
-    epochs: int = 6
+    epochs: int = 10
     """Passes over the training items."""
     max_steps: int | None = None
     """Stop after this many optimiser steps in all (None: no limit)."""
     batch_size: int = 64
     """Items per optimiser step (over all processes)."""
-    lr: float = 1e-3
+    lr: float = 2e-3
     """Peak AdamW learning rate (cosine decay after a linear warm-up)."""
     weight_decay: float = 1e-3
     """AdamW weight decay."""
@@ -94,13 +94,13 @@ class TrainConfig:
 
     alpha: float = 1.0
     """Weight of the fear cost C_F (Eq. 7)."""
-    beta: float = 2.0
+    beta: float = 4.0
     """Weight of the environment cost C_E (Eq. 8)."""
     gamma: float = 1.0
     """Weight of the trajectory cost C_T (Eq. 9)."""
     gamma_goal: float = 4.0
     """gamma_1: goal term of C_T."""
-    gamma_straight: float = 1.5
+    gamma_straight: float = 0.5
     """gamma_2: straight, uniform path term of C_T."""
     gamma_tracking: float = 1.0
     """gamma_3: reference-vs-feasible tracking term of C_T (ikap only)."""
