@@ -47,6 +47,21 @@ def test_obstacle_free_loop_reaches_the_goal(controller, plant):
     assert json.loads(result.to_json())["config"]["controller"] == controller
 
 
+def test_a_loop_is_reset_between_episodes():
+    loop = build_closed_loop(world=WALL, config=ClosedLoopConfig(controller="mpc",
+                                                                 camera=SMALL_CAMERA))
+    first = run_episode(loop, X_WB_start=[0.0, 2.0, 0.0], p_WG=[2.0, 3.0], max_time=10.0)
+    crash = run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[8.0, 0.0], max_time=10.0)
+    again = run_episode(loop, X_WB_start=[0.0, 2.0, 0.0], p_WG=[2.0, 3.0], max_time=10.0)
+    assert first.outcome is again.outcome is Outcome.REACHED_GOAL
+    assert crash.outcome is Outcome.COLLISION
+    # Equal up to the integrator's step-size history (it starts from the
+    # last episode's step size).
+    np.testing.assert_allclose(first.path, again.path, atol=1e-9)
+    np.testing.assert_allclose(first.inputs, again.inputs, atol=1e-9)
+    assert [p.start_time for p in first.plans] == [p.start_time for p in again.plans]
+
+
 @pytest.mark.parametrize("collision_check", ["esdf", "scene_graph"])
 def test_driving_into_a_wall_ends_as_a_collision(collision_check):
     config = ClosedLoopConfig(controller="pid", plant=PlantConfig("dubins", None),

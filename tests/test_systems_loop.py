@@ -412,10 +412,15 @@ def test_monitor_goal_reached_and_deadlock():
     (outcome, waited), t, _ = run_monitor(config, [0.0, 0.0, 0.0], line_reference(),
                                           [3.0, 0.0], 10.0)
     assert outcome is Outcome.DEADLOCK and t == pytest.approx(2.0, abs=0.03)
-    # Circling at 1 m radius around a far goal: no net progress either.
+    # Circling at 1 m radius, a far goal: going nowhere, no net progress.
+    (outcome, spread), t, _ = run_monitor(config, [0.0, 0.0, 0.0], line_reference(),
+                                          [30.0, 0.0], 10.0, actuation=(1.0, 1.0))
+    assert outcome is Outcome.DEADLOCK and spread <= 1.0 + 1e-6
+    # Driving away from the goal (a detour) is going somewhere: no deadlock.
+    config = MonitorConfig(deadlock_window=2.0, deadlock_radius=0.5, untrackable_duration=None)
     (outcome, _), t, _ = run_monitor(config, [0.0, 0.0, 0.0], line_reference(),
-                                     [30.0, 0.0], 10.0, actuation=(1.0, 1.0))
-    assert outcome is Outcome.DEADLOCK
+                                     [-30.0, 0.0], 6.0, actuation=(1.0, 0.0))
+    assert outcome is Outcome.RUNNING
     # Disabled checks: the simulation runs out.
     config = MonitorConfig(goal_tolerance=None, deadlock_window=None, untrackable_duration=None)
     (outcome, _), t, _ = run_monitor(config, [0.0, 0.0, 0.0], line_reference(), [0.0, 0.0], 3.0)

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
+from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
@@ -51,6 +52,8 @@ class ClosedLoop:
         rig: the camera rig (SceneGraph, sensor, pose source).
         plant, controller, planner, monitor: the blocks.
         reference_logger, state_logger, actuation_logger: the recordings.
+        simulator: the Simulator (its monitor is the EpisodeMonitor's) that
+            :func:`~ikap_drake.diagrams.run_episode` reuses for every episode.
         meshcat, visualizer: Meshcat and its visualizer, or None.
     """
 
@@ -66,6 +69,7 @@ class ClosedLoop:
     reference_logger: ReferencePathLogger
     state_logger: VectorLogSink
     actuation_logger: VectorLogSink
+    simulator: Simulator
     meshcat: Meshcat | None = None
     visualizer: MeshcatVisualizer | None = None
 
@@ -166,5 +170,8 @@ def build_closed_loop(*, world: World, planner=None,
     builder.ExportOutput(monitor.get_outcome_output_port(), "outcome")
     diagram = builder.Build()
     diagram.set_name("closed_loop")
+    simulator = Simulator(diagram)
+    simulator.set_monitor(monitor.simulator_monitor)
     return ClosedLoop(diagram, config, world, esdf, rig, plant, controller, planner, monitor,
-                      reference_logger, state_logger, actuation_logger, meshcat, visualizer)
+                      reference_logger, state_logger, actuation_logger, simulator, meshcat,
+                      visualizer)

@@ -24,7 +24,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import torch
-from pydrake.systems.analysis import Simulator
 
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.systems import Outcome, ReferencePath, project_onto_path
@@ -162,8 +161,8 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
     """Simulates ``loop`` from ``X_WB_start`` toward ``p_WG`` until the
     monitor ends the episode or ``max_time`` passes (a timeout).
 
-    The diagram can be reused: each call starts from a fresh context at
-    t = 0 and clears the plan log.
+    The loop can be reused: each call resets its context to t = 0 and the
+    default state, and clears the logs.
 
     Args:
         loop: from :func:`~ikap_drake.diagrams.build_closed_loop`.
@@ -204,14 +203,30 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
         torch.set_num_threads(threads)
 
 
-def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeResult:
-    loop.reference_logger.clear()
-    timers = _reset_timers(loop)
-    simulator = Simulator(loop.diagram)
+def _reset(loop: ClosedLoop):
+    """The loop's simulator, its context back at t = 0 in the default state.
+
+    One Simulator and Context serve every episode of a loop: a new Context
+    clones SceneGraph's render engine, and the first render of a clone cost
+    50-70 ms here. Only the systems' states are reset (SceneGraph keeps its
+    geometry, a parameter); the logs are cleared."""
+    simulator = loop.simulator
     context = simulator.get_mutable_context()
+    context.SetTime(0.0)
+    for system in loop.diagram.GetSystems():
+        if system is not loop.rig.scene_graph:
+            system.SetDefaultContext(system.GetMyMutableContextFromRoot(context))
+    for logger in (loop.state_logger, loop.actuation_logger):
+        logger.FindMutableLog(context).Clear()
+    loop.reference_logger.clear()
+    return simulator, context
+
+
+def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeResult:
+    timers = _reset_timers(loop)
+    simulator, context = _reset(loop)
     loop.plant.set_pose(loop.plant.GetMyMutableContextFromRoot(context), X_WB_start)
     loop.get_goal_input_port().FixValue(context, p_WG)
-    simulator.set_monitor(loop.monitor.simulator_monitor)
     if record:
         loop.visualizer.DeleteRecording()
         loop.visualizer.StartRecording()

@@ -17,9 +17,16 @@ vehicle at :math:`p_{WB}(t)` and the goal at :math:`p_{WG}`, in this order
   always close; a persistent gap to a one-second-old plan means the planner
   keeps asking for motion that the controller and plant do not execute
   (or keeps changing its mind by that much).
-- **deadlock**: for ``deadlock_window`` seconds the distance to the goal has
-  not dropped below its best value so far by ``deadlock_progress`` meters:
-  the vehicle is stopped, circling or oscillating.
+- **deadlock**: over the last ``deadlock_window`` seconds (positions
+  sampled every 0.5 s) the vehicle went nowhere, i.e. every sample lies
+  within ``deadlock_radius`` meters of their centroid, *and* the distance to
+  the goal never dropped ``deadlock_progress`` meters below its value at the
+  window's start: it is stopped, oscillating, or circling (a circle of
+  radius r has every point r from its centre, so circles tighter than
+  ``deadlock_radius`` count). A detour that leads away from the goal is not
+  a deadlock while the vehicle keeps moving somewhere: driving straight at
+  v spreads the samples v W / 2 from their centroid, so the defaults
+  (W = 10 s, 2.5 m) never flag a vehicle that drives on at over 0.5 m/s.
 
 An episode that ends none of these ways before its time limit is a
 **timeout** (decided by the episode runner). Setting a threshold to None
@@ -56,6 +63,8 @@ class Outcome(str, enum.Enum):
 
 _CODES = (Outcome.RUNNING, Outcome.REACHED_GOAL, Outcome.COLLISION, Outcome.DEADLOCK,
           Outcome.UNTRACKABLE)
+# The deadlock test samples the vehicle's position and goal distance this often, s.
+_DEADLOCK_SAMPLE_PERIOD = 0.5
 
 
 @dataclass(frozen=True)
@@ -68,8 +77,10 @@ class MonitorConfig:
         goal_tolerance: goal distance that counts as reached, m (None: off).
         deadlock_window: seconds without progress that make a deadlock
             (None: off).
-        deadlock_progress: meters the goal distance must drop below its best
-            value to count as progress.
+        deadlock_progress: meters the goal distance must drop within the
+            window to count as progress.
+        deadlock_radius: meters from the window's centroid within which the
+            vehicle counts as going nowhere.
         untrackable_distance: meters from the lagged plan that count as off
             track.
         untrackable_lag: age of the plan compared with, seconds.
@@ -82,12 +93,14 @@ class MonitorConfig:
     goal_tolerance: float | None = 0.5
     deadlock_window: float | None = 10.0
     deadlock_progress: float = 0.5
+    deadlock_radius: float = 2.5
     untrackable_distance: float = 1.0
     untrackable_lag: float = 1.0
     untrackable_duration: float | None = 2.0
 
     def __post_init__(self):
-        for name in ("period", "robot_radius", "deadlock_progress", "untrackable_distance",
+        for name in ("period", "robot_radius", "deadlock_progress", "deadlock_radius",
+                     "untrackable_distance",
                      "untrackable_lag", "goal_tolerance", "deadlock_window",
                      "untrackable_duration"):
             value = getattr(self, name)
@@ -101,6 +114,16 @@ class MonitorConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
+
+
+class _Plans(tuple):
+    """An immutable sequence of immutable plans: Drake's state copies share it."""
+
+    def __copy__(self):
+        return self
+
+    def __deepcopy__(self, memo):
+        return self
 
 
 class EpisodeMonitor(LeafSystem):
@@ -141,13 +164,16 @@ class EpisodeMonitor(LeafSystem):
         self._goal_port = self.DeclareVectorInputPort("goal", 2)
         self._geometry_query_port = self.DeclareAbstractInputPort(
             "geometry_query", Value(QueryObject()))
-        # outcome code, its measure; best goal distance and its time; off-track since
-        self._memory_index = self.DeclareDiscreteState(
-            np.array([0.0, 0.0, math.nan, math.nan, math.nan]))
-        self._plans_index = self.DeclareAbstractState(Value(()))
+        self._outcome_index = self.DeclareDiscreteState(2)  # code, measure
+        self._off_track_index = self.DeclareDiscreteState([math.nan])  # off track since
+        # Ring of the last samples: (samples taken, x_0..x_n-1, y_0.., distance_0..).
+        window = config.deadlock_window or _DEADLOCK_SAMPLE_PERIOD
+        self._num_samples = math.ceil(window / _DEADLOCK_SAMPLE_PERIOD - 1e-9) + 1
+        self._samples_index = self.DeclareDiscreteState(1 + 3 * self._num_samples)
+        self._plans_index = self.DeclareAbstractState(Value(_Plans()))
         self._outcome_port = self.DeclareVectorOutputPort(
             "outcome", 2, self._calc_outcome,
-            prerequisites_of_calc={self.discrete_state_ticket(self._memory_index)})
+            prerequisites_of_calc={self.discrete_state_ticket(self._outcome_index)})
         self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, 0.0, self._update)
 
     def get_state_input_port(self):
@@ -166,11 +192,11 @@ class EpisodeMonitor(LeafSystem):
         return self._outcome_port
 
     def _calc_outcome(self, context, output):
-        output.SetFromVector(context.get_discrete_state(self._memory_index).value()[:2])
+        output.SetFromVector(context.get_discrete_state(self._outcome_index).value())
 
     def outcome(self, context) -> tuple[Outcome, float]:
         """The outcome so far and its measure, from this system's ``context``."""
-        code, measure = context.get_discrete_state(self._memory_index).value()[:2]
+        code, measure = context.get_discrete_state(self._outcome_index).value()
         return _CODES[int(code)], float(measure)
 
     def reason(self, context) -> str:
@@ -181,10 +207,11 @@ class EpisodeMonitor(LeafSystem):
             Outcome.RUNNING: "running",
             Outcome.REACHED_GOAL: f"reached_goal: {measure:.3f} m from the goal "
                                   f"(tolerance {c.goal_tolerance} m)",
-            Outcome.COLLISION: f"collision: clearance {measure:.3f} m below the robot "
-                               f"radius {c.robot_radius} m",
-            Outcome.DEADLOCK: f"deadlock: no {c.deadlock_progress} m progress toward the goal "
-                              f"for {measure:.2f} s",
+            Outcome.COLLISION: f"collision: {measure:.3f} m from the nearest obstacle, "
+                               f"less than the robot radius {c.robot_radius} m",
+            Outcome.DEADLOCK: f"deadlock: within {measure:.2f} m of one spot and no "
+                              f"{c.deadlock_progress} m progress toward the goal for "
+                              f"{c.deadlock_window} s",
             Outcome.UNTRACKABLE: f"untrackable: {measure:.3f} m from the plan made "
                                  f"{c.untrackable_lag} s earlier, for "
                                  f"{c.untrackable_duration} s",
@@ -193,7 +220,7 @@ class EpisodeMonitor(LeafSystem):
     def simulator_monitor(self, root_context) -> EventStatus:
         """For ``Simulator.set_monitor``: terminates once the outcome is decided."""
         context = self.GetMyContextFromRoot(root_context)
-        if context.get_discrete_state(self._memory_index).value()[0] == 0:
+        if context.get_discrete_state(self._outcome_index).value()[0] == 0:
             return EventStatus.DidNothing()
         return EventStatus.ReachedTermination(self, self.reason(context))
 
@@ -209,39 +236,61 @@ class EpisodeMonitor(LeafSystem):
         return clearance
 
     def _update(self, context, state):
-        memory = context.get_discrete_state(self._memory_index).value().copy()
-        if memory[0] != 0:
+        if context.get_discrete_state(self._outcome_index).value()[0] != 0:
             return
         c, t = self.config, context.get_time()
         p_WB = self._state_port.Eval(context)[:2]
-        p_WG = self._goal_port.Eval(context)
-        distance = float(np.hypot(*(p_WB - p_WG)))
+        distance = float(np.hypot(*(p_WB - self._goal_port.Eval(context))))
         plans = self._remember(context.get_abstract_state(self._plans_index).get_value(),
                                self._reference_path_port.Eval(context), t)
         state.get_mutable_abstract_state(self._plans_index).set_value(plans)
-        # Progress toward the goal (deadlock).
-        if not distance >= memory[2] - c.deadlock_progress:  # also the first update (NaN)
-            memory[2], memory[3] = distance, t
         # Distance from the plan in force untrackable_lag seconds ago.
         deviation = 0.0
         if plans and plans[0].start_time <= t - c.untrackable_lag:
             deviation = float(np.hypot(*(p_WB - plans[0].sample(t)[:2])))
-        if deviation > c.untrackable_distance:
-            memory[4] = memory[4] if memory[4] <= t else t
-        else:
-            memory[4] = math.nan
+        off_track_since = context.get_discrete_state(self._off_track_index).value()[0]
+        if deviation <= c.untrackable_distance:
+            off_track_since = math.nan
+        elif not off_track_since <= t:  # NaN: just left the track
+            off_track_since = t
+        state.get_mutable_discrete_state(self._off_track_index).SetFromVector([off_track_since])
+        spread = self._sample_for_deadlock(context, state, t, p_WB, distance)
+
+        outcome = (0, 0.0)
         clearance = self._clearance(context, p_WB)
         if clearance < 0:
-            memory[:2] = 2, clearance + c.robot_radius
+            outcome = (2, clearance + c.robot_radius)
         elif c.goal_tolerance is not None and distance <= c.goal_tolerance:
-            memory[:2] = 1, distance
-        elif c.untrackable_duration is not None and t - memory[4] >= c.untrackable_duration:
-            memory[:2] = 4, deviation
-        elif c.deadlock_window is not None and t - memory[3] >= c.deadlock_window:
-            memory[:2] = 3, t - memory[3]
-        state.get_mutable_discrete_state(self._memory_index).SetFromVector(memory)
+            outcome = (1, distance)
+        elif c.untrackable_duration is not None and t - off_track_since >= c.untrackable_duration:
+            outcome = (4, deviation)
+        elif spread is not None:
+            outcome = (3, spread)
+        state.get_mutable_discrete_state(self._outcome_index).SetFromVector(outcome)
 
-    def _remember(self, plans: tuple, reference: ReferencePath, t: float) -> tuple:
+    def _sample_for_deadlock(self, context, state, t, p_WB, distance) -> float | None:
+        """Records a sample every 0.5 s; returns the window's spread (m) if the
+        vehicle is deadlocked by the module docstring's test, else None."""
+        c, n = self.config, self._num_samples
+        if c.deadlock_window is None:
+            return None
+        samples = context.get_discrete_state(self._samples_index).value().copy()
+        taken = int(samples[0])
+        if t < taken * _DEADLOCK_SAMPLE_PERIOD - 1e-9:
+            return None
+        x, y, d = samples[1:1 + n], samples[1 + n:1 + 2 * n], samples[1 + 2 * n:]
+        x[taken % n], y[taken % n], d[taken % n] = p_WB[0], p_WB[1], distance
+        samples[0] = taken = taken + 1
+        state.get_mutable_discrete_state(self._samples_index).SetFromVector(samples)
+        if taken < n:
+            return None
+        oldest = d[taken % n]  # the ring's next slot holds the oldest sample
+        spread = float(np.hypot(x - x.mean(), y - y.mean()).max())
+        if spread <= c.deadlock_radius and d.min() > oldest - c.deadlock_progress:
+            return spread
+        return None
+
+    def _remember(self, plans: _Plans, reference: ReferencePath, t: float) -> _Plans:
         """The plans still needed: the one in force at t - lag and later ones."""
         if not reference.is_empty and (not plans or reference.start_time > plans[-1].start_time):
             plans = plans + (reference,)
@@ -249,4 +298,4 @@ class EpisodeMonitor(LeafSystem):
         first = 0
         while first + 1 < len(plans) and plans[first + 1].start_time <= cutoff:
             first += 1
-        return plans[first:]
+        return _Plans(plans[first:])
