@@ -107,9 +107,9 @@ def main(argv=None):
                "start": start_goal.X_WS.tolist(), "goal": start_goal.p_WG.tolist(),
                "episodes": {}}
     rows = []
+    base = ClosedLoopConfig(plant=PlantConfig(args.plant, args.turning_radius))
     for controller in tqdm(args.controllers, desc="episodes"):
-        config = ClosedLoopConfig(controller=controller,
-                                  plant=PlantConfig(args.plant, args.turning_radius))
+        config = base.with_controller(controller)
         loop = build_closed_loop(world=world, planner=make_planner(args.planner, start_goal),
                                  config=config, meshcat=meshcat)
         result = run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG,

@@ -279,7 +279,7 @@ class MpcTracker(_Tracker):
     Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
     solution, shifted by the elapsed time (linear interpolation, last input
     held), is the linearisation point, and each update takes
-    ``iterations_per_step`` full Gauss-Newton steps of the condensed problem
+    ``iterations_per_step`` Gauss-Newton steps of the condensed problem
 
     .. math::
 
@@ -288,11 +288,13 @@ class MpcTracker(_Tracker):
         \tilde{\mathbf{x}}_t + \bar{\mathbf{R}}\mathbf{u}),
 
     with :math:`\mathbf{S}_t = \partial\mathbf{x}_t/\partial\mathbf{u}` from
-    the model's closed-form ``linearize_rollout``; the iterates converge
-    over consecutive updates while the reference moves slowly, and its fixed
-    point is the MPC's optimum. The first update of an episode (and any
-    update whose step is not finite) solves cold with ``TrackingMPC`` itself,
-    up to ``first_solve_iterations``.
+    the model's closed-form ``linearize_rollout``, each step being the best
+    of the fractions 1, 0.5, 0.25 and 0 of :math:`\delta\mathbf{u}` by the
+    true cost (so it never rises; full steps alone oscillated near saturated
+    steering). The iterates converge over consecutive updates while the
+    reference moves slowly, and their fixed point is the MPC's optimum. The
+    first update of an episode (and any whose inputs are not finite) solves
+    cold with ``TrackingMPC`` itself, up to ``first_solve_iterations``.
 
     The inputs are the model's own (unsaturated) inputs; the plant applies
     the same saturation the MPC predicted with, so the speed and

@@ -75,8 +75,8 @@ class MonitorConfig:
         period: check period, seconds.
         robot_radius: radius of the robot's disc, meters.
         goal_tolerance: goal distance that counts as reached, m (None: off).
-        deadlock_window: seconds without progress that make a deadlock
-            (None: off).
+        deadlock_window: seconds going nowhere without progress that make a
+            deadlock (None: off).
         deadlock_progress: meters the goal distance must drop within the
             window to count as progress.
         deadlock_radius: meters from the window's centroid within which the
@@ -144,8 +144,9 @@ class EpisodeMonitor(LeafSystem):
     p_WG (2) in meters and ``geometry_query`` SceneGraph's query object.
     ``outcome`` (2) holds the outcome code (index into :class:`Outcome`'s
     RUNNING, REACHED_GOAL, COLLISION, DEADLOCK, UNTRACKABLE) and the measure
-    that decided it (clearance, goal distance, seconds without progress or
-    distance from the plan, in meters or seconds). Pass
+    that decided it, in meters: the distance to the nearest obstacle, to the
+    goal, the deadlock window's spread about its centroid, or the distance
+    from the lagged plan. Pass
     :meth:`simulator_monitor` to ``Simulator.set_monitor`` to stop the
     simulation when the outcome is decided.
 

@@ -30,6 +30,3 @@ class WallTimer:
 
     def reset(self) -> None:
         self.seconds, self.count = 0.0, 0
-
-    def to_dict(self) -> dict:
-        return {"seconds": self.seconds, "count": self.count}
