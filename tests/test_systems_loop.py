@@ -14,7 +14,7 @@ from pydrake.systems.sensors import ImageDepth32F
 
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, compose
 from ikap_drake.mpc import TrackingMPC
-from ikap_drake.planning import Planner, PlannerNetwork, preset
+from ikap_drake.planning import Planner, PlannerNetwork, load_planner, preset, save_planner
 from ikap_drake.systems import (BicyclePlant, DubinsPlant, EpisodeMonitor, MonitorConfig,
                                 MpcTracker, MpcTrackerConfig, Outcome, PidTracker,
                                 PidTrackerConfig, PlannerSystem, ReferencePath,
@@ -239,6 +239,20 @@ def test_planner_system_runs_the_network_in_the_vehicle_frame():
     np.testing.assert_allclose(reference.X_WP[0, :2], X_WB[:2], atol=1e-5)
     with pytest.raises(ValueError, match="Planner"):
         PlannerSystem(object())
+
+
+def test_planner_system_takes_ikap_and_iplanner_files(tmp_path):
+    torch.manual_seed(1)
+    network = PlannerNetwork(preset("cpu"))
+    depth = np.full((90, 160), 3.0, dtype=np.float32)
+    X_WB, p_WG = [0.5, -1.0, 2.0], [-4.0, 3.0]
+    expected, _ = run_planner(PlannerSystem(Planner(network)), X_WB, p_WG, depth)
+    for kind in ("ikap", "iplanner"):
+        save_planner(tmp_path / f"{kind}.pt", network, kind=kind)
+        planner = load_planner(tmp_path / f"{kind}.pt")
+        assert planner.kind == kind
+        reference, _ = run_planner(PlannerSystem(planner), X_WB, p_WG, depth)
+        np.testing.assert_array_equal(reference.X_WP, expected.X_WP)
 
 
 def test_plan_once_mode_plans_at_initialization_only():

@@ -149,7 +149,7 @@ class PlannerSystem(_PlannerBase):
         p_BG = torch.tensor([[cos * dx + sin * dy, -sin * dx + cos * dy]])
         with self.network_timer:
             result = self.planner.plan(depth[None], p_BG)
-            X_BP = result.reference[0].double().numpy()
+            X_BP = result.reference[0].to("cpu", torch.float64).numpy()
             probability = float(result.collision_probability[0])
         return compose_poses(X_WB, X_BP), probability
 
