@@ -39,6 +39,7 @@ SE(2): the body moves along a circular arc (a line when ``omega = 0``),
 from __future__ import annotations
 
 import abc
+import functools
 import math
 from dataclasses import dataclass
 
@@ -71,6 +72,13 @@ _EPSILON_SPEED = 1e-3
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
     """Wraps angles (radians) into [-pi, pi)."""
     return torch.remainder(angle + math.pi, 2.0 * math.pi) - math.pi
+
+
+@functools.lru_cache(maxsize=64)
+def _strictly_lower(rows: int, columns: int, dtype: torch.dtype,
+                    device: torch.device) -> torch.Tensor:
+    """The (rows, columns) mask [i > j], cached: it is rebuilt per call otherwise."""
+    return torch.ones(rows, columns, dtype=dtype, device=device).tril(-1)
 
 
 def _arc_coefficients(phi: torch.Tensor):
@@ -221,7 +229,7 @@ def se2_rollout_jacobian(X: torch.Tensor, v: torch.Tensor, omega: torch.Tensor,
     # Laid out (..., t, i, s, j) directly, so that callers can flatten (s, j).
     G = G.transpose(-2, -3)  # (..., 3, T, m)
     offset = X[..., :, None, :2] - X[..., None, 1:, :2]  # p_t - p_{s+1}: (..., T+1, T, 2)
-    later = torch.ones(T + 1, T, dtype=X.dtype, device=X.device).tril(-1)[..., None]
+    later = _strictly_lower(T + 1, T, X.dtype, X.device)[..., None]
     heading = G[..., None, 2, :, :] * later  # (..., T+1, T, m)
     return torch.stack((G[..., None, 0, :, :] * later - offset[..., 1:] * heading,
                         G[..., None, 1, :, :] * later + offset[..., :1] * heading,
@@ -425,7 +433,7 @@ class RolloutLinearization:
         own_ww = v * dt ** 3 * (mu_a * d2S + mu_b * d2C)
         # Twist Hessian blocks (..., r, s): a heading change at r < s turns
         # every later step s; the v-v block is zero.
-        later = torch.ones(T, T, dtype=X.dtype, device=X.device).triu(1)  # [r < s]
+        later = _strictly_lower(T, T, X.dtype, X.device).mT  # [r < s]
         tail = torch.flip(torch.cumsum(torch.flip(psi, (-1,)), -1), (-1,))  # sum_{s>=k}
         tail = torch.cat((tail[..., 1:], torch.zeros_like(tail[..., :1])), -1)  # s > k
         index = torch.arange(T, device=X.device)

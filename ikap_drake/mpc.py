@@ -199,8 +199,8 @@ def _factor(H, H_fallback, damping):
     factor, info = torch.linalg.cholesky_ex(H + damping)
     indefinite = info != 0
     if indefinite.any():
-        fallback = torch.linalg.cholesky_ex(H_fallback + damping)[0]
-        factor = torch.where(indefinite[:, None, None], fallback, factor)
+        damping = damping[indefinite] if torch.is_tensor(damping) else damping
+        factor[indefinite] = torch.linalg.cholesky_ex(H_fallback[indefinite] + damping)[0]
     return factor
 
 
@@ -381,9 +381,10 @@ class TrackingMPC(torch.nn.Module):
                 finished = index[done]
                 converged[finished] = small[done]
                 states[finished], jacobians[finished] = x[done], S[done]
-                factors[finished] = torch.where(
-                    (mu[done] > 0)[:, None, None],
-                    _factor(H[done], H_gauss_newton[done], 0.0), factor[done])
+                factors[finished] = factor[done]
+                damped = done & (mu > 0)  # their gradient needs the undamped factor
+                if damped.any():
+                    factors[index[damped]] = _factor(H[damped], H_gauss_newton[damped], 0.0)
                 index, ref, u_i, du = index[~done], ref[~done], u_i[~done], du[~done]
                 if index.numel() == 0:
                     break
