@@ -43,6 +43,9 @@ class TrainConfig:
     """Worlds per family of the embedded default dataset (validation splits by world)."""
     data_seed: int = 0
     """Base world seed of the embedded default dataset."""
+    data_free_goal_fov_deg: float = 180.0
+    """Angular width of the sector ahead in which the default dataset draws its
+    free-space goals, degrees (the camera sees 87; wider sectors teach turns)."""
     val_fraction: float = 0.25
     """Share of each family's worlds held out for validation."""
     val_items: int = 1024
@@ -126,7 +129,7 @@ class TrainConfig:
                                                and self.max_steps >= 1):
             fail(f"max_steps must be an integer >= 1 or None, got {self.max_steps!r}")
         for name in ("lr", "dt", "turning_radius", "safety_distance", "robot_radius",
-                     "checkpoint_seconds"):
+                     "checkpoint_seconds", "data_free_goal_fov_deg"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 fail(f"{name} must be a positive number, got {value!r}")
@@ -188,8 +191,8 @@ class TrainConfig:
 def default_data_dir(config: TrainConfig) -> Path:
     """Cache directory of the embedded default dataset for ``config``:
     ``$IKAP_DRAKE_CACHE`` (default ``$XDG_CACHE_HOME/ikap_drake`` or
-    ``~/.cache/ikap_drake``) / ``data-<frames>x<worlds>-s<seed>``."""
+    ``~/.cache/ikap_drake``) / ``data-<frames>x<worlds>-fov<deg>-s<seed>``."""
     root = os.environ.get("IKAP_DRAKE_CACHE") or Path(
         os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ikap_drake"
     return Path(root) / (f"data-{config.data_frames_per_env}x{config.data_worlds_per_env}"
-                         f"-s{config.data_seed}")
+                         f"-fov{config.data_free_goal_fov_deg:g}-s{config.data_seed}")

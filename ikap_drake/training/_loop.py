@@ -36,7 +36,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ikap_drake.data import NavigationDataset, generate, split_by_world
+from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
 from ikap_drake.planning import Planner, PlannerConfig, PlannerNetwork, save_planner
 from ikap_drake.training._config import TrainConfig, default_data_dir
 from ikap_drake.training._objective import TERMS, VALIDATION_METRICS, UpperLevelObjective
@@ -146,6 +146,8 @@ def _dataset(config: TrainConfig, ddp: _Distributed, progress: bool) -> Navigati
     if ddp.master:
         generate(root, frames_per_env=config.data_frames_per_env,
                  worlds_per_env=config.data_worlds_per_env, seed=config.data_seed,
+                 exploration=ExplorationConfig(
+                     free_goal_fov_deg=config.data_free_goal_fov_deg),
                  progress=progress)
     ddp.barrier()
     return NavigationDataset(root)
