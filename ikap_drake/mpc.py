@@ -92,15 +92,8 @@ _DAMPING_CONVERGED = 1e-3
 _DAMPING_MAX = 1e3
 
 
-class VehicleSystem(pp.module.NLS):
-    """A :class:`~ikap_drake.kinematics.VehicleModel` stepped every ``dt``
-    seconds, as a PyPose NLS whose linearisation is the model's analytic
-    Jacobians (no cross-batch autograd Jacobians).
-
-    Args:
-        model: the vehicle model.
-        dt: step, seconds.
-    """
+class _StockVehicleSystem(pp.module.NLS):
+    """The model as a stock PyPose NLS: Jacobians by autograd (B = 1 only)."""
 
     def __init__(self, model: VehicleModel, dt: float):
         super().__init__()
@@ -111,6 +104,17 @@ class VehicleSystem(pp.module.NLS):
 
     def observation(self, state, input, t=None):
         return state
+
+
+class VehicleSystem(_StockVehicleSystem):
+    """A :class:`~ikap_drake.kinematics.VehicleModel` stepped every ``dt``
+    seconds, as a PyPose NLS whose linearisation is the model's analytic
+    Jacobians (no cross-batch autograd Jacobians).
+
+    Args:
+        model: the vehicle model.
+        dt: step, seconds.
+    """
 
     def set_refpoint(self, state=None, input=None, t=None):
         self._ref_state, self._ref_input = state, input
@@ -125,20 +129,6 @@ class VehicleSystem(pp.module.NLS):
     @property
     def B(self):
         return self._B
-
-
-class _AutogradVehicleSystem(pp.module.NLS):
-    """The model as a stock PyPose NLS: Jacobians by autograd (B = 1 only)."""
-
-    def __init__(self, model: VehicleModel, dt: float):
-        super().__init__()
-        self.model, self.dt = model, float(dt)
-
-    def state_transition(self, state, input, t=None):
-        return self.model.step(state, input, self.dt)
-
-    def observation(self, state, input, t=None):
-        return state
 
 
 class MpcSolution(NamedTuple):
@@ -494,7 +484,7 @@ def stock_pypose_mpc(mpc: TrackingMPC, reference: torch.Tensor,
     # tol=-inf and unlimited patience: exactly `iterations` passes.
     stepper = pp.utils.ReduceToBason(steps=iterations, patience=iterations + 1,
                                      tol=-float("inf"))
-    system = _AutogradVehicleSystem(mpc.model, mpc.dt)
+    system = _StockVehicleSystem(mpc.model, mpc.dt)
     solver = pp.module.MPC(system, C, p, reference.shape[1], stepper=stepper)
     u = torch.cat((u_init, torch.zeros_like(u_init[:, :1])), dim=1)
     x, u, _ = solver(mpc.dt, x_init, u_init=u)

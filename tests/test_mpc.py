@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
-from ikap_drake.mpc import (TrackingMPC, VehicleSystem, _AutogradVehicleSystem,
+from ikap_drake.mpc import (TrackingMPC, VehicleSystem, _StockVehicleSystem,
                             stock_pypose_mpc, warm_start_inputs)
 
 DT = 0.1
@@ -114,7 +114,7 @@ def test_analytic_pypose_system_matches_autograd_linearisation():
     model = KinematicBicycle()
     x, u = torch.tensor([[0.3, -0.2, 0.7]]), torch.tensor([[0.8, 0.2]])
     analytic = VehicleSystem(model, DT).set_refpoint(x, u)
-    stock = _AutogradVehicleSystem(model, DT)
+    stock = _StockVehicleSystem(model, DT)
     stock.set_refpoint(x, u)
     torch.testing.assert_close(analytic.A, stock.A.squeeze(-2))
     torch.testing.assert_close(analytic.B, stock.B.squeeze(-2))

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ikap_drake.worlds._world import write_atomic
+from ikap_drake._files import write_atomic
 
 __all__ = ["DEPTH_NO_RETURN", "DEPTH_TOO_CLOSE", "DatasetError", "decode_depth",
            "encode_depth", "world_seed"]

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import io
 import math
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 from matplotlib import patches
 from matplotlib.figure import Figure
 
+from ikap_drake._files import write_atomic as write_bytes_atomic
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.diagrams._episode import EpisodeResult
 from ikap_drake.worlds import Box, Cylinder, World
@@ -21,24 +20,6 @@ __all__ = ["plot_episode", "save_meshcat_replay", "write_bytes_atomic"]
 _OUTCOME_COLOURS = {"reached_goal": "tab:green", "collision": "tab:red",
                     "deadlock": "tab:orange", "untrackable": "tab:purple",
                     "timeout": "tab:gray"}
-
-
-def write_bytes_atomic(path, data: bytes) -> Path:
-    """Writes ``data`` to ``path`` through a temporary file and a rename."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.chmod(temp, 0o644)  # mkstemp makes it private; this is a result file
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def _draw_world(axes, world: World) -> None:

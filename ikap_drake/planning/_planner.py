@@ -13,15 +13,15 @@ plain types and tensors, no pickled code::
 
 from __future__ import annotations
 
+import io
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
 import torch
 from torch import nn
 
+from ikap_drake._files import write_atomic
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._networks import PlannerNetwork
 from ikap_drake.planning._reference import keypoints_to_reference
@@ -142,20 +142,9 @@ def save_planner(path, network_or_planner, kind: str, metadata: dict | None = No
                "state_dict": {name: tensor.detach().cpu()
                               for name, tensor in network.state_dict().items()},
                "metadata": metadata}
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.",
-                                        suffix=".tmp")
-    try:
-        with os.fdopen(descriptor, "wb") as file:
-            torch.save(payload, file)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(temp, path)
-    except BaseException:
-        Path(temp).unlink(missing_ok=True)
-        raise
-    return path
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return write_atomic(path, buffer.getvalue())
 
 
 def load_planner(path, device="cpu") -> Planner:

@@ -36,6 +36,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
+from ikap_drake._files import write_atomic
 from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
 from ikap_drake.planning import Planner, PlannerConfig, PlannerNetwork, save_planner
 from ikap_drake.training._config import TrainConfig, default_data_dir
@@ -58,19 +59,10 @@ class TrainingDiverged(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as file:
-        file.write(data)
-        file.flush()
-        os.fsync(file.fileno())
-    os.replace(tmp, path)
-
-
 def _save_torch(path: Path, obj) -> None:
     buffer = io.BytesIO()
     torch.save(obj, buffer)
-    _write_atomic(path, buffer.getvalue())
+    write_atomic(path, buffer.getvalue())
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
@@ -171,7 +163,7 @@ def _write_logs(run_dir: Path, history: list[dict]) -> None:
     writer = csv.DictWriter(text, fieldnames=columns)
     writer.writeheader()
     writer.writerows(history)
-    _write_atomic(run_dir / "metrics.csv", text.getvalue().encode())
+    write_atomic(run_dir / "metrics.csv", text.getvalue().encode())
 
     import matplotlib
     matplotlib.use("Agg")
@@ -196,7 +188,7 @@ def _write_logs(run_dir: Path, history: list[dict]) -> None:
     buffer = io.BytesIO()
     figure.savefig(buffer, format="png", dpi=100)
     plt.close(figure)
-    _write_atomic(run_dir / "loss_curves.png", buffer.getvalue())
+    write_atomic(run_dir / "loss_curves.png", buffer.getvalue())
 
 
 @torch.no_grad()
@@ -252,7 +244,7 @@ def _train(config, ddp, resume, progress, command):
     if ddp.master:
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
-            _write_atomic(run_dir / "config.json",
+            write_atomic(run_dir / "config.json",
                           json.dumps(config.to_dict(), indent=2).encode())
         except OSError as error:
             raise ValueError(f"cannot write the run directory {run_dir}: "
@@ -384,8 +376,8 @@ def _train(config, ddp, resume, progress, command):
                "val_worlds": sorted({int(w) for w in dataset.item_world_ids[val_items]}),
                "best_val_total": best_val, "final": history[-1] if history else None}
     if ddp.master and history:
-        _write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2).encode())
-        _write_atomic(run_dir / "summary.md", _summary_markdown(summary).encode())
+        write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2).encode())
+        write_atomic(run_dir / "summary.md", _summary_markdown(summary).encode())
     return summary
 
 

@@ -15,11 +15,12 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from ikap_drake._files import write_atomic
 
 __all__ = ["Box", "Cylinder", "World", "load_world", "save_world"]
 
@@ -173,22 +174,6 @@ class World:
         except json.JSONDecodeError as error:
             raise ValueError(f"world file is not valid JSON: {error}") from error
         return cls.from_dict(data)
-
-
-def write_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Writes ``data`` to ``path`` through a temporary file and a rename, so a
-    reader (or a crash) never sees a partial file."""
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as file:
-            file.write(data)
-            file.flush()
-            os.fsync(file.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def save_world(world: World, path: str | os.PathLike) -> None:
