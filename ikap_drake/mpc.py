@@ -138,7 +138,9 @@ class MpcSolution(NamedTuple):
         states: (B, T+1, 3) optimised poses, ``states[:, 0] == x_init``.
         inputs: (B, T, 2) optimised inputs.
         cost: (B,) the tracking cost of Eq. 2 at the solution.
-        converged: (B,) bool, whether the sample met the tolerance.
+        converged: (B,) bool, whether the sample met the tolerance. Without
+            gradients, a sample stopped by ``max_iterations`` is not
+            re-checked and counts as unconverged.
         iterations: (B,) int, accepted Newton steps per sample.
     """
 
@@ -282,6 +284,10 @@ class TrackingMPC(torch.nn.Module):
         reference, x_init, u_init = self._check(reference, x_init, u_init)
         if self.solver == "pypose":
             return self._solve_pypose(reference, x_init, u_init)
+        if not (torch.is_grad_enabled() and reference.requires_grad):
+            with torch.no_grad():
+                return MpcSolution(*self._solve_batched(reference, x_init, u_init,
+                                                        need_gradient=False)[:5])
         return MpcSolution(*_ImplicitMPC.apply(reference, x_init, u_init, self))
 
     def _check(self, reference, x_init, u_init):
@@ -337,12 +343,14 @@ class TrackingMPC(torch.nn.Module):
         """Q_t for t = 1..T: (T, 3, 3)."""
         return torch.cat((self.Q.expand(T - 1, 3, 3), self.Q_terminal[None])).to(like)
 
-    def _solve_batched(self, reference, x_init, u):
+    def _solve_batched(self, reference, x_init, u, need_gradient=True):
         """Damped Newton (or Gauss-Newton) with a line search over
         :data:`_LINE_SEARCH_STEPS` and per-sample convergence; converged
         samples leave the batch. Returns the solution, per-sample status, and
         the Cholesky factor of the undamped Hessian and the Jacobian S at the
-        solution, for the backward pass."""
+        solution, for the backward pass (without ``need_gradient`` the samples
+        that reach the iteration cap are not linearised again, and their
+        factors are left undefined)."""
         B, T = u.shape[:2]
         cost = self.tracking_cost(self.model.rollout(x_init, u, self.dt), u, reference)
         wild = ~torch.isfinite(cost)
@@ -361,6 +369,9 @@ class TrackingMPC(torch.nn.Module):
         R = torch.kron(identity[:T, :T], self.R.to(u))
         index = torch.arange(B, device=u.device)  # samples still iterating
         for iteration in range(self.max_iterations + 1):
+            if iteration == self.max_iterations and not need_gradient:
+                states[index] = self.model.rollout(x_init[index], u[index], self.dt)
+                break
             ref, u_i, mu = reference[index], u[index], damping[index]
             x, S, g, H_gauss_newton, H = self._linearise(ref, x_init[index], u_i, R)
             factor = _factor(H, H_gauss_newton, mu[:, None, None] * identity)

@@ -332,7 +332,8 @@ def test_pid_step_steers_back_and_keeps_schedule():
 
 def test_mpc_real_time_iterations_converge_to_the_mpc_solution():
     model = KinematicBicycle.from_turning_radius(R_MIN)
-    mpc = MpcTracker(model, MpcTrackerConfig(horizon=15))
+    # (a tolerance below the test's: warm updates stop once a step is that small)
+    mpc = MpcTracker(model, MpcTrackerConfig(horizon=15, tolerance=1e-8))
     reference = arc_reference(radius=2.5)
     X_WB = np.array([0.1, -0.2, 0.1])
     memory = np.concatenate(([math.nan], np.zeros(30)))

@@ -27,7 +27,7 @@ import torch
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 
-from ikap_drake.kinematics import VehicleModel, wrap_angle
+from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
                                                 project_onto_path)
@@ -37,7 +37,6 @@ __all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig",
            "relative_poses"]
 
 # Fractions of the Gauss-Newton step tried by MpcTracker (0: keep the inputs).
-_STEP_FRACTIONS = (1.0, 0.5, 0.25, 0.0)
 
 
 def relative_poses(X_WB: np.ndarray, X_WP: np.ndarray) -> np.ndarray:
@@ -225,7 +224,7 @@ class MpcTrackerConfig:
         horizon: MPC steps T (prediction ``T * dt`` seconds).
         Q, R, Q_terminal: :class:`~ikap_drake.mpc.TrackingMPC` weights on
             (x, y, yaw) errors and on the inputs.
-        iterations_per_step: Gauss-Newton steps per control update
+        iterations_per_step: Newton steps per control update
             (1: real-time iteration).
         first_solve_iterations: iteration cap of the cold first solve.
         tolerance: the first solve's convergence tolerance, input units.
@@ -278,23 +277,12 @@ class MpcTracker(_Tracker):
 
     Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
     solution, shifted by the elapsed time (linear interpolation, last input
-    held), is the linearisation point, and each update takes
-    ``iterations_per_step`` Gauss-Newton steps of the condensed problem
-
-    .. math::
-
-        (\textstyle\sum_t \mathbf{S}_t^\top\mathbf{Q}_t\mathbf{S}_t + \bar{\mathbf{R}})
-        \,\delta\mathbf{u} = -(\textstyle\sum_t \mathbf{S}_t^\top\mathbf{Q}_t
-        \tilde{\mathbf{x}}_t + \bar{\mathbf{R}}\mathbf{u}),
-
-    with :math:`\mathbf{S}_t = \partial\mathbf{x}_t/\partial\mathbf{u}` from
-    the model's closed-form ``linearize_rollout``, each step being the best
-    of the fractions 1, 0.5, 0.25 and 0 of :math:`\delta\mathbf{u}` by the
-    true cost (so it never rises; full steps alone oscillated near saturated
-    steering). The iterates converge over consecutive updates while the
-    reference moves slowly, and their fixed point is the MPC's optimum. The
-    first update of an episode (and any whose inputs are not finite) solves
-    cold with ``TrackingMPC`` itself, up to ``first_solve_iterations``.
+    held), warm-starts ``iterations_per_step`` damped Newton steps of
+    :class:`~ikap_drake.mpc.TrackingMPC` (each with its line search, so the
+    cost never rises). The iterates converge over consecutive updates while
+    the reference moves slowly, and their fixed point is the MPC's optimum.
+    The first update of an episode (and any whose inputs are not finite)
+    solves cold, up to ``first_solve_iterations``.
 
     The inputs are the model's own (unsaturated) inputs; the plant applies
     the same saturation the MPC predicted with, so the speed and
@@ -313,40 +301,15 @@ class MpcTracker(_Tracker):
         # memory: (time of the last solve, NaN before the first; its T inputs)
         super().__init__(model, config.period, np.concatenate(([math.nan], np.zeros(2 * T))))
         self.config = config
-        self.mpc = TrackingMPC(model, config.dt, Q=config.Q, R=config.R,
-                               Q_terminal=config.Q_terminal,
-                               max_iterations=config.first_solve_iterations,
-                               tolerance=config.tolerance)
-        # Q_t for t = 1..T, as TrackingMPC weighs them: (T, 3, 3)
-        self._weights = torch.cat((self.mpc.Q.expand(T - 1, 3, 3), self.mpc.Q_terminal[None]))
-        self._input_weight = torch.kron(torch.eye(T, dtype=torch.float64), self.mpc.R)
-        self._x_init = torch.zeros(1, 3, dtype=torch.float64)
-        self._fractions = torch.tensor(_STEP_FRACTIONS, dtype=torch.float64).view(-1, 1, 1)
+        weights = dict(Q=config.Q, R=config.R, Q_terminal=config.Q_terminal,
+                       tolerance=config.tolerance)
+        self.mpc = TrackingMPC(model, config.dt, max_iterations=config.first_solve_iterations,
+                               **weights)
+        self._warm_mpc = TrackingMPC(model, config.dt,
+                                     max_iterations=config.iterations_per_step, **weights)
         self._steps = np.arange(T + 1) * config.dt
         self._knots = np.arange(T)
         self.cold_solves = 0
-
-    def _gauss_newton_step(self, target: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
-        """One Gauss-Newton step of the MPC problem from inputs u (1, T, 2),
-        with a backtracking choice among the step fractions
-        :data:`_STEP_FRACTIONS` (0 included, so the cost never rises)."""
-        T = self.config.horizon
-        rollout = self.model.linearize_rollout(self._x_init, u, self.config.dt)
-        x, S = rollout.X, rollout.S[:, 1:].reshape(1, T, 3, 2 * T)
-        QS = (self._weights @ S).view(1, 3 * T, 2 * T)
-        e = x[:, 1:] - target[:, 1:]
-        e = torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1).view(1, 1, 3 * T)
-        H = torch.baddbmm(self._input_weight, S.view(1, 3 * T, 2 * T).mT, QS)
-        g = (e @ QS).view(1, 2 * T) + u.view(1, 2 * T) @ self._input_weight
-        factor, info = torch.linalg.cholesky_ex(H)
-        if info.item() != 0:
-            return u
-        du = torch.cholesky_solve(g.unsqueeze(-1), factor).view(1, T, 2)
-        candidates = u - self._fractions * du  # (L, T, 2)
-        costs = self.mpc.tracking_cost(
-            self.model.rollout(self._x_init, candidates, self.config.dt), candidates, target)
-        best = int(torch.argmin(torch.nan_to_num(costs, nan=math.inf)))
-        return candidates[best:best + 1]
 
     def _control(self, time, X_WB, reference, memory):
         T = self.config.horizon
@@ -360,8 +323,7 @@ class MpcTracker(_Tracker):
                 u = torch.from_numpy(np.stack(
                     [np.interp(shifted, self._knots, previous[:, i]) for i in range(2)],
                     axis=-1)).unsqueeze(0)
-                for _ in range(self.config.iterations_per_step):
-                    u = self._gauss_newton_step(target, u)
+                u = self._warm_mpc(target, u_init=u).inputs
                 if not torch.isfinite(u).all():
                     u = None
             if u is None:
