@@ -1,46 +1,71 @@
 """Benchmark: differentiable tracking MPC, forward + backward, against PyPose.
 
-For each batch size B, horizon T and thread count, on the same planner-like
-references (splines through random key points ahead of the robot, Dubins car
-with a 1 m turning radius, float32), it times one solve plus the backward pass
-of a random linear loss for
+Problem: the training MPC (Dubins car, R_min = 1.46 m, dt = 0.1 s, float32,
+default weights). Reference sets, all (B, T+1, 3) in the robot frame:
 
-* ours:  ``TrackingMPC(solver="batched")`` (defaults: tolerance 1e-3, cap 20);
-* (b):   stock ``pypose.module.LQR`` with analytic Jacobians, batched, a
-         fixed 10 iterations, then PyPose's differentiable pass;
-* (a):   stock ``pypose.module.MPC`` as shipped (autograd Jacobians, B = 1),
-         looped over the batch, 10 iterations. It is timed on the first
-         ``--stock-samples`` samples and scaled linearly to B (the loop is
-         linear in B).
+* ``ikap`` / ``iplanner``: the key points the shipped cpu planners predict on
+  frames rendered from fresh worlds (a small dataset made in a temporary
+  directory), splined to T+1 poses: the references the MPC meets in training;
+* ``synthetic``: splines through random key points 1.5-5 m ahead whose
+  curvature exceeds the turning limit in ~80 % of the samples (a stress test).
 
-and reports the time ratios and how far apart the solutions' inputs are.
+For each set, B, T and thread count it times one solve plus the backward
+pass of a random linear loss for
 
-    python benchmarks/mpc.py [--batch 1 64 256] [--horizon 20 25 50] [--threads 1 2]
+* ours: ``TrackingMPC`` (Newton, tolerance 1e-3, cap 20);
+* (b):  stock ``pypose.module.LQR`` with analytic Jacobians (``solver="pypose"``),
+        batched, a fixed 10 iterations, then PyPose's differentiable pass;
+* (a):  stock ``pypose.module.MPC`` as shipped (autograd Jacobians, B = 1)
+        looped over the batch, 10 iterations: timed on ``--stock-samples``
+        samples per (set, T, threads) and scaled to B (the loop is linear in B).
+
+and reports the ratios and how far apart the solutions' inputs are (PyPose's
+full steps need not converge near the turning limit).
+
+    python benchmarks/mpc.py [--sets ikap iplanner synthetic] [--batch 1 64 256]
+                             [--horizon 20 25 50] [--threads 1 2]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import tempfile
 import time
+from pathlib import Path
 
 import torch
+from torch.utils.data import DataLoader
 
+import ikap_drake
+from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.kinematics import DubinsCar
 from ikap_drake.mpc import TrackingMPC, stock_pypose_mpc
-from ikap_drake.planning import keypoints_to_reference
+from ikap_drake.planning import keypoints_to_reference, load_planner
 
 DT = 0.1
+CHECKPOINTS = Path(ikap_drake.__file__).parent / "checkpoints"
 
 
-def planner_like_references(batch: int, horizon: int, seed: int = 0) -> torch.Tensor:
-    """(B, T+1, 3) splines through 5 key points spread over 1.5-5 m ahead."""
+def synthetic_keypoints(batch: int, seed: int = 0) -> torch.Tensor:
+    """(B, 5, 2) key points over 1.5-5 m ahead with random lateral drift."""
     generator = torch.Generator().manual_seed(seed)
     length = 1.5 + 3.5 * torch.rand(batch, 1, generator=generator)
     forward = length * torch.linspace(0.2, 1.0, 5)
     lateral = torch.cumsum(0.35 * torch.randn(batch, 5, generator=generator), dim=1)
-    keypoints = torch.stack((forward, lateral * length / 5), dim=-1)
-    return keypoints_to_reference(keypoints, horizon + 1)
+    return torch.stack((forward, lateral * length / 5), dim=-1)
+
+
+def planner_keypoints(batch: int) -> dict[str, torch.Tensor]:
+    """Key points (B, 5, 2) of the shipped planners on freshly rendered frames."""
+    with tempfile.TemporaryDirectory() as root:
+        generate(f"{root}/data", frames_per_env=max(8, batch // 8), worlds_per_env=1,
+                 seed=12345, progress=False)
+        dataset = NavigationDataset(f"{root}/data")
+        items = next(iter(DataLoader(dataset, batch_size=batch, shuffle=True,
+                                     generator=torch.Generator().manual_seed(0))))
+    return {kind: load_planner(CHECKPOINTS / f"{kind}_cpu.pt").plan(
+        items["depth"], items["goal_B"]).keypoints for kind in ("ikap", "iplanner")}
 
 
 def timed(function, repeats: int) -> tuple[float, object]:
@@ -61,45 +86,48 @@ def forward_backward(solve, reference, w_states, w_inputs):
     return inputs.detach()
 
 
-def run(batch: int, horizon: int, threads: int, repeats: int, stock_samples: int) -> dict:
+def solution_tensors(mpc):
+    def solve(reference):
+        solution = mpc(reference)
+        return solution.states, solution.inputs
+    return solve
+
+
+def run(name, keypoints, batch, horizon, threads, repeats, stock_samples, stock_cache):
     torch.set_num_threads(threads)
-    reference = planner_like_references(batch, horizon)
+    reference = keypoints_to_reference(keypoints[:batch], horizon + 1)
     generator = torch.Generator().manual_seed(1)
     w_states = torch.randn(reference.shape, generator=generator)
     w_inputs = torch.randn(batch, horizon, 2, generator=generator)
-    model = DubinsCar(turning_radius=1.0)
+    model = DubinsCar(turning_radius=1.46)
     ours = TrackingMPC(model, DT)
     pypose_lqr = TrackingMPC(model, DT, max_iterations=10, tolerance=0.0, solver="pypose")
-
-    def solve_ours(r):
-        solution = ours(r)
-        return solution.states, solution.inputs
-
-    def solve_pypose_lqr(r):
-        solution = pypose_lqr(r)
-        return solution.states, solution.inputs
-
-    t_ours, u_ours = timed(lambda: forward_backward(solve_ours, reference, w_states,
-                                                    w_inputs), repeats)
+    t_ours, u_ours = timed(lambda: forward_backward(solution_tensors(ours), reference,
+                                                    w_states, w_inputs), repeats)
     with torch.no_grad():
         status = ours(reference)
-    t_b, u_b = timed(lambda: forward_backward(solve_pypose_lqr, reference, w_states,
-                                              w_inputs), max(1, repeats // 3))
-    n = min(batch, stock_samples)
+    t_b, u_b = timed(lambda: forward_backward(solution_tensors(pypose_lqr), reference,
+                                              w_states, w_inputs), max(1, repeats // 3))
+    key = (name, horizon, threads)
+    if key not in stock_cache:  # per-sample cost of the looped stock MPC
+        n = stock_samples
 
-    def solve_stock():
-        return torch.cat([forward_backward(
-            lambda r: stock_pypose_mpc(ours, r, iterations=10), reference[i:i + 1],
-            w_states[i:i + 1], w_inputs[i:i + 1]) for i in range(n)])
+        def solve_stock():
+            return torch.cat([forward_backward(
+                lambda r: stock_pypose_mpc(ours, r, iterations=10), reference[i:i + 1],
+                w_states[i:i + 1], w_inputs[i:i + 1]) for i in range(n)])
 
-    t_a, u_a = timed(solve_stock, 1)
-    t_a *= batch / n
+        t_a, u_a = timed(solve_stock, 1)
+        stock_cache[key] = (t_a / n, u_a)
+    per_sample, u_a = stock_cache[key]
+    t_a = per_sample * batch
+    n = min(batch, len(u_a))
     return {
-        "batch": batch, "horizon": horizon, "threads": threads,
+        "set": name, "batch": batch, "horizon": horizon, "threads": threads,
         "ours_ms": 1e3 * t_ours, "pypose_lqr_ms": 1e3 * t_b, "stock_mpc_ms": 1e3 * t_a,
         "speedup_vs_pypose_lqr": t_b / t_ours, "speedup_vs_stock_mpc": t_a / t_ours,
         "max_input_gap_vs_pypose_lqr": (u_ours - u_b).abs().max().item(),
-        "max_input_gap_vs_stock_mpc": (u_ours[:n] - u_a).abs().max().item(),
+        "max_input_gap_vs_stock_mpc": (u_ours[:n] - u_a[:n]).abs().max().item(),
         "converged": status.converged.float().mean().item(),
         "mean_iterations": status.iterations.float().mean().item(),
     }
@@ -108,6 +136,8 @@ def run(batch: int, horizon: int, threads: int, repeats: int, stock_samples: int
 def main():
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--sets", nargs="+", default=["ikap", "iplanner", "synthetic"],
+                        choices=["ikap", "iplanner", "synthetic"])
     parser.add_argument("--batch", type=int, nargs="+", default=[1, 64, 256])
     parser.add_argument("--horizon", type=int, nargs="+", default=[20, 25, 50])
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
@@ -118,32 +148,39 @@ def main():
     if min(args.batch + args.horizon + args.threads) < 1 or args.repeats < 1 \
             or args.stock_samples < 1:
         parser.error("batch sizes, horizons, threads, repeats and stock samples must be >= 1")
-    rows = []
-    header = (f"{'B':>4} {'T':>3} {'thr':>3} | {'ours ms':>8} {'(b) ms':>8} {'(a) ms':>9} | "
-              f"{'x(b)':>6} {'x(a)':>7} | {'du(b)':>7} {'du(a)':>7} | conv  iters")
+    largest = max(args.batch)
+    keypoints = {"synthetic": synthetic_keypoints(largest)}
+    if {"ikap", "iplanner"} & set(args.sets):
+        keypoints.update(planner_keypoints(largest))
+    rows, stock_cache = [], {}
+    header = (f"{'set':>9} {'B':>4} {'T':>3} {'thr':>3} | {'ours ms':>8} {'(b) ms':>8} "
+              f"{'(a) ms':>9} | {'x(b)':>6} {'x(a)':>7} | {'du(b)':>7} {'du(a)':>7} | "
+              f"conv  iters")
     print(header)
     print("-" * len(header))
-    for threads in args.threads:
-        for horizon in args.horizon:
-            for batch in args.batch:
-                r = run(batch, horizon, threads, args.repeats, args.stock_samples)
-                rows.append(r)
-                print(f"{batch:>4} {horizon:>3} {threads:>3} | {r['ours_ms']:8.1f} "
-                      f"{r['pypose_lqr_ms']:8.1f} {r['stock_mpc_ms']:9.0f} | "
-                      f"{r['speedup_vs_pypose_lqr']:6.1f} {r['speedup_vs_stock_mpc']:7.0f} | "
-                      f"{r['max_input_gap_vs_pypose_lqr']:7.1e} "
-                      f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
-                      f"{r['mean_iterations']:5.1f}", flush=True)
-    target = [r for r in rows if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1)]
-    summary = {"rows": rows}
-    if target:
-        t = target[0]
-        summary["target_B64_T25_1thread"] = {
-            "ours_ms": t["ours_ms"], "meets_30ms": t["ours_ms"] <= 30.0,
-            "speedup_vs_pypose_lqr": t["speedup_vs_pypose_lqr"],
-            "meets_10x": t["speedup_vs_pypose_lqr"] >= 10,
-            "speedup_vs_stock_mpc": t["speedup_vs_stock_mpc"],
-            "meets_100x": t["speedup_vs_stock_mpc"] >= 100}
+    for name in args.sets:
+        for threads in args.threads:
+            for horizon in args.horizon:
+                for batch in args.batch:
+                    r = run(name, keypoints[name], batch, horizon, threads, args.repeats,
+                            args.stock_samples, stock_cache)
+                    rows.append(r)
+                    print(f"{name:>9} {batch:>4} {horizon:>3} {threads:>3} | "
+                          f"{r['ours_ms']:8.1f} {r['pypose_lqr_ms']:8.1f} "
+                          f"{r['stock_mpc_ms']:9.0f} | {r['speedup_vs_pypose_lqr']:6.1f} "
+                          f"{r['speedup_vs_stock_mpc']:7.0f} | "
+                          f"{r['max_input_gap_vs_pypose_lqr']:7.1e} "
+                          f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
+                          f"{r['mean_iterations']:5.1f}", flush=True)
+    summary = {"rows": rows, "target_B64_T25_1thread": {}}
+    for r in rows:
+        if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1):
+            summary["target_B64_T25_1thread"][r["set"]] = {
+                "ours_ms": r["ours_ms"], "meets_30ms": r["ours_ms"] <= 30.0,
+                "speedup_vs_pypose_lqr": r["speedup_vs_pypose_lqr"],
+                "meets_10x": r["speedup_vs_pypose_lqr"] >= 10,
+                "speedup_vs_stock_mpc": r["speedup_vs_stock_mpc"],
+                "meets_100x": r["speedup_vs_stock_mpc"] >= 100}
     print(json.dumps(summary))
 
 
