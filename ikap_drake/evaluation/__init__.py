@@ -1,0 +1,52 @@
+"""The paper's experiments (Sec. IV) as commands: ``python -m ikap_drake.evaluation``.
+
+- Configs, one per experiment: :class:`TrackingConfig`
+  (:class:`TrackingPairsConfig`), :class:`RadiusConfig`,
+  :class:`NavigationConfig`, :class:`TransferConfig`,
+  :class:`QualitativeConfig`; :func:`default_configs` (paper size or quick).
+- Planners: :class:`PlannerSpec`, :func:`parse_planner_specs` (``NAME=PATH``),
+  :func:`default_planner_specs` (the shipped checkpoints in
+  :data:`CHECKPOINT_DIR`).
+- What runs: :func:`tracking_pairs`, :func:`navigation_pairs`,
+  :func:`qualitative_scenes` on evaluation worlds (:class:`WorldSpec`);
+  :class:`Runner` runs :class:`Episode` lists over worker processes with a
+  resumable cache.
+- The experiments: :func:`run_tracking`, :func:`run_radius`,
+  :func:`run_navigation`, :func:`run_transfer`, :func:`run_qualitative`, each
+  returning a JSON-able result.
+- Measures: :func:`tracking_error` (:class:`TrackingError`),
+  :func:`relative_change`, :func:`paired_bootstrap_interval`,
+  :func:`wilson_interval`.
+- :func:`main`: the command line.
+"""
+
+from ikap_drake.evaluation._cli import COMMANDS, main
+from ikap_drake.evaluation._config import (ENVS, EVALUATION_PID, NavigationConfig,
+                                           QualitativeConfig, RadiusConfig, TrackingConfig,
+                                           TrackingPairsConfig, TransferConfig,
+                                           default_configs)
+from ikap_drake.evaluation._experiments import (OUTCOMES, choose_baseline, run_navigation,
+                                                run_qualitative, run_radius, run_tracking,
+                                                run_transfer)
+from ikap_drake.evaluation._metrics import (TrackingError, paired_bootstrap_interval,
+                                            relative_change, tracking_error, wilson_interval)
+from ikap_drake.evaluation._planners import (CHECKPOINT_DIR, PlannerSpec,
+                                             default_planner_specs, parse_planner_specs,
+                                             planner_spec)
+from ikap_drake.evaluation._runner import (Episode, Runner, navigate_task, sequence_task,
+                                           track_task)
+from ikap_drake.evaluation._scenarios import (NavigationPair, Scene, TrackingPair, WorldSpec,
+                                              navigation_pairs, qualitative_scenes,
+                                              tracking_pairs)
+
+__all__ = [
+    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "EVALUATION_PID", "Episode", "NavigationConfig",
+    "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig", "RadiusConfig", "Runner",
+    "Scene", "TrackingConfig", "TrackingError", "TrackingPair", "TrackingPairsConfig",
+    "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
+    "default_planner_specs", "main", "navigate_task", "navigation_pairs",
+    "paired_bootstrap_interval", "parse_planner_specs", "planner_spec", "qualitative_scenes",
+    "relative_change", "run_navigation", "run_qualitative", "run_radius", "run_tracking",
+    "run_transfer", "sequence_task", "track_task", "tracking_error", "tracking_pairs",
+    "wilson_interval",
+]

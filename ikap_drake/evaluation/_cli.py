@@ -1,0 +1,272 @@
+"""The paper's experiments (iKap, Sec. IV) on evaluation worlds in Drake.
+
+commands:
+  tracking     Table I: N depth/goal pairs (default 200, 50 per env); each
+               planner plans once per pair and PID and MPC track the plan open
+               loop on the kinematic bicycle (R_min 1.46 m); mean tracking error
+               per controller x planner x env and the relative change of each
+               planner against the baseline
+  radius       tracking error against the bicycle's minimum turning radius
+               (max steering swept, R_min 0.5-3 m), both controllers
+  navigation   Table II: closed-loop start/goal episodes with rendered depth,
+               the planner at 10 Hz, MPC (and PID with --pid); success per env
+               and every failure classified (collision, deadlock, untrackable,
+               timeout)
+  transfer     the Dubins-trained planners on the Dubins plant and on the
+               bicycle (equal R_min), both controllers: tracking and success
+  qualitative  the paper's Fig. 5 cases as top-down PNGs: a star-shaped goal
+               sequence, a U-turn, an obstacle course
+  all          everything, and OUT/report.md with the paper comparison
+
+Each command writes OUT/<command>/ (results.json, table.md, PNGs) and keeps
+every finished episode in OUT/episodes.jsonl: the same command again resumes
+(and commands share episodes); --restart starts afresh. Planners default to
+the shipped ikap_drake/checkpoints/{iplanner,ikap}_cpu.pt; --planners takes
+NAME=PATH (or PATH) items to evaluate your own. Worlds come from
+world_seed(--seed, env, k, split="eval"), disjoint from the training worlds.
+
+examples:
+  python -m ikap_drake.evaluation all --out results
+  python -m ikap_drake.evaluation tracking --quick --out /tmp/eval
+  python -m ikap_drake.evaluation navigation --pid --planners mine=runs/x/planner.pt iKap=ikap.pt
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import json
+import math
+import shlex
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+import ikap_drake
+from ikap_drake._files import write_atomic
+from ikap_drake.evaluation import _plots, _report
+from ikap_drake.evaluation._config import ENVS, default_configs
+from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
+                                                run_qualitative, run_radius, run_tracking,
+                                                run_transfer)
+from ikap_drake.evaluation._planners import parse_planner_specs
+from ikap_drake.evaluation._runner import Runner
+from ikap_drake.evaluation._scenarios import SPLITS
+from ikap_drake.worlds import WORLD_FAMILIES
+
+__all__ = ["COMMANDS", "main"]
+
+COMMANDS = ("tracking", "radius", "navigation", "transfer", "qualitative")
+_RUN = {"tracking": run_tracking, "radius": run_radius, "navigation": run_navigation,
+        "transfer": run_transfer, "qualitative": run_qualitative}
+
+
+def _figures(command: str, result: dict) -> dict[str, bytes]:
+    if command == "tracking":
+        return {"errors.png": _plots.tracking_figure(result),
+                "examples.png": _plots.tracking_examples_figure(result)}
+    if command == "radius":
+        return {"radius.png": _plots.radius_figure(result)}
+    if command == "navigation":
+        return {"outcomes.png": _plots.navigation_outcomes_figure(result),
+                "paths.png": _plots.navigation_paths_figure(result)}
+    if command == "transfer":
+        return {"transfer.png": _plots.transfer_figure(result)}
+    return {f"{scene['scene']['name']}.png": _plots.scene_figure(scene)
+            for scene in result["scenes"]}
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
+    return value
+
+
+def _seed(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") \
+            from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    return value
+
+
+def _radii(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(_positive_float(item) for item in text.split(",") if item.strip())
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"turning radii must be comma-separated positive "
+                                         f"meters, e.g. 0.5,1.46,3: {error}") from None
+
+
+def _envs(text: str) -> tuple[str, ...]:
+    names = tuple(name.strip() for name in text.split(",") if name.strip())
+    unknown = [name for name in names if name not in WORLD_FAMILIES]
+    if unknown or not names or len(set(names)) != len(names):
+        raise argparse.ArgumentTypeError(f"envs must be distinct names among "
+                                         f"{', '.join(ENVS)}, got {text!r}")
+    return names
+
+
+def _navigation_pairs(text: str) -> dict[str, int]:
+    pairs = {}
+    for item in text.split(","):
+        env, separator, count = item.strip().partition("=")
+        if not separator or env not in WORLD_FAMILIES or env in pairs:
+            raise argparse.ArgumentTypeError(
+                f"navigation pairs must be ENV=COUNT items with distinct envs among "
+                f"{', '.join(ENVS)}, e.g. forest=17,garage=23; got {text!r}")
+        pairs[env] = _positive_int(count)
+    return pairs
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="python -m ikap_drake.evaluation", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add = parser.add_argument
+    add("command", choices=[*COMMANDS, "all"], help="the experiment (see above)")
+    add("--out", type=Path, default=Path("runs/evaluation"),
+        help="output folder (default runs/evaluation)")
+    add("--planners", nargs="+", metavar="NAME=PATH",
+        help="planner files to compare (default: the shipped iPlanner and iKap)")
+    add("--baseline", metavar="NAME",
+        help="the planner the others are compared with (default: the one of kind "
+             "'iplanner', else the first)")
+    add("--seed", type=_seed, default=0, help="draws the evaluation worlds and pairs (default 0)")
+    add("--split", choices=SPLITS, default="eval",
+        help="'eval' (default): the evaluation worlds; 'dev': a third set of worlds for "
+             "developing a protocol without looking at the evaluation worlds")
+    add("--quick", action="store_true", help="the small CI version (seconds to a minute each)")
+    add("--workers", type=_positive_int, default=2,
+        help="processes, each building its own Diagrams (default 2)")
+    add("--envs", type=_envs, default=ENVS, help="comma-separated subset of the four envs")
+    add("--pairs", type=_positive_int,
+        help="tracking pairs in total, dealt equally to the envs (default 200; quick 4)")
+    add("--radii", type=_radii, help="R_min values of the radius sweep, meters (default "
+                                     "0.5,0.75,1,1.46,2,3)")
+    add("--navigation-pairs", type=_navigation_pairs,
+        help="pairs per env, e.g. forest=17,garage=23,indoor=31,campus=29 (the default)")
+    add("--max-time", type=_positive_float,
+        help="navigation time limit per episode, simulated seconds (default 40)")
+    add("--pid", action="store_true", help="navigation: also run the PID")
+    add("--restart", action="store_true",
+        help="ignore the episodes cached in OUT/episodes.jsonl and start afresh")
+    add("--quiet", action="store_true", help="no progress bars")
+    return parser
+
+
+def _git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                              check=True, cwd=Path(ikap_drake.__file__).parent,
+                              timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _json_safe(value):
+    """NaN and inf -> None, so the files are strict JSON."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(item) for item in value]
+    return value
+
+
+def _write_json(path: Path, data: dict) -> None:
+    write_atomic(path, (json.dumps(_json_safe(data), indent=1, allow_nan=False) + "\n").encode())
+
+
+def _check_out(out: Path) -> None:
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {out} is a file; give a folder")
+    out.mkdir(parents=True, exist_ok=True)
+    probe = out / ".write_probe"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as error:
+        raise ValueError(f"--out {out} is not writable: {error}") from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _parser()
+    args = parser.parse_args(argv)
+    command_line = "python -m ikap_drake.evaluation " + shlex.join(
+        sys.argv[1:] if argv is None else argv)
+    try:
+        planners = parse_planner_specs(args.planners)
+        baseline = choose_baseline(planners, args.baseline)
+        configs = default_configs(quick=args.quick, envs=args.envs, tracking_pairs=args.pairs,
+                                  turning_radii=args.radii,
+                                  navigation_pairs=args.navigation_pairs,
+                                  max_time=args.max_time, navigation_pid=args.pid)
+        _check_out(args.out)
+    except ValueError as error:
+        parser.error(str(error))
+    commands = COMMANDS if args.command == "all" else (args.command,)
+    environment = {"ikap_drake": ikap_drake.__version__, "git_commit": _git_commit(),
+                   "torch": torch.__version__, "drake": importlib.metadata.version("drake"),
+                   "python": sys.version.split()[0]}
+    results, timings = {}, {}
+    start = time.perf_counter()
+    try:
+        with Runner(workers=args.workers, cache=args.out / "episodes.jsonl",
+                    resume=not args.restart, progress=not args.quiet) as runner:
+            for command in commands:
+                began, run, cached = time.perf_counter(), runner.stats.run, runner.stats.cached
+                result = _RUN[command](runner, planners, configs[command], seed=args.seed,
+                                       split=args.split, baseline=baseline)
+                timings[command] = {"wall_time_s": time.perf_counter() - began,
+                                    "episodes_run": runner.stats.run - run,
+                                    "episodes_cached": runner.stats.cached - cached}
+                result = {"command": command, "command_line": command_line, "quick": args.quick,
+                          "workers": args.workers, "environment": environment, **result,
+                          "timing": timings[command]}
+                folder = args.out / command
+                _write_json(folder / "results.json", result)
+                write_atomic(folder / "table.md", _report.markdown(command, result).encode())
+                for name, png in _figures(command, result).items():
+                    write_atomic(folder / name, png)
+                results[command] = result
+                if not args.quiet:
+                    print(f"{command}: {timings[command]['wall_time_s']:.1f} s -> {folder}",
+                          file=sys.stderr)
+            stats = runner.stats.to_dict()
+    except KeyboardInterrupt:
+        print(f"interrupted; the finished episodes are in {args.out / 'episodes.jsonl'}: run "
+              f"the same command again to resume", file=sys.stderr)
+        return 130
+    total = time.perf_counter() - start
+    if args.command == "all":
+        timings["all"] = {"wall_time_s": total, "episodes_run": stats["episodes_run"],
+                          "episodes_cached": stats["episodes_cached"]}
+        write_atomic(args.out / "report.md", _report.report(
+            results, command_line=command_line, timings=timings).encode())
+        _write_json(args.out / "summary.json", {"command_line": command_line,
+                                                "environment": environment,
+                                                "timings": timings, "runner": stats})
+    print(json.dumps(_json_safe({"out": str(args.out), "commands": list(commands),
+                                 "wall_time_s": round(total, 2), **stats})))
+    return 0

@@ -1,0 +1,442 @@
+"""The settings of each experiment, one frozen dataclass each, JSON-able.
+
+:func:`default_configs` gives the paper-size defaults or, with
+``quick=True``, the small versions CI runs. Nothing here was chosen by
+looking at evaluation worlds: the protocol (distances, time limits, speed
+limits) was fixed beforehand and checked on ``split="dev"`` worlds only.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+
+from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig
+from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig
+from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
+
+__all__ = ["CONTROLLERS", "ENVS", "EVALUATION_PID", "NavigationConfig", "QualitativeConfig",
+           "RadiusConfig", "TrackingConfig", "TrackingPairsConfig", "TransferConfig",
+           "default_configs"]
+
+ENVS = ("forest", "garage", "indoor", "campus")
+"""The paper's four environments, in its column order (campus = Matterport)."""
+
+CONTROLLERS = ("pid", "mpc")
+
+EVALUATION_PID = PidTrackerConfig(max_speed=4.0)
+"""The PID of every experiment: the package's gains with the speed cap raised
+from 2 to 4 m/s, above the fastest plan (8 m in 2.5 s), so that the PID,
+like the MPC and the plant, puts no speed limit on the plans and the error
+measures kinematic feasibility rather than plan speed."""
+
+# Open-loop tracking: no end condition, the plan is tracked to its end.
+_OPEN_LOOP_MONITOR = MonitorConfig(goal_tolerance=None, deadlock_window=None,
+                                   untrackable_duration=None)
+
+_PAPER_NAVIGATION_PAIRS = (("forest", 17), ("garage", 23), ("indoor", 31), ("campus", 29))
+
+
+def _fail(owner: str, message: str):
+    raise ValueError(f"{owner}: {message}")
+
+
+def _check_envs(owner: str, envs) -> tuple[str, ...]:
+    envs = tuple(envs)
+    unknown = [env for env in envs if env not in WORLD_FAMILIES]
+    if not envs or unknown or len(set(envs)) != len(envs):
+        _fail(owner, f"envs must be distinct names among {sorted(WORLD_FAMILIES)}, got "
+                     f"{list(envs)}")
+    return envs
+
+
+def _check_count(owner: str, name: str, value, minimum: int = 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        _fail(owner, f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _check_positive(owner: str, **values) -> None:
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                or not (math.isfinite(value) and value > 0):
+            _fail(owner, f"{name} must be a positive number, got {value!r}")
+
+
+def _check_controllers(owner: str, controllers) -> tuple[str, ...]:
+    controllers = tuple(controllers)
+    if not controllers or any(c not in CONTROLLERS for c in controllers) \
+            or len(set(controllers)) != len(controllers):
+        _fail(owner, f"controllers must be distinct names among {list(CONTROLLERS)}, got "
+                     f"{list(controllers)}")
+    return controllers
+
+
+@dataclass(frozen=True)
+class TrackingPairsConfig:
+    """Where the open-loop depth/goal pairs come from (Table I, radius,
+    transfer): poses and goals taken as in the training data.
+
+    In each of ``worlds_per_env`` evaluation worlds per env, a Dubins car
+    explores ``frames_per_world`` frames (``ikap_drake.data.plan_frames``:
+    a frame every 0.5 m of collision-free, kinematically feasible
+    trajectories); pairs are drawn from them without replacement, each with
+    either its trajectory goal or its free-space goal (even odds).
+
+    Args:
+        envs: environments.
+        pairs_per_env: pairs per environment, dealt round-robin to its worlds.
+        worlds_per_env: evaluation worlds per environment.
+        frames_per_world: exploration frames drawn from (>= pairs per world).
+        goal_distance: (min, max) goal distance ahead, meters (the training data's).
+        goal_fov_deg: width of the sector ahead of the free-space goals,
+            degrees (the default training data's 180).
+        world_size: side of each world, meters.
+    """
+
+    envs: tuple[str, ...] = ENVS
+    pairs_per_env: int = 50
+    worlds_per_env: int = 5
+    frames_per_world: int = 100
+    goal_distance: tuple[float, float] = (1.5, 8.0)
+    goal_fov_deg: float = 180.0
+    world_size: float = DEFAULT_WORLD_SIZE
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        object.__setattr__(self, "envs", _check_envs(owner, self.envs))
+        object.__setattr__(self, "goal_distance", tuple(map(float, self.goal_distance)))
+        for name in ("pairs_per_env", "worlds_per_env", "frames_per_world"):
+            _check_count(owner, name, getattr(self, name))
+        _check_positive(owner, goal_fov_deg=self.goal_fov_deg, world_size=self.world_size)
+        if math.ceil(self.pairs_per_env / self.worlds_per_env) > self.frames_per_world:
+            _fail(owner, f"frames_per_world ({self.frames_per_world}) must be at least the "
+                         f"pairs per world ({math.ceil(self.pairs_per_env / self.worlds_per_env)})")
+        low, high = self.goal_distance
+        if not 0 < low <= high:
+            _fail(owner, f"goal_distance must be (min, max) with 0 < min <= max, got "
+                         f"{self.goal_distance}")
+
+    @property
+    def num_pairs(self) -> int:
+        return self.pairs_per_env * len(self.envs)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _tracking_loop(controller: str, plant: str, turning_radius: float, wheelbase: float,
+                   pid: PidTrackerConfig, mpc: MpcTrackerConfig) -> ClosedLoopConfig:
+    """Plan once at t = 0 (open loop) and track that plan to its end."""
+    return ClosedLoopConfig(controller=controller,
+                            plant=PlantConfig(plant, turning_radius, wheelbase),
+                            pid=pid, mpc=mpc, planner_period=None,
+                            monitor=_OPEN_LOOP_MONITOR, collision_check="none")
+
+
+@dataclass(frozen=True)
+class TrackingConfig:
+    """Table I: plan once from each pair's pose, track it open loop.
+
+    Args:
+        pairs: the pairs.
+        turning_radius: the bicycle's R_min, meters.
+        wheelbase: the bicycle's wheelbase, meters.
+        controllers: trackers compared.
+        pid, mpc: their settings.
+    """
+
+    pairs: TrackingPairsConfig = field(default_factory=TrackingPairsConfig)
+    turning_radius: float = 1.46
+    wheelbase: float = 0.5
+    controllers: tuple[str, ...] = CONTROLLERS
+    pid: PidTrackerConfig = EVALUATION_PID
+    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        _check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase)
+        object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
+
+    def loop(self, controller: str, plant: str = "bicycle",
+             turning_radius: float | None = None) -> ClosedLoopConfig:
+        radius = self.turning_radius if turning_radius is None else turning_radius
+        return _tracking_loop(controller, plant, radius, self.wheelbase, self.pid, self.mpc)
+
+    def to_dict(self) -> dict:
+        return {"pairs": self.pairs.to_dict(), "turning_radius": self.turning_radius,
+                "wheelbase": self.wheelbase, "controllers": list(self.controllers),
+                "pid": self.pid.to_dict(), "mpc": self.mpc.to_dict()}
+
+
+@dataclass(frozen=True)
+class RadiusConfig:
+    """Tracking error against the bicycle's minimum turning radius: the
+    max steering angle ``atan(wheelbase / R_min)`` is swept.
+
+    Args:
+        tracking: the pairs, controllers and the rest (its turning_radius
+            is replaced by each of ``turning_radii``).
+        turning_radii: R_min values, meters.
+        pairs_per_env: the first this many of Table I's pairs in each env
+            (None: all of them).
+    """
+
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    turning_radii: tuple[float, ...] = (0.5, 0.75, 1.0, 1.46, 2.0, 3.0)
+    pairs_per_env: int | None = 25
+
+    def __post_init__(self):
+        if self.pairs_per_env is not None:
+            _check_count(type(self).__name__, "pairs_per_env", self.pairs_per_env)
+            if self.pairs_per_env > self.tracking.pairs.pairs_per_env:
+                _fail(type(self).__name__, f"pairs_per_env ({self.pairs_per_env}) exceeds the "
+                                           f"tracking pairs per env "
+                                           f"({self.tracking.pairs.pairs_per_env})")
+        radii = tuple(map(float, self.turning_radii))
+        if not radii or len(set(radii)) != len(radii) \
+                or not all(math.isfinite(r) and r > 0 for r in radii):
+            _fail(type(self).__name__, f"turning_radii must be distinct positive meters, "
+                                       f"got {list(self.turning_radii)}")
+        object.__setattr__(self, "turning_radii", tuple(sorted(radii)))
+
+    def to_dict(self) -> dict:
+        return {"tracking": self.tracking.to_dict(), "turning_radii": list(self.turning_radii),
+                "pairs_per_env": self.pairs_per_env}
+
+
+@dataclass(frozen=True)
+class NavigationConfig:
+    """Table II: closed-loop navigation with rendered depth.
+
+    Start/goal pairs are drawn with ``ikap_drake.worlds.sample_start_goal``
+    (a free start, a reachable goal ``distance`` meters away in a straight
+    line, joined by a collision-free grid path), dealt round-robin to
+    ``worlds_per_env`` evaluation worlds per env. The planner replans at
+    ``planner_period``; the episode ends as ``EpisodeMonitor`` decides
+    (collision, reached_goal, deadlock, untrackable) or times out after
+    ``max_time``.
+
+    Args:
+        pairs_per_env: ((env, pairs), ...), the paper's 17/23/31/29 by default.
+        worlds_per_env: evaluation worlds per environment.
+        distance: (min, max) straight-line start-goal distance, meters.
+        max_time: time limit per episode, simulated seconds.
+        controllers: trackers (the paper's Table II: MPC).
+        turning_radius, wheelbase: the bicycle, meters.
+        planner_period: replanning period, seconds (10 Hz).
+        pid, mpc: the trackers' settings.
+        world_size: side of each world, meters.
+    """
+
+    pairs_per_env: tuple[tuple[str, int], ...] = _PAPER_NAVIGATION_PAIRS
+    worlds_per_env: int = 4
+    distance: tuple[float, float] = (6.0, 12.0)
+    max_time: float = 40.0
+    controllers: tuple[str, ...] = ("mpc",)
+    turning_radius: float = 1.46
+    wheelbase: float = 0.5
+    planner_period: float = 0.1
+    pid: PidTrackerConfig = EVALUATION_PID
+    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+    world_size: float = DEFAULT_WORLD_SIZE
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        pairs = tuple((str(env), count) for env, count in dict(self.pairs_per_env).items())
+        _check_envs(owner, [env for env, _ in pairs])
+        for env, count in pairs:
+            _check_count(owner, f"pairs for {env}", count)
+        object.__setattr__(self, "pairs_per_env", pairs)
+        object.__setattr__(self, "distance", tuple(map(float, self.distance)))
+        object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
+        _check_count(owner, "worlds_per_env", self.worlds_per_env)
+        _check_positive(owner, max_time=self.max_time, turning_radius=self.turning_radius,
+                        wheelbase=self.wheelbase, planner_period=self.planner_period,
+                        world_size=self.world_size)
+        low, high = self.distance
+        if not 0 < low <= high:
+            _fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
+                         f"{self.distance}")
+
+    @property
+    def envs(self) -> tuple[str, ...]:
+        return tuple(env for env, _ in self.pairs_per_env)
+
+    def loop(self, controller: str, plant: str = "bicycle") -> ClosedLoopConfig:
+        return ClosedLoopConfig(controller=controller,
+                                plant=PlantConfig(plant, self.turning_radius, self.wheelbase),
+                                pid=self.pid, mpc=self.mpc, planner_period=self.planner_period)
+
+    def to_dict(self) -> dict:
+        return {"pairs_per_env": dict(self.pairs_per_env),
+                "worlds_per_env": self.worlds_per_env, "distance": list(self.distance),
+                "max_time": self.max_time, "controllers": list(self.controllers),
+                "turning_radius": self.turning_radius, "wheelbase": self.wheelbase,
+                "planner_period": self.planner_period, "pid": self.pid.to_dict(),
+                "mpc": self.mpc.to_dict(), "world_size": self.world_size}
+
+
+@dataclass(frozen=True)
+class TransferConfig:
+    """Zero-shot transfer: the (Dubins-trained) planners on the Dubins plant
+    and on the bicycle, equal R_min, both controllers.
+
+    The pairs are the first ``tracking_pairs_per_env`` of Table I's pairs and
+    the first ``navigation_pairs_per_env`` of Table II's in each env (the
+    same draws, so their bicycle/MPC episodes are shared).
+
+    Args:
+        tracking: Table I's settings (pairs, R_min, controllers).
+        navigation: Table II's settings (pairs, time limit).
+        tracking_pairs_per_env: open-loop pairs per env.
+        navigation_pairs_per_env: closed-loop pairs per env.
+        plants: the plants compared.
+    """
+
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    navigation: NavigationConfig = field(default_factory=NavigationConfig)
+    tracking_pairs_per_env: int = 25
+    navigation_pairs_per_env: int = 5
+    plants: tuple[str, ...] = ("dubins", "bicycle")
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        _check_count(owner, "tracking_pairs_per_env", self.tracking_pairs_per_env)
+        _check_count(owner, "navigation_pairs_per_env", self.navigation_pairs_per_env)
+        if self.tracking_pairs_per_env > self.tracking.pairs.pairs_per_env:
+            _fail(owner, f"tracking_pairs_per_env ({self.tracking_pairs_per_env}) exceeds "
+                         f"the tracking pairs per env ({self.tracking.pairs.pairs_per_env})")
+        fewest = min(count for _, count in self.navigation.pairs_per_env)
+        if self.navigation_pairs_per_env > fewest:
+            _fail(owner, f"navigation_pairs_per_env ({self.navigation_pairs_per_env}) exceeds "
+                         f"the fewest navigation pairs of an env ({fewest})")
+        if self.tracking.turning_radius != self.navigation.turning_radius:
+            _fail(owner, "the tracking and navigation turning radii must be equal")
+        plants = tuple(self.plants)
+        if not plants or any(p not in ("dubins", "bicycle") for p in plants):
+            _fail(owner, f"plants must be among ['dubins', 'bicycle'], got {list(plants)}")
+        object.__setattr__(self, "plants", plants)
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        return CONTROLLERS
+
+    def to_dict(self) -> dict:
+        return {"tracking": self.tracking.to_dict(), "navigation": self.navigation.to_dict(),
+                "tracking_pairs_per_env": self.tracking_pairs_per_env,
+                "navigation_pairs_per_env": self.navigation_pairs_per_env,
+                "plants": list(self.plants)}
+
+
+@dataclass(frozen=True)
+class QualitativeConfig:
+    """The paper's Fig. 5 cases, in hand-made worlds.
+
+    - ``star``: an open field; the goals are the vertices of a regular
+      ``star_points``-pointed star of circumradius ``star_radius``, visited in
+      star order (every second vertex), starting at vertex 0 facing the centre:
+      each leg ends with a turn of 180 - 180 / points degrees (144 for five).
+    - ``uturn``: an open field; the goal ``uturn_distance`` meters straight
+      behind the robot.
+    - ``obstacles``: a 24 m course of staggered trees and boxes; the goal at
+      its far end.
+
+    Args:
+        star_radius, star_points: the star, meters and vertex count (odd >= 5).
+        uturn_distance: meters behind the start.
+        max_time: time limit of each leg, simulated seconds.
+        controllers: both by default.
+        turning_radius, wheelbase: the bicycle, meters.
+        planner_period: replanning period, seconds.
+        pid, mpc: the trackers' settings.
+    """
+
+    star_radius: float = 6.0
+    star_points: int = 5
+    uturn_distance: float = 4.0
+    max_time: float = 30.0
+    controllers: tuple[str, ...] = CONTROLLERS
+    turning_radius: float = 1.46
+    wheelbase: float = 0.5
+    planner_period: float = 0.1
+    pid: PidTrackerConfig = EVALUATION_PID
+    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        _check_positive(owner, star_radius=self.star_radius,
+                        uturn_distance=self.uturn_distance, max_time=self.max_time,
+                        turning_radius=self.turning_radius, wheelbase=self.wheelbase,
+                        planner_period=self.planner_period)
+        _check_count(owner, "star_points", self.star_points, 5)
+        if self.star_points % 2 == 0:
+            _fail(owner, f"star_points must be odd (a star drawn in one stroke), got "
+                         f"{self.star_points}")
+        object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
+
+    def loop(self, controller: str) -> ClosedLoopConfig:
+        return ClosedLoopConfig(controller=controller,
+                                plant=PlantConfig("bicycle", self.turning_radius,
+                                                  self.wheelbase),
+                                pid=self.pid, mpc=self.mpc, planner_period=self.planner_period)
+
+    def to_dict(self) -> dict:
+        data = {name: getattr(self, name) for name in
+                ("star_radius", "star_points", "uturn_distance", "max_time", "turning_radius",
+                 "wheelbase", "planner_period")}
+        return {**data, "controllers": list(self.controllers), "pid": self.pid.to_dict(),
+                "mpc": self.mpc.to_dict()}
+
+
+def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | None = None,
+                    turning_radii=None, navigation_pairs=None, max_time: float | None = None,
+                    navigation_pid: bool = False) -> dict:
+    """The configs of every command (keys ``tracking``, ``radius``,
+    ``navigation``, ``transfer``, ``qualitative``).
+
+    Args:
+        quick: the small CI versions (seconds each): 1 tracking pair and 1
+            navigation pair (2.5-5 m, 6 s) per env, radii 1.46 and 3 m, a
+            small star and U-turn with the PID only, 3 s per leg.
+        envs: environments (a subset of :data:`ENVS`).
+        tracking_pairs: open-loop pairs in total, dealt equally to the envs
+            (default 200; quick 4).
+        turning_radii: the radius sweep (default 0.5-3 m; quick 1.46, 3).
+        navigation_pairs: {env: pairs} (default the paper's; quick 1 each).
+        max_time: navigation time limit, seconds (default 40; quick 6).
+        navigation_pid: also run navigation with the PID.
+    """
+    envs = _check_envs("default_configs", envs)
+    if tracking_pairs is None:
+        tracking_pairs = (1 if quick else 50) * len(envs)
+    _check_count("default_configs", "tracking_pairs", tracking_pairs, len(envs))
+    if tracking_pairs % len(envs):
+        _fail("default_configs", f"tracking_pairs ({tracking_pairs}) must be a multiple of "
+                                 f"the number of envs ({len(envs)})")
+    per_env = tracking_pairs // len(envs)
+    pairs = TrackingPairsConfig(envs=envs, pairs_per_env=per_env,
+                                worlds_per_env=1 if quick else min(5, per_env),
+                                frames_per_world=10 if quick else 100)
+    tracking = TrackingConfig(pairs=pairs)
+    if turning_radii is None:
+        turning_radii = (1.46, 3.0) if quick else RadiusConfig().turning_radii
+    radius = RadiusConfig(tracking=tracking, turning_radii=turning_radii,
+                          pairs_per_env=min(per_env, 25))
+    if navigation_pairs is None:
+        paper = dict(_PAPER_NAVIGATION_PAIRS)
+        navigation_pairs = {env: 1 if quick else paper[env] for env in envs}
+    navigation = NavigationConfig(
+        pairs_per_env=tuple(dict(navigation_pairs).items()),
+        worlds_per_env=1 if quick else NavigationConfig.worlds_per_env,
+        distance=(2.5, 5.0) if quick else NavigationConfig.distance,
+        max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
+        controllers=CONTROLLERS if navigation_pid else ("mpc",))
+    transfer = TransferConfig(tracking=tracking, navigation=navigation,
+                              tracking_pairs_per_env=min(per_env, 1 if quick else 25),
+                              navigation_pairs_per_env=min(
+                                  1 if quick else 5, min(dict(navigation_pairs).values())))
+    qualitative = (QualitativeConfig(star_radius=2.5, uturn_distance=3.0, max_time=3.0,
+                                     controllers=("pid",)) if quick else QualitativeConfig())
+    return {"tracking": tracking, "radius": radius, "navigation": navigation,
+            "transfer": transfer, "qualitative": qualitative}
+

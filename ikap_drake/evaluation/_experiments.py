@@ -1,0 +1,345 @@
+"""The experiments: each turns a config into episodes, runs them and
+summarises the records into one JSON-able result dict.
+
+Every result holds the config, the seed and split, the planners (file,
+SHA-256, training settings), every world seed and pair, the per-item
+numbers and the aggregates the tables and figures are drawn from.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter, defaultdict
+
+import numpy as np
+
+from ikap_drake.evaluation._config import (NavigationConfig, QualitativeConfig, RadiusConfig,
+                                           TrackingConfig, TransferConfig)
+from ikap_drake.evaluation._metrics import (paired_bootstrap_interval, relative_change,
+                                            wilson_interval)
+from ikap_drake.evaluation._planners import PlannerSpec
+from ikap_drake.evaluation._runner import (Episode, Runner, navigate_task, sequence_task,
+                                           track_task)
+from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, WorldSpec,
+                                              navigation_pairs, qualitative_scenes,
+                                              tracking_pairs)
+
+__all__ = ["OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative", "run_radius",
+           "run_tracking", "run_transfer"]
+
+OUTCOMES = ("reached_goal", "collision", "deadlock", "untrackable", "timeout")
+ERROR_MEASURES = ("time", "closest", "rms")
+_BOOTSTRAP_RESAMPLES = 2000
+
+
+def choose_baseline(planners: list[PlannerSpec], requested: str | None = None) -> str | None:
+    """The planner the others are compared with: ``requested``, else the
+    first of kind ``"iplanner"``, else the first listed; None for one planner.
+
+    Raises:
+        ValueError: if ``requested`` names no planner.
+    """
+    names = [spec.name for spec in planners]
+    if requested is not None:
+        if requested not in names:
+            raise ValueError(f"--baseline {requested!r} is not among the planners {names}")
+        return requested
+    if len(planners) < 2:
+        return None
+    return next((spec.name for spec in planners if spec.kind == "iplanner"), names[0])
+
+
+def _header(planners, seed: int, split: str, config, baseline) -> dict:
+    return {"seed": seed, "split": split, "config": config.to_dict(),
+            "planners": [spec.to_dict() for spec in planners], "baseline": baseline}
+
+
+def _worlds(pairs) -> list[dict]:
+    seen = {}
+    for pair in pairs:
+        seen.setdefault((pair.env, pair.world_index), pair.world.seed)
+    return [{"env": env, "index": index, "seed": seed} for (env, index), seed in seen.items()]
+
+
+def _tracking_episodes(pairs: list[TrackingPair], planners, loops: dict) -> dict:
+    """{(planner, label): [Episode per pair]} for loops {label: config}."""
+    return {(spec.name, label): [Episode(pair.world, spec, loop, track_task(pair.X_WB, pair.p_WG))
+                                 for pair in pairs]
+            for spec in planners for label, loop in loops.items()}
+
+
+def _run_grouped(runner: Runner, grouped: dict, description: str) -> dict:
+    """Runs every episode list of ``grouped`` in one batch; same keys, records."""
+    flat = [episode for episodes in grouped.values() for episode in episodes]
+    records = iter(runner.run(flat, description))
+    return {label: [next(records) for _ in episodes] for label, episodes in grouped.items()}
+
+
+def _mean_by_env(values: np.ndarray, envs: np.ndarray, order) -> dict:
+    """{env: mean, ..., "overall": mean of the env means} (the paper's overall)."""
+    means = {env: float(values[envs == env].mean()) for env in order}
+    means["overall"] = float(np.mean(list(means.values())))
+    return means
+
+
+def tracking_summary(pairs: list[TrackingPair], records: dict, planners: list[str],
+                     labels: list[str], baseline: str | None, seed: int) -> dict:
+    """Aggregates of open-loop records {(planner, label): [record per pair]}.
+
+    Returns:
+        ``mean_error[measure][label][planner][env | "overall"]`` (meters),
+        ``reduction[label][planner][env | "overall" | "overall_ci95" |
+        "pairs_lower"]`` (percent against the baseline; pairs_lower: the
+        share of pairs where the planner's error is lower), ``plan_clearance``
+        and ``executed_clearance`` shares below the robot radius.
+    """
+    envs = np.array([pair.env for pair in pairs])
+    order = list(dict.fromkeys(envs.tolist()))
+    errors = {(planner, label): {measure: np.array([r["error"][measure] for r in rows])
+                                 for measure in ERROR_MEASURES}
+              for (planner, label), rows in records.items()}
+    mean_error = {measure: {label: {planner: _mean_by_env(errors[planner, label][measure],
+                                                          envs, order)
+                                    for planner in planners}
+                            for label in labels}
+                  for measure in ERROR_MEASURES}
+    reduction = {}
+    if baseline is not None:
+        rng = np.random.default_rng([seed, 7])
+        for label in labels:
+            base = errors[baseline, label]["time"]
+            reduction[label] = {}
+            for planner in planners:
+                if planner == baseline:
+                    continue
+                candidate = errors[planner, label]["time"]
+                row = {env: relative_change(mean_error["time"][label][planner][env],
+                                            mean_error["time"][label][baseline][env])
+                       for env in [*order, "overall"]}
+                row["overall_ci95"] = list(paired_bootstrap_interval(
+                    base, candidate, envs, rng, resamples=_BOOTSTRAP_RESAMPLES))
+                row["pairs_lower"] = float(np.mean(candidate < base))
+                reduction[label][planner] = row
+    clearance = {label: {planner: {
+        "plan_collides": float(np.mean([r["plan_clearance"] < 0.3
+                                        for r in records[planner, label]])),
+        "executed_collides": float(np.mean([r["executed_clearance"] < 0.3
+                                            for r in records[planner, label]])),
+        "plan_length": float(np.mean([r["plan_length"] for r in records[planner, label]]))}
+        for planner in planners} for label in labels}
+    return {"envs": order, "mean_error": mean_error, "reduction": reduction,
+            "paths": clearance}
+
+
+def _per_pair(pairs, records: dict) -> list[dict]:
+    rows = []
+    for (planner, label), items in records.items():
+        for pair, record in zip(pairs, items):
+            rows.append({"pair": pair.id, "env": pair.env, "planner": planner, "loop": label,
+                         **{f"error_{m}": round(record["error"][m], 5) for m in ERROR_MEASURES},
+                         "plan_length": round(record["plan_length"], 4),
+                         "plan_clearance": round(record["plan_clearance"], 4)})
+    return rows
+
+
+def _examples(pairs: list[TrackingPair], records: dict, planners, labels) -> list[dict]:
+    """The first pair of each env: its plans and executed paths, for a figure."""
+    examples = []
+    for env in dict.fromkeys(pair.env for pair in pairs):
+        index = next(i for i, pair in enumerate(pairs) if pair.env == env)
+        pair = pairs[index]
+        examples.append({"pair": pair.to_dict(), "world": pair.world.to_dict(), "runs": [
+            {"planner": planner, "loop": label, "plan": records[planner, label][index]["plan"],
+             "executed": records[planner, label][index]["executed"],
+             "error": records[planner, label][index]["error"]["time"]}
+            for planner in planners for label in labels]})
+    return examples
+
+
+def run_tracking(runner: Runner, planners: list[PlannerSpec], config: TrackingConfig, *,
+                 seed: int, split: str = "eval", baseline: str | None = None) -> dict:
+    """Table I: each planner's single plan per pair, tracked open loop by
+    each controller on the bicycle with R_min = ``config.turning_radius``."""
+    pairs = tracking_pairs(config.pairs, seed, split)
+    loops = {controller: config.loop(controller) for controller in config.controllers}
+    records = _run_grouped(runner, _tracking_episodes(pairs, planners, loops), "tracking")
+    names = [spec.name for spec in planners]
+    return {**_header(planners, seed, split, config, baseline),
+            "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
+            **tracking_summary(pairs, records, names, list(loops), baseline, seed),
+            "per_pair": _per_pair(pairs, records),
+            "examples": _examples(pairs, records, names, list(loops))}
+
+
+def run_radius(runner: Runner, planners: list[PlannerSpec], config: RadiusConfig, *,
+               seed: int, split: str = "eval", baseline: str | None = None) -> dict:
+    """Tracking error against the bicycle's R_min (max steering swept), on
+    the first ``config.pairs_per_env`` Table I pairs of each env."""
+    tracking = config.tracking
+    pairs = tracking_pairs(tracking.pairs, seed, split)
+    if config.pairs_per_env is not None:
+        pairs = _first_per_env(pairs, config.pairs_per_env)
+    loops = {f"{controller}@{radius:g}": tracking.loop(controller, turning_radius=radius)
+             for radius in config.turning_radii for controller in tracking.controllers}
+    records = _run_grouped(runner, _tracking_episodes(pairs, planners, loops), "radius")
+    names = [spec.name for spec in planners]
+    summary = tracking_summary(pairs, records, names, list(loops), baseline, seed)
+    curves = {controller: {planner: {env: [summary["mean_error"]["time"][
+        f"{controller}@{radius:g}"][planner][env] for radius in config.turning_radii]
+        for env in [*summary["envs"], "overall"]} for planner in names}
+        for controller in tracking.controllers}
+    reductions = {}
+    if baseline is not None:
+        reductions = {controller: {planner: {env: [summary["reduction"][
+            f"{controller}@{radius:g}"][planner][env] for radius in config.turning_radii]
+            for env in [*summary["envs"], "overall"]}
+            for planner in names if planner != baseline} for controller in tracking.controllers}
+    max_steering = [math.degrees(math.atan(tracking.wheelbase / r)) for r in config.turning_radii]
+    return {**_header(planners, seed, split, config, baseline),
+            "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
+            "envs": summary["envs"], "turning_radii": list(config.turning_radii),
+            "max_steering_deg": max_steering, "controllers": list(tracking.controllers),
+            "curves": curves, "reductions": reductions,
+            "closest_curves": {controller: {planner: [summary["mean_error"]["closest"][
+                f"{controller}@{radius:g}"][planner]["overall"]
+                for radius in config.turning_radii] for planner in names}
+                for controller in tracking.controllers}}
+
+
+def _navigation_episodes(pairs: list[NavigationPair], planners, loops: dict,
+                         max_time: float) -> dict:
+    return {(spec.name, label): [Episode(pair.world, spec, loop,
+                                         navigate_task(pair.X_WS, pair.p_WG, max_time))
+                                 for pair in pairs]
+            for spec in planners for label, loop in loops.items()}
+
+
+def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
+    """Success counts and failure classes per env and overall, per (planner, loop)."""
+    order = list(dict.fromkeys(pair.env for pair in pairs))
+    summary = {}
+    for (planner, label), rows in records.items():
+        table = {}
+        for env in [*order, "overall"]:
+            chosen = [r for pair, r in zip(pairs, rows) if env in ("overall", pair.env)]
+            counts = Counter(r["outcome"] for r in chosen)
+            successes = counts["reached_goal"]
+            table[env] = {"episodes": len(chosen), "successes": successes,
+                          "success_rate": successes / len(chosen) if chosen else math.nan,
+                          "success_ci95": list(wilson_interval(successes, len(chosen))),
+                          "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
+                          "mean_time_success": float(np.mean(
+                              [r["time"] for r in chosen if r["outcome"] == "reached_goal"]))
+                          if successes else math.nan}
+        summary.setdefault(label, {})[planner] = table
+    return summary
+
+
+def _episode_rows(pairs, records: dict) -> list[dict]:
+    rows = []
+    for (planner, label), items in records.items():
+        for pair, record in zip(pairs, items):
+            rows.append({"pair": pair.id, "env": pair.env, "planner": planner, "loop": label,
+                         **{key: record[key] for key in
+                            ("outcome", "reason", "time", "wall_time", "path_length",
+                             "goal_distance", "num_plans", "path")}})
+    return rows
+
+
+def run_navigation(runner: Runner, planners: list[PlannerSpec], config: NavigationConfig, *,
+                   seed: int, split: str = "eval", baseline: str | None = None) -> dict:
+    """Table II: closed-loop episodes with rendered depth and replanning."""
+    pairs = navigation_pairs(config, seed, split)
+    loops = {controller: config.loop(controller) for controller in config.controllers}
+    records = _run_grouped(runner, _navigation_episodes(pairs, planners, loops,
+                                                        config.max_time), "navigation")
+    walls = [r["wall_time"] for rows in records.values() for r in rows]
+    times = [r["time"] for rows in records.values() for r in rows]
+    return {**_header(planners, seed, split, config, baseline),
+            "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
+            "envs": config.envs, "controllers": list(config.controllers),
+            "success": navigation_summary(pairs, records),
+            "episode_wall_time_s": {"mean": float(np.mean(walls)),
+                                    "median": float(np.median(walls)),
+                                    "max": float(np.max(walls)),
+                                    "simulated_s_mean": float(np.mean(times)),
+                                    "realtime_factor": float(np.sum(times) / np.sum(walls))},
+            "episodes": _episode_rows(pairs, records)}
+
+
+def _first_per_env(pairs, count: int) -> list:
+    taken = Counter()
+    chosen = []
+    for pair in pairs:
+        if taken[pair.env] < count:
+            taken[pair.env] += 1
+            chosen.append(pair)
+    return chosen
+
+
+def run_transfer(runner: Runner, planners: list[PlannerSpec], config: TransferConfig, *,
+                 seed: int, split: str = "eval", baseline: str | None = None) -> dict:
+    """The planners on the Dubins plant and on the bicycle (equal R_min),
+    both controllers: open-loop tracking error and closed-loop success."""
+    track_pairs = _first_per_env(tracking_pairs(config.tracking.pairs, seed, split),
+                                 config.tracking_pairs_per_env)
+    nav_pairs = _first_per_env(navigation_pairs(config.navigation, seed, split),
+                               config.navigation_pairs_per_env)
+    labels = [f"{plant}/{controller}" for plant in config.plants
+              for controller in config.controllers]
+    track_loops = {label: config.tracking.loop(label.split("/")[1], plant=label.split("/")[0])
+                   for label in labels}
+    nav_loops = {label: config.navigation.loop(label.split("/")[1], plant=label.split("/")[0])
+                 for label in labels}
+    grouped = {("track", key): episodes for key, episodes in
+               _tracking_episodes(track_pairs, planners, track_loops).items()}
+    grouped.update({("navigate", key): episodes for key, episodes in _navigation_episodes(
+        nav_pairs, planners, nav_loops, config.navigation.max_time).items()})
+    records = _run_grouped(runner, grouped, "transfer")
+    names = [spec.name for spec in planners]
+    tracking = tracking_summary(track_pairs, {key: rows for (kind, key), rows in records.items()
+                                              if kind == "track"}, names, labels, baseline, seed)
+    success = navigation_summary(nav_pairs, {key: rows for (kind, key), rows in records.items()
+                                             if kind == "navigate"})
+    rows = []
+    for planner in names:
+        for label in labels:
+            plant, controller = label.split("/")
+            rows.append({"planner": planner, "plant": plant, "controller": controller,
+                         "tracking_error": tracking["mean_error"]["time"][label][planner],
+                         "tracking_error_closest":
+                             tracking["mean_error"]["closest"][label][planner]["overall"],
+                         "success": success[label][planner]["overall"]})
+    return {**_header(planners, seed, split, config, baseline),
+            "tracking_pairs": [pair.to_dict() for pair in track_pairs],
+            "navigation_pairs": [pair.to_dict() for pair in nav_pairs],
+            "worlds": _worlds([*track_pairs, *nav_pairs]), "envs": tracking["envs"],
+            "rows": rows, "tracking": tracking, "success": success,
+            "planner_training_radius": {spec.name: spec.training.get("turning_radius")
+                                        for spec in planners}}
+
+
+def run_qualitative(runner: Runner, planners: list[PlannerSpec], config: QualitativeConfig, *,
+                    seed: int, split: str = "eval", baseline: str | None = None) -> dict:
+    """The star, U-turn and obstacle-course scenes (fixed, hand-made worlds;
+    ``seed`` and ``split`` are recorded but draw nothing)."""
+    scenes = qualitative_scenes(config)
+    grouped = {(scene.name, spec.name, controller): [Episode(
+        WorldSpec.of(scene.world), spec, config.loop(controller),
+        sequence_task(scene.X_WB_start, scene.goals, config.max_time))]
+        for scene in scenes for spec in planners for controller in config.controllers}
+    records = _run_grouped(runner, grouped, "qualitative")
+    results = []
+    for scene in scenes:
+        runs = [{"planner": planner, "controller": controller,
+                 **records[scene.name, planner, controller][0]}
+                for (name, planner, controller) in records if name == scene.name]
+        results.append({"scene": scene.to_dict(), "runs": runs})
+    legs = defaultdict(lambda: [0, 0])
+    for scene in results:
+        for run in scene["runs"]:
+            tally = legs[f"{run['planner']}/{run['controller']}"]
+            tally[0] += run["reached"]
+            tally[1] += len(run["legs"])
+    return {**_header(planners, seed, split, config, baseline), "scenes": results,
+            "legs_reached": {key: {"reached": a, "legs": b} for key, (a, b) in legs.items()}}

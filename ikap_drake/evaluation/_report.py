@@ -1,0 +1,340 @@
+"""Markdown tables of each result and the combined ``report.md`` with the
+comparison against the paper's numbers (Sec. IV, Tables I and II)."""
+
+from __future__ import annotations
+
+import math
+
+from ikap_drake.evaluation._experiments import OUTCOMES
+
+__all__ = ["PAPER_NAVIGATION", "PAPER_REDUCTION", "PAPER_TRACKING", "markdown", "paper_rows",
+           "report"]
+
+PAPER_TRACKING = {
+    "pid": {"iPlanner": {"forest": 0.2084, "garage": 0.2542, "indoor": 0.3157, "campus": 0.3594},
+            "iKap": {"forest": 0.1946, "garage": 0.2394, "indoor": 0.2302, "campus": 0.3387}},
+    "mpc": {"iPlanner": {"forest": 0.1202, "garage": 0.2137, "indoor": 0.1218, "campus": 0.3025},
+            "iKap": {"forest": 0.0832, "garage": 0.1446, "indoor": 0.1042, "campus": 0.2568}},
+}
+"""Table I of the paper, meters (its Matterport column is our campus)."""
+PAPER_REDUCTION = {"pid": -11.85, "mpc": -22.34}
+"""The paper's relative change of iKap against iPlanner over the four envs, percent."""
+PAPER_NAVIGATION = {
+    "iPlanner": {"forest": (12, 17), "garage": (17, 23), "indoor": (27, 31), "campus": (23, 29)},
+    "iKap": {"forest": (14, 17), "garage": (16, 23), "indoor": (29, 31), "campus": (25, 29)},
+}
+"""Table II of the paper (MPC): (successes, pairs)."""
+_PAPER_NAMES = {"iplanner": "iPlanner", "ikap": "iKap"}
+
+
+def paper_rows(result: dict) -> dict[str, str]:
+    """{our planner name: the paper's row ("iPlanner"/"iKap")}: by the file's
+    kind where it tells them apart, else by a name that says it."""
+    planners = result["planners"]
+    kinds = [p["kind"] for p in planners]
+    rows = {}
+    for planner in planners:
+        kind = planner["kind"]
+        if kind in _PAPER_NAMES and kinds.count(kind) == 1:
+            rows[planner["name"]] = _PAPER_NAMES[kind]
+        elif planner["name"].lower() in _PAPER_NAMES:
+            rows[planner["name"]] = _PAPER_NAMES[planner["name"].lower()]
+    return rows if len(set(rows.values())) == len(rows) else {}
+
+
+def _f(value, digits: int = 4) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:.{digits}f}"
+
+
+def _pct(value) -> str:
+    if value is None or (isinstance(value, float) and not math.isfinite(value)):
+        return "-"
+    return f"{value:+.2f} %"
+
+
+def _table(header: list[str], rows: list[list], align: str | None = None) -> str:
+    align = align or "l" + "r" * (len(header) - 1)
+    marks = ["---" if a == "l" else "---:" for a in align]
+    lines = ["| " + " | ".join(header) + " |", "| " + " | ".join(marks) + " |"]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def _names(result: dict) -> list[str]:
+    return [p["name"] for p in result["planners"]]
+
+
+def _planner_lines(result: dict) -> str:
+    lines = []
+    for p in result["planners"]:
+        training = p["training"]
+        detail = ", ".join(f"{k} {training[k]}" for k in ("planner", "preset", "turning_radius",
+                                                          "epochs") if k in training)
+        lines.append(f"- **{p['name']}**: `{p['path']}` (kind `{p['kind']}`, sha256 "
+                     f"`{p['sha256'][:12]}`; trained: {detail or 'no metadata'})")
+    return "\n".join(lines) + "\n"
+
+
+def _error_table(result: dict, measure: str, labels: list[str], label_name) -> str:
+    envs = result["envs"]
+    rows = []
+    for label in labels:
+        for name in _names(result):
+            values = result["mean_error"][measure][label][name]
+            rows.append([label_name(label), name, *[_f(values[env]) for env in
+                                                     [*envs, "overall"]]])
+    return _table(["controller", "planner", *envs, "overall"], rows, "ll" + "r" * (len(envs) + 1))
+
+
+def _reduction_table(result: dict, labels: list[str], label_name) -> str:
+    envs = result["envs"]
+    rows = []
+    for label in labels:
+        for name, row in result["reduction"].get(label, {}).items():
+            low, high = row["overall_ci95"]
+            rows.append([label_name(label), name, *[_pct(row[env]) for env in
+                                                     [*envs, "overall"]],
+                         f"[{low:+.1f}, {high:+.1f}] %", f"{100 * row['pairs_lower']:.0f} %"])
+    return _table(["controller", "planner", *envs, "overall", "overall 95 % CI",
+                   "pairs with lower error"], rows, "ll" + "r" * (len(envs) + 3))
+
+
+def tracking_markdown(result: dict) -> str:
+    config = result["config"]
+    pairs = config["pairs"]
+    controllers = config["controllers"]
+    text = (f"### Table I: mean tracking error (m), bicycle R_min = "
+            f"{config['turning_radius']:g} m\n\n"
+            f"{pairs['pairs_per_env'] * len(pairs['envs'])} depth/goal pairs "
+            f"({pairs['pairs_per_env']} per env over {pairs['worlds_per_env']} worlds each, "
+            f"split `{result['split']}`, seed {result['seed']}); each planner plans once per "
+            f"pair and each controller tracks that plan open loop. Error `e_time`: mean over "
+            f"the plan's poses i = 1..T of the distance from the executed position at t_i to "
+            f"pose i; overall = mean of the env means.\n\n")
+    text += _error_table(result, "time", controllers, str.upper)
+    if result["baseline"] is not None and result["reduction"]:
+        text += (f"\nRelative change of the mean error against **{result['baseline']}** "
+                 f"(negative: lower error; CI: paired bootstrap over pairs within envs):\n\n")
+        text += _reduction_table(result, controllers, str.upper)
+    text += "\nClosest-point variant `e_closest` (distance to the plan's polyline):\n\n"
+    text += _error_table(result, "closest", controllers, str.upper)
+    text += "\nRoot mean square `e_rms`:\n\n"
+    text += _error_table(result, "rms", controllers, str.upper)
+    text += "\nPlans (over all pairs): mean length and share of plans or executed paths " \
+            "that come closer than the robot radius (0.3 m) to an obstacle:\n\n"
+    rows = [[c.upper(), name, _f(v["plan_length"], 2), f"{100 * v['plan_collides']:.1f} %",
+             f"{100 * v['executed_collides']:.1f} %"]
+            for c in controllers for name, v in result["paths"][c].items()]
+    text += _table(["controller", "planner", "plan length (m)", "plans in collision",
+                    "executed in collision"], rows, "llrrr")
+    return text
+
+
+def radius_markdown(result: dict) -> str:
+    radii = result["turning_radii"]
+    header = ["env", "controller", "planner",
+              *[f"{r:g} m ({s:.1f} deg)" for r, s in zip(radii, result["max_steering_deg"])]]
+    rows = []
+    for env in [*result["envs"], "overall"]:
+        for controller in result["controllers"]:
+            for name in _names(result):
+                rows.append([env, controller.upper(), name,
+                             *[_f(v) for v in result["curves"][controller][name][env]]])
+    per_env = len(result["pairs"]) // len(result["envs"])
+    text = ("### Tracking error (m) against the minimum turning radius\n\n"
+            f"Bicycle with wheelbase 0.5 m; the max steering angle atan(L / R_min) is given "
+            f"in each column; the first {per_env} Table I pairs of each env, tracked open "
+            f"loop as in Table I.\n\n" + _table(header, rows, "lll" + "r" * len(radii)))
+    if result["reductions"]:
+        text += f"\nRelative change against **{result['baseline']}** (all envs):\n\n"
+        rows = [[controller.upper(), name, *[_pct(v) for v in values["overall"]]]
+                for controller, by_name in result["reductions"].items()
+                for name, values in by_name.items()]
+        text += _table(["controller", "planner", *[f"{r:g} m" for r in radii]], rows,
+                       "ll" + "r" * len(radii))
+    return text
+
+
+def _rate(cell: dict) -> str:
+    return f"{cell['successes']}/{cell['episodes']} ({100 * cell['success_rate']:.1f} %)"
+
+
+def navigation_markdown(result: dict) -> str:
+    config = result["config"]
+    envs = result["envs"]
+    low, high = config["distance"]
+    text = (f"### Table II: navigation success\n\n"
+            f"Closed loop in Drake: depth rendered at {1 / config['planner_period']:g} Hz, "
+            f"the planner replanning at that rate, the controller at 50 Hz, bicycle R_min = "
+            f"{config['turning_radius']:g} m; start/goal {low:g}-{high:g} m apart (straight "
+            f"line) with a collision-free grid path, time limit {config['max_time']:g} s "
+            f"(split `{result['split']}`, seed {result['seed']}, "
+            f"{config['worlds_per_env']} worlds per env).\n\n")
+    rows = [[name, controller.upper(),
+             *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]]]
+            for controller in result["controllers"] for name in _names(result)]
+    text += _table(["planner", "controller", *envs, "overall"], rows, "ll" + "r" * (len(envs) + 1))
+    text += "\nOutcomes (all envs; then per env):\n\n"
+    rows = []
+    for controller in result["controllers"]:
+        for name in _names(result):
+            for env in ["overall", *envs]:
+                cell = result["success"][controller][name][env]
+                low_ci, high_ci = cell["success_ci95"]
+                rows.append([name, controller.upper(), env,
+                             *[cell["outcomes"][o] for o in OUTCOMES],
+                             f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
+                             _f(cell["mean_time_success"], 1)])
+    text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
+                    "mean time to goal (s)"], rows, "lll" + "r" * (len(OUTCOMES) + 2))
+    wall = result["episode_wall_time_s"]
+    text += (f"\nWall time per episode (simulation only): mean {wall['mean']:.2f} s, median "
+             f"{wall['median']:.2f} s, max {wall['max']:.2f} s, for {wall['simulated_s_mean']:.1f} "
+             f"simulated s on average ({wall['realtime_factor']:.1f}x real time).\n")
+    return text
+
+
+def transfer_markdown(result: dict) -> str:
+    config = result["config"]
+    radius = config["tracking"]["turning_radius"]
+    text = (f"### Zero-shot transfer: Dubins plant vs kinematic bicycle (R_min = {radius:g} m "
+            f"for both)\n\nPlanners trained with a Dubins car of R_min "
+            + ", ".join(f"{name}: {r if r is not None else 'unknown'} m"
+                        for name, r in result["planner_training_radius"].items())
+            + f". Tracking: the first {config['tracking_pairs_per_env']} Table I pairs per env "
+            f"(open loop); navigation: the first {config['navigation_pairs_per_env']} Table II "
+            f"pairs per env (closed loop).\n\n")
+    rows = [[r["planner"], r["plant"], r["controller"].upper(),
+             _f(r["tracking_error"]["overall"]), _f(r["tracking_error_closest"]),
+             _rate(r["success"])] for r in result["rows"]]
+    text += _table(["planner", "plant", "controller", "tracking error e_time (m)",
+                    "e_closest (m)", "navigation success"], rows, "lllrrr")
+    return text
+
+
+def qualitative_markdown(result: dict) -> str:
+    text = "### Qualitative cases (paper Fig. 5)\n\n"
+    rows = []
+    for scene in result["scenes"]:
+        for run in scene["runs"]:
+            legs = ", ".join(f"{leg['outcome']} ({leg['time']:.1f} s)" for leg in run["legs"])
+            rows.append([scene["scene"]["name"], run["planner"], run["controller"].upper(),
+                         f"{run['reached']}/{len(run['legs'])}", legs])
+    text += _table(["scene", "planner", "controller", "goals reached", "legs"], rows, "lllrl")
+    text += "\n" + "\n".join(f"![{s['scene']['name']}]({s['scene']['name']}.png)"
+                             for s in result["scenes"]) + "\n"
+    return text
+
+
+_MARKDOWN = {"tracking": tracking_markdown, "radius": radius_markdown,
+             "navigation": navigation_markdown, "transfer": transfer_markdown,
+             "qualitative": qualitative_markdown}
+
+
+def markdown(command: str, result: dict) -> str:
+    """The ``table.md`` of one command's result."""
+    return (f"## {command}\n\n" + _planner_lines(result) + "\n" + _MARKDOWN[command](result))
+
+
+def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
+    rows_by_name = paper_rows(result)
+    envs = [env for env in result["envs"] if env in ("forest", "garage", "indoor", "campus")]
+    by_row = {row: name for name, row in rows_by_name.items()}
+    if set(by_row) != {"iPlanner", "iKap"}:
+        return "(no iPlanner/iKap pair among the planners: no comparison)\n", []
+    text_rows, claims = [], []
+    for controller in ("pid", "mpc"):
+        if controller not in result["mean_error"]["time"]:
+            continue
+        means = result["mean_error"]["time"][controller]
+        for row in ("iPlanner", "iKap"):
+            ours = means[by_row[row]]
+            paper = PAPER_TRACKING[controller][row]
+            text_rows.append([controller.upper(), f"{row} (ours: {by_row[row]})",
+                              *[_f(ours[env]) for env in envs], _f(ours["overall"])])
+            text_rows.append([controller.upper(), f"{row} (paper)",
+                              *[_f(paper[env]) for env in envs],
+                              _f(sum(paper[env] for env in envs) / len(envs))])
+        ikap, base = means[by_row["iKap"]], means[by_row["iPlanner"]]
+        lower = [env for env in envs if ikap[env] < base[env]]
+        change = result["reduction"][controller][by_row["iKap"]] \
+            if by_row["iPlanner"] == result["baseline"] else None
+        overall = change["overall"] if change else None
+        ci = change["overall_ci95"] if change else None
+        claims.append(
+            f"{controller.upper()}: iKap's error is lower in {len(lower)} of {len(envs)} envs "
+            f"({', '.join(lower) or 'none'}); overall change {_pct(overall)} "
+            + (f"(95 % CI [{ci[0]:+.1f}, {ci[1]:+.1f}] %) " if ci else "")
+            + f"against the paper's {PAPER_REDUCTION[controller]:+.2f} %: "
+            + ("**met**" if len(lower) == len(envs) and overall is not None
+               and overall <= PAPER_REDUCTION[controller] else
+               "**met in direction, smaller than the paper's**" if len(lower) == len(envs)
+               else "**not met**") + ".")
+    table = _table(["controller", "planner", *envs, "overall"], text_rows,
+                   "ll" + "r" * (len(envs) + 1))
+    return table, claims
+
+
+def _navigation_comparison(result: dict) -> tuple[str, list[str]]:
+    rows_by_name = paper_rows(result)
+    by_row = {row: name for name, row in rows_by_name.items()}
+    if set(by_row) != {"iPlanner", "iKap"} or "mpc" not in result["success"]:
+        return "(no iPlanner/iKap pair with the MPC among the results: no comparison)\n", []
+    envs = result["envs"]
+    rows = []
+    for row in ("iPlanner", "iKap"):
+        cells = result["success"]["mpc"][by_row[row]]
+        rows.append([f"{row} (ours: {by_row[row]})", *[_rate(cells[env]) for env in
+                                                       [*envs, "overall"]]])
+        paper = PAPER_NAVIGATION[row]
+        total = [sum(paper[env][i] for env in envs if env in paper) for i in (0, 1)]
+        rows.append([f"{row} (paper)", *[f"{paper[env][0]}/{paper[env][1]}" if env in paper
+                                         else "-" for env in envs],
+                     f"{total[0]}/{total[1]}"])
+    ours = {row: result["success"]["mpc"][by_row[row]]["overall"] for row in by_row}
+    claims = [f"Navigation (MPC): iKap {_rate(ours['iKap'])} vs iPlanner "
+              f"{_rate(ours['iPlanner'])}, the paper 84/100 vs 79/100: "
+              + ("**met** (iKap at least as successful)"
+                 if ours["iKap"]["successes"] * ours["iPlanner"]["episodes"]
+                 >= ours["iPlanner"]["successes"] * ours["iKap"]["episodes"]
+                 else "**not met**") + "."]
+    return _table(["planner", *envs, "overall"], rows, "l" + "r" * (len(envs) + 1)), claims
+
+
+_FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"],
+            "navigation": ["outcomes.png", "paths.png"], "transfer": ["transfer.png"],
+            "qualitative": []}
+
+
+def report(results: dict[str, dict], *, command_line: str, timings: dict) -> str:
+    """The combined ``report.md``: every table and figure, the paper
+    comparison and the claims met or not, the command and wall times."""
+    first = next(iter(results.values()))
+    text = ["# iKap evaluation report\n",
+            f"Made by `{command_line}` (seed {first['seed']}, split `{first['split']}`: worlds "
+            f"disjoint from the training data's; nothing was tuned on them).\n",
+            "## Planners\n", _planner_lines(first)]
+    claims = []
+    if "tracking" in results:
+        table, found = _tracking_comparison(results["tracking"])
+        claims += found
+        text += ["## Against the paper: Table I (mean tracking error, m)\n", table]
+    if "navigation" in results:
+        table, found = _navigation_comparison(results["navigation"])
+        claims += found
+        text += ["## Against the paper: Table II (navigation success, MPC)\n", table]
+    if claims:
+        text += ["## The paper's claims\n", "\n".join(f"- {c}" for c in claims) + "\n"]
+    for command, result in results.items():
+        body = _MARKDOWN[command](result).replace("](", f"]({command}/")
+        figures = "\n".join(f"![{command} {name}]({command}/{name})"
+                            for name in _FIGURES[command])
+        text += [f"## {command}\n", body, figures + "\n" if figures else ""]
+    text += ["## Wall time\n", _table(["command", "wall time (s)", "episodes run",
+                                       "episodes reused from the cache"],
+                                      [[name, f"{t['wall_time_s']:.1f}", t["episodes_run"],
+                                        t["episodes_cached"]] for name, t in timings.items()],
+                                      "lrrr")]
+    return "\n".join(text)

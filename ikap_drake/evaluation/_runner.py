@@ -1,0 +1,353 @@
+"""Runs episodes in worker processes, each building its own Diagram, and
+keeps every finished episode in a resumable cache.
+
+An :class:`Episode` is plain data: a world spec, a planner file, a
+:class:`~ikap_drake.diagrams.ClosedLoopConfig` and a task (track one plan,
+navigate to a goal, or visit a sequence of goals). Its key is the SHA-256 of
+all of that (the planner by its file's digest), so an episode asked for by
+two experiments runs once, and a rerun of an interrupted command skips what
+is done. Episodes of the same world, planner and loop are grouped into jobs;
+a job builds its loop once and reuses it, resetting the integrator so that
+each episode is bit-identical to one run on a fresh loop (the worker count
+and the grouping do not change any number).
+
+The cache is a JSON-lines file appended (and fsynced) after each job; a
+line cut short by a kill is ignored when it is read back.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import multiprocessing
+import os
+from collections import defaultdict
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
+from ikap_drake.evaluation._metrics import tracking_error
+from ikap_drake.evaluation._planners import PlannerSpec
+from ikap_drake.evaluation._scenarios import WorldSpec
+from ikap_drake.worlds import compute_esdf
+
+__all__ = ["CACHE_VERSION", "Episode", "Runner", "navigate_task", "sequence_task",
+           "track_task"]
+
+CACHE_VERSION = 1
+"""Bumped whenever a change of code changes what an episode returns."""
+
+# Episodes per job, by task kind: jobs balance the workers; each builds a loop.
+_CHUNK = {"track": 10, "navigate": 2, "sequence": 1}
+# Executed paths are kept every this many logged samples (20 ms each).
+_PATH_STRIDE = {"navigate": 10, "sequence": 5}
+_PLAN_STRIDE = 10  # sequences keep every tenth plan (1 Hz of the 10 Hz), every 2nd pose
+
+
+def track_task(X_WB, p_WG) -> dict:
+    """Plan once at ``X_WB`` toward ``p_WG`` and track the plan to its end."""
+    return {"kind": "track", "X_WB": [float(v) for v in X_WB],
+            "p_WG": [float(v) for v in p_WG]}
+
+
+def navigate_task(X_WB, p_WG, max_time: float) -> dict:
+    """A closed-loop episode from ``X_WB`` to ``p_WG``."""
+    return {"kind": "navigate", "X_WB": [float(v) for v in X_WB],
+            "p_WG": [float(v) for v in p_WG], "max_time": float(max_time)}
+
+
+def sequence_task(X_WB, goals, max_time: float) -> dict:
+    """Closed-loop legs to each goal in turn, each from the last one's end."""
+    return {"kind": "sequence", "X_WB": [float(v) for v in X_WB],
+            "goals": [[float(v) for v in goal] for goal in goals],
+            "max_time": float(max_time)}
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode to run (plain data, picklable).
+
+    Args:
+        world: where.
+        planner: which planner file.
+        loop: the closed loop's config.
+        task: from :func:`track_task`, :func:`navigate_task` or :func:`sequence_task`.
+    """
+
+    world: WorldSpec
+    planner: PlannerSpec
+    loop: ClosedLoopConfig
+    task: dict
+
+    def _identity(self) -> dict:
+        return {"version": CACHE_VERSION, "world": self.world.to_dict(),
+                "planner": {"name": self.planner.name, "sha256": self.planner.sha256},
+                "loop": self.loop.to_dict()}
+
+    def group(self) -> str:
+        """Episodes with the same group share a loop."""
+        return _digest(self._identity())
+
+    def key(self) -> str:
+        return _digest({**self._identity(), "task": self.task})
+
+
+def _digest(data: dict) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+@dataclass(frozen=True)
+class _Job:
+    world: WorldSpec
+    planner: PlannerSpec
+    loop: ClosedLoopConfig
+    tasks: tuple[tuple[str, dict], ...]  # (key, task)
+
+
+# Per-process caches of the worker side.
+_PLANNERS: dict = {}
+_WORLDS: dict = {}
+
+
+def _init_worker() -> None:
+    torch.set_num_threads(1)
+
+
+def _rounded(array, decimals: int = 3) -> list:
+    return np.round(np.asarray(array, dtype=np.float64), decimals).tolist()
+
+
+def _world_and_esdf(spec: WorldSpec):
+    key = json.dumps(spec.to_dict(), sort_keys=True)
+    if key not in _WORLDS:
+        if len(_WORLDS) >= 8:
+            _WORLDS.pop(next(iter(_WORLDS)))
+        world = spec.build()
+        _WORLDS[key] = (world, compute_esdf(world))
+    return _WORLDS[key]
+
+
+def _planner(spec: PlannerSpec):
+    if spec.sha256 not in _PLANNERS:
+        _PLANNERS[spec.sha256] = spec.load()
+    return _PLANNERS[spec.sha256]
+
+
+def _episode(loop, X_WB, p_WG, max_time):
+    # A fresh integrator: its step-size history would otherwise carry over
+    # from the previous episode of this loop (differences of ~1e-12 m).
+    loop.simulator.get_mutable_integrator().Reset()
+    return run_episode(loop, X_WB_start=X_WB, p_WG=p_WG, max_time=max_time)
+
+
+def _track(loop, planner, task) -> dict:
+    duration = loop.config.reference_dt * (planner.num_poses - 1)
+    result = _episode(loop, task["X_WB"], task["p_WG"], duration)
+    plan = result.plans[0]
+    error = tracking_error(plan, result.times, result.path)
+    t = plan.times()
+    executed = np.stack([np.interp(t, result.times, result.path[:, k]) for k in range(2)], -1)
+    return {"error": error.to_dict(), "plan": _rounded(plan.X_WP, 4),
+            "executed": _rounded(executed, 4),
+            "plan_length": float(plan.arc_lengths()[-1]),
+            "plan_clearance": float(loop.esdf.distance(plan.X_WP[:, :2]).min()),
+            "executed_clearance": float(loop.esdf.distance(executed).min()),
+            "collision_probability": float(result.collision_probabilities[0]),
+            "wall_time": result.wall_time}
+
+
+def _navigate(loop, task) -> dict:
+    result = _episode(loop, task["X_WB"], task["p_WG"], task["max_time"])
+    stride = _PATH_STRIDE["navigate"]
+    path = np.vstack((result.path[::stride, :2], result.path[-1:, :2]))
+    return {"outcome": result.outcome.value, "reason": result.reason, "time": result.time,
+            "wall_time": result.wall_time, "path_length": result.path_length(),
+            "goal_distance": result.goal_distance(), "num_plans": len(result.plans),
+            "timings": result.timings, "path": _rounded(path)}
+
+
+def _sequence(loop, task) -> dict:
+    X_WB = np.asarray(task["X_WB"], dtype=np.float64)
+    legs, paths, plans, wall_time = [], [], [], 0.0
+    for goal in task["goals"]:
+        result = _episode(loop, X_WB, goal, task["max_time"])
+        legs.append({"goal": goal, "outcome": result.outcome.value, "reason": result.reason,
+                     "time": result.time, "path_length": result.path_length()})
+        paths.append(result.path[::_PATH_STRIDE["sequence"], :2])
+        plans += [plan.X_WP[::2, :2] for plan in result.plans[::_PLAN_STRIDE]]
+        wall_time += result.wall_time
+        X_WB = result.path[-1]
+    paths.append(X_WB[None, :2])
+    return {"legs": legs, "path": _rounded(np.vstack(paths)),
+            "plans": [_rounded(plan, 2) for plan in plans], "wall_time": wall_time,
+            "reached": sum(leg["outcome"] == "reached_goal" for leg in legs)}
+
+
+def _run_job(job: _Job) -> list[tuple[str, dict]]:
+    """Builds the job's loop once and runs its tasks (in a worker or here)."""
+    world, esdf = _world_and_esdf(job.world)
+    planner = _planner(job.planner)
+    loop = build_closed_loop(world=world, planner=planner, config=job.loop, esdf=esdf)
+    records = []
+    for key, task in job.tasks:
+        if task["kind"] == "track":
+            record = _track(loop, planner, task)
+        elif task["kind"] == "navigate":
+            record = _navigate(loop, task)
+        else:
+            record = _sequence(loop, task)
+        records.append((key, record))
+    return records
+
+
+@dataclass
+class RunStats:
+    """What a :class:`Runner` did: episodes run and found in the cache, and
+    the summed simulation wall time of those it ran, seconds."""
+
+    run: int = 0
+    cached: int = 0
+    episode_wall_time: float = 0.0
+    by_kind: dict = field(default_factory=lambda: defaultdict(list))
+
+    def to_dict(self) -> dict:
+        walls = {kind: {"episodes": len(v), "mean_wall_time_s": float(np.mean(v)),
+                        "median_wall_time_s": float(np.median(v))}
+                 for kind, v in self.by_kind.items() if v}
+        return {"episodes_run": self.run, "episodes_cached": self.cached,
+                "episode_wall_time_s": self.episode_wall_time, "by_kind": walls}
+
+
+class Runner:
+    """Runs :class:`Episode` lists over ``workers`` processes with a cache.
+
+    Args:
+        workers: processes (1: everything in this process; more: spawned
+            workers, each building its own Diagrams).
+        cache: the JSON-lines cache file, or None for none.
+        resume: read the existing cache (False: start it afresh).
+        progress: show tqdm bars.
+
+    Use as a context manager (the pool is closed on exit).
+    """
+
+    def __init__(self, *, workers: int = 1, cache: Path | None = None, resume: bool = True,
+                 progress: bool = True):
+        if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+            raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        self.workers, self.progress = workers, progress
+        self.cache = None if cache is None else Path(cache)
+        self.records: dict[str, dict] = {}
+        self.stats = RunStats()
+        self._pool = None
+        if self.cache is not None and self.cache.exists():
+            if resume:
+                self.records = _read_cache(self.cache)
+                _end_with_newline(self.cache)
+            else:
+                self.cache.unlink()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+    def run(self, episodes: list[Episode], description: str = "episodes") -> list[dict]:
+        """The record of each episode, in order (running the missing ones)."""
+        keys = [episode.key() for episode in episodes]
+        jobs = self._jobs(episodes, keys)
+        missing = sum(len(job.tasks) for job in jobs)
+        self.stats.cached += len(set(keys)) - missing
+        with tqdm(total=missing, desc=description, unit="episode", disable=not self.progress,
+                  dynamic_ncols=True) as bar:
+            for job, records in self._execute(jobs):
+                self._store(job, records)
+                bar.update(len(records))
+        return [self.records[key] for key in keys]
+
+    def _jobs(self, episodes: list[Episode], keys: list[str]) -> list[_Job]:
+        groups: dict[str, list] = {}
+        seen = set()
+        for episode, key in zip(episodes, keys):
+            if key in self.records or key in seen:
+                continue
+            seen.add(key)
+            groups.setdefault(episode.group(), []).append((key, episode))
+        jobs = []
+        for members in groups.values():
+            first = members[0][1]
+            size = _CHUNK[first.task["kind"]]
+            for start in range(0, len(members), size):
+                chunk = members[start:start + size]
+                jobs.append(_Job(first.world, first.planner, first.loop,
+                                 tuple((key, episode.task) for key, episode in chunk)))
+        return jobs
+
+    def _execute(self, jobs: list[_Job]):
+        if self.workers == 1 or len(jobs) <= 1:
+            for job in jobs:
+                yield job, _run_job(job)
+            return
+        if self._pool is None:
+            self._pool = ProcessPoolExecutor(
+                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                initializer=_init_worker)
+        pending = {self._pool.submit(_run_job, job): job for job in jobs}
+        try:
+            while pending:
+                done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    job = pending.pop(future)
+                    yield job, future.result()
+        finally:
+            for future in pending:
+                future.cancel()
+
+    def _store(self, job: _Job, records: list[tuple[str, dict]]) -> None:
+        lines = []
+        for (key, task), (_, record) in zip(job.tasks, records):
+            self.records[key] = record
+            self.stats.run += 1
+            self.stats.episode_wall_time += record["wall_time"]
+            self.stats.by_kind[task["kind"]].append(record["wall_time"])
+            lines.append(json.dumps({"key": key, "record": record}) + "\n")
+        if self.cache is not None:
+            self.cache.parent.mkdir(parents=True, exist_ok=True)
+            with self.cache.open("a") as file:
+                file.write("".join(lines))
+                file.flush()
+                os.fsync(file.fileno())
+
+
+def _end_with_newline(path: Path) -> None:
+    """Closes a line cut short by a kill, so that appends start a new line."""
+    with path.open("rb+") as file:
+        file.seek(0, os.SEEK_END)
+        if file.tell() == 0:
+            return
+        file.seek(-1, os.SEEK_END)
+        if file.read(1) != b"\n":
+            file.write(b"\n")
+
+
+def _read_cache(path: Path) -> dict[str, dict]:
+    records = {}
+    with path.open() as file:
+        for line in file:
+            try:
+                entry = json.loads(line)
+                records[entry["key"]] = entry["record"]
+            except (json.JSONDecodeError, KeyError, TypeError):
+                continue  # a line cut short by a kill
+    return records

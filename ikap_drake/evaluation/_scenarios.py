@@ -1,0 +1,254 @@
+"""What the experiments run on: evaluation worlds, their pairs and the
+hand-made scenes of the qualitative figures.
+
+World ``k`` of env ``e`` has the seed ``world_seed(seed, e, k, split)``
+(``ikap_drake.data``); ``split="eval"`` gives seeds disjoint from every
+training world's (``split="train"``), ``split="dev"`` a third set for
+developing a protocol without looking at the evaluation worlds. Every random
+draw of a world comes from its own generator seeded with (world seed,
+purpose), so a world's pairs do not depend on the other worlds, on the
+worker count or on the order of the runs, and fewer pairs are a prefix of
+more.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ikap_drake.data import ExplorationConfig, plan_frames, world_seed
+from ikap_drake.evaluation._config import NavigationConfig, QualitativeConfig, TrackingPairsConfig
+from ikap_drake.worlds import Box, Cylinder, World, compute_esdf, make_world, sample_start_goal
+
+__all__ = ["NavigationPair", "SPLITS", "Scene", "TrackingPair", "WorldSpec", "navigation_pairs",
+           "qualitative_scenes", "tracking_pairs"]
+
+SPLITS = ("eval", "dev")
+_TRACKING, _NAVIGATION = 1, 2  # purposes of the per-world generators
+
+
+@dataclass(frozen=True)
+class WorldSpec:
+    """A world as a worker rebuilds it: a procedural family and seed, or a
+    hand-made world's canonical JSON.
+
+    Args:
+        family: generator family (or a hand-made world's name).
+        seed: generator seed.
+        size: side of the procedural world, meters.
+        world_json: a hand-made world (``World.to_json()``), else None.
+    """
+
+    family: str
+    seed: int
+    size: float = 30.0
+    world_json: str | None = None
+
+    @classmethod
+    def of(cls, world: World) -> "WorldSpec":
+        return cls(world.family, world.seed, 0.0, world.to_json())
+
+    def build(self) -> World:
+        if self.world_json is not None:
+            return World.from_json(self.world_json)
+        return make_world(self.family, self.seed, size=self.size)
+
+    def to_dict(self) -> dict:
+        if self.world_json is not None:
+            return {"family": self.family, "seed": self.seed, "world_json": self.world_json}
+        return {"family": self.family, "seed": self.seed, "size": self.size}
+
+
+@dataclass(frozen=True)
+class TrackingPair:
+    """A pose, a goal ahead and the world they are in (open-loop tracking).
+
+    Args:
+        id: ``<env>-<world index>-<rank>``.
+        env: environment; world_index: its evaluation world; world: the spec.
+        X_WB: (x, y, yaw) where the depth is rendered and the plan made.
+        p_WG: goal in W; goal_B: the same in the robot frame, meters.
+        goal_kind: 0 on the explored trajectory, 1 in free space.
+    """
+
+    id: str
+    env: str
+    world_index: int
+    world: WorldSpec
+    X_WB: tuple[float, float, float]
+    p_WG: tuple[float, float]
+    goal_B: tuple[float, float]
+    goal_kind: int
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "env": self.env, "world_index": self.world_index,
+                "world_seed": self.world.seed, "X_WB": list(self.X_WB),
+                "p_WG": list(self.p_WG), "goal_B": list(self.goal_B),
+                "goal_kind": self.goal_kind}
+
+
+@dataclass(frozen=True)
+class NavigationPair:
+    """A start pose and a goal for a closed-loop episode.
+
+    Args:
+        id: ``<env>-<world index>-<rank>``.
+        env, world_index, world: where.
+        X_WS: start (x, y, yaw), heading along the grid path's first meter.
+        p_WG: goal, meters.
+        path_length: length of the collision-free grid path between them, m.
+    """
+
+    id: str
+    env: str
+    world_index: int
+    world: WorldSpec
+    X_WS: tuple[float, float, float]
+    p_WG: tuple[float, float]
+    path_length: float
+
+    @property
+    def distance(self) -> float:
+        return math.dist(self.X_WS[:2], self.p_WG)
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "env": self.env, "world_index": self.world_index,
+                "world_seed": self.world.seed, "X_WS": list(self.X_WS),
+                "p_WG": list(self.p_WG), "distance": self.distance,
+                "path_length": self.path_length}
+
+
+def _check_split(split: str) -> None:
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {list(SPLITS)} (training worlds are never "
+                         f"evaluated), got {split!r}")
+
+
+def _deal(count: int, worlds: int) -> list[int]:
+    """Pairs per world when ``count`` pairs are dealt round-robin."""
+    return [len(range(w, count, worlds)) for w in range(worlds)]
+
+
+def _order(pairs_by_world: list[list], count: int) -> list:
+    """Pair j of an env is the (j // W)-th pair of world j % W."""
+    worlds = len(pairs_by_world)
+    return [pairs_by_world[j % worlds][j // worlds] for j in range(count)]
+
+
+def tracking_pairs(config: TrackingPairsConfig, seed: int, split: str = "eval"
+                   ) -> list[TrackingPair]:
+    """The open-loop pairs of every env (env-major, then round-robin over worlds)."""
+    _check_split(split)
+    exploration = ExplorationConfig(goal_distance=config.goal_distance,
+                                    free_goal_fov_deg=config.goal_fov_deg)
+    pairs = []
+    for env in config.envs:
+        by_world = []
+        for index, count in enumerate(_deal(config.pairs_per_env, config.worlds_per_env)):
+            spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
+            world = spec.build()
+            rng = np.random.default_rng([spec.seed, _TRACKING])
+            frames = plan_frames(world, compute_esdf(world), config.frames_per_world, rng,
+                                 exploration)
+            order = rng.permutation(config.frames_per_world)
+            columns = rng.integers(frames.goals_B.shape[1], size=config.frames_per_world)
+            chosen = []
+            for rank, frame in enumerate(order[:count]):
+                X_WB = frames.X_WB[frame]
+                goal_B = frames.goals_B[frame, columns[frame]].astype(np.float64)
+                cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
+                p_WG = (X_WB[0] + cos * goal_B[0] - sin * goal_B[1],
+                        X_WB[1] + sin * goal_B[0] + cos * goal_B[1])
+                chosen.append(TrackingPair(
+                    f"{env}-{index}-{rank}", env, index, spec, tuple(map(float, X_WB)),
+                    tuple(map(float, p_WG)), tuple(map(float, goal_B)),
+                    int(frames.goal_kind[frame, columns[frame]])))
+            by_world.append(chosen)
+        pairs += _order(by_world, config.pairs_per_env)
+    return pairs
+
+
+def navigation_pairs(config: NavigationConfig, seed: int, split: str = "eval"
+                     ) -> list[NavigationPair]:
+    """The start/goal pairs of every env (env-major, then round-robin over worlds)."""
+    _check_split(split)
+    low, high = config.distance
+    pairs = []
+    for env, total in config.pairs_per_env:
+        by_world = []
+        for index, count in enumerate(_deal(total, config.worlds_per_env)):
+            spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
+            if count == 0:
+                by_world.append([])
+                continue
+            world = spec.build()
+            rng = np.random.default_rng([spec.seed, _NAVIGATION])
+            drawn = sample_start_goal(world, rng, num_pairs=count, min_distance=low,
+                                      max_distance=high)
+            by_world.append([NavigationPair(f"{env}-{index}-{rank}", env, index, spec,
+                                            tuple(map(float, pair.X_WS)),
+                                            tuple(map(float, pair.p_WG)), float(pair.length))
+                             for rank, pair in enumerate(drawn)])
+        pairs += _order(by_world, total)
+    return pairs
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A qualitative case: a world, a start pose and goals visited in order.
+
+    Args:
+        name: file stem; title: figure title.
+        world: the hand-made world.
+        X_WB_start: (x, y, yaw) start.
+        goals: ((x, y), ...) visited in order, meters.
+    """
+
+    name: str
+    title: str
+    world: World
+    X_WB_start: tuple[float, float, float]
+    goals: tuple[tuple[float, float], ...]
+
+    def to_dict(self) -> dict:
+        return {"name": self.name, "title": self.title, "world": self.world.to_dict(),
+                "X_WB_start": list(self.X_WB_start), "goals": [list(g) for g in self.goals]}
+
+
+def _open_field(half_size: float) -> World:
+    return World("open_field", 0, (-half_size, -half_size, half_size, half_size))
+
+
+def _obstacle_course() -> World:
+    """A 24 m course along +x between two walls 10 m apart: staggered trees,
+    a car-sized box and low walls that force weaving (every gap >= 1.6 m)."""
+    trees = [(4.0, 0.4), (7.0, -1.8), (7.5, 2.2), (10.5, 0.0), (14.0, -2.2), (14.0, 1.6),
+             (17.5, -0.4), (21.0, 2.0), (21.0, -2.4)]
+    obstacles = [Cylinder(p, 0.4, 6.0, "tree") for p in trees]
+    obstacles += [Box((12.5, 3.6), 0.0, (3.0, 0.3, 0.8), "wall"),
+                  Box((19.0, -3.7), 0.0, (3.0, 0.3, 0.8), "wall"),
+                  Box((16.0, 3.9), 0.3, (4.2, 1.8, 1.5), "car")]
+    obstacles += [Box((12.0, y), 0.0, (30.0, 0.2, 2.0), "wall") for y in (-5.0, 5.0)]
+    return World("obstacle_course", 0, (-2.0, -4.9, 26.0, 4.9), tuple(obstacles))
+
+
+def qualitative_scenes(config: QualitativeConfig) -> list[Scene]:
+    """The star, U-turn and obstacle-course scenes (see :class:`QualitativeConfig`)."""
+    n, radius = config.star_points, config.star_radius
+    vertices = [(radius * math.cos(math.pi / 2 + 2 * math.pi * k / n),
+                 radius * math.sin(math.pi / 2 + 2 * math.pi * k / n)) for k in range(n)]
+    order = [(2 * k) % n for k in range(1, n + 1)]  # every second vertex, back to 0
+    first = vertices[order[0]]
+    start = (*vertices[0], math.atan2(first[1] - vertices[0][1], first[0] - vertices[0][0]))
+    turn = 180.0 - 180.0 / n
+    return [
+        Scene("star", f"star: {n} goals in star order ({turn:.0f} deg turns)",
+              _open_field(radius + 6.0), start, tuple(vertices[k] for k in order)),
+        Scene("uturn", f"U-turn: goal {config.uturn_distance:g} m behind",
+              _open_field(config.uturn_distance + 8.0), (0.0, 0.0, 0.0),
+              ((-config.uturn_distance, 0.0),)),
+        Scene("obstacles", "obstacle course", _obstacle_course(), (0.0, 0.0, 0.0),
+              ((24.0, 0.0),)),
+    ]

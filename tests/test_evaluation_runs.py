@@ -1,0 +1,201 @@
+"""The runner (determinism, workers, resumable cache) and the command line:
+each command's --quick run, valid JSON, reproducibility, clear errors."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Runner, TrackingConfig,
+                                   WorldSpec, main, navigate_task, planner_spec, track_task)
+from ikap_drake.evaluation import _planners
+from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
+from ikap_drake.worlds import Cylinder, World
+
+OPEN = World("test_field", 0, (-8.0, -8.0, 8.0, 8.0), (Cylinder((3.0, 1.5), 0.4, 2.0),))
+
+
+def _strict_json(path: Path):
+    def refuse(constant):
+        raise ValueError(f"{path} holds {constant}: not strict JSON")
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+@pytest.fixture(scope="module")
+def planner_files(tmp_path_factory):
+    """Two small untrained planners (fixed seeds), of kinds iplanner and ikap."""
+    folder = tmp_path_factory.mktemp("planners")
+    files = {}
+    for seed, kind in ((1, "iplanner"), (2, "ikap")):
+        torch.manual_seed(seed)
+        files[kind] = save_planner(folder / f"{kind}.pt", Planner(PlannerNetwork(preset("cpu"))),
+                                   kind=kind, metadata={"config": {"planner": kind,
+                                                                   "turning_radius": 1.46}})
+    return files
+
+
+@pytest.fixture(scope="module")
+def quick_run(planner_files, tmp_path_factory):
+    """One `all --quick` run on two envs, shared by the tests below."""
+    out = tmp_path_factory.mktemp("evaluation")
+    argv = ["all", "--quick", "--envs", "forest,indoor", "--workers", "1", "--quiet", "--out",
+            str(out), "--planners",
+            f"iPlanner={planner_files['iplanner']}", f"iKap={planner_files['ikap']}"]
+    assert main(argv) == 0
+    return out, argv
+
+
+def _without_wall_times(record: dict) -> dict:
+    return {k: v for k, v in record.items() if k not in ("wall_time", "timings")}
+
+
+def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_path):
+    spec = planner_spec("iKap", planner_files["ikap"])
+    world = WorldSpec.of(OPEN)
+    loop = TrackingConfig().loop("mpc")
+    episodes = [Episode(world, spec, loop, track_task((x, 0.0, 0.3 * x), (x + 4.0, 1.0)))
+                for x in (-2.0, 1.0)]
+    episodes.append(Episode(world, spec, TrackingConfig().loop("pid", plant="dubins"),
+                            navigate_task((0.0, -3.0, 0.0), (4.0, -3.0), max_time=1.0)))
+    with Runner(workers=1, progress=False) as runner:
+        together = runner.run(episodes)
+    with Runner(workers=1, progress=False) as runner:
+        alone = runner.run(episodes[1:2])
+    assert _without_wall_times(alone[0]) == _without_wall_times(together[1])
+    with Runner(workers=2, progress=False) as runner:  # spawned workers
+        spread = runner.run(episodes)
+    assert [_without_wall_times(r) for r in spread] == [_without_wall_times(r) for r in together]
+    error = together[0]["error"]
+    assert error["closest"] <= error["time"] <= error["rms"] <= error["max"]
+    assert len(together[0]["plan"]) == len(together[0]["executed"]) == 26
+
+
+def test_the_cache_resumes_and_survives_a_cut_line(planner_files, tmp_path):
+    spec = planner_spec("iPlanner", planner_files["iplanner"])
+    loop = TrackingConfig().loop("pid")
+    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, track_task((0.0, y, 0.0), (5.0, y)))
+                for y in (-1.0, 1.0)]
+    cache = tmp_path / "episodes.jsonl"
+    with Runner(cache=cache, progress=False) as runner:
+        first = runner.run(episodes[:1])
+    with cache.open("a") as file:
+        file.write('{"key": "cut sh')  # a kill in the middle of a line
+    with Runner(cache=cache, progress=False) as runner:
+        both = runner.run(episodes)
+        assert (runner.stats.cached, runner.stats.run) == (1, 1)
+    assert both[0] == first[0]
+    with Runner(cache=cache, progress=False) as runner:
+        assert runner.run(episodes) == both and runner.stats.run == 0
+    with Runner(cache=cache, resume=False, progress=False) as runner:
+        runner.run(episodes[:1])
+        assert runner.stats.run == 1
+
+
+def test_all_quick_writes_every_result_as_strict_json(quick_run):
+    out, _ = quick_run
+    for command in COMMANDS:
+        result = _strict_json(out / command / "results.json")
+        assert result["command"] == command and result["seed"] == 0
+        assert [p["name"] for p in result["planners"]] == ["iPlanner", "iKap"]
+        assert result["baseline"] == "iPlanner"
+        assert (out / command / "table.md").read_text().startswith(f"## {command}")
+        assert all(png.read_bytes()[:4] == b"\x89PNG" for png in (out / command).glob("*.png"))
+    tracking = _strict_json(out / "tracking" / "results.json")
+    assert len(tracking["pairs"]) == 2 and len(tracking["per_pair"]) == 2 * 2 * 2
+    assert [p["env"] for p in tracking["pairs"]] == ["forest", "indoor"]
+    for controller in ("pid", "mpc"):
+        means = tracking["mean_error"]["time"][controller]
+        for name in ("iPlanner", "iKap"):
+            rows = [r["error_time"] for r in tracking["per_pair"]
+                    if r["planner"] == name and r["loop"] == controller]
+            assert means[name]["overall"] == pytest.approx(np.mean(rows), abs=1e-4)
+        reduction = tracking["reduction"][controller]["iKap"]["overall"]
+        assert reduction == pytest.approx(100 * (means["iKap"]["overall"] /
+                                                 means["iPlanner"]["overall"] - 1))
+    navigation = _strict_json(out / "navigation" / "results.json")
+    for name in ("iPlanner", "iKap"):
+        overall = navigation["success"]["mpc"][name]["overall"]
+        assert sum(overall["outcomes"].values()) == overall["episodes"] == 2
+        assert set(overall["outcomes"]) == set(OUTCOMES)
+    assert all(e["outcome"] in OUTCOMES for e in navigation["episodes"])
+    radius = _strict_json(out / "radius" / "results.json")
+    assert radius["turning_radii"] == [1.46, 3.0]
+    # The radius sweep at 1.46 m reuses Table I's episodes: the same numbers.
+    assert radius["curves"]["mpc"]["iKap"]["overall"][0] == \
+        tracking["mean_error"]["time"]["mpc"]["iKap"]["overall"]
+    transfer = _strict_json(out / "transfer" / "results.json")
+    assert {(r["plant"], r["controller"]) for r in transfer["rows"]} == \
+        {(p, c) for p in ("dubins", "bicycle") for c in ("pid", "mpc")}
+    qualitative = _strict_json(out / "qualitative" / "results.json")
+    assert [s["scene"]["name"] for s in qualitative["scenes"]] == ["star", "uturn", "obstacles"]
+    report = (out / "report.md").read_text()
+    assert "Table I" in report and "Table II" in report and "0.2084" in report
+    summary = _strict_json(out / "summary.json")
+    assert summary["timings"]["all"]["episodes_run"] > 0
+
+
+def test_same_seed_same_numbers_and_each_command_resumes(quick_run, tmp_path):
+    out, argv = quick_run
+    options = argv[argv.index("--envs"):argv.index("--envs") + 2] + \
+        argv[argv.index("--planners"):]
+    fresh = tmp_path / "fresh"
+    assert main(["tracking", "--quick", "--workers", "1", "--quiet", "--out", str(fresh),
+                 *options]) == 0
+    first = _strict_json(out / "tracking" / "results.json")
+    again = _strict_json(fresh / "tracking" / "results.json")
+    assert again["per_pair"] == first["per_pair"] and again["pairs"] == first["pairs"]
+    assert again["timing"]["episodes_run"] == 8
+    for command in COMMANDS:  # every episode is in the shared cache now
+        assert main([command, "--quick", "--workers", "1", "--quiet", "--out", str(out),
+                     *options]) == 0
+        assert _strict_json(out / command / "results.json")["timing"]["episodes_run"] == 0
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["moon"], "invalid choice"),
+    (["tracking", "--workers", "0"], "must be a positive integer"),
+    (["tracking", "--seed", "-1"], "non-negative integer"),
+    (["tracking", "--pairs", "5"], "multiple of the number of envs"),
+    (["radius", "--radii", "1,x"], "turning radii must be comma-separated"),
+    (["navigation", "--navigation-pairs", "moon=3"], "ENV=COUNT"),
+    (["tracking", "--envs", "forest,moon"], "envs must be distinct names"),
+    (["tracking", "--planners", "a=/no/such/file.pt"], "does not exist"),
+    (["tracking", "--planners", "bad name=x.pt"], "is not valid"),
+    (["tracking", "--baseline", "nobody"], "is not among the planners"),
+    (["tracking", "--split", "train"], "invalid choice"),
+])
+def test_invalid_arguments_give_clear_errors(arguments, message, planner_files, tmp_path,
+                                             capsys):
+    if "--planners" not in arguments:
+        arguments = [*arguments, "--planners", f"p={planner_files['ikap']}",
+                     f"q={planner_files['iplanner']}"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*arguments, "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_duplicate_names_an_output_file_and_missing_shipped_files_are_refused(
+        planner_files, tmp_path, capsys, monkeypatch):
+    path = str(planner_files["ikap"])
+    for arguments, message in (
+            (["--planners", path, path], "must be unique"),
+            (["--planners", path, "--out", str(planner_files["ikap"])], "is a file")):
+        with pytest.raises(SystemExit):
+            main(["tracking", "--quick", *arguments])
+        assert message in capsys.readouterr().err
+    monkeypatch.setattr(_planners, "CHECKPOINT_DIR", tmp_path / "empty")
+    with pytest.raises(SystemExit):
+        main(["tracking", "--quick", "--out", str(tmp_path / "out")])
+    assert "shipped planner files" in capsys.readouterr().err
+
+
+def test_the_module_runs_with_help():
+    done = subprocess.run([sys.executable, "-m", "ikap_drake.evaluation", "--help"],
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0
+    assert "Table I" in done.stdout and "--planners" in done.stdout
