@@ -1,10 +1,13 @@
 """Benchmark: one training step of iKap (through the MPC) vs iPlanner (no MPC).
 
-Both steps use the same batch, network initialisation and optimiser: forward
+Both steps use the same batch, network weights and optimiser: forward
 through the network, the upper-level cost (for iKap via the differentiable
-MPC), backward and an AdamW step. It reports the median step time, samples/s,
-the MPC's share of the iKap step and the ratio (target: iKap <= 1.3x iPlanner).
-The batch comes from a small dataset rendered into a temporary directory.
+MPC), backward and an AdamW step; the two alternate, so both see the same
+machine load. It reports median step times, samples/s, the cost's share of
+the iKap step and the ratio (target: iKap <= 1.3x iPlanner), for the network
+at initialisation (the start of training, where the references are hardest
+for the MPC) and with the shipped iKap weights (trained references). The
+batch comes from a small dataset rendered into a temporary directory.
 
     python benchmarks/training.py [--batch 64] [--threads 1 2] [--repeats 15]
 """
@@ -16,35 +19,57 @@ import json
 import statistics
 import tempfile
 import time
+from pathlib import Path
 
 import torch
 from torch.utils.data import DataLoader
 
+import ikap_drake
 from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.planning import Planner, PlannerNetwork
 from ikap_drake.training import TrainConfig, UpperLevelObjective
 
+CHECKPOINTS = Path(ikap_drake.__file__).parent / "checkpoints"
 
-def step_times(planner_kind: str, batch: dict, repeats: int) -> tuple[list, list]:
-    config = TrainConfig(planner=planner_kind)
-    torch.manual_seed(0)
-    network = PlannerNetwork(config.planner_config)
-    planner = Planner(network, num_poses=config.horizon + 1)
-    objective = UpperLevelObjective(config)
-    optimizer = torch.optim.AdamW(network.parameters(), lr=config.lr)
-    steps, lower = [], []
-    for _ in range(repeats + 2):  # two warm-up steps
+
+class _Step:
+    """One optimiser step of a planner kind on a fixed batch."""
+
+    def __init__(self, planner_kind: str, weights: dict | None):
+        self.config = TrainConfig(planner=planner_kind)
+        torch.manual_seed(0)
+        self.network = PlannerNetwork(self.config.planner_config)
+        if weights is not None:
+            self.network.load_state_dict(weights)
+        self.planner = Planner(self.network, num_poses=self.config.horizon + 1)
+        self.objective = UpperLevelObjective(self.config)
+        self.optimizer = torch.optim.AdamW(self.network.parameters(), lr=self.config.lr)
+
+    def __call__(self, batch: dict) -> tuple[float, float]:
+        """Returns (step seconds, seconds in the upper-level cost incl. the MPC)."""
         start = time.perf_counter()
-        plan = planner(batch["depth"], batch["goal_B"])
+        plan = self.planner(batch["depth"], batch["goal_B"])
         before_cost = time.perf_counter()
-        terms = objective(plan, batch)
+        terms = self.objective(plan, batch)
         after_cost = time.perf_counter()
-        optimizer.zero_grad(set_to_none=True)
+        self.optimizer.zero_grad(set_to_none=True)
         terms["total"].mean().backward()
-        optimizer.step()
-        steps.append(time.perf_counter() - start)
-        lower.append(after_cost - before_cost)
-    return steps[2:], lower[2:]
+        self.optimizer.step()
+        return time.perf_counter() - start, after_cost - before_cost
+
+
+def interleaved(batch: dict, weights: dict | None, repeats: int):
+    """Alternates iPlanner and iKap steps (so both see the same machine load)."""
+    baseline, bilevel = _Step("iplanner", weights), _Step("ikap", weights)
+    times = {"iplanner": [], "ikap": [], "lower": []}
+    for repeat in range(repeats + 2):  # two warm-up rounds
+        t_base, _ = baseline(batch)
+        t_bi, t_lower = bilevel(batch)
+        if repeat >= 2:
+            times["iplanner"].append(t_base)
+            times["ikap"].append(t_bi)
+            times["lower"].append(t_lower)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def main():
@@ -63,24 +88,26 @@ def main():
         dataset = NavigationDataset(f"{root}/data")
         batch = next(iter(DataLoader(dataset, batch_size=args.batch, shuffle=True,
                                      generator=torch.Generator().manual_seed(0))))
+    shipped = torch.load(CHECKPOINTS / "ikap_cpu.pt", weights_only=True)["state_dict"]
     rows = []
-    print(f"{'threads':>7} | {'iplanner ms':>11} {'ikap ms':>8} {'MPC+cost ms':>11} | "
-          f"{'ratio':>5} | {'iplanner /s':>11} {'ikap /s':>8}")
-    for threads in args.threads:
-        torch.set_num_threads(threads)
-        baseline, _ = step_times("iplanner", batch, args.repeats)
-        bilevel, lower = step_times("ikap", batch, args.repeats)
-        t_base, t_bi = statistics.median(baseline), statistics.median(bilevel)
-        row = {"threads": threads, "batch": len(batch["goal_B"]),
-               "iplanner_step_ms": 1e3 * t_base, "ikap_step_ms": 1e3 * t_bi,
-               "ikap_lower_level_forward_ms": 1e3 * statistics.median(lower),
-               "ratio": t_bi / t_base, "iplanner_samples_per_s": len(batch["goal_B"]) / t_base,
-               "ikap_samples_per_s": len(batch["goal_B"]) / t_bi}
-        rows.append(row)
-        print(f"{threads:>7} | {row['iplanner_step_ms']:11.1f} {row['ikap_step_ms']:8.1f} "
-              f"{row['ikap_lower_level_forward_ms']:11.1f} | {row['ratio']:5.2f} | "
-              f"{row['iplanner_samples_per_s']:11.1f} {row['ikap_samples_per_s']:8.1f}",
-              flush=True)
+    print(f"{'network':>11} {'threads':>7} | {'iplanner ms':>11} {'ikap ms':>8} "
+          f"{'MPC+cost ms':>11} | {'ratio':>5} | {'iplanner /s':>11} {'ikap /s':>8}")
+    for network, weights in (("initial", None), ("shipped", shipped)):
+        for threads in args.threads:
+            torch.set_num_threads(threads)
+            t = interleaved(batch, weights, args.repeats)
+            n = len(batch["goal_B"])
+            row = {"network": network, "threads": threads, "batch": n,
+                   "iplanner_step_ms": 1e3 * t["iplanner"], "ikap_step_ms": 1e3 * t["ikap"],
+                   "ikap_lower_level_forward_ms": 1e3 * t["lower"],
+                   "ratio": t["ikap"] / t["iplanner"],
+                   "iplanner_samples_per_s": n / t["iplanner"],
+                   "ikap_samples_per_s": n / t["ikap"]}
+            rows.append(row)
+            print(f"{network:>11} {threads:>7} | {row['iplanner_step_ms']:11.1f} "
+                  f"{row['ikap_step_ms']:8.1f} {row['ikap_lower_level_forward_ms']:11.1f} | "
+                  f"{row['ratio']:5.2f} | {row['iplanner_samples_per_s']:11.1f} "
+                  f"{row['ikap_samples_per_s']:8.1f}", flush=True)
     print(json.dumps({"rows": rows, "meets_1.3x": all(r["ratio"] <= 1.3 for r in rows)}))
 
 
