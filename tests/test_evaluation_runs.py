@@ -122,6 +122,10 @@ def test_all_quick_writes_every_result_as_strict_json(quick_run):
         assert sum(overall["outcomes"].values()) == overall["episodes"] == 2
         assert set(overall["outcomes"]) == set(OUTCOMES)
     assert all(e["outcome"] in OUTCOMES for e in navigation["episodes"])
+    by_detour = navigation["success_by_detour"]["mpc"]["iKap"].values()
+    assert sum(b["episodes"] for b in by_detour) == 2
+    assert sum(b["successes"] for b in by_detour) == \
+        navigation["success"]["mpc"]["iKap"]["overall"]["successes"]
     radius = _strict_json(out / "radius" / "results.json")
     assert radius["turning_radii"] == [1.46, 3.0]
     # The radius sweep at 1.46 m reuses Table I's episodes: the same numbers.

@@ -24,8 +24,8 @@ from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, Worl
                                               navigation_pairs, qualitative_scenes,
                                               tracking_pairs)
 
-__all__ = ["OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative", "run_radius",
-           "run_tracking", "run_transfer"]
+__all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
+           "run_radius", "run_tracking", "run_transfer", "success_by_detour"]
 
 OUTCOMES = ("reached_goal", "collision", "deadlock", "untrackable", "timeout")
 ERROR_MEASURES = ("time", "closest", "rms")
@@ -214,6 +214,26 @@ def _navigation_episodes(pairs: list[NavigationPair], planners, loops: dict,
             for spec in planners for label, loop in loops.items()}
 
 
+DETOUR_BINS = (1.0, 1.25, 1.5, math.inf)
+"""Bins of a pair's detour (grid path length / straight-line distance): a
+goal in plain view vs one around walls, which a mapless local planner
+cannot know the way to."""
+
+
+def success_by_detour(pairs: list[NavigationPair], records: dict) -> dict:
+    """Successes per detour bin (:data:`DETOUR_BINS`), per (planner, loop)."""
+    detours = np.array([pair.path_length / pair.distance for pair in pairs])
+    bins = np.digitize(detours, DETOUR_BINS[1:-1])
+    labels = [f"{low:g}-{high:g}" for low, high in zip(DETOUR_BINS[:-1], DETOUR_BINS[1:])]
+    summary = {}
+    for (planner, label), rows in records.items():
+        success = np.array([r["outcome"] == "reached_goal" for r in rows])
+        summary.setdefault(label, {})[planner] = {
+            name: {"episodes": int((bins == k).sum()), "successes": int(success[bins == k].sum())}
+            for k, name in enumerate(labels)}
+    return summary
+
+
 def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
     """Success counts and failure classes per env and overall, per (planner, loop)."""
     order = list(dict.fromkeys(pair.env for pair in pairs))
@@ -259,6 +279,7 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": config.envs, "controllers": list(config.controllers),
             "success": navigation_summary(pairs, records),
+            "success_by_detour": success_by_detour(pairs, records),
             "episode_wall_time_s": {"mean": float(np.mean(walls)),
                                     "median": float(np.median(walls)),
                                     "max": float(np.max(walls)),

@@ -189,6 +189,15 @@ def navigation_markdown(result: dict) -> str:
                              _f(cell["mean_time_success"], 1)])
     text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
                     "mean time to goal (s)"], rows, "lll" + "r" * (len(OUTCOMES) + 2))
+    text += ("\nSuccess by detour (grid path length / straight-line distance; above ~1.25 "
+             "the goal lies around walls, and the planner has no map):\n\n")
+    bins = list(next(iter(next(iter(result["success_by_detour"].values())).values())))
+    rows = [[name, controller.upper(),
+             *[f"{cell['successes']}/{cell['episodes']}" for cell in
+               result["success_by_detour"][controller][name].values()]]
+            for controller in result["controllers"] for name in _names(result)]
+    text += _table(["planner", "controller", *[f"detour {b}" for b in bins]], rows,
+                   "ll" + "r" * len(bins))
     wall = result["episode_wall_time_s"]
     text += (f"\nWall time per episode (simulation only): mean {wall['mean']:.2f} s, median "
              f"{wall['median']:.2f} s, max {wall['max']:.2f} s, for {wall['simulated_s_mean']:.1f} "
@@ -205,7 +214,10 @@ def transfer_markdown(result: dict) -> str:
                         for name, r in result["planner_training_radius"].items())
             + f". Tracking: the first {config['tracking_pairs_per_env']} Table I pairs per env "
             f"(open loop); navigation: the first {config['navigation_pairs_per_env']} Table II "
-            f"pairs per env (closed loop).\n\n")
+            f"pairs per env (closed loop). With equal R_min and forward speed the two plants "
+            f"drive the same set of paths (curvature at most 1/R_min); they differ in their "
+            f"inputs (turn rate vs steering angle) and how those saturate, which is what the "
+            f"controllers see.\n\n")
     rows = [[r["planner"], r["plant"], r["controller"].upper(),
              _f(r["tracking_error"]["overall"]), _f(r["tracking_error_closest"]),
              _rate(r["success"])] for r in result["rows"]]
@@ -272,6 +284,14 @@ def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
                and overall <= PAPER_REDUCTION[controller] else
                "**met in direction, smaller than the paper's**" if len(lower) == len(envs)
                else "**not met**") + ".")
+    cells = [(controller, row, env) for controller in ("pid", "mpc")
+             if controller in result["mean_error"]["time"] for row in ("iPlanner", "iKap")
+             for env in envs]
+    above = [f"{c.upper()} {row} {env}" for c, row, env in cells
+             if result["mean_error"]["time"][c][by_row[row]][env] > PAPER_TRACKING[c][row][env]]
+    claims.append(f"Absolute tracking errors (different simulator, worlds and robot): ours are "
+                  f"below the paper's in {len(cells) - len(above)} of {len(cells)} cells"
+                  + (f"; above in {', '.join(above)}." if above else "."))
     table = _table(["controller", "planner", *envs, "overall"], text_rows,
                    "ll" + "r" * (len(envs) + 1))
     return table, claims
@@ -294,12 +314,23 @@ def _navigation_comparison(result: dict) -> tuple[str, list[str]]:
                                          else "-" for env in envs],
                      f"{total[0]}/{total[1]}"])
     ours = {row: result["success"]["mpc"][by_row[row]]["overall"] for row in by_row}
-    claims = [f"Navigation (MPC): iKap {_rate(ours['iKap'])} vs iPlanner "
-              f"{_rate(ours['iPlanner'])}, the paper 84/100 vs 79/100: "
-              + ("**met** (iKap at least as successful)"
-                 if ours["iKap"]["successes"] * ours["iPlanner"]["episodes"]
-                 >= ours["iPlanner"]["successes"] * ours["iKap"]["episodes"]
-                 else "**not met**") + "."]
+    ordered = ours["iKap"]["success_rate"] >= ours["iPlanner"]["success_rate"]
+    claims = [f"Navigation (MPC), the ordering: iKap {_rate(ours['iKap'])} vs iPlanner "
+              f"{_rate(ours['iPlanner'])} (the paper: 84/100 vs 79/100): "
+              + ("**met**" if ordered else "**not met**") + "."]
+    for row in ("iKap", "iPlanner"):
+        cells = result["success"]["mpc"][by_row[row]]
+        short = [f"{env} {cells[env]['successes']}/{cells[env]['episodes']} vs "
+                 f"{PAPER_NAVIGATION[row][env][0]}/{PAPER_NAVIGATION[row][env][1]}"
+                 for env in envs if env in PAPER_NAVIGATION[row]
+                 and cells[env]["success_rate"] < PAPER_NAVIGATION[row][env][0]
+                 / PAPER_NAVIGATION[row][env][1]]
+        total = sum(PAPER_NAVIGATION[row][env][0] for env in envs if env in PAPER_NAVIGATION[row])
+        pairs = sum(PAPER_NAVIGATION[row][env][1] for env in envs if env in PAPER_NAVIGATION[row])
+        claims.append(f"Navigation (MPC), {row}'s absolute success: {_rate(cells['overall'])} "
+                      f"against the paper's {total}/{pairs}: "
+                      + (f"**short of the paper** in {', '.join(short)}." if short else
+                         "**met** in every env."))
     return _table(["planner", *envs, "overall"], rows, "l" + "r" * (len(envs) + 1)), claims
 
 
