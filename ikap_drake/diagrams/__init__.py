@@ -6,14 +6,15 @@
   + controller + plant + monitor + loggers (+ Meshcat).
 - :func:`run_episode` -> :class:`EpisodeResult` (outcome, time, path, plans,
   inputs, timings); :func:`plan_deviation` for tracking errors.
-- :func:`plot_episode` (top-down PNG) and :func:`save_meshcat_replay`
-  (self-contained HTML).
+- :func:`plot_episode` (top-down PNG, drawn with :func:`draw_world`) and
+  :func:`save_meshcat_replay` (self-contained HTML).
 """
 
 from ikap_drake.diagrams._closed_loop import ClosedLoop, build_closed_loop
 from ikap_drake.diagrams._config import CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig
 from ikap_drake.diagrams._episode import EpisodeResult, plan_deviation, run_episode
-from ikap_drake.diagrams._output import plot_episode, save_meshcat_replay, write_bytes_atomic
+from ikap_drake.diagrams._output import (draw_world, plot_episode, save_meshcat_replay,
+                                         write_bytes_atomic)
 
 __all__ = [
     "CONTROLLERS",
@@ -23,6 +24,7 @@ __all__ = [
     "PLANTS",
     "PlantConfig",
     "build_closed_loop",
+    "draw_world",
     "plan_deviation",
     "plot_episode",
     "run_episode",

@@ -15,14 +15,15 @@ from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.diagrams._episode import EpisodeResult
 from ikap_drake.worlds import Box, Cylinder, World
 
-__all__ = ["plot_episode", "save_meshcat_replay", "write_bytes_atomic"]
+__all__ = ["draw_world", "plot_episode", "save_meshcat_replay", "write_bytes_atomic"]
 
 _OUTCOME_COLOURS = {"reached_goal": "tab:green", "collision": "tab:red",
                     "deadlock": "tab:orange", "untrackable": "tab:purple",
                     "timeout": "tab:gray"}
 
 
-def _draw_world(axes, world: World) -> None:
+def draw_world(axes, world: World) -> None:
+    """Draws the world's bounds and obstacle footprints on matplotlib ``axes``, top-down."""
     x0, y0, x1, y1 = world.bounds
     axes.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False,
                                      edgecolor="0.6", linestyle="--", linewidth=0.8))
@@ -38,6 +39,7 @@ def _draw_world(axes, world: World) -> None:
             axes.add_patch(patches.Rectangle(corner, length, width,
                                              angle=math.degrees(obstacle.yaw), color="0.5",
                                              linewidth=0))
+    axes.set_aspect("equal")
 
 
 def plot_episode(result: EpisodeResult, world: World, path, *, title: str | None = None,
@@ -61,7 +63,7 @@ def plot_episode(result: EpisodeResult, world: World, path, *, title: str | None
     # A bare Figure (no pyplot): no global backend state, nothing to close.
     figure = Figure(figsize=(7, 7), dpi=120)
     axes = figure.subplots()
-    _draw_world(axes, world)
+    draw_world(axes, world)
     for plan in result.plans[::plans_every]:
         axes.plot(plan.X_WP[:, 0], plan.X_WP[:, 1], color="tab:blue", linewidth=0.7,
                   alpha=0.5)

@@ -54,8 +54,18 @@ class PlannerSpec:
                    ("planner", "preset", "turning_radius", "epochs", "seed", "data_seed",
                     "data_frames_per_env", "data_worlds_per_env", "data_free_goal_fov_deg")
                    if key in training}
-        return {"name": self.name, "path": self.path, "sha256": self.sha256,
+        return {"name": self.name, "path": _display_path(self.path), "sha256": self.sha256,
                 "kind": self.kind, "training": summary}
+
+
+def _display_path(path: str) -> str:
+    """A shipped file as ``ikap_drake/checkpoints/<file>``; others relative to
+    the working directory where they lie below it (records stay machine-free)."""
+    path = Path(path)
+    for root in (CHECKPOINT_DIR.parent.parent, Path.cwd().resolve()):
+        if path.is_relative_to(root):
+            return str(path.relative_to(root))
+    return str(path)
 
 
 def _sha256(path: Path) -> str:

@@ -7,11 +7,11 @@ import io
 import math
 
 import numpy as np
-from matplotlib import patches
 from matplotlib.figure import Figure
 
+from ikap_drake.diagrams import draw_world
 from ikap_drake.evaluation._experiments import OUTCOMES
-from ikap_drake.worlds import Box, Cylinder, World, make_world
+from ikap_drake.worlds import World, make_world
 
 __all__ = ["navigation_outcomes_figure", "navigation_paths_figure", "radius_figure",
            "scene_figure", "tracking_examples_figure", "tracking_figure", "transfer_figure"]
@@ -42,26 +42,6 @@ def _world(spec: dict) -> World:
     if "world_json" in spec:
         return World.from_json(spec["world_json"])
     return make_world(spec["family"], spec["seed"], size=spec["size"])
-
-
-def draw_world(axes, world: World) -> None:
-    """Obstacle footprints and the drivable bounds, top-down."""
-    x0, y0, x1, y1 = world.bounds
-    axes.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False,
-                                     edgecolor="0.7", linestyle=":", linewidth=0.8))
-    for obstacle in world.obstacles:
-        if isinstance(obstacle, Cylinder):
-            axes.add_patch(patches.Circle(obstacle.center, obstacle.radius, color="0.35",
-                                          linewidth=0))
-        elif isinstance(obstacle, Box):
-            length, width = obstacle.size[:2]
-            cos, sin = math.cos(obstacle.yaw), math.sin(obstacle.yaw)
-            corner = (obstacle.center[0] - (cos * length - sin * width) / 2,
-                      obstacle.center[1] - (sin * length + cos * width) / 2)
-            axes.add_patch(patches.Rectangle(corner, length, width,
-                                             angle=math.degrees(obstacle.yaw), color="0.55",
-                                             linewidth=0))
-    axes.set_aspect("equal")
 
 
 def _view(axes, points: np.ndarray, margin: float) -> None:
@@ -123,6 +103,7 @@ def tracking_examples_figure(result: dict) -> bytes:
     axes_list = figure.subplots(1, len(examples), squeeze=False)[0]
     for axes, example in zip(axes_list, examples):
         draw_world(axes, _world(example["world"]))
+        axes.set_aspect("equal")
         pair = example["pair"]
         points = [np.array([pair["X_WB"][:2], pair["p_WG"]])]
         drawn = set()
