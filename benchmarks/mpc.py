@@ -111,11 +111,12 @@ def run(name, keypoints, batch, horizon, threads, repeats, stock_samples, stock_
     key = (name, horizon, threads)
     if key not in stock_cache:  # per-sample cost of the looped stock MPC
         n = stock_samples
+        stock_reference = keypoints_to_reference(keypoints[:n], horizon + 1)
 
         def solve_stock():
             return torch.cat([forward_backward(
-                lambda r: stock_pypose_mpc(ours, r, iterations=10), reference[i:i + 1],
-                w_states[i:i + 1], w_inputs[i:i + 1]) for i in range(n)])
+                lambda r: stock_pypose_mpc(ours, r, iterations=10), stock_reference[i:i + 1],
+                w_states[:1], w_inputs[:1]) for i in range(n)])
 
         t_a, u_a = timed(solve_stock, 1)
         stock_cache[key] = (t_a / n, u_a)

@@ -226,6 +226,10 @@ class MpcTrackerConfig:
             (x, y, yaw) errors and on the inputs.
         iterations_per_step: Newton steps per control update
             (1: real-time iteration).
+        hessian: the Hessian of those warm-started steps, ``"newton"``
+            (1.5 ms per step at T = 15 here) or ``"gauss-newton"`` (0.9 ms,
+            the real-time iteration's usual choice); the cold first solve is
+            always Newton.
         first_solve_iterations: iteration cap of the cold first solve.
         tolerance: the first solve's convergence tolerance, input units.
     """
@@ -237,12 +241,16 @@ class MpcTrackerConfig:
     R: tuple[float, float] = (0.01, 0.01)
     Q_terminal: tuple[float, float, float] | None = None
     iterations_per_step: int = 1
+    hessian: str = "newton"
     first_solve_iterations: int = 20
     tolerance: float = 1e-3
 
     def __post_init__(self):
         _check_positive("MpcTrackerConfig", period=self.period, dt=self.dt,
                         tolerance=self.tolerance)
+        if self.hessian not in ("newton", "gauss-newton"):
+            raise ValueError(f"MpcTrackerConfig: hessian must be 'newton' or 'gauss-newton', "
+                             f"got {self.hessian!r}")
         for name in ("horizon", "iterations_per_step", "first_solve_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -277,7 +285,7 @@ class MpcTracker(_Tracker):
 
     Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
     solution, shifted by the elapsed time (linear interpolation, last input
-    held), warm-starts ``iterations_per_step`` damped Newton steps of
+    held), warm-starts ``iterations_per_step`` damped (Gauss-)Newton steps of
     :class:`~ikap_drake.mpc.TrackingMPC` (each with its line search, so the
     cost never rises). The iterates converge over consecutive updates while
     the reference moves slowly, and their fixed point is the MPC's optimum.
@@ -305,8 +313,8 @@ class MpcTracker(_Tracker):
                        tolerance=config.tolerance)
         self.mpc = TrackingMPC(model, config.dt, max_iterations=config.first_solve_iterations,
                                **weights)
-        self._warm_mpc = TrackingMPC(model, config.dt,
-                                     max_iterations=config.iterations_per_step, **weights)
+        self._warm_mpc = TrackingMPC(model, config.dt, max_iterations=config.iterations_per_step,
+                                     hessian=config.hessian, **weights)
         self._steps = np.arange(T + 1) * config.dt
         self._knots = np.arange(T)
         self.cold_solves = 0
