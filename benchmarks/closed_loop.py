@@ -31,6 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake.data import parse_resolution
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
 from ikap_drake.planning import Planner, PlannerNetwork, preset
 from ikap_drake.systems import DepthCameraConfig, MonitorConfig, ScriptedPlanner
@@ -38,18 +39,6 @@ from ikap_drake.worlds import WORLD_FAMILIES, make_world, sample_start_goal
 
 TARGET_REALTIME_FACTOR = 10.0
 PARTS = ("render", "network", "controller", "other")
-
-
-def resolution(text: str) -> tuple[int, int]:
-    """Parses ``WIDTHxHEIGHT`` (pixels) into (width, height)."""
-    try:
-        width, height = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected WIDTHxHEIGHT such as 160x90, got {text!r}") from None
-    if width < 1 or height < 1:
-        raise argparse.ArgumentTypeError(f"resolution must be positive, got {text!r}")
-    return width, height
 
 
 def positive(kind):
@@ -76,7 +65,7 @@ def parse_args(argv=None):
                         help="episodes per row; medians are reported (default 3)")
     parser.add_argument("--controllers", nargs="+", default=["pid", "mpc"],
                         choices=["pid", "mpc"], help="controllers to time")
-    parser.add_argument("--camera", type=resolution, default=(160, 90),
+    parser.add_argument("--camera", type=parse_resolution, default=(160, 90),
                         help="depth image WIDTHxHEIGHT (default 160x90, the cpu "
                              "preset's input)")
     parser.add_argument("--threads", type=positive(int), default=1,

@@ -29,14 +29,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ikap_drake.data import generate, read_manifest
+from ikap_drake.data import generate, parse_resolution, read_manifest
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
 from ikap_drake.worlds import load_world, make_world
-
-
-def _resolution(text: str) -> tuple[int, int]:
-    width, height = text.lower().split("x")
-    return int(width), int(height)
 
 
 def _pure_rendering(root: Path, camera: DepthCameraConfig) -> tuple[float, float]:
@@ -66,9 +61,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3,
                         help="alternating end-to-end / rendering runs; medians are reported")
-    parser.add_argument("--resolution", type=_resolution, default=(160, 90),
+    parser.add_argument("--resolution", type=parse_resolution, default=(160, 90),
                         help="training resolution WxH (default 160x90)")
-    parser.add_argument("--full-resolution", type=_resolution, default=(640, 360),
+    parser.add_argument("--full-resolution", type=parse_resolution, default=(640, 360),
                         help="the paper's resolution WxH (default 640x360)")
     args = parser.parse_args()
     train = DepthCameraConfig(width=args.resolution[0], height=args.resolution[1])

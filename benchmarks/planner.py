@@ -22,22 +22,11 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
+from ikap_drake.data import parse_resolution
 from ikap_drake.planning import PRESETS, Planner, PlannerNetwork, preset
 
 TARGET_MS = 10.0  # the issue's target for the cpu preset on one thread
 DEADLINE_MS = 1000.0 / 30.0  # a 30 Hz depth camera's frame period
-
-
-def resolution(text: str) -> tuple[int, int]:
-    """Parses ``WIDTHxHEIGHT`` (pixels) into (height, width)."""
-    try:
-        width, height = (int(part) for part in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"expected WIDTHxHEIGHT such as 640x360, got {text!r}") from None
-    if width < 1 or height < 1:
-        raise argparse.ArgumentTypeError(f"resolution must be positive, got {text!r}")
-    return height, width
 
 
 def multiply_accumulates(network: PlannerNetwork, depth, goal) -> int:
@@ -91,9 +80,9 @@ def main(argv=None):
                         choices=sorted(PRESETS), help="presets to time")
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2],
                         help="torch.set_num_threads values (default: 1 2)")
-    parser.add_argument("--cpu-raw", type=resolution, default=(90, 160),
+    parser.add_argument("--cpu-raw", type=parse_resolution, default=(160, 90),
                         metavar="WxH", help="raw depth size for cpu (default 160x90)")
-    parser.add_argument("--paper-raw", type=resolution, default=(360, 640),
+    parser.add_argument("--paper-raw", type=parse_resolution, default=(640, 360),
                         metavar="WxH", help="raw depth size for paper (default 640x360)")
     parser.add_argument("--warmup", type=int, default=5, help="untimed calls per case")
     parser.add_argument("--repeats", type=int, default=300, help="timed calls per case")
@@ -113,7 +102,7 @@ def main(argv=None):
         config = preset(name)
         network = PlannerNetwork(config).to(device)
         planner = Planner(network)
-        height, width = raw_sizes[name]
+        width, height = raw_sizes[name]
         depth = torch.rand(1, 1, height, width, device=device) * 12  # beyond 10 m too
         depth[..., ::7, ::5] = float("inf")
         depth[..., 3::11, ::3] = 0.0

@@ -27,5 +27,5 @@ def test_benchmark_runs_and_ends_with_json():
 
 def test_benchmark_rejects_bad_resolution():
     result = run("--cpu-raw", "640")
-    assert result.returncode == 2 and "expected WIDTHxHEIGHT" in result.stderr
+    assert result.returncode == 2 and "must be WIDTHxHEIGHT" in result.stderr
     assert "--paper-raw" in run("--help").stdout

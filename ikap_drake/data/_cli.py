@@ -29,7 +29,9 @@ from ikap_drake.systems import DepthCameraConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
 
 
-def _resolution(text: str) -> tuple[int, int]:
+def parse_resolution(text: str) -> tuple[int, int]:
+    """``WIDTHxHEIGHT`` (pixels) -> (width, height); an argparse ``type``
+    (raises ``argparse.ArgumentTypeError`` naming the expected form)."""
     match = re.fullmatch(r"(\d+)x(\d+)", text.strip())
     if not match or min(int(match[1]), int(match[2])) < 1:
         raise argparse.ArgumentTypeError(f"resolution must be WIDTHxHEIGHT, e.g. 160x90 or "
@@ -60,7 +62,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="processes, each with its own Drake Diagram (default 1)")
     gen.add_argument("--worlds-per-env", type=int, default=4,
                      help="distinct worlds per env (default 4)")
-    gen.add_argument("--resolution", type=_resolution, default=(160, 90),
+    gen.add_argument("--resolution", type=parse_resolution, default=(160, 90),
                      help="depth image WIDTHxHEIGHT (default 160x90; the paper: 640x360)")
     gen.add_argument("--world-size", type=float, default=DEFAULT_WORLD_SIZE,
                      help=f"side of each square world in meters (default {DEFAULT_WORLD_SIZE:g})")
