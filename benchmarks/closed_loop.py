@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake.data import parse_resolution
+from ikap_drake.cli_types import positive_float, positive_int, resolution
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
 from ikap_drake.planning import Planner, PlannerNetwork, preset
 from ikap_drake.systems import DepthCameraConfig, MonitorConfig, ScriptedPlanner
@@ -41,34 +41,25 @@ TARGET_REALTIME_FACTOR = 10.0
 PARTS = ("render", "network", "controller", "other")
 
 
-def positive(kind):
-    def parse(text):
-        value = kind(text)
-        if value <= 0:
-            raise argparse.ArgumentTypeError(f"must be positive, got {text!r}")
-        return value
-    return parse
-
-
 def parse_args(argv=None):
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--world", default="forest", choices=sorted(WORLD_FAMILIES),
                         help="world family (default forest)")
-    parser.add_argument("--world-size", type=positive(float), default=30.0,
+    parser.add_argument("--world-size", type=positive_float, default=30.0,
                         help="side of the world, meters (default 30)")
     parser.add_argument("--seed", type=int, default=0,
                         help="world, start/goal and network seed (default 0)")
-    parser.add_argument("--duration", type=positive(float), default=20.0,
+    parser.add_argument("--duration", type=positive_float, default=20.0,
                         help="simulated seconds per episode (default 20)")
-    parser.add_argument("--repeats", type=positive(int), default=3,
+    parser.add_argument("--repeats", type=positive_int, default=3,
                         help="episodes per row; medians are reported (default 3)")
     parser.add_argument("--controllers", nargs="+", default=["pid", "mpc"],
                         choices=["pid", "mpc"], help="controllers to time")
-    parser.add_argument("--camera", type=parse_resolution, default=(160, 90),
+    parser.add_argument("--camera", type=resolution, default=(160, 90),
                         help="depth image WIDTHxHEIGHT (default 160x90, the cpu "
                              "preset's input)")
-    parser.add_argument("--threads", type=positive(int), default=1,
+    parser.add_argument("--threads", type=positive_int, default=1,
                         help="torch threads (default 1)")
     return parser.parse_args(argv)
 

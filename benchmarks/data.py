@@ -29,7 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ikap_drake.data import generate, parse_resolution, read_manifest
+from ikap_drake.cli_types import resolution
+from ikap_drake.data import generate, read_manifest
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
 from ikap_drake.worlds import load_world, make_world
 
@@ -61,9 +62,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--repeats", type=int, default=3,
                         help="alternating end-to-end / rendering runs; medians are reported")
-    parser.add_argument("--resolution", type=parse_resolution, default=(160, 90),
+    parser.add_argument("--resolution", type=resolution, default=(160, 90),
                         help="training resolution WxH (default 160x90)")
-    parser.add_argument("--full-resolution", type=parse_resolution, default=(640, 360),
+    parser.add_argument("--full-resolution", type=resolution, default=(640, 360),
                         help="the paper's resolution WxH (default 640x360)")
     args = parser.parse_args()
     train = DepthCameraConfig(width=args.resolution[0], height=args.resolution[1])

@@ -22,7 +22,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from ikap_drake.data import parse_resolution
+from ikap_drake.cli_types import resolution
 from ikap_drake.planning import PRESETS, Planner, PlannerNetwork, preset
 
 TARGET_MS = 10.0  # the target for the cpu preset on one thread
@@ -80,9 +80,9 @@ def main(argv=None):
                         choices=sorted(PRESETS), help="presets to time")
     parser.add_argument("--threads", nargs="+", type=int, default=[1, 2],
                         help="torch.set_num_threads values (default: 1 2)")
-    parser.add_argument("--cpu-raw", type=parse_resolution, default=(160, 90),
+    parser.add_argument("--cpu-raw", type=resolution, default=(160, 90),
                         metavar="WxH", help="raw depth size for cpu (default 160x90)")
-    parser.add_argument("--paper-raw", type=parse_resolution, default=(640, 360),
+    parser.add_argument("--paper-raw", type=resolution, default=(640, 360),
                         metavar="WxH", help="raw depth size for paper (default 640x360)")
     parser.add_argument("--warmup", type=int, default=5, help="untimed calls per case")
     parser.add_argument("--repeats", type=int, default=300, help="timed calls per case")

@@ -31,22 +31,13 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake.cli_types import positive_float
 from ikap_drake.diagrams import (CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig,
                                  build_closed_loop, plot_episode, run_episode,
                                  save_meshcat_replay, write_bytes_atomic)
 from ikap_drake.planning import Planner, PlannerNetwork, load_planner, preset
 from ikap_drake.systems import ScriptedPlanner
 from ikap_drake.worlds import make_world, sample_start_goal
-
-
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
 
 
 def parse_args(argv=None):

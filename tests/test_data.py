@@ -235,7 +235,8 @@ def test_cli_generates_and_summarises(tmp_path, capsys):
     assert summary["complete"] and summary["frames"] == 2 and summary["resolution"] == "16x9"
     assert main(["info", str(out), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["envs"]["garage"]["frames_done"] == 2
-    for argv, message in ((["generate", "--envs", "moon", "--out", str(out)], "unknown env"),
+    for argv, message in ((["generate", "--envs", "moon", "--out", str(out)], "envs must be distinct"),
+                          (["generate", "--frames", "0", "--out", str(out)], "positive integer"),
                           (["generate", "--resolution", "big", "--out", str(out)], "WIDTHxHEIGHT"),
                           (["info", str(tmp_path)], "not an ikap_drake dataset")):
         with pytest.raises(SystemExit) as exit_info:

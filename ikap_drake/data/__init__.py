@@ -7,12 +7,11 @@
 - The format: :func:`encode_depth` / :func:`decode_depth` (uint16 mm with
   :data:`DEPTH_TOO_CLOSE` and :data:`DEPTH_NO_RETURN`), :func:`world_seed`,
   :func:`read_manifest`, :class:`DatasetError`.
-- :func:`parse_resolution`: the ``WIDTHxHEIGHT`` command-line argument.
 - :class:`ExplorationConfig`, :func:`plan_frames`, :func:`drive_paths`: where
   frames and goals are taken.
 """
 
-from ikap_drake.data._cli import main, parse_resolution
+from ikap_drake.data._cli import main
 from ikap_drake.data._dataset import NavigationDataset, split_by_world
 from ikap_drake.data._exploration import (GOAL_FREE_SPACE, GOAL_TRAJECTORY, ExplorationConfig,
                                           FramePlan, drive_paths, plan_frames)
@@ -24,5 +23,5 @@ __all__ = [
     "DEFAULT_ENVS", "DEPTH_NO_RETURN", "DEPTH_TOO_CLOSE", "DatasetError", "ExplorationConfig",
     "FramePlan", "GOAL_FREE_SPACE", "GOAL_TRAJECTORY", "GenerationSettings",
     "NavigationDataset", "decode_depth", "drive_paths", "encode_depth", "generate", "main",
-    "parse_resolution", "plan_frames", "read_manifest", "split_by_world", "world_seed",
+    "plan_frames", "read_manifest", "split_by_world", "world_seed",
 ]

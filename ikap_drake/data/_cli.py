@@ -17,35 +17,16 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 import sys
 import time
 from collections import Counter
 from pathlib import Path
 
+from ikap_drake.cli_types import env_names, positive_float, positive_int, resolution
 from ikap_drake.data._format import read_manifest
 from ikap_drake.data._generate import DEFAULT_ENVS, generate
 from ikap_drake.systems import DepthCameraConfig
-from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
-
-
-def parse_resolution(text: str) -> tuple[int, int]:
-    """``WIDTHxHEIGHT`` (pixels) -> (width, height); an argparse ``type``
-    (raises ``argparse.ArgumentTypeError`` naming the expected form)."""
-    match = re.fullmatch(r"(\d+)x(\d+)", text.strip())
-    if not match or min(int(match[1]), int(match[2])) < 1:
-        raise argparse.ArgumentTypeError(f"resolution must be WIDTHxHEIGHT, e.g. 160x90 or "
-                                         f"640x360, got {text!r}")
-    return int(match[1]), int(match[2])
-
-
-def _envs(text: str) -> tuple[str, ...]:
-    names = tuple(name.strip() for name in text.split(",") if name.strip())
-    unknown = [name for name in names if name not in WORLD_FAMILIES]
-    if unknown or not names:
-        raise argparse.ArgumentTypeError(f"unknown env names {unknown or '(none)'}; valid: "
-                                         f"{', '.join(sorted(WORLD_FAMILIES))}")
-    return names
+from ikap_drake.worlds import DEFAULT_WORLD_SIZE
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -53,20 +34,22 @@ def _parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     gen = commands.add_parser("generate", help="generate or resume a dataset")
-    gen.add_argument("--envs", type=_envs, default=DEFAULT_ENVS,
+    gen.add_argument("--envs", type=env_names, default=DEFAULT_ENVS,
                      help="comma-separated env names (default: all four)")
-    gen.add_argument("--frames", type=int, default=1000, help="frames PER ENV (default 1000)")
+    gen.add_argument("--frames", type=positive_int, default=1000,
+                     help="frames PER ENV (default 1000)")
     gen.add_argument("--seed", type=int, default=0, help="base seed of the worlds (default 0)")
     gen.add_argument("--out", type=Path, required=True, help="dataset directory")
-    gen.add_argument("--workers", type=int, default=1,
+    gen.add_argument("--workers", type=positive_int, default=1,
                      help="processes, each with its own Drake Diagram (default 1)")
-    gen.add_argument("--worlds-per-env", type=int, default=4,
+    gen.add_argument("--worlds-per-env", type=positive_int, default=4,
                      help="distinct worlds per env (default 4)")
-    gen.add_argument("--resolution", type=parse_resolution, default=(160, 90),
+    gen.add_argument("--resolution", type=resolution, default=(160, 90),
                      help="depth image WIDTHxHEIGHT (default 160x90; the paper: 640x360)")
-    gen.add_argument("--world-size", type=float, default=DEFAULT_WORLD_SIZE,
+    gen.add_argument("--world-size", type=positive_float, default=DEFAULT_WORLD_SIZE,
                      help=f"side of each square world in meters (default {DEFAULT_WORLD_SIZE:g})")
-    gen.add_argument("--shard-size", type=int, default=256, help="frames per shard (default 256)")
+    gen.add_argument("--shard-size", type=positive_int, default=256,
+                     help="frames per shard (default 256)")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     info = commands.add_parser("info", help="summarise a dataset")
     info.add_argument("dir", type=Path, help="dataset directory")

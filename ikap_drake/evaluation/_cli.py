@@ -47,6 +47,7 @@ import torch
 
 import ikap_drake
 from ikap_drake._files import write_atomic
+from ikap_drake.cli_types import env_names, non_negative_int, positive_float, positive_int
 from ikap_drake.evaluation import _plots, _report
 from ikap_drake.evaluation._config import ENVS, default_configs
 from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
@@ -79,52 +80,12 @@ def _figures(command: str, result: dict) -> dict[str, bytes]:
             for scene in result["scenes"]}
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
-def _seed(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") \
-            from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be a non-negative integer, got {text!r}")
-    return value
-
-
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
-    return value
-
-
 def _radii(text: str) -> tuple[float, ...]:
     try:
-        return tuple(_positive_float(item) for item in text.split(",") if item.strip())
+        return tuple(positive_float(item) for item in text.split(",") if item.strip())
     except argparse.ArgumentTypeError as error:
         raise argparse.ArgumentTypeError(f"turning radii must be comma-separated positive "
                                          f"meters, e.g. 0.5,1.46,3: {error}") from None
-
-
-def _envs(text: str) -> tuple[str, ...]:
-    names = tuple(name.strip() for name in text.split(",") if name.strip())
-    unknown = [name for name in names if name not in WORLD_FAMILIES]
-    if unknown or not names or len(set(names)) != len(names):
-        raise argparse.ArgumentTypeError(f"envs must be distinct names among "
-                                         f"{', '.join(ENVS)}, got {text!r}")
-    return names
 
 
 def _navigation_pairs(text: str) -> dict[str, int]:
@@ -135,7 +96,7 @@ def _navigation_pairs(text: str) -> dict[str, int]:
             raise argparse.ArgumentTypeError(
                 f"navigation pairs must be ENV=COUNT items with distinct envs among "
                 f"{', '.join(ENVS)}, e.g. forest=17,garage=23; got {text!r}")
-        pairs[env] = _positive_int(count)
+        pairs[env] = positive_int(count)
     return pairs
 
 
@@ -151,21 +112,21 @@ def _parser() -> argparse.ArgumentParser:
     add("--baseline", metavar="NAME",
         help="the planner the others are compared with (default: the one of kind "
              "'iplanner', else the first)")
-    add("--seed", type=_seed, default=0, help="draws the evaluation worlds and pairs (default 0)")
+    add("--seed", type=non_negative_int, default=0, help="draws the evaluation worlds and pairs (default 0)")
     add("--split", choices=SPLITS, default="eval",
         help="'eval' (default): the evaluation worlds; 'dev': a third set of worlds for "
              "developing a protocol without looking at the evaluation worlds")
     add("--quick", action="store_true", help="the small CI version (seconds to a minute each)")
-    add("--workers", type=_positive_int, default=2,
+    add("--workers", type=positive_int, default=2,
         help="processes, each building its own Diagrams (default 2)")
-    add("--envs", type=_envs, default=ENVS, help="comma-separated subset of the four envs")
-    add("--pairs", type=_positive_int,
+    add("--envs", type=env_names, default=ENVS, help="comma-separated subset of the four envs")
+    add("--pairs", type=positive_int,
         help="tracking pairs in total, dealt equally to the envs (default 200; quick 4)")
     add("--radii", type=_radii, help="R_min values of the radius sweep, meters (default "
                                      "0.5,0.75,1,1.46,2,3)")
     add("--navigation-pairs", type=_navigation_pairs,
         help="pairs per env, e.g. forest=17,garage=23,indoor=31,campus=29 (the default)")
-    add("--max-time", type=_positive_float,
+    add("--max-time", type=positive_float,
         help="navigation time limit per episode, simulated seconds (default 40)")
     add("--pid", action="store_true", help="navigation: also run the PID")
     add("--restart", action="store_true",
