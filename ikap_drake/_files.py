@@ -1,4 +1,5 @@
-"""Atomic file writes, shared by every module that saves results."""
+"""Atomic file writes and safe torch loads, shared by every module that
+saves results or reads checkpoints."""
 
 from __future__ import annotations
 
@@ -6,7 +7,14 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["write_atomic"]
+import torch
+
+__all__ = ["load_weights_only", "write_atomic"]
+
+# Where torch's weights-only errors say what is wrong, and the paragraphs that
+# only advise (one advises weights_only=False, which is not for untrusted files).
+_UNPICKLER_REASON = "WeightsUnpickler error:"
+_TORCH_ADVICE = ("Weights only load failed", "Check the documentation")
 
 
 def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
@@ -27,3 +35,27 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
         Path(temp).unlink(missing_ok=True)
         raise
     return path
+
+
+def load_weights_only(path: str | os.PathLike):
+    """``torch.load(path, weights_only=True)`` onto the CPU.
+
+    Raises:
+        OSError: as ``open`` does (e.g. FileNotFoundError).
+        ValueError: torch cannot read the file (truncated, corrupted, not a
+            torch file, or holding pickled code), with torch's specific reason.
+    """
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except OSError:
+        raise
+    except Exception as error:  # torch raises many types for damaged files
+        raise ValueError(_torch_load_reason(str(error)) or type(error).__name__) from None
+
+
+def _torch_load_reason(message: str) -> str:
+    """The first sentence of what torch says is wrong with a file."""
+    message = message.partition(_UNPICKLER_REASON)[2] or message
+    paragraphs = [part.strip() for part in message.split("\n\n")
+                  if part.strip() and not part.strip().startswith(_TORCH_ADVICE)]
+    return paragraphs[0].split("\n")[0].split(". ")[0].rstrip(".") if paragraphs else ""

@@ -60,8 +60,11 @@ def test_garbage_file(tmp_path):
 def test_pickled_module_is_refused(tmp_path, network):
     path = tmp_path / "module.pt"
     torch.save(network, path)
-    with pytest.raises(PlannerFileError, match="pickled code"):
+    with pytest.raises(PlannerFileError, match="pickled code") as error:
         load_planner(path)
+    # torch's reason (the blocked global) is kept, its advice to load with
+    # weights_only=False (unsafe for an untrusted file) is not.
+    assert "PlannerNetwork" in str(error.value) and "weights_only" not in str(error.value)
 
 
 @pytest.mark.parametrize("payload", [{"state_dict": {}}, [1, 2],

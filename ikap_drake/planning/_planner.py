@@ -21,7 +21,7 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from ikap_drake._files import write_atomic
+from ikap_drake._files import load_weights_only, write_atomic
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._networks import PlannerNetwork
 from ikap_drake.planning._reference import keypoints_to_reference
@@ -161,10 +161,8 @@ def load_planner(path, device="cpu") -> Planner:
     """
     path = Path(path)
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except OSError:
-        raise
-    except Exception as error:  # torch raises many types for damaged files
+        payload = load_weights_only(path)
+    except ValueError as error:
         raise PlannerFileError(f"{path} is not a readable torch file (truncated, "
                                f"corrupted or holding pickled code): {error}") from None
     if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:

@@ -36,7 +36,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ikap_drake._files import write_atomic
+from ikap_drake._files import load_weights_only, write_atomic
 from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
 from ikap_drake.planning import Planner, PlannerConfig, PlannerNetwork, save_planner
 from ikap_drake.training._config import TrainConfig, default_data_dir
@@ -73,12 +73,12 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     """
     path = Path(path)
     try:
-        checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+        checkpoint = load_weights_only(path)
     except FileNotFoundError:
         raise CheckpointError(f"no checkpoint at {path}") from None
-    except Exception as error:  # torch raises many types for damaged files
+    except ValueError as error:
         raise CheckpointError(f"{path} is not a readable training checkpoint (truncated or "
-                              f"corrupted?): {type(error).__name__}: {error}") from None
+                              f"corrupted?): {error}") from None
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not an ikap_drake training checkpoint")
     if checkpoint.get("version") != CHECKPOINT_VERSION:

@@ -1,0 +1,47 @@
+import os
+
+import pytest
+import torch
+
+from ikap_drake._files import load_weights_only, write_atomic
+
+
+class _RunsCode:
+    def __reduce__(self):
+        return (os.getpid, ())
+
+
+def test_write_atomic_replaces_whole_files_and_leaves_no_temporaries(tmp_path):
+    path = write_atomic(tmp_path / "new" / "out.bin", b"first")
+    write_atomic(path, b"second")
+    assert path.read_bytes() == b"second" and sorted(p.name for p in path.parent.iterdir()) \
+        == ["out.bin"]
+
+
+def test_load_weights_only_round_trip(tmp_path):
+    torch.save({"w": torch.arange(3)}, tmp_path / "ok.pt")
+    assert torch.equal(load_weights_only(tmp_path / "ok.pt")["w"], torch.arange(3))
+    with pytest.raises(FileNotFoundError):
+        load_weights_only(tmp_path / "missing.pt")
+
+
+@pytest.mark.parametrize("make, reason", [
+    (lambda path: path.write_bytes(b"garbage" * 20), "Unsupported operand"),
+    (lambda path: torch.save({"x": _RunsCode()}, path), "posix.getpid"),
+    (lambda path: torch.save(torch.nn.Linear(2, 2), path), "Linear"),
+])
+def test_unreadable_files_give_torch_reason_without_its_unsafe_advice(tmp_path, make, reason):
+    path = tmp_path / "bad.pt"
+    make(path)
+    with pytest.raises(ValueError) as error:
+        load_weights_only(path)
+    message = str(error.value)
+    assert reason in message and "weights_only" not in message and "\n" not in message
+
+
+def test_truncated_file_names_the_archive_error(tmp_path):
+    path = tmp_path / "cut.pt"
+    torch.save({"w": torch.zeros(1000)}, path)
+    path.write_bytes(path.read_bytes()[:200])
+    with pytest.raises(ValueError, match="zip archive"):
+        load_weights_only(path)
