@@ -563,7 +563,7 @@ class KinematicBicycle(VehicleModel):
     """
 
     wheelbase: float = 0.5
-    max_steering: float = math.atan(0.5 / 1.46)
+    max_steering: float = math.atan(0.5 / 1.46)  # R_min = 1.46 m, the default robot's
     max_speed: float | None = None
 
     def __post_init__(self):

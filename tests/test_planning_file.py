@@ -1,8 +1,11 @@
+import math
+
 import pytest
 import torch
 
 from ikap_drake.planning import (FILE_FORMAT, Planner, PlannerFileError, PlannerNetwork,
                                  load_planner, preset, save_planner)
+from ikap_drake.profile import DEFAULT_PROFILE, LEGACY_PROFILE
 
 
 @pytest.fixture
@@ -84,9 +87,57 @@ def edit(path, **changes):
 
 
 def test_wrong_version(saved):
-    edit(saved, version=2)
-    with pytest.raises(PlannerFileError, match="version 2; this code reads version 1"):
+    edit(saved, version=3)
+    with pytest.raises(PlannerFileError, match="version 3; this code reads versions 1, 2"):
         load_planner(saved)
+
+
+def test_profile_round_trips(tmp_path, network):
+    profile = DEFAULT_PROFILE.replace(model="bicycle", turning_radius=2.0, max_speed=1.2,
+                                      radius=0.4, horizon=30, dt=0.05)
+    path = save_planner(tmp_path / "p.pt", Planner(network, profile=profile), "ikap")
+    loaded = load_planner(path)
+    assert loaded.profile == profile and loaded.num_poses == 31
+
+
+def test_version_1_file_loads_with_the_implied_profile_and_a_warning(saved, network):
+    payload = torch.load(saved, weights_only=True)
+    for key in ("profile", "state_sha256"):
+        del payload[key]
+    payload["version"] = 1
+    torch.save(payload, saved)
+    with pytest.warns(UserWarning, match="version-1 planner file without a robot profile"):
+        loaded = load_planner(saved)
+    assert loaded.profile == LEGACY_PROFILE.replace(horizon=25)
+    assert loaded.profile.max_speed is None and math.isinf(loaded.profile.reach)
+    far = torch.tensor([[40.0, 0.0]])  # no speed limit: the goal is not projected
+    assert torch.equal(loaded.plan(torch.full((1, 90, 160), 4.0), far).goal, far)
+
+
+def test_damaged_weights_are_refused(saved):
+    payload = torch.load(saved, weights_only=True)
+    name = next(iter(payload["state_dict"]))
+    payload["state_dict"][name].view(-1)[:8] += 1.0  # flipped bits in one tensor
+    torch.save(payload, saved)
+    with pytest.raises(PlannerFileError, match="damaged: its weights do not match"):
+        load_planner(saved)
+
+
+def test_local_goal_never_beyond_reach(network):
+    planner = Planner(network)
+    reach = planner.profile.reach
+    assert reach == pytest.approx(1.5 * 25 * 0.1)
+    torch.manual_seed(1)
+    goals = torch.randn(64, 2) * 20
+    goals[0] = torch.tensor([1.0, 0.5])  # within reach: unchanged
+    result = planner.plan(torch.full((64, 90, 160), 4.0), goals)
+    distance = result.goal.norm(dim=-1)
+    assert (distance <= reach * (1 + 1e-6)).all()
+    assert torch.equal(result.goal[0], goals[0])
+    far = goals.norm(dim=-1) > reach
+    assert torch.allclose(distance[far], torch.full_like(distance[far], reach))
+    directions = torch.nn.functional.cosine_similarity(result.goal, goals, dim=-1)
+    assert torch.allclose(directions, torch.ones(64), atol=1e-6)
 
 
 def test_unknown_config_field(saved):

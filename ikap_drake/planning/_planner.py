@@ -4,17 +4,25 @@ A planner file is written by :func:`save_planner` with ``torch.save`` and read
 by :func:`load_planner` with ``torch.load(weights_only=True)``; it holds only
 plain types and tensors, no pickled code::
 
-    {"format": "ikap_drake.planner", "version": 1,
+    {"format": "ikap_drake.planner", "version": 2,
      "kind": "ikap" | "iplanner" | ...,     # how it was trained (free-form)
      "config": PlannerConfig.to_dict(),     # num_poses is the planner's horizon
+     "profile": RobotProfile.to_dict(),     # the robot it was trained for
      "state_dict": PlannerNetwork.state_dict(),
+     "state_sha256": "...",                 # SHA-256 of the tensors, checked on load
      "metadata": {...}}                     # JSON-serialisable, e.g. seed, data
+
+Version-1 files (no profile, no checksum) still load, with the profile they
+imply (:data:`~ikap_drake.profile.LEGACY_PROFILE`: no speed limit) and a
+one-line warning.
 """
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
+import warnings
 from pathlib import Path
 from typing import NamedTuple
 
@@ -22,6 +30,7 @@ import torch
 from torch import nn
 
 from ikap_drake._files import load_weights_only, write_atomic
+from ikap_drake.profile import DEFAULT_PROFILE, LEGACY_PROFILE, RobotProfile
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._networks import PlannerNetwork
 from ikap_drake.planning._reference import keypoints_to_reference
@@ -30,7 +39,8 @@ __all__ = ["FILE_FORMAT", "FILE_VERSION", "PlanResult", "Planner", "PlannerFileE
            "load_planner", "save_planner"]
 
 FILE_FORMAT = "ikap_drake.planner"
-FILE_VERSION = 1
+FILE_VERSION = 2
+_READABLE_VERSIONS = (1, 2)
 
 
 class PlannerFileError(ValueError):
@@ -48,32 +58,53 @@ class PlanResult(NamedTuple):
     """(B,) predicted probability that the path meets an obstacle, in [0, 1]."""
     collision_logit: torch.Tensor
     """(B,) its logit."""
+    goal: torch.Tensor
+    """(B, 2) the local goal the network saw: the goal within the profile's
+    reach (robot frame, meters)."""
 
 
 class Planner(nn.Module):
     """Raw depth and goal to key points, dense reference and collision probability.
 
+    The network sees the *local goal*: the goal projected onto the profile's
+    reach (``max_speed * horizon * dt``) when farther, in training and in
+    deployment alike.
+
     Args:
         network: the trained :class:`PlannerNetwork`.
-        num_poses: poses of the reference (T + 1); default ``config.num_poses``.
+        num_poses: poses of the reference (T + 1); default the profile's
+            ``horizon + 1``, else ``config.num_poses``.
         kind: how the network was trained (``"ikap"``, ``"iplanner"``, ...).
         metadata: free-form information, e.g. read from a planner file.
+        profile: the robot it plans for; default
+            :data:`~ikap_drake.profile.DEFAULT_PROFILE` with the horizon
+            ``num_poses - 1``.
 
     :meth:`forward` keeps gradients (training); :meth:`plan` is the deployment
     path under ``torch.inference_mode``.
     """
 
     def __init__(self, network: PlannerNetwork, num_poses: int | None = None,
-                 kind: str | None = None, metadata: dict | None = None):
+                 kind: str | None = None, metadata: dict | None = None,
+                 profile: RobotProfile | None = None):
         super().__init__()
         if not isinstance(network, PlannerNetwork):
             raise ValueError(f"Planner needs a PlannerNetwork, got "
                              f"{type(network).__name__}")
+        if profile is not None and not isinstance(profile, RobotProfile):
+            raise ValueError(f"Planner: profile must be a RobotProfile, got "
+                             f"{type(profile).__name__}")
         self.network = network
-        self.num_poses = network.config.num_poses if num_poses is None else num_poses
-        if isinstance(self.num_poses, bool) or not isinstance(self.num_poses, int) \
-                or self.num_poses < 2:
-            raise ValueError(f"num_poses must be an int >= 2, got {self.num_poses!r}")
+        if num_poses is None:
+            num_poses = network.config.num_poses if profile is None else profile.num_poses
+        if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
+            raise ValueError(f"num_poses must be an int >= 2, got {num_poses!r}")
+        if profile is None:
+            profile = DEFAULT_PROFILE.replace(horizon=num_poses - 1)
+        if profile.num_poses != num_poses:
+            raise ValueError(f"Planner: num_poses {num_poses} does not match the profile's "
+                             f"horizon {profile.horizon} (num_poses = horizon + 1)")
+        self.num_poses, self.profile = num_poses, profile
         self.kind = kind
         self.metadata = dict(metadata or {})
 
@@ -88,11 +119,13 @@ class Planner(nn.Module):
         Args:
             depth: raw depth (B, 1, H, W) or (B, H, W), meters; 0, inf, NaN
                 and values beyond ``config.max_depth`` are invalid.
-            goal: (B, 2) goal position in the robot frame, meters.
+            goal: (B, 2) goal position in the robot frame, meters (any
+                distance: the network sees it within the profile's reach).
         """
+        goal = self.profile.local_goal(goal)
         keypoints, logit = self.network(depth, goal)
         return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
-                          torch.sigmoid(logit), logit)
+                          torch.sigmoid(logit), logit, goal)
 
     @torch.inference_mode()
     def plan(self, depth, goal) -> PlanResult:
@@ -103,17 +136,32 @@ class Planner(nn.Module):
                     torch.as_tensor(goal, dtype=weight.dtype, device=weight.device))
 
 
-def _unwrap(network_or_planner) -> tuple[PlannerNetwork, int]:
+def _unwrap(network_or_planner) -> tuple[PlannerNetwork, int, RobotProfile | None]:
     module = getattr(network_or_planner, "module", network_or_planner)  # DDP
     if isinstance(module, Planner):
-        return module.network, module.num_poses
+        return module.network, module.num_poses, module.profile
     if isinstance(module, PlannerNetwork):
-        return module, module.config.num_poses
+        return module, module.config.num_poses, None
     raise ValueError(f"save_planner needs a Planner or PlannerNetwork, got "
                      f"{type(network_or_planner).__name__}")
 
 
-def save_planner(path, network_or_planner, kind: str, metadata: dict | None = None) -> Path:
+def _state_sha256(state_dict: dict) -> str:
+    """SHA-256 over the tensors of a state dict: names, dtypes, shapes and
+    bytes, in name order."""
+    digest = hashlib.sha256()
+    for name in sorted(state_dict):
+        tensor = state_dict[name]
+        if not isinstance(tensor, torch.Tensor):
+            raise TypeError(f"entry {name!r} is a {type(tensor).__name__}, not a tensor")
+        tensor = tensor.detach().cpu().contiguous()
+        digest.update(f"{name}|{tensor.dtype}|{tuple(tensor.shape)}|".encode())
+        digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+    return digest.hexdigest()
+
+
+def save_planner(path, network_or_planner, kind: str, metadata: dict | None = None,
+                 profile: RobotProfile | None = None) -> Path:
     """Writes a planner file atomically (temp file + ``os.replace``).
 
     Args:
@@ -122,11 +170,18 @@ def save_planner(path, network_or_planner, kind: str, metadata: dict | None = No
             either wrapped in DistributedDataParallel.
         kind: how it was trained, e.g. ``"ikap"`` or ``"iplanner"``.
         metadata: JSON-serialisable dict stored alongside (seed, data, ...).
+        profile: the robot it was trained for; default the Planner's, or for
+            a bare network :data:`~ikap_drake.profile.DEFAULT_PROFILE` with
+            its horizon.
 
     Returns:
         the path written.
     """
-    network, num_poses = _unwrap(network_or_planner)
+    network, num_poses, own_profile = _unwrap(network_or_planner)
+    profile = profile or own_profile or DEFAULT_PROFILE.replace(horizon=num_poses - 1)
+    if not isinstance(profile, RobotProfile) or profile.num_poses != num_poses:
+        raise ValueError(f"save_planner: profile must be a RobotProfile with horizon "
+                         f"{num_poses - 1} (the planner's num_poses - 1), got {profile!r}")
     if not isinstance(kind, str) or not kind:
         raise ValueError(f"kind must be a non-empty string, got {kind!r}")
     metadata = {} if metadata is None else metadata
@@ -137,11 +192,10 @@ def save_planner(path, network_or_planner, kind: str, metadata: dict | None = No
     except (TypeError, ValueError) as error:
         raise ValueError(f"metadata must be a JSON-serialisable dict: {error}") from None
     config = {**network.config.to_dict(), "num_poses": num_poses}
+    state_dict = {name: tensor.detach().cpu() for name, tensor in network.state_dict().items()}
     payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "kind": kind,
-               "config": config,
-               "state_dict": {name: tensor.detach().cpu()
-                              for name, tensor in network.state_dict().items()},
-               "metadata": metadata}
+               "config": config, "profile": profile.to_dict(), "state_dict": state_dict,
+               "state_sha256": _state_sha256(state_dict), "metadata": metadata}
     buffer = io.BytesIO()
     torch.save(payload, buffer)
     return write_atomic(path, buffer.getvalue())
@@ -156,8 +210,9 @@ def load_planner(path, device="cpu") -> Planner:
 
     Raises:
         FileNotFoundError: no such file.
-        PlannerFileError: the file is truncated or corrupted, not a planner
-            file, of another version, or its config or weights do not fit.
+        PlannerFileError: the file is truncated or corrupted (its tensors
+            do not match their checksum), not a planner file, of another
+            version, or its config, profile or weights do not fit.
     """
     path = Path(path)
     try:
@@ -169,22 +224,45 @@ def load_planner(path, device="cpu") -> Planner:
         found = payload.get("format") if isinstance(payload, dict) else type(payload)
         raise PlannerFileError(f"{path} is not a planner file: expected format "
                                f"{FILE_FORMAT!r}, found {found!r}")
-    if payload.get("version") != FILE_VERSION:
-        raise PlannerFileError(f"{path} has planner file version "
-                               f"{payload.get('version')!r}; this code reads version "
-                               f"{FILE_VERSION}")
-    missing = {"kind", "config", "state_dict", "metadata"} - set(payload)
+    version = payload.get("version")
+    if version not in _READABLE_VERSIONS:
+        raise PlannerFileError(f"{path} has planner file version {version!r}; this code "
+                               f"reads versions {', '.join(map(str, _READABLE_VERSIONS))}")
+    required = {"kind", "config", "state_dict", "metadata"}
+    if version >= 2:
+        required |= {"profile", "state_sha256"}
+    missing = required - set(payload)
     if missing:
         raise PlannerFileError(f"{path} lacks the entries {sorted(missing)}")
     try:
         config = PlannerConfig.from_dict(payload["config"])
     except (TypeError, ValueError) as error:
         raise PlannerFileError(f"{path} has an invalid config: {error}") from None
+    if version >= 2:
+        try:
+            digest = _state_sha256(payload["state_dict"])
+        except (TypeError, AttributeError, RuntimeError) as error:
+            raise PlannerFileError(f"{path}: the weights are not a tensor dict: "
+                                   f"{error}") from None
+        if digest != payload["state_sha256"]:
+            raise PlannerFileError(f"{path} is damaged: its weights do not match the "
+                                   f"checksum recorded when it was written")
+        try:
+            profile = RobotProfile.from_dict(payload["profile"])
+        except (TypeError, ValueError) as error:
+            raise PlannerFileError(f"{path} has an invalid robot profile: {error}") from None
+    else:
+        profile = LEGACY_PROFILE.replace(horizon=config.num_poses - 1)
+        warnings.warn(f"{path} is a version-1 planner file without a robot profile; "
+                      f"assuming {profile.describe()}", stacklevel=2)
     network = PlannerNetwork(config)
     try:
         network.load_state_dict(payload["state_dict"])
     except (RuntimeError, TypeError, AttributeError) as error:
         raise PlannerFileError(f"{path}: the weights do not match its config: "
                                f"{error}") from None
-    return Planner(network.to(device), kind=payload["kind"],
-                   metadata=payload["metadata"])
+    try:
+        return Planner(network.to(device), kind=payload["kind"],
+                       metadata=payload["metadata"], profile=profile)
+    except ValueError as error:
+        raise PlannerFileError(f"{path}: {error}") from None

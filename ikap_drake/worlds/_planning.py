@@ -24,13 +24,15 @@ import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
 
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.worlds._esdf import Esdf, compute_esdf
 from ikap_drake.worlds._world import World
 
 __all__ = ["DEFAULT_ROBOT_RADIUS", "PlanningGrid", "StartGoal", "astar",
            "make_planning_grid", "sample_start_goal"]
 
-DEFAULT_ROBOT_RADIUS = 0.3
+DEFAULT_ROBOT_RADIUS = DEFAULT_PROFILE.radius
+"""The default robot's footprint radius, meters (:data:`ikap_drake.profile.DEFAULT_PROFILE`)."""
 _NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1))
 
 

@@ -1,0 +1,145 @@
+"""The robot profile: the one kinematic contract that the planner, the MPC,
+the plants and the controllers share.
+
+A :class:`RobotProfile` fixes the motion model (Dubins car or kinematic
+bicycle), its minimum turning radius and wheelbase, the speed limit, the
+robot's radius and the plan's horizon (T steps of ``dt`` seconds). A planner
+file records the profile it was trained with; the training objective, the
+closed loop and the evaluation take their numbers from it.
+
+The default describes the paper's robot class, a legged or wheeled ground
+robot with R_min = 1.46 m, driving at most 1.5 m/s (a walking robot's top
+speed and half a small wheeled platform's, so that the 10 Hz planner and a
+0.5 m goal tolerance stay well resolved): a plan of T = 25 steps of 0.1 s
+then reaches at most ``max_speed * T * dt`` = 3.75 m ahead.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+
+import numpy as np
+import torch
+
+from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
+
+__all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MODELS", "RobotProfile"]
+
+MODELS = ("dubins", "bicycle")
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """What defines the robot for planning, control and simulation.
+
+    Args:
+        model: ``"dubins"`` (input: speed, turn rate) or ``"bicycle"``
+            (input: speed, steering angle).
+        turning_radius: minimum turning radius R_min, meters.
+        wheelbase: the bicycle's L, meters (``max_steering = atan(L / R_min)``).
+        max_speed: speed limit v_max, m/s; None: unlimited (version-1
+            planner files).
+        radius: the robot's footprint radius, meters: closer to an
+            obstacle than this is a collision.
+        horizon: T, plan and MPC steps (a plan has T + 1 poses).
+        dt: time between plan poses, seconds.
+    """
+
+    model: str = "dubins"
+    turning_radius: float = 1.46
+    wheelbase: float = 0.5
+    max_speed: float | None = 1.5
+    radius: float = 0.3
+    horizon: int = 25
+    dt: float = 0.1
+
+    def __post_init__(self):
+        if self.model not in MODELS:
+            raise ValueError(f"RobotProfile: model must be one of {', '.join(MODELS)}, "
+                             f"got {self.model!r}")
+        for name in ("turning_radius", "wheelbase", "max_speed", "radius", "dt"):
+            value = getattr(self, name)
+            if value is None and name == "max_speed":
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not (math.isfinite(value) and value > 0):
+                raise ValueError(f"RobotProfile: {name} must be a positive finite number"
+                                 f"{' or None' if name == 'max_speed' else ''}, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
+                or self.horizon < 1:
+            raise ValueError(f"RobotProfile: horizon must be an integer >= 1, "
+                             f"got {self.horizon!r}")
+
+    @property
+    def reach(self) -> float:
+        """How far a plan can go, ``max_speed * horizon * dt`` meters (inf
+        without a speed limit)."""
+        return math.inf if self.max_speed is None else self.max_speed * self.horizon * self.dt
+
+    @property
+    def num_poses(self) -> int:
+        return self.horizon + 1
+
+    def make_model(self, model: str | None = None) -> VehicleModel:
+        """The vehicle model of this profile (or of ``model`` with this
+        profile's numbers), speed limit included."""
+        model = self.model if model is None else model
+        if model == "dubins":
+            return DubinsCar(self.turning_radius, self.max_speed)
+        if model == "bicycle":
+            return KinematicBicycle.from_turning_radius(self.turning_radius, self.wheelbase,
+                                                        self.max_speed)
+        raise ValueError(f"RobotProfile.make_model: model must be one of "
+                         f"{', '.join(MODELS)}, got {model!r}")
+
+    def local_goal(self, goal_B):
+        """The goal within reach: ``goal_B`` (..., 2) (robot frame, meters)
+        projected onto the circle of radius :attr:`reach` when farther.
+        Works on torch tensors (differentiable) and numpy arrays."""
+        if math.isinf(self.reach):
+            return goal_B
+        if isinstance(goal_B, torch.Tensor):
+            distance = torch.linalg.vector_norm(goal_B, dim=-1, keepdim=True)
+            return goal_B * torch.clamp(self.reach / distance.clamp_min(1e-12), max=1.0)
+        goal_B = np.asarray(goal_B, dtype=np.float64)
+        distance = np.linalg.norm(goal_B, axis=-1, keepdims=True)
+        return goal_B * np.minimum(1.0, self.reach / np.maximum(distance, 1e-12))
+
+    def differences(self, other: "RobotProfile") -> dict:
+        """{field: (self's value, other's)} for the fields that differ."""
+        return {f.name: (getattr(self, f.name), getattr(other, f.name)) for f in fields(self)
+                if getattr(self, f.name) != getattr(other, f.name)}
+
+    def describe(self) -> str:
+        speed = "unlimited" if self.max_speed is None else f"{self.max_speed:g} m/s"
+        return (f"{self.model}, R_min {self.turning_radius:g} m, wheelbase "
+                f"{self.wheelbase:g} m, v_max {speed}, radius {self.radius:g} m, "
+                f"T {self.horizon} x {self.dt:g} s")
+
+    def replace(self, **changes) -> "RobotProfile":
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "RobotProfile":
+        """Inverse of :meth:`to_dict`; unknown keys are an error."""
+        if not isinstance(data, dict):
+            raise ValueError(f"RobotProfile: expected a dict, got {type(data).__name__}")
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - names)
+        if unknown:
+            raise ValueError(f"RobotProfile: unknown field(s) {', '.join(unknown)}; valid: "
+                             f"{', '.join(sorted(names))}")
+        return cls(**data)
+
+
+DEFAULT_PROFILE = RobotProfile()
+"""The shipped planners' robot."""
+
+LEGACY_PROFILE = DEFAULT_PROFILE.replace(max_speed=None)
+"""What a version-1 planner file implies: the default robot without a speed
+limit (its horizon is the file's ``num_poses - 1``)."""
