@@ -101,7 +101,7 @@ def main(argv=None):
                             untrackable_duration=None)
     rows = {}
     for controller in args.controllers:
-        config = ClosedLoopConfig(controller=controller, plant=PlantConfig("bicycle", 1.46),
+        config = ClosedLoopConfig(controller=controller, plant=PlantConfig("bicycle"),
                                   camera=DepthCameraConfig(width=width, height=height),
                                   monitor=monitor, collision_check="esdf")
         for name, block in ((f"{controller} + scripted planner (baseline)",

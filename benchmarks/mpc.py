@@ -42,6 +42,7 @@ from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.kinematics import DubinsCar
 from ikap_drake.mpc import TrackingMPC, stock_pypose_mpc
 from ikap_drake.planning import keypoints_to_reference, load_planner
+from ikap_drake.profile import DEFAULT_PROFILE
 
 DT = 0.1
 CHECKPOINTS = Path(ikap_drake.__file__).parent / "checkpoints"
@@ -99,7 +100,7 @@ def run(name, keypoints, batch, horizon, threads, repeats, stock_samples, stock_
     generator = torch.Generator().manual_seed(1)
     w_states = torch.randn(reference.shape, generator=generator)
     w_inputs = torch.randn(batch, horizon, 2, generator=generator)
-    model = DubinsCar(turning_radius=1.46)
+    model = DubinsCar(turning_radius=DEFAULT_PROFILE.turning_radius)
     ours = TrackingMPC(model, DT)
     pypose_lqr = TrackingMPC(model, DT, max_iterations=10, tolerance=0.0, solver="pypose")
     t_ours, u_ours = timed(lambda: forward_backward(solution_tensors(ours), reference,

@@ -36,6 +36,7 @@ from ikap_drake.diagrams import (CONTROLLERS, PLANTS, ClosedLoopConfig, PlantCon
                                  build_closed_loop, plot_episode, run_episode,
                                  save_meshcat_replay, write_bytes_atomic)
 from ikap_drake.planning import Planner, PlannerNetwork, load_planner, preset
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import ScriptedPlanner
 from ikap_drake.worlds import make_world, sample_start_goal
 
@@ -49,8 +50,10 @@ def parse_args(argv=None):
     parser.add_argument("--world-size", type=positive_float, default=30.0,
                         help="side of the square world, meters (>= 8; default 30)")
     parser.add_argument("--plant", choices=PLANTS, default="bicycle", help="vehicle model")
-    parser.add_argument("--turning-radius", type=positive_float, default=1.46,
-                        help="minimum turning radius R_min, meters (default 1.46)")
+    parser.add_argument("--turning-radius", type=positive_float,
+                        default=DEFAULT_PROFILE.turning_radius,
+                        help="minimum turning radius R_min, meters (default: the robot "
+                             "profile's, %(default)s)")
     parser.add_argument("--controllers", nargs="+", choices=CONTROLLERS,
                         default=list(CONTROLLERS), help="controllers to run")
     parser.add_argument("--max-time", type=positive_float, default=60.0,

@@ -29,6 +29,7 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from ikap_drake.diagrams._config import ClosedLoopConfig
 from ikap_drake.planning import Planner
+from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import (DepthCameraRig, EpisodeMonitor, PlannerSystem,
                                 ReferencePathLogger, ReferencePathVisualizer, ScriptedPlanner,
                                 VehiclePlant, add_world_and_depth_camera)
@@ -48,6 +49,8 @@ class ClosedLoop:
             ``actuation``, ``reference_path``, ``collision_probability``,
             ``outcome``).
         config: what it was built from.
+        profile: the planner's robot profile (the default one for a
+            scripted planner).
         world, esdf: the world and its signed distance field.
         rig: the camera rig (SceneGraph, sensor, pose source).
         plant, controller, planner, monitor: the blocks.
@@ -59,6 +62,7 @@ class ClosedLoop:
 
     diagram: Diagram
     config: ClosedLoopConfig
+    profile: RobotProfile
     world: World
     esdf: Esdf
     rig: DepthCameraRig
@@ -79,10 +83,11 @@ class ClosedLoop:
 
 def _planner_block(planner, config: ClosedLoopConfig) -> LeafSystem:
     if planner is None:
-        return ScriptedPlanner(period=config.planner_period, reference_dt=config.reference_dt)
+        return ScriptedPlanner(period=config.planner_period,
+                               reference_dt=config.reference_dt or DEFAULT_PROFILE.dt)
     if isinstance(planner, Planner):
         return PlannerSystem(planner, period=config.planner_period,
-                             reference_dt=config.reference_dt)
+                             reference_dt=config.reference_dt, recovery=config.recovery)
     if isinstance(planner, LeafSystem):
         names = {planner.get_input_port(i).get_name() for i in range(planner.num_input_ports())}
         missing = [name for name in _PLANNER_PORTS if name not in names]
@@ -112,7 +117,9 @@ def build_closed_loop(*, world: World, planner=None,
             current plan are drawn there.
 
     Returns:
-        the :class:`ClosedLoop`; the blocks are named ``plant``,
+        the :class:`ClosedLoop`; ``config.plant`` None drives the planner's
+        robot profile (the default profile for a planner without one); the
+        blocks are named ``plant``,
         ``controller``, ``planner``, ``monitor``, so swapping the controller
         or the plant changes that block only.
     """
@@ -120,10 +127,11 @@ def build_closed_loop(*, world: World, planner=None,
         raise ValueError(f"build_closed_loop: config must be a ClosedLoopConfig, got "
                          f"{type(config).__name__}")
     esdf = compute_esdf(world) if esdf is None else esdf
+    profile = planner.profile if isinstance(planner, Planner) else DEFAULT_PROFILE
     builder = DiagramBuilder()
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
                                      robot_radius=config.monitor.robot_radius)
-    plant = builder.AddNamedSystem("plant", config.plant.make_plant())
+    plant = builder.AddNamedSystem("plant", config.plant_for(profile).make_plant())
     controller = builder.AddNamedSystem("controller", config.make_controller(plant.model))
     planner = builder.AddNamedSystem("planner", _planner_block(planner, config))
     monitor = builder.AddNamedSystem("monitor", EpisodeMonitor(
@@ -159,7 +167,7 @@ def build_closed_loop(*, world: World, planner=None,
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, rig.scene_graph, meshcat, MeshcatVisualizerParams(publish_period=1 / 30))
         drawer = builder.AddNamedSystem("reference_path_visualizer", ReferencePathVisualizer(
-            meshcat, period=config.planner_period or config.reference_dt))
+            meshcat, period=config.planner_period or planner.reference_dt))
         builder.Connect(reference_path, drawer.get_reference_path_input_port())
 
     builder.ExportOutput(state, "state")
@@ -172,6 +180,6 @@ def build_closed_loop(*, world: World, planner=None,
     diagram.set_name("closed_loop")
     simulator = Simulator(diagram)
     simulator.set_monitor(monitor.simulator_monitor)
-    return ClosedLoop(diagram, config, world, esdf, rig, plant, controller, planner, monitor,
-                      reference_logger, state_logger, actuation_logger, simulator, meshcat,
+    return ClosedLoop(diagram, config, profile, world, esdf, rig, plant, controller, planner,
+                      monitor, reference_logger, state_logger, actuation_logger, simulator, meshcat,
                       visualizer)

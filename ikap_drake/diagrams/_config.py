@@ -6,8 +6,9 @@ import math
 from dataclasses import dataclass, field, fields, replace
 
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
+from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import (DepthCameraConfig, MonitorConfig, MpcTracker, MpcTrackerConfig,
-                                PidTracker, PidTrackerConfig, VehiclePlant)
+                                PidTracker, PidTrackerConfig, RecoveryConfig, VehiclePlant)
 
 __all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig"]
 
@@ -28,12 +29,36 @@ class PlantConfig:
             no limit.
         wheelbase: the bicycle's L, meters.
         max_speed: optional speed limit, m/s.
+
+    The defaults are :data:`~ikap_drake.profile.DEFAULT_PROFILE`'s numbers on
+    the bicycle; :meth:`from_profile` takes a planner's.
     """
 
     kind: str = "bicycle"
-    turning_radius: float | None = 1.46
-    wheelbase: float = 0.5
-    max_speed: float | None = None
+    turning_radius: float | None = DEFAULT_PROFILE.turning_radius
+    wheelbase: float = DEFAULT_PROFILE.wheelbase
+    max_speed: float | None = DEFAULT_PROFILE.max_speed
+
+    @classmethod
+    def from_profile(cls, profile: RobotProfile, kind: str | None = None,
+                     **changes) -> "PlantConfig":
+        """The plant of ``profile`` (its model, or ``kind``), with ``changes``."""
+        values = dict(kind=profile.model if kind is None else kind,
+                      turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
+                      max_speed=profile.max_speed)
+        return cls(**{**values, **changes})
+
+    def differences(self, profile: RobotProfile) -> dict:
+        """{field: (plant's value, profile's)} where this plant is not the
+        robot ``profile`` describes (model, R_min, wheelbase for the
+        bicycle, speed limit)."""
+        mine = {"model": self.kind, "turning_radius": self.turning_radius,
+                "max_speed": self.max_speed}
+        theirs = {"model": profile.model, "turning_radius": profile.turning_radius,
+                  "max_speed": profile.max_speed}
+        if self.kind == "bicycle" and profile.model == "bicycle":
+            mine["wheelbase"], theirs["wheelbase"] = self.wheelbase, profile.wheelbase
+        return {k: (mine[k], theirs[k]) for k in mine if mine[k] != theirs[k]}
 
     def __post_init__(self):
         if self.kind not in PLANTS:
@@ -61,10 +86,15 @@ class ClosedLoopConfig:
 
     Args:
         controller: ``"pid"`` or ``"mpc"``.
-        plant: the vehicle.
+        plant: the vehicle; None: the planner's robot profile
+            (:meth:`PlantConfig.from_profile`; the default profile without
+            a network planner).
         pid, mpc: the controllers' settings (only the chosen one is used).
         planner_period: planning period, seconds (10 Hz); None plans once.
-        reference_dt: time between reference poses, seconds.
+        reference_dt: time between reference poses, seconds; None: the
+            planner profile's ``dt``.
+        recovery: the planners' collision-aware recovery
+            (:class:`~ikap_drake.systems.RecoveryConfig`), None: off.
         camera: the depth camera.
         monitor: the episode's end conditions.
         collision_check: ``"esdf"`` (the world's signed distance field),
@@ -74,11 +104,12 @@ class ClosedLoopConfig:
     """
 
     controller: str = "mpc"
-    plant: PlantConfig = field(default_factory=PlantConfig)
+    plant: PlantConfig | None = None
     pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
     planner_period: float | None = 0.1
-    reference_dt: float = 0.1
+    reference_dt: float | None = None
+    recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
     camera: DepthCameraConfig = field(default_factory=DepthCameraConfig)
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
     collision_check: str = "esdf"
@@ -93,7 +124,7 @@ class ClosedLoopConfig:
                              f"{COLLISION_CHECKS}, got {self.collision_check!r}")
         for name in ("reference_dt", "log_period", "planner_period"):
             value = getattr(self, name)
-            if value is None and name == "planner_period":
+            if value is None and name != "log_period":
                 continue
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise ValueError(f"ClosedLoopConfig: {name} must be positive seconds, "
@@ -113,10 +144,16 @@ class ClosedLoopConfig:
         """This config with another controller (everything else unchanged)."""
         return replace(self, controller=controller)
 
+    def plant_for(self, profile: RobotProfile) -> PlantConfig:
+        """The plant this loop drives for a planner of ``profile``."""
+        return PlantConfig.from_profile(profile) if self.plant is None else self.plant
+
     def to_dict(self) -> dict:
-        return {"controller": self.controller, "plant": self.plant.to_dict(),
+        return {"controller": self.controller,
+                "plant": None if self.plant is None else self.plant.to_dict(),
                 "pid": self.pid.to_dict(), "mpc": self.mpc.to_dict(),
                 "planner_period": self.planner_period, "reference_dt": self.reference_dt,
+                "recovery": None if self.recovery is None else self.recovery.to_dict(),
                 "camera": self.camera.to_dict(), "monitor": self.monitor.to_dict(),
                 "collision_check": self.collision_check, "log_period": self.log_period}
 
@@ -129,10 +166,12 @@ class ClosedLoopConfig:
             raise ValueError(f"ClosedLoopConfig: unknown fields {unknown}; valid: "
                              f"{sorted(known)}")
         nested = {"plant": PlantConfig, "pid": PidTrackerConfig, "mpc": MpcTrackerConfig,
-                  "monitor": MonitorConfig}
+                  "monitor": MonitorConfig, "recovery": RecoveryConfig}
         values = {}
         for name, value in data.items():
-            if name in nested:
+            if name in ("plant", "recovery") and value is None:
+                pass
+            elif name in nested:
                 try:
                     value = nested[name](**value)
                 except TypeError as error:

@@ -83,6 +83,7 @@ class EpisodeResult:
             controller and elsewhere (``render``, ``network``, ``controller``,
             ``other``).
         config: the loop's config (a dict).
+        recoveries: how many times the planner backed away (recovery).
     """
 
     outcome: Outcome
@@ -99,6 +100,7 @@ class EpisodeResult:
     collision_probabilities: list[float]
     timings: dict = field(default_factory=dict)
     config: dict = field(default_factory=dict)
+    recoveries: int = 0
 
     @property
     def success(self) -> bool:
@@ -111,6 +113,21 @@ class EpisodeResult:
 
     def path_length(self) -> float:
         return float(np.linalg.norm(np.diff(self.path[:, :2], axis=0), axis=1).sum())
+
+    def speeds(self) -> np.ndarray:
+        """(N - 1,) executed speed between consecutive logged poses, m/s."""
+        steps = np.diff(self.times)
+        distances = np.linalg.norm(np.diff(self.path[:, :2], axis=0), axis=1)
+        return distances[steps > 0] / steps[steps > 0]
+
+    def peak_speed(self) -> float:
+        """Highest executed speed between logged poses, m/s."""
+        speeds = self.speeds()
+        return float(speeds.max()) if speeds.size else 0.0
+
+    def mean_speed(self) -> float:
+        """Driven length over simulated time, m/s."""
+        return self.path_length() / self.time if self.time > 0 else 0.0
 
     def goal_distance(self) -> float:
         """Distance from the final pose to the goal, meters."""
@@ -126,6 +143,8 @@ class EpisodeResult:
                    "success": self.success, "time": self.time, "wall_time": self.wall_time,
                    "realtime_factor": self.realtime_factor, "path_length": self.path_length(),
                    "goal_distance": self.goal_distance(), "num_plans": len(self.plans),
+                   "peak_speed": self.peak_speed(), "mean_speed": self.mean_speed(),
+                   "recoveries": self.recoveries,
                    "X_WB_start": self.X_WB_start.tolist(), "p_WG": self.p_WG.tolist(),
                    "timings": dict(self.timings)}
         if self.plans:
@@ -161,8 +180,9 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
     """Simulates ``loop`` from ``X_WB_start`` toward ``p_WG`` until the
     monitor ends the episode or ``max_time`` passes (a timeout).
 
-    The loop can be reused: each call resets its context to t = 0 and the
-    default state, and clears the logs.
+    The loop can be reused: each call resets its context to t = 0, the
+    default state and a fresh integrator, and clears the logs, so the same
+    call gives the same episode bit for bit.
 
     Args:
         loop: from :func:`~ikap_drake.diagrams.build_closed_loop`.
@@ -208,9 +228,12 @@ def _reset(loop: ClosedLoop):
 
     One Simulator and Context serve every episode of a loop: a new Context
     clones SceneGraph's render engine, and the first render of a clone cost
-    50-70 ms here. Only the systems' states are reset (SceneGraph keeps its
-    geometry, a parameter); the logs are cleared."""
+    50-70 ms here. Only the systems' states and the integrator are reset
+    (SceneGraph keeps its geometry, a parameter); the logs are cleared."""
     simulator = loop.simulator
+    # A fresh integrator too: its step-size history would otherwise carry
+    # over from the previous episode (differences of ~1e-9 m).
+    simulator.get_mutable_integrator().Reset()
     context = simulator.get_mutable_context()
     context.SetTime(0.0)
     for system in loop.diagram.GetSystems():
@@ -249,6 +272,8 @@ def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeRe
         X_WB_final = loop.plant.get_state_output_port().Eval(
             loop.plant.GetMyContextFromRoot(context))
         times, path = np.append(times, context.get_time()), np.vstack((path, X_WB_final))
+    recoveries = loop.planner.recoveries(loop.planner.GetMyContextFromRoot(context)) \
+        if hasattr(loop.planner, "recoveries") else 0
     render, network, controller = (t.seconds if t is not None else 0.0 for t in timers)
     timings = {"render": render, "network": network, "controller": controller,
                "other": wall_time - render - network - controller}
@@ -257,4 +282,4 @@ def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeRe
                          input_log.sample_times().copy(), input_log.data().T.copy(),
                          list(loop.reference_logger.plans),
                          list(loop.reference_logger.collision_probabilities),
-                         timings, loop.config.to_dict())
+                         timings, loop.config.to_dict(), recoveries)

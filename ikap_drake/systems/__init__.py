@@ -20,7 +20,8 @@ from ikap_drake.systems._camera import (DepthCameraConfig, DepthCameraRig, Depth
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
                                              PidTrackerConfig, relative_poses)
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
-from ikap_drake.systems._planner_system import PlannerSystem, ScriptedPlanner, compose_poses
+from ikap_drake.systems._planner_system import (PlannerSystem, RecoveryConfig, ScriptedPlanner,
+                                                compose_poses, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
 from ikap_drake.systems._recording import ReferencePathLogger
@@ -36,6 +37,7 @@ __all__ = [
     "VehiclePoseSource",
     "add_world_and_depth_camera",
     "planar_to_rigid_transform",
+    "reverse_arc",
     # closed loop
     "BicyclePlant",
     "DubinsPlant",
@@ -48,6 +50,7 @@ __all__ = [
     "PidTracker",
     "PidTrackerConfig",
     "PlannerSystem",
+    "RecoveryConfig",
     "ReferencePath",
     "ReferencePathLogger",
     "ReferencePathVisualizer",

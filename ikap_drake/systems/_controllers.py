@@ -126,7 +126,8 @@ class PidTrackerConfig:
             (anti-windup).
         speed_gain: along-track gain, (m/s) per meter the vehicle lags the
             time-parameterised reference.
-        max_speed: speed command bound, m/s.
+        max_speed: speed command bound, m/s; None: the plant model's speed
+            limit (unbounded for a model without one).
     """
 
     period: float = 0.02
@@ -136,11 +137,13 @@ class PidTrackerConfig:
     kd: float = 0.05
     integral_limit: float = 0.5
     speed_gain: float = 1.0
-    max_speed: float = 2.0
+    max_speed: float | None = None
 
     def __post_init__(self):
         _check_positive("PidTrackerConfig", period=self.period,
-                        lookahead_distance=self.lookahead_distance, max_speed=self.max_speed)
+                        lookahead_distance=self.lookahead_distance)
+        if self.max_speed is not None:
+            _check_positive("PidTrackerConfig", max_speed=self.max_speed)
         _check_non_negative("PidTrackerConfig", kp=self.kp, ki=self.ki, kd=self.kd,
                             integral_limit=self.integral_limit, speed_gain=self.speed_gain)
 
@@ -181,12 +184,18 @@ class PidTracker(_Tracker):
     Args:
         model: the plant's vehicle model.
         config: the gains.
+
+    Attributes:
+        max_speed: the speed command bound v_max, m/s: the lower of the
+            config's and the model's limits.
     """
 
     def __init__(self, model: VehicleModel, config: PidTrackerConfig = PidTrackerConfig()):
         # memory: (has previous aim angle, previous aim angle, integral)
         super().__init__(model, config.period, np.zeros(3))
         self.config = config
+        limits = [v for v in (config.max_speed, model.max_speed) if v is not None]
+        self.max_speed = min(limits) if limits else math.inf
 
     def _control(self, time, X_WB, reference, memory):
         c = self.config
@@ -210,7 +219,7 @@ class PidTracker(_Tracker):
         else:
             v_reference, s_reference = 0.0, 0.0
         v = v_reference + c.speed_gain * (s_reference - projection.arc_length)
-        v = min(max(v, 0.0), c.max_speed)
+        v = min(max(v, 0.0), self.max_speed)
         return self._input_for_twist(v, curvature * v), np.array([1.0, alpha, integral])
 
 

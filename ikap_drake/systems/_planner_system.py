@@ -15,11 +15,24 @@ updates at a planning instant already tracks the new plan. (Event times are
 ``k * period`` in floating point: ``3 * 0.1 != 15 * 0.02``, so at some
 planning instants the 50 Hz controller runs 4e-17 s earlier and sees the
 new plan one control period, 20 ms, later.)
+
+**Collision-aware recovery** (:class:`RecoveryConfig`, the same for every
+planner): while the predicted collision probability stays above
+``threshold``, the plan in force is played at ``slow_factor`` of its speed
+(its pose times are stretched); once it has stayed above for
+``trigger_duration`` seconds, the planner stops planning and backs away:
+``reverse_distance`` meters in reverse at ``reverse_speed`` along an arc of
+the profile's minimum turning radius that swings the front toward the side
+whose depth is larger (the freer half of the image). Then it replans. The
+bookkeeping lives in the Context (discrete state): a reused loop repeats an
+episode exactly. A robot that stays blocked goes on trying; the episode
+monitor's deadlock window decides when it counts as a deadlock.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
@@ -28,11 +41,12 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
 from ikap_drake.planning import Planner
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
                                                 project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
-__all__ = ["PlannerSystem", "ScriptedPlanner", "compose_poses"]
+__all__ = ["PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "compose_poses"]
 
 
 def compose_poses(X_WB: np.ndarray, X_BP: np.ndarray) -> np.ndarray:
@@ -44,11 +58,63 @@ def compose_poses(X_WB: np.ndarray, X_BP: np.ndarray) -> np.ndarray:
                      X_WB[2] + X_BP[..., 2]), -1)
 
 
-class _PlannerBase(LeafSystem):
-    """Ports, state and the update schedule shared by the planners; a
-    subclass implements ``_plan(context, X_WB, p_WG) -> (X_WP, probability)``."""
+@dataclass(frozen=True)
+class RecoveryConfig:
+    """What a planner does while it predicts a collision (module docstring).
 
-    def __init__(self, period: float | None, reference_dt: float):
+    Args:
+        threshold: collision probability above which the robot slows down.
+        slow_factor: share of the plan's speed while above, in (0, 1].
+        trigger_duration: seconds above the threshold before backing away.
+        reverse_distance: how far to back away, meters.
+        reverse_speed: backing speed, m/s.
+    """
+
+    threshold: float = 0.7
+    slow_factor: float = 0.5
+    trigger_duration: float = 1.0
+    reverse_distance: float = 1.0
+    reverse_speed: float = 0.5
+
+    def __post_init__(self):
+        owner = type(self).__name__
+        checks = {"threshold": 0 < self.threshold < 1, "slow_factor": 0 < self.slow_factor <= 1,
+                  "trigger_duration": self.trigger_duration >= 0,
+                  "reverse_distance": self.reverse_distance > 0,
+                  "reverse_speed": self.reverse_speed > 0}
+        valid = {"threshold": "in (0, 1)", "slow_factor": "in (0, 1]",
+                 "trigger_duration": ">= 0 seconds", "reverse_distance": "> 0 meters",
+                 "reverse_speed": "> 0 m/s"}
+        for name, ok in checks.items():
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or not ok:
+                raise ValueError(f"{owner}: {name} must be a number {valid[name]}, "
+                                 f"got {value!r}")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def reverse_arc(num_poses: int, dt: float, distance: float, speed: float,
+                turning_radius: float, turn_left: bool) -> np.ndarray:
+    """Poses X_BP (num_poses, 3) backing ``distance`` meters at ``speed``
+    along an arc of ``turning_radius`` that turns the heading left (or
+    right), then holding; pose i belongs to ``i * dt`` seconds."""
+    s = -np.minimum(speed * dt * np.arange(num_poses), distance)  # signed arc length
+    kappa = (-1.0 if turn_left else 1.0) / turning_radius  # reversing: yaw' = kappa s'
+    return np.column_stack((np.sin(kappa * s) / kappa, (1 - np.cos(kappa * s)) / kappa,
+                            kappa * s))
+
+
+class _PlannerBase(LeafSystem):
+    """Ports, state, the update schedule and the recovery behaviour shared by
+    the planners; a subclass implements ``_plan(context, X_WB, p_WG) ->
+    (X_WP, probability)`` and may override ``_free_side_is_left(context)``."""
+
+    def __init__(self, period: float | None, reference_dt: float,
+                 recovery: RecoveryConfig | None = None, num_poses: int = 2,
+                 turning_radius: float = DEFAULT_PROFILE.turning_radius):
         super().__init__()
         if period is not None and not (math.isfinite(period) and period > 0):
             raise ValueError(f"{type(self).__name__}: period must be positive seconds or "
@@ -56,13 +122,21 @@ class _PlannerBase(LeafSystem):
         if not (math.isfinite(reference_dt) and reference_dt > 0):
             raise ValueError(f"{type(self).__name__}: reference_dt must be positive "
                              f"seconds, got {reference_dt!r}")
+        if recovery is not None and not isinstance(recovery, RecoveryConfig):
+            raise ValueError(f"{type(self).__name__}: recovery must be a RecoveryConfig or "
+                             f"None, got {type(recovery).__name__}")
         self.period, self.reference_dt = period, float(reference_dt)
+        self.recovery = recovery
+        self._recovery_poses, self._turning_radius = num_poses, float(turning_radius)
         self._depth_image_port = self.DeclareAbstractInputPort(
             "depth_image", Value(ImageDepth32F()))
         self._state_port = self.DeclareVectorInputPort("state", 3)
         self._goal_port = self.DeclareVectorInputPort("goal", 2)
         self._path_index = self.DeclareAbstractState(Value(ReferencePath.empty()))
         self._probability_index = self.DeclareDiscreteState(1)
+        # (time the probability rose above the threshold or NaN, end of the
+        # manoeuvre in progress or -inf, manoeuvres so far)
+        self._recovery_index = self.DeclareDiscreteState(np.array([math.nan, -math.inf, 0.0]))
         self._reference_path_port = self.DeclareStateOutputPort("reference_path",
                                                                 self._path_index)
         self._collision_probability_port = self.DeclareStateOutputPort(
@@ -87,12 +161,39 @@ class _PlannerBase(LeafSystem):
     def get_collision_probability_output_port(self):
         return self._collision_probability_port
 
+    def recoveries(self, context) -> int:
+        """How many times this episode backed away so far."""
+        return int(context.get_discrete_state(self._recovery_index).value()[2])
+
+    def _free_side_is_left(self, context) -> bool:
+        return True
+
     def _update(self, context, state):
+        time = context.get_time()
+        above_since, manoeuvre_end, count = context.get_discrete_state(
+            self._recovery_index).value()
+        if time < manoeuvre_end - 1e-9:
+            return  # backing away: hold the manoeuvre's plan
         X_WB = self._state_port.Eval(context)
         X_WP, probability = self._plan(context, X_WB, self._goal_port.Eval(context))
+        dt, r = self.reference_dt, self.recovery
+        if r is None or probability <= r.threshold:
+            above_since = math.nan
+        else:
+            above_since = time if math.isnan(above_since) else above_since
+            if time - above_since >= r.trigger_duration - 1e-9:
+                X_WP = compose_poses(X_WB, reverse_arc(
+                    self._recovery_poses, dt, r.reverse_distance, r.reverse_speed,
+                    self._turning_radius, self._free_side_is_left(context)))
+                above_since, manoeuvre_end = math.nan, time + r.reverse_distance / r.reverse_speed
+                count += 1
+            else:
+                dt = dt / r.slow_factor
         state.get_mutable_abstract_state(self._path_index).set_value(
-            ReferencePath(X_WP, context.get_time(), self.reference_dt))
+            ReferencePath(X_WP, time, dt))
         state.get_mutable_discrete_state(self._probability_index).SetFromVector([probability])
+        state.get_mutable_discrete_state(self._recovery_index).SetFromVector(
+            [above_since, manoeuvre_end, count])
 
 
 class PlannerSystem(_PlannerBase):
@@ -116,15 +217,18 @@ class PlannerSystem(_PlannerBase):
     expresses the goal in the vehicle frame, runs :meth:`Planner.plan` and
     stores the reference in world poses (module docstring).
     ``collision_probability`` (1) is the network's predicted probability that
-    the path meets an obstacle.
+    the path meets an obstacle; it drives the recovery behaviour (module
+    docstring), whose free side is the image half with the larger mean depth
+    (no return counts as ``max_depth``).
 
     Args:
         planner: the :class:`~ikap_drake.planning.Planner` (e.g. from
             ``load_planner``); run under ``torch.inference_mode``.
         period: planning period, seconds (default 10 Hz); None plans once,
             at initialization.
-        reference_dt: time between reference poses, seconds: the MPC step the
-            planner was trained with (0.1 s).
+        reference_dt: time between reference poses, seconds; None: the
+            planner profile's ``dt`` (the MPC step it was trained with).
+        recovery: the recovery behaviour, or None for none.
 
     Attributes:
         render_timer, network_timer: wall time spent rendering the depth
@@ -132,11 +236,13 @@ class PlannerSystem(_PlannerBase):
     """
 
     def __init__(self, planner: Planner, period: float | None = 0.1,
-                 reference_dt: float = 0.1):
+                 reference_dt: float | None = None, recovery: RecoveryConfig | None = None):
         if not isinstance(planner, Planner):
             raise ValueError(f"PlannerSystem needs a Planner (see load_planner), got "
                              f"{type(planner).__name__}")
-        super().__init__(period, reference_dt)
+        profile = planner.profile
+        super().__init__(period, profile.dt if reference_dt is None else reference_dt,
+                         recovery, planner.num_poses, profile.turning_radius)
         self.planner = planner.eval()
         self.render_timer, self.network_timer = WallTimer(), WallTimer()
 
@@ -152,6 +258,13 @@ class PlannerSystem(_PlannerBase):
             X_BP = result.reference[0].to("cpu", torch.float64).numpy()
             probability = float(result.collision_probability[0])
         return compose_poses(X_WB, X_BP), probability
+
+    def _free_side_is_left(self, context) -> bool:
+        depth = np.array(self._depth_image_port.Eval(context).data[:, :, 0], dtype=np.float64)
+        max_depth = self.planner.network.config.max_depth
+        depth = np.where(np.isfinite(depth), np.clip(depth, 0.0, max_depth), max_depth)
+        half = depth.shape[1] // 2  # image columns run to the robot's right
+        return bool(depth[:, :half].mean() >= depth[:, half:].mean())
 
 
 class ScriptedPlanner(_PlannerBase):
@@ -187,8 +300,9 @@ class ScriptedPlanner(_PlannerBase):
         reference_dt: time between poses, seconds.
     """
 
-    def __init__(self, path_W=None, speed: float = 1.0, num_poses: int = 26,
-                 period: float | None = 0.1, reference_dt: float = 0.1):
+    def __init__(self, path_W=None, speed: float = 1.0,
+                 num_poses: int = DEFAULT_PROFILE.num_poses, period: float | None = 0.1,
+                 reference_dt: float = DEFAULT_PROFILE.dt):
         super().__init__(period, reference_dt)
         if path_W is not None:
             path_W = np.asarray(path_W, dtype=np.float64)

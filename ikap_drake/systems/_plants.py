@@ -144,7 +144,8 @@ class BicyclePlant(VehiclePlant):
         max_speed: optional speed limit, m/s.
     """
 
-    def __init__(self, wheelbase: float = 0.5, max_steering: float = math.atan(0.5 / 1.46),
+    def __init__(self, wheelbase: float = KinematicBicycle.wheelbase,
+                 max_steering: float = KinematicBicycle.max_steering,
                  max_speed: float | None = None):
         super().__init__(KinematicBicycle(wheelbase, max_steering, max_speed))
 
