@@ -11,10 +11,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ikap_drake.planning import PRESETS, PlannerConfig, preset
+from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 
-__all__ = ["PLANNERS", "TrainConfig", "default_data_dir"]
+__all__ = ["GOAL_TERMS", "PLANNERS", "TrainConfig", "default_data_dir"]
 
 PLANNERS = ("ikap", "iplanner")
+GOAL_TERMS = ("paper", "blocked")
 
 
 @dataclass(frozen=True)
@@ -43,9 +45,10 @@ class TrainConfig:
     """Worlds per family of the embedded default dataset (validation splits by world)."""
     data_seed: int = 0
     """Base world seed of the embedded default dataset."""
-    data_free_goal_fov_deg: float = 180.0
+    data_free_goal_fov_deg: float = 360.0
     """Angular width of the sector ahead in which the default dataset draws its
-    free-space goals, degrees (the camera sees 87; wider sectors teach turns)."""
+    free-space goals, degrees (the camera sees 87; 360: goals all around,
+    behind the robot and behind obstacles included)."""
     val_fraction: float = 0.25
     """Share of each family's worlds held out for validation."""
     val_items: int = 1024
@@ -78,12 +81,14 @@ class TrainConfig:
     checkpoint_seconds: float = 60.0
     """Write a checkpoint at least this often (and after every epoch), seconds."""
 
-    horizon: int = 25
+    horizon: int = DEFAULT_PROFILE.horizon
     """T: reference and MPC steps; the reference has T + 1 poses."""
-    dt: float = 0.1
+    dt: float = DEFAULT_PROFILE.dt
     """Time between reference poses, seconds."""
-    turning_radius: float = 1.46
+    turning_radius: float = DEFAULT_PROFILE.turning_radius
     """Minimum turning radius of the Dubins car in the MPC, meters."""
+    max_speed: float | None = DEFAULT_PROFILE.max_speed
+    """Speed limit of the robot (MPC model and local goals), m/s; None: none."""
     mpc_state_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
     """Q: MPC weight of the (x, y, yaw) error."""
     mpc_input_weight: tuple[float, float] = (0.01, 0.01)
@@ -103,13 +108,20 @@ class TrainConfig:
     """Weight of the trajectory cost C_T (Eq. 9)."""
     gamma_goal: float = 4.0
     """gamma_1: goal term of C_T."""
+    goal_term: str = "blocked"
+    """``paper``: the goal term pulls the last key point onto the goal, always;
+    ``blocked``: where the straight segment to the (local) goal runs through
+    an obstacle (ESDF below the robot radius), the goal term is scaled by
+    ``blocked_goal_scale``, so a plan may end short of a blocked goal."""
+    blocked_goal_scale: float = 0.25
+    """Factor of the goal term for blocked goals (``goal_term="blocked"``)."""
     gamma_straight: float = 0.5
     """gamma_2: straight, uniform path term of C_T."""
     gamma_tracking: float = 1.0
     """gamma_3: reference-vs-feasible tracking term of C_T (ikap only)."""
     safety_distance: float = 1.0
     """ESDF distance beyond which the environment cost is zero, meters."""
-    robot_radius: float = 0.3
+    robot_radius: float = DEFAULT_PROFILE.radius
     """A path point closer than this to an obstacle is a collision, meters."""
 
     def __post_init__(self):
@@ -140,10 +152,27 @@ class TrainConfig:
                 fail(f"{name} must be a non-negative number, got {value!r}")
         if not 0 < self.val_fraction < 1:
             fail(f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
+        if self.goal_term not in GOAL_TERMS:
+            fail(f"goal_term must be one of {', '.join(GOAL_TERMS)}, got {self.goal_term!r}")
+        if not (isinstance(self.blocked_goal_scale, (int, float))
+                and 0 <= self.blocked_goal_scale <= 1):
+            fail(f"blocked_goal_scale must lie in [0, 1], got {self.blocked_goal_scale!r}")
+        try:
+            self.profile
+        except ValueError as error:
+            fail(str(error))
         if self.mpc_hessian not in ("newton", "gauss-newton"):
             fail(f"mpc_hessian must be 'newton' or 'gauss-newton', got {self.mpc_hessian!r}")
         if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
             fail(f"threads must be an integer >= 1 or None, got {self.threads!r}")
+
+    @property
+    def profile(self) -> RobotProfile:
+        """The robot this run trains for: the Dubins car of the MPC, the
+        speed limit, the robot radius and the horizon."""
+        return DEFAULT_PROFILE.replace(model="dubins", turning_radius=self.turning_radius,
+                                       max_speed=self.max_speed, radius=self.robot_radius,
+                                       horizon=self.horizon, dt=self.dt)
 
     @property
     def planner_config(self) -> PlannerConfig:

@@ -139,7 +139,8 @@ def _dataset(config: TrainConfig, ddp: _Distributed, progress: bool) -> Navigati
         generate(root, frames_per_env=config.data_frames_per_env,
                  worlds_per_env=config.data_worlds_per_env, seed=config.data_seed,
                  exploration=ExplorationConfig(
-                     free_goal_fov_deg=config.data_free_goal_fov_deg),
+                     free_goal_fov_deg=config.data_free_goal_fov_deg,
+                     robot_radius=config.robot_radius),
                  progress=progress)
     ddp.barrier()
     return NavigationDataset(root)
@@ -272,7 +273,7 @@ def _train(config, ddp, resume, progress, command):
     if checkpoint is not None:
         model_args = PlannerConfig.from_dict(checkpoint["model_args"])
     network = PlannerNetwork(model_args).to(device)
-    planner = Planner(network, num_poses=config.horizon + 1, kind=config.planner)
+    planner = Planner(network, kind=config.planner, profile=config.profile)
     model = planner
     if ddp.enabled:
         model = torch.nn.parallel.DistributedDataParallel(
@@ -358,7 +359,7 @@ def _train(config, ddp, resume, progress, command):
                 _write_logs(run_dir, history)
                 if row["val_total"] < best_val:
                     best_val = row["val_total"]
-                    save_planner(run_dir / "planner.pt", network, kind=config.planner,
+                    save_planner(run_dir / "planner.pt", planner, kind=config.planner,
                                  metadata={"config": config.to_dict(), "epoch": epoch,
                                            "step": step, "validation": row})
         if finished_epoch:

@@ -6,7 +6,7 @@ import torch
 
 from ikap_drake.costs import (collision_labels, environment_cost, fear_cost, goal_cost,
                               straight_path_cost, tracking_cost)
-from ikap_drake.kinematics import DubinsCar, transform_points
+from ikap_drake.kinematics import transform_points
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.planning import PlanResult
 from ikap_drake.training._config import TrainConfig
@@ -17,7 +17,7 @@ __all__ = ["TERMS", "UpperLevelObjective", "VALIDATION_METRICS"]
 TERMS = ("total", "fear", "environment", "goal", "straight", "tracking")
 VALIDATION_METRICS = ("reference_collision_rate", "tracked_collision_rate",
                       "reference_goal_distance", "tracked_goal_distance",
-                      "tracking_residual", "mpc_converged")
+                      "tracking_residual", "mpc_converged", "goal_blocked")
 
 
 class UpperLevelObjective:
@@ -28,6 +28,10 @@ class UpperLevelObjective:
     straight-path terms are evaluated on the feasible trajectory, plus the
     tracking term between reference and trajectory. For ``iplanner`` they are
     evaluated on the reference itself and there is no tracking term and no MPC.
+    The goal is the local goal the planner saw (``plan.goal``, within the
+    profile's reach). With ``goal_term="blocked"`` the goal term of a sample
+    whose straight segment to that goal is blocked (ESDF below the robot
+    radius somewhere on it) is scaled by ``blocked_goal_scale``.
 
     Args:
         config: the run's :class:`TrainConfig`.
@@ -35,7 +39,7 @@ class UpperLevelObjective:
 
     def __init__(self, config: TrainConfig):
         self.config = config
-        self.mpc = TrackingMPC(DubinsCar(turning_radius=config.turning_radius), config.dt,
+        self.mpc = TrackingMPC(config.profile.make_model(), config.dt,
                                Q=config.mpc_state_weight, R=config.mpc_input_weight,
                                max_iterations=config.mpc_iterations,
                                tolerance=config.mpc_tolerance, hessian=config.mpc_hessian)
@@ -48,6 +52,14 @@ class UpperLevelObjective:
         """ESDF distances (B, N) of robot-frame points p_B (B, N, 2)."""
         return sample_esdf(batch["esdf"], batch["esdf_origin_W"], batch["esdf_resolution"],
                            transform_points(batch["X_WB"], p_B))
+
+    def goal_blocked(self, batch: dict, goal_B: torch.Tensor, samples: int = 32) -> torch.Tensor:
+        """(B,) 1.0 where the segment from the robot to ``goal_B`` (B, 2)
+        comes closer than the robot radius to an obstacle, else 0.0."""
+        fractions = torch.linspace(0.0, 1.0, samples, dtype=goal_B.dtype,
+                                   device=goal_B.device)
+        points = fractions[None, :, None] * goal_B.detach()[:, None, :]
+        return collision_labels(self.esdf_distance(batch, points), self.config.robot_radius)
 
     def __call__(self, plan: PlanResult, batch: dict) -> dict[str, torch.Tensor]:
         """Returns the cost terms, each (B,), and ``total`` = U."""
@@ -63,7 +75,9 @@ class UpperLevelObjective:
         fear = fear_cost(plan.collision_logit, collision_labels(path_distance, c.robot_radius))
         environment = environment_cost(self.esdf_distance(batch, keypoints), path_distance,
                                        c.safety_distance)
-        goal = goal_cost(keypoints[:, -1], batch["goal_B"])
+        goal = goal_cost(keypoints[:, -1], plan.goal)
+        if c.goal_term == "blocked":
+            goal = goal * (1 - (1 - c.blocked_goal_scale) * self.goal_blocked(batch, plan.goal))
         straight = straight_path_cost(path[..., :2], keypoints[:, -1])
         trajectory = c.gamma_goal * goal + c.gamma_straight * straight
         if c.planner == "ikap":
@@ -82,7 +96,7 @@ class UpperLevelObjective:
         collides = [collision_labels(self.esdf_distance(batch, p[..., 1:, :2]),
                                      self.config.robot_radius)
                     for p in (plan.reference, solution.states)]
-        goal = batch["goal_B"]
+        goal = plan.goal
         return {
             "reference_collision_rate": collides[0],
             "tracked_collision_rate": collides[1],
@@ -90,4 +104,5 @@ class UpperLevelObjective:
             "tracked_goal_distance": (solution.states[:, -1, :2] - goal).norm(dim=-1),
             "tracking_residual": tracking_cost(solution.states, plan.reference),
             "mpc_converged": solution.converged.to(goal.dtype),
+            "goal_blocked": self.goal_blocked(batch, goal),
         }
