@@ -21,7 +21,7 @@
 """
 
 from ikap_drake.evaluation._cli import COMMANDS, main
-from ikap_drake.evaluation._config import (ENVS, EVALUATION_PID, NavigationConfig,
+from ikap_drake.evaluation._config import (ENVS, NavigationConfig,
                                            QualitativeConfig, RadiusConfig, TrackingConfig,
                                            TrackingPairsConfig, TransferConfig,
                                            default_configs)
@@ -40,7 +40,7 @@ from ikap_drake.evaluation._scenarios import (NavigationPair, Scene, TrackingPai
                                               tracking_pairs)
 
 __all__ = [
-    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "EVALUATION_PID", "Episode", "NavigationConfig",
+    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "NavigationConfig",
     "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig", "RadiusConfig", "Runner",
     "Scene", "TrackingConfig", "TrackingError", "TrackingPair", "TrackingPairsConfig",
     "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",

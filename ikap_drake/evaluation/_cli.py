@@ -3,7 +3,8 @@
 commands:
   tracking     Table I: N depth/goal pairs (default 200, 50 per env); each
                planner plans once per pair and PID and MPC track the plan open
-               loop on the kinematic bicycle (R_min 1.46 m); mean tracking error
+               loop on the kinematic bicycle (the planners' R_min and speed
+               limit); mean tracking error
                per controller x planner x env and the relative change of each
                planner against the baseline
   radius       tracking error against the bicycle's minimum turning radius
@@ -123,7 +124,7 @@ def _parser() -> argparse.ArgumentParser:
     add("--pairs", type=positive_int,
         help="tracking pairs in total, dealt equally to the envs (default 200; quick 4)")
     add("--radii", type=_radii, help="R_min values of the radius sweep, meters (default "
-                                     "0.5,0.75,1,1.46,2,3)")
+                                     "0.5,0.75,1,R_min,2,3 with the planners' R_min)")
     add("--navigation-pairs", type=_navigation_pairs,
         help="pairs per env, e.g. forest=17,garage=23,indoor=31,campus=29 (the default)")
     add("--max-time", type=positive_float,
@@ -179,10 +180,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         planners = parse_planner_specs(args.planners)
         baseline = choose_baseline(planners, args.baseline)
+        robot = next((spec for spec in planners if spec.name == baseline), planners[0])
         configs = default_configs(quick=args.quick, envs=args.envs, tracking_pairs=args.pairs,
                                   turning_radii=args.radii,
                                   navigation_pairs=args.navigation_pairs,
-                                  max_time=args.max_time, navigation_pid=args.pid)
+                                  max_time=args.max_time, navigation_pid=args.pid,
+                                  profile=robot.robot_profile)
         _check_out(args.out)
     except ValueError as error:
         parser.error(str(error))

@@ -12,10 +12,11 @@ import math
 from dataclasses import asdict, dataclass, field
 
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig
-from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig
+from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
 
-__all__ = ["CONTROLLERS", "ENVS", "EVALUATION_PID", "NavigationConfig", "QualitativeConfig",
+__all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "QualitativeConfig",
            "RadiusConfig", "TrackingConfig", "TrackingPairsConfig", "TransferConfig",
            "default_configs"]
 
@@ -23,12 +24,6 @@ ENVS = ("forest", "garage", "indoor", "campus")
 """The paper's four environments, in its column order (campus = Matterport)."""
 
 CONTROLLERS = ("pid", "mpc")
-
-EVALUATION_PID = PidTrackerConfig(max_speed=4.0)
-"""The PID of every experiment: the package's gains with the speed cap raised
-from 2 to 4 m/s, above the fastest plan (8 m in 2.5 s), so that the PID,
-like the MPC and the plant, puts no speed limit on the plans and the error
-measures kinematic feasibility rather than plan speed."""
 
 # Open-loop tracking: no end condition, the plan is tracked to its end.
 _OPEN_LOOP_MONITOR = MonitorConfig(goal_tolerance=None, deadlock_window=None,
@@ -124,13 +119,17 @@ class TrackingPairsConfig:
         return asdict(self)
 
 
-def _tracking_loop(controller: str, plant: str, turning_radius: float, wheelbase: float,
-                   pid: PidTrackerConfig, mpc: MpcTrackerConfig) -> ClosedLoopConfig:
+def _tracking_loop(controller: str, plant: PlantConfig, pid: PidTrackerConfig,
+                   mpc: MpcTrackerConfig) -> ClosedLoopConfig:
     """Plan once at t = 0 (open loop) and track that plan to its end."""
-    return ClosedLoopConfig(controller=controller,
-                            plant=PlantConfig(plant, turning_radius, wheelbase),
-                            pid=pid, mpc=mpc, planner_period=None,
-                            monitor=_OPEN_LOOP_MONITOR, collision_check="none")
+    return ClosedLoopConfig(controller=controller, plant=plant, pid=pid, mpc=mpc,
+                            planner_period=None, monitor=_OPEN_LOOP_MONITOR,
+                            collision_check="none", recovery=None)
+
+
+def _check_speed(owner: str, max_speed) -> None:
+    if max_speed is not None:
+        _check_positive(owner, max_speed=max_speed)
 
 
 @dataclass(frozen=True)
@@ -141,30 +140,40 @@ class TrackingConfig:
         pairs: the pairs.
         turning_radius: the bicycle's R_min, meters.
         wheelbase: the bicycle's wheelbase, meters.
+        max_speed: the plant's speed limit (and so the PID's), m/s.
         controllers: trackers compared.
         pid, mpc: their settings.
+
+    The plant numbers default to :data:`~ikap_drake.profile.DEFAULT_PROFILE`
+    (the shipped planners'); :func:`default_configs` takes a planner's.
     """
 
     pairs: TrackingPairsConfig = field(default_factory=TrackingPairsConfig)
-    turning_radius: float = 1.46
-    wheelbase: float = 0.5
+    turning_radius: float = DEFAULT_PROFILE.turning_radius
+    wheelbase: float = DEFAULT_PROFILE.wheelbase
+    max_speed: float | None = DEFAULT_PROFILE.max_speed
     controllers: tuple[str, ...] = CONTROLLERS
-    pid: PidTrackerConfig = EVALUATION_PID
+    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
 
     def __post_init__(self):
         owner = type(self).__name__
         _check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase)
+        _check_speed(owner, self.max_speed)
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
+
+    def plant(self, kind: str = "bicycle", turning_radius: float | None = None) -> PlantConfig:
+        radius = self.turning_radius if turning_radius is None else turning_radius
+        return PlantConfig(kind, radius, self.wheelbase, self.max_speed)
 
     def loop(self, controller: str, plant: str = "bicycle",
              turning_radius: float | None = None) -> ClosedLoopConfig:
-        radius = self.turning_radius if turning_radius is None else turning_radius
-        return _tracking_loop(controller, plant, radius, self.wheelbase, self.pid, self.mpc)
+        return _tracking_loop(controller, self.plant(plant, turning_radius), self.pid, self.mpc)
 
     def to_dict(self) -> dict:
         return {"pairs": self.pairs.to_dict(), "turning_radius": self.turning_radius,
-                "wheelbase": self.wheelbase, "controllers": list(self.controllers),
+                "wheelbase": self.wheelbase, "max_speed": self.max_speed,
+                "controllers": list(self.controllers),
                 "pid": self.pid.to_dict(), "mpc": self.mpc.to_dict()}
 
 
@@ -182,7 +191,8 @@ class RadiusConfig:
     """
 
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    turning_radii: tuple[float, ...] = (0.5, 0.75, 1.0, 1.46, 2.0, 3.0)
+    turning_radii: tuple[float, ...] = (0.5, 0.75, 1.0, DEFAULT_PROFILE.turning_radius,
+                                        2.0, 3.0)
     pairs_per_env: int | None = 25
 
     def __post_init__(self):
@@ -223,9 +233,11 @@ class NavigationConfig:
         max_time: time limit per episode, simulated seconds.
         controllers: trackers (the paper's Table II: MPC).
         turning_radius, wheelbase: the bicycle, meters.
+        max_speed: the plant's speed limit, m/s.
         planner_period: replanning period, seconds (10 Hz).
         pid, mpc: the trackers' settings.
         world_size: side of each world, meters.
+        recovery: the planners' collision-aware recovery (None: off).
     """
 
     pairs_per_env: tuple[tuple[str, int], ...] = _PAPER_NAVIGATION_PAIRS
@@ -233,12 +245,14 @@ class NavigationConfig:
     distance: tuple[float, float] = (6.0, 12.0)
     max_time: float = 40.0
     controllers: tuple[str, ...] = ("mpc",)
-    turning_radius: float = 1.46
-    wheelbase: float = 0.5
+    turning_radius: float = DEFAULT_PROFILE.turning_radius
+    wheelbase: float = DEFAULT_PROFILE.wheelbase
+    max_speed: float | None = DEFAULT_PROFILE.max_speed
     planner_period: float = 0.1
-    pid: PidTrackerConfig = EVALUATION_PID
+    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
     world_size: float = DEFAULT_WORLD_SIZE
+    recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
 
     def __post_init__(self):
         owner = type(self).__name__
@@ -253,6 +267,7 @@ class NavigationConfig:
         _check_positive(owner, max_time=self.max_time, turning_radius=self.turning_radius,
                         wheelbase=self.wheelbase, planner_period=self.planner_period,
                         world_size=self.world_size)
+        _check_speed(owner, self.max_speed)
         low, high = self.distance
         if not 0 < low <= high:
             _fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
@@ -262,18 +277,23 @@ class NavigationConfig:
     def envs(self) -> tuple[str, ...]:
         return tuple(env for env, _ in self.pairs_per_env)
 
+    def plant(self, kind: str = "bicycle") -> PlantConfig:
+        return PlantConfig(kind, self.turning_radius, self.wheelbase, self.max_speed)
+
     def loop(self, controller: str, plant: str = "bicycle") -> ClosedLoopConfig:
-        return ClosedLoopConfig(controller=controller,
-                                plant=PlantConfig(plant, self.turning_radius, self.wheelbase),
-                                pid=self.pid, mpc=self.mpc, planner_period=self.planner_period)
+        return ClosedLoopConfig(controller=controller, plant=self.plant(plant), pid=self.pid,
+                                mpc=self.mpc, planner_period=self.planner_period,
+                                recovery=self.recovery)
 
     def to_dict(self) -> dict:
         return {"pairs_per_env": dict(self.pairs_per_env),
                 "worlds_per_env": self.worlds_per_env, "distance": list(self.distance),
                 "max_time": self.max_time, "controllers": list(self.controllers),
                 "turning_radius": self.turning_radius, "wheelbase": self.wheelbase,
+                "max_speed": self.max_speed,
                 "planner_period": self.planner_period, "pid": self.pid.to_dict(),
-                "mpc": self.mpc.to_dict(), "world_size": self.world_size}
+                "mpc": self.mpc.to_dict(), "world_size": self.world_size,
+                "recovery": None if self.recovery is None else self.recovery.to_dict()}
 
 
 @dataclass(frozen=True)
@@ -310,8 +330,10 @@ class TransferConfig:
         if self.navigation_pairs_per_env > fewest:
             _fail(owner, f"navigation_pairs_per_env ({self.navigation_pairs_per_env}) exceeds "
                          f"the fewest navigation pairs of an env ({fewest})")
-        if self.tracking.turning_radius != self.navigation.turning_radius:
-            _fail(owner, "the tracking and navigation turning radii must be equal")
+        if (self.tracking.turning_radius, self.tracking.max_speed) != \
+                (self.navigation.turning_radius, self.navigation.max_speed):
+            _fail(owner, "the tracking and navigation turning radii and speed limits must "
+                         "be equal")
         plants = tuple(self.plants)
         if not plants or any(p not in ("dubins", "bicycle") for p in plants):
             _fail(owner, f"plants must be among ['dubins', 'bicycle'], got {list(plants)}")
@@ -347,8 +369,10 @@ class QualitativeConfig:
         max_time: time limit of each leg, simulated seconds.
         controllers: both by default.
         turning_radius, wheelbase: the bicycle, meters.
+        max_speed: the plant's speed limit, m/s.
         planner_period: replanning period, seconds.
         pid, mpc: the trackers' settings.
+        recovery: the planners' collision-aware recovery (None: off).
     """
 
     star_radius: float = 6.0
@@ -356,11 +380,13 @@ class QualitativeConfig:
     uturn_distance: float = 4.0
     max_time: float = 30.0
     controllers: tuple[str, ...] = CONTROLLERS
-    turning_radius: float = 1.46
-    wheelbase: float = 0.5
+    turning_radius: float = DEFAULT_PROFILE.turning_radius
+    wheelbase: float = DEFAULT_PROFILE.wheelbase
+    max_speed: float | None = DEFAULT_PROFILE.max_speed
     planner_period: float = 0.1
-    pid: PidTrackerConfig = EVALUATION_PID
+    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+    recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
 
     def __post_init__(self):
         owner = type(self).__name__
@@ -368,44 +394,54 @@ class QualitativeConfig:
                         uturn_distance=self.uturn_distance, max_time=self.max_time,
                         turning_radius=self.turning_radius, wheelbase=self.wheelbase,
                         planner_period=self.planner_period)
+        _check_speed(owner, self.max_speed)
         _check_count(owner, "star_points", self.star_points, 5)
         if self.star_points % 2 == 0:
             _fail(owner, f"star_points must be odd (a star drawn in one stroke), got "
                          f"{self.star_points}")
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
 
+    def plant(self) -> PlantConfig:
+        return PlantConfig("bicycle", self.turning_radius, self.wheelbase, self.max_speed)
+
     def loop(self, controller: str) -> ClosedLoopConfig:
-        return ClosedLoopConfig(controller=controller,
-                                plant=PlantConfig("bicycle", self.turning_radius,
-                                                  self.wheelbase),
-                                pid=self.pid, mpc=self.mpc, planner_period=self.planner_period)
+        return ClosedLoopConfig(controller=controller, plant=self.plant(), pid=self.pid,
+                                mpc=self.mpc, planner_period=self.planner_period,
+                                recovery=self.recovery)
 
     def to_dict(self) -> dict:
         data = {name: getattr(self, name) for name in
                 ("star_radius", "star_points", "uturn_distance", "max_time", "turning_radius",
-                 "wheelbase", "planner_period")}
+                 "wheelbase", "max_speed", "planner_period")}
         return {**data, "controllers": list(self.controllers), "pid": self.pid.to_dict(),
-                "mpc": self.mpc.to_dict()}
+                "mpc": self.mpc.to_dict(),
+                "recovery": None if self.recovery is None else self.recovery.to_dict()}
 
 
 def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | None = None,
                     turning_radii=None, navigation_pairs=None, max_time: float | None = None,
-                    navigation_pid: bool = False) -> dict:
+                    navigation_pid: bool = False,
+                    profile: RobotProfile = DEFAULT_PROFILE) -> dict:
     """The configs of every command (keys ``tracking``, ``radius``,
     ``navigation``, ``transfer``, ``qualitative``).
 
     Args:
         quick: the small CI versions (seconds each): 1 tracking pair and 1
-            navigation pair (2.5-5 m, 6 s) per env, radii 1.46 and 3 m, a
+            navigation pair (2.5-5 m, 6 s) per env, radii R_min and 3 m, a
             small star and U-turn with the PID only, 3 s per leg.
         envs: environments (a subset of :data:`ENVS`).
         tracking_pairs: open-loop pairs in total, dealt equally to the envs
             (default 200; quick 4).
-        turning_radii: the radius sweep (default 0.5-3 m; quick 1.46, 3).
+        turning_radii: the radius sweep (default 0.5, 0.75, 1, R_min, 2, 3 m;
+            quick R_min, 3).
         navigation_pairs: {env: pairs} (default the paper's; quick 1 each).
         max_time: navigation time limit, seconds (default 40; quick 6).
         navigation_pid: also run navigation with the PID.
+        profile: the robot whose R_min, wheelbase and speed limit the
+            bicycle of every experiment takes (the planners').
     """
+    robot = dict(turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
+                 max_speed=profile.max_speed)
     envs = _check_envs("default_configs", envs)
     if tracking_pairs is None:
         tracking_pairs = (1 if quick else 50) * len(envs)
@@ -417,9 +453,10 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
     pairs = TrackingPairsConfig(envs=envs, pairs_per_env=per_env,
                                 worlds_per_env=1 if quick else min(5, per_env),
                                 frames_per_world=10 if quick else 100)
-    tracking = TrackingConfig(pairs=pairs)
+    tracking = TrackingConfig(pairs=pairs, **robot)
     if turning_radii is None:
-        turning_radii = (1.46, 3.0) if quick else RadiusConfig().turning_radii
+        turning_radii = {profile.turning_radius, 3.0} if quick else \
+            {0.5, 0.75, 1.0, profile.turning_radius, 2.0, 3.0}
     radius = RadiusConfig(tracking=tracking, turning_radii=turning_radii,
                           pairs_per_env=min(per_env, 25))
     if navigation_pairs is None:
@@ -430,13 +467,14 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         worlds_per_env=1 if quick else NavigationConfig.worlds_per_env,
         distance=(2.5, 5.0) if quick else NavigationConfig.distance,
         max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
-        controllers=CONTROLLERS if navigation_pid else ("mpc",))
+        controllers=CONTROLLERS if navigation_pid else ("mpc",), **robot)
     transfer = TransferConfig(tracking=tracking, navigation=navigation,
                               tracking_pairs_per_env=min(per_env, 1 if quick else 25),
                               navigation_pairs_per_env=min(
                                   1 if quick else 5, min(dict(navigation_pairs).values())))
     qualitative = (QualitativeConfig(star_radius=2.5, uturn_distance=3.0, max_time=3.0,
-                                     controllers=("pid",)) if quick else QualitativeConfig())
+                                     controllers=("pid",), **robot) if quick
+                   else QualitativeConfig(**robot))
     return {"tracking": tracking, "radius": radius, "navigation": navigation,
             "transfer": transfer, "qualitative": qualitative}
 

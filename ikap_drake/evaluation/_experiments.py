@@ -49,9 +49,25 @@ def choose_baseline(planners: list[PlannerSpec], requested: str | None = None) -
     return next((spec.name for spec in planners if spec.kind == "iplanner"), names[0])
 
 
-def _header(planners, seed: int, split: str, config, baseline) -> dict:
+def plant_mismatches(planners: list[PlannerSpec], loops: dict) -> list[dict]:
+    """Where a loop's plant is not the robot a planner was trained for:
+    ``[{"planner", "loop", "differences": {field: [plant's, profile's]}}]``
+    for loops {label: ClosedLoopConfig}."""
+    rows = []
+    for spec in planners:
+        profile = spec.robot_profile
+        for label, loop in loops.items():
+            differences = loop.plant_for(profile).differences(profile)
+            if differences:
+                rows.append({"planner": spec.name, "loop": label,
+                             "differences": {k: list(v) for k, v in differences.items()}})
+    return rows
+
+
+def _header(planners, seed: int, split: str, config, baseline, loops: dict) -> dict:
     return {"seed": seed, "split": split, "config": config.to_dict(),
-            "planners": [spec.to_dict() for spec in planners], "baseline": baseline}
+            "planners": [spec.to_dict() for spec in planners], "baseline": baseline,
+            "plant_mismatches": plant_mismatches(planners, loops)}
 
 
 def _worlds(pairs) -> list[dict]:
@@ -125,7 +141,8 @@ def tracking_summary(pairs: list[TrackingPair], records: dict, planners: list[st
                                         for r in records[planner, label]])),
         "executed_collides": float(np.mean([r["executed_clearance"] < 0.3
                                             for r in records[planner, label]])),
-        "plan_length": float(np.mean([r["plan_length"] for r in records[planner, label]]))}
+        "plan_length": float(np.mean([r["plan_length"] for r in records[planner, label]])),
+        "peak_speed": float(np.max([r["peak_speed"] for r in records[planner, label]]))}
         for planner in planners} for label in labels}
     return {"envs": order, "mean_error": mean_error, "reduction": reduction,
             "paths": clearance}
@@ -164,7 +181,7 @@ def run_tracking(runner: Runner, planners: list[PlannerSpec], config: TrackingCo
     loops = {controller: config.loop(controller) for controller in config.controllers}
     records = _run_grouped(runner, _tracking_episodes(pairs, planners, loops), "tracking")
     names = [spec.name for spec in planners]
-    return {**_header(planners, seed, split, config, baseline),
+    return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             **tracking_summary(pairs, records, names, list(loops), baseline, seed),
             "per_pair": _per_pair(pairs, records),
@@ -195,7 +212,7 @@ def run_radius(runner: Runner, planners: list[PlannerSpec], config: RadiusConfig
             for env in [*summary["envs"], "overall"]}
             for planner in names if planner != baseline} for controller in tracking.controllers}
     max_steering = [math.degrees(math.atan(tracking.wheelbase / r)) for r in config.turning_radii]
-    return {**_header(planners, seed, split, config, baseline),
+    return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": summary["envs"], "turning_radii": list(config.turning_radii),
             "max_steering_deg": max_steering, "controllers": list(tracking.controllers),
@@ -250,7 +267,14 @@ def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
                           "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
                           "mean_time_success": float(np.mean(
                               [r["time"] for r in chosen if r["outcome"] == "reached_goal"]))
-                          if successes else math.nan}
+                          if successes else math.nan,
+                          "peak_speed_max": max((r["peak_speed"] for r in chosen),
+                                                default=math.nan),
+                          "peak_speed_median": float(np.median(
+                              [r["peak_speed"] for r in chosen])) if chosen else math.nan,
+                          "mean_speed": float(np.mean([r["mean_speed"] for r in chosen]))
+                          if chosen else math.nan,
+                          "recoveries": int(sum(r["recoveries"] for r in chosen))}
         summary.setdefault(label, {})[planner] = table
     return summary
 
@@ -262,7 +286,8 @@ def _episode_rows(pairs, records: dict) -> list[dict]:
             rows.append({"pair": pair.id, "env": pair.env, "planner": planner, "loop": label,
                          **{key: record[key] for key in
                             ("outcome", "reason", "time", "wall_time", "path_length",
-                             "goal_distance", "num_plans", "path")}})
+                             "goal_distance", "num_plans", "peak_speed", "mean_speed",
+                             "recoveries", "path")}})
     return rows
 
 
@@ -275,7 +300,7 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
                                                         config.max_time), "navigation")
     walls = [r["wall_time"] for rows in records.values() for r in rows]
     times = [r["time"] for rows in records.values() for r in rows]
-    return {**_header(planners, seed, split, config, baseline),
+    return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": config.envs, "controllers": list(config.controllers),
             "success": navigation_summary(pairs, records),
@@ -331,7 +356,7 @@ def run_transfer(runner: Runner, planners: list[PlannerSpec], config: TransferCo
                          "tracking_error_closest":
                              tracking["mean_error"]["closest"][label][planner]["overall"],
                          "success": success[label][planner]["overall"]})
-    return {**_header(planners, seed, split, config, baseline),
+    return {**_header(planners, seed, split, config, baseline, {**track_loops, **nav_loops}),
             "tracking_pairs": [pair.to_dict() for pair in track_pairs],
             "navigation_pairs": [pair.to_dict() for pair in nav_pairs],
             "worlds": _worlds([*track_pairs, *nav_pairs]), "envs": tracking["envs"],
@@ -362,5 +387,6 @@ def run_qualitative(runner: Runner, planners: list[PlannerSpec], config: Qualita
             tally = legs[f"{run['planner']}/{run['controller']}"]
             tally[0] += run["reached"]
             tally[1] += len(run["legs"])
-    return {**_header(planners, seed, split, config, baseline), "scenes": results,
+    loops = {controller: config.loop(controller) for controller in config.controllers}
+    return {**_header(planners, seed, split, config, baseline, loops), "scenes": results,
             "legs_reached": {key: {"reached": a, "legs": b} for key, (a, b) in legs.items()}}

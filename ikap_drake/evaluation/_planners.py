@@ -10,6 +10,7 @@ from pathlib import Path
 
 import ikap_drake
 from ikap_drake.planning import Planner, load_planner
+from ikap_drake.profile import RobotProfile
 
 __all__ = ["CHECKPOINT_DIR", "PlannerSpec", "default_planner_specs", "parse_planner_specs",
            "planner_spec"]
@@ -34,6 +35,7 @@ class PlannerSpec:
         kind: how it was trained, from the file (``"ikap"``, ``"iplanner"``).
         training: the training settings recorded in the file's metadata
             (``metadata["config"]``, empty if absent).
+        profile: the robot profile the file records (a dict).
     """
 
     name: str
@@ -41,6 +43,11 @@ class PlannerSpec:
     sha256: str
     kind: str | None
     training: dict
+    profile: dict
+
+    @property
+    def robot_profile(self) -> RobotProfile:
+        return RobotProfile.from_dict(self.profile)
 
     def load(self) -> Planner:
         """The planner (checks that the file did not change since the spec)."""
@@ -51,11 +58,12 @@ class PlannerSpec:
     def to_dict(self) -> dict:
         training = self.training
         summary = {key: training.get(key) for key in
-                   ("planner", "preset", "turning_radius", "epochs", "seed", "data_seed",
+                   ("planner", "preset", "turning_radius", "max_speed", "goal_term", "epochs",
+                    "seed", "data_seed",
                     "data_frames_per_env", "data_worlds_per_env", "data_free_goal_fov_deg")
                    if key in training}
         return {"name": self.name, "path": _display_path(self.path), "sha256": self.sha256,
-                "kind": self.kind, "training": summary}
+                "kind": self.kind, "training": summary, "profile": dict(self.profile)}
 
 
 def _display_path(path: str) -> str:
@@ -92,7 +100,8 @@ def planner_spec(name: str, path) -> PlannerSpec:
     planner = load_planner(path)  # PlannerFileError (a ValueError) if it is not one
     training = planner.metadata.get("config")
     return PlannerSpec(name, str(path), _sha256(path), planner.kind,
-                       dict(training) if isinstance(training, dict) else {})
+                       dict(training) if isinstance(training, dict) else {},
+                       planner.profile.to_dict())
 
 
 def default_planner_specs() -> list[PlannerSpec]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 from ikap_drake.evaluation._experiments import OUTCOMES
+from ikap_drake.profile import RobotProfile
 
 __all__ = ["PAPER_NAVIGATION", "PAPER_REDUCTION", "PAPER_TRACKING", "markdown", "paper_rows",
            "report"]
@@ -73,8 +74,25 @@ def _planner_lines(result: dict) -> str:
         detail = ", ".join(f"{k} {training[k]}" for k in ("planner", "preset", "turning_radius",
                                                           "epochs") if k in training)
         lines.append(f"- **{p['name']}**: `{p['path']}` (kind `{p['kind']}`, sha256 "
-                     f"`{p['sha256'][:12]}`; trained: {detail or 'no metadata'})")
+                     f"`{p['sha256'][:12]}`; trained: {detail or 'no metadata'}; robot: "
+                     f"{RobotProfile.from_dict(p['profile']).describe()})")
     return "\n".join(lines) + "\n"
+
+
+def mismatch_lines(result: dict) -> str:
+    """One line per (planner, loop) whose plant is not the planner's robot."""
+    rows = result.get("plant_mismatches", [])
+    if not rows:
+        return "Every plant is the robot its planner was trained for.\n"
+    lines = [f"- {row['planner']} on `{row['loop']}`: " + ", ".join(
+        f"{field} {plant} (trained for {trained})"
+        for field, (plant, trained) in row["differences"].items()) for row in rows]
+    return ("Plants that differ from the robot a planner was trained for:\n\n"
+            + "\n".join(lines) + "\n")
+
+
+def _robot_radius(result: dict) -> float:
+    return result["planners"][0]["profile"]["radius"]
 
 
 def _error_table(result: dict, measure: str, labels: list[str], label_name) -> str:
@@ -122,14 +140,15 @@ def tracking_markdown(result: dict) -> str:
     text += _error_table(result, "closest", controllers, str.upper)
     text += "\nRoot mean square `e_rms`:\n\n"
     text += _error_table(result, "rms", controllers, str.upper)
-    text += "\nPlans (over all pairs): mean length and share of plans or executed paths " \
-            "that come closer than the robot radius (0.3 m) to an obstacle:\n\n"
+    text += (f"\nPlans (over all pairs): mean length, share of plans or executed paths "
+             f"that come closer than the robot radius ({_robot_radius(result):g} m) to an "
+             f"obstacle, and the highest executed speed:\n\n")
     rows = [[c.upper(), name, _f(v["plan_length"], 2), f"{100 * v['plan_collides']:.1f} %",
-             f"{100 * v['executed_collides']:.1f} %"]
+             f"{100 * v['executed_collides']:.1f} %", _f(v["peak_speed"], 2)]
             for c in controllers for name, v in result["paths"][c].items()]
     text += _table(["controller", "planner", "plan length (m)", "plans in collision",
-                    "executed in collision"], rows, "llrrr")
-    return text
+                    "executed in collision", "peak speed (m/s)"], rows, "llrrrr")
+    return text + "\n" + mismatch_lines(result)
 
 
 def radius_markdown(result: dict) -> str:
@@ -144,7 +163,8 @@ def radius_markdown(result: dict) -> str:
                              *[_f(v) for v in result["curves"][controller][name][env]]])
     per_env = len(result["pairs"]) // len(result["envs"])
     text = ("### Tracking error (m) against the minimum turning radius\n\n"
-            f"Bicycle with wheelbase 0.5 m; the max steering angle atan(L / R_min) is given "
+            f"Bicycle with wheelbase {result['config']['tracking']['wheelbase']:g} m; the max "
+            f"steering angle atan(L / R_min) is given "
             f"in each column; the first {per_env} Table I pairs of each env, tracked open "
             f"loop as in Table I.\n\n" + _table(header, rows, "lll" + "r" * len(radii)))
     if result["reductions"]:
@@ -154,7 +174,11 @@ def radius_markdown(result: dict) -> str:
                 for name, values in by_name.items()]
         text += _table(["controller", "planner", *[f"{r:g} m" for r in radii]], rows,
                        "ll" + "r" * len(radii))
-    return text
+    return text + "\n" + mismatch_lines(result)
+
+
+def _speed(value) -> str:
+    return "none" if value is None else f"{value:g} m/s"
 
 
 def _rate(cell: dict) -> str:
@@ -171,7 +195,9 @@ def navigation_markdown(result: dict) -> str:
             f"{config['turning_radius']:g} m; start/goal {low:g}-{high:g} m apart (straight "
             f"line) with a collision-free grid path, time limit {config['max_time']:g} s "
             f"(split `{result['split']}`, seed {result['seed']}, "
-            f"{config['worlds_per_env']} worlds per env).\n\n")
+            f"{config['worlds_per_env']} worlds per env); speed limit "
+            f"{_speed(config.get('max_speed'))}, recovery "
+            f"{'on' if config.get('recovery') else 'off'}.\n\n")
     rows = [[name, controller.upper(),
              *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]]]
             for controller in result["controllers"] for name in _names(result)]
@@ -189,6 +215,15 @@ def navigation_markdown(result: dict) -> str:
                              _f(cell["mean_time_success"], 1)])
     text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
                     "mean time to goal (s)"], rows, "lll" + "r" * (len(OUTCOMES) + 2))
+    text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
+             "manoeuvres:\n\n")
+    rows = [[name, controller.upper(), env, _f(cell["peak_speed_max"], 2),
+             _f(cell["peak_speed_median"], 2), _f(cell["mean_speed"], 2), cell["recoveries"]]
+            for controller in result["controllers"] for name in _names(result)
+            for env in ["overall", *envs]
+            for cell in [result["success"][controller][name][env]]]
+    text += _table(["planner", "controller", "env", "peak (max)", "peak (median)",
+                    "mean speed", "recoveries"], rows, "lllrrrr")
     text += ("\nSuccess by detour (grid path length / straight-line distance; above ~1.25 "
              "the goal lies around walls, and the planner has no map):\n\n")
     bins = list(next(iter(next(iter(result["success_by_detour"].values())).values())))
@@ -202,7 +237,7 @@ def navigation_markdown(result: dict) -> str:
     text += (f"\nWall time per episode (simulation only): mean {wall['mean']:.2f} s, median "
              f"{wall['median']:.2f} s, max {wall['max']:.2f} s, for {wall['simulated_s_mean']:.1f} "
              f"simulated s on average ({wall['realtime_factor']:.1f}x real time).\n")
-    return text
+    return text + "\n" + mismatch_lines(result)
 
 
 def transfer_markdown(result: dict) -> str:
@@ -223,7 +258,7 @@ def transfer_markdown(result: dict) -> str:
              _rate(r["success"])] for r in result["rows"]]
     text += _table(["planner", "plant", "controller", "tracking error e_time (m)",
                     "e_closest (m)", "navigation success"], rows, "lllrrr")
-    return text
+    return text + "\n" + mismatch_lines(result)
 
 
 def qualitative_markdown(result: dict) -> str:

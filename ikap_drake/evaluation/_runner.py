@@ -39,7 +39,7 @@ from ikap_drake.worlds import compute_esdf
 __all__ = ["CACHE_VERSION", "Episode", "Runner", "navigate_task", "sequence_task",
            "track_task"]
 
-CACHE_VERSION = 1
+CACHE_VERSION = 2
 """Bumped whenever a change of code changes what an episode returns."""
 
 # Episodes per job, by task kind: jobs balance the workers; each builds a loop.
@@ -139,14 +139,11 @@ def _planner(spec: PlannerSpec):
 
 
 def _episode(loop, X_WB, p_WG, max_time):
-    # A fresh integrator: its step-size history would otherwise carry over
-    # from the previous episode of this loop (differences of ~1e-12 m).
-    loop.simulator.get_mutable_integrator().Reset()
     return run_episode(loop, X_WB_start=X_WB, p_WG=p_WG, max_time=max_time)
 
 
 def _track(loop, planner, task) -> dict:
-    duration = loop.config.reference_dt * (planner.num_poses - 1)
+    duration = loop.planner.reference_dt * (planner.num_poses - 1)
     result = _episode(loop, task["X_WB"], task["p_WG"], duration)
     plan = result.plans[0]
     error = tracking_error(plan, result.times, result.path)
@@ -158,7 +155,7 @@ def _track(loop, planner, task) -> dict:
             "plan_clearance": float(loop.esdf.distance(plan.X_WP[:, :2]).min()),
             "executed_clearance": float(loop.esdf.distance(executed).min()),
             "collision_probability": float(result.collision_probabilities[0]),
-            "wall_time": result.wall_time}
+            "peak_speed": result.peak_speed(), "wall_time": result.wall_time}
 
 
 def _navigate(loop, task) -> dict:
@@ -168,7 +165,9 @@ def _navigate(loop, task) -> dict:
     return {"outcome": result.outcome.value, "reason": result.reason, "time": result.time,
             "wall_time": result.wall_time, "path_length": result.path_length(),
             "goal_distance": result.goal_distance(), "num_plans": len(result.plans),
-            "timings": result.timings, "path": _rounded(path)}
+            "peak_speed": result.peak_speed(), "mean_speed": result.mean_speed(),
+            "recoveries": result.recoveries, "timings": result.timings,
+            "path": _rounded(path)}
 
 
 def _sequence(loop, task) -> dict:
@@ -177,7 +176,8 @@ def _sequence(loop, task) -> dict:
     for goal in task["goals"]:
         result = _episode(loop, X_WB, goal, task["max_time"])
         legs.append({"goal": goal, "outcome": result.outcome.value, "reason": result.reason,
-                     "time": result.time, "path_length": result.path_length()})
+                     "time": result.time, "path_length": result.path_length(),
+                     "peak_speed": result.peak_speed(), "recoveries": result.recoveries})
         paths.append(result.path[::_PATH_STRIDE["sequence"], :2])
         plans += [plan.X_WP[::2, :2] for plan in result.plans[::_PLAN_STRIDE]]
         wall_time += result.wall_time
