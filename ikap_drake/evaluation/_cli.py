@@ -130,6 +130,8 @@ def _parser() -> argparse.ArgumentParser:
     add("--max-time", type=positive_float,
         help="navigation time limit per episode, simulated seconds (default 40)")
     add("--pid", action="store_true", help="navigation: also run the PID")
+    add("--no-recovery", action="store_true",
+        help="closed-loop experiments without the planners' collision-aware recovery")
     add("--restart", action="store_true",
         help="ignore the episodes cached in OUT/episodes.jsonl and start afresh")
     add("--quiet", action="store_true", help="no progress bars")
@@ -185,6 +187,7 @@ def main(argv: list[str] | None = None) -> int:
                                   turning_radii=args.radii,
                                   navigation_pairs=args.navigation_pairs,
                                   max_time=args.max_time, navigation_pid=args.pid,
+                                  recovery=not args.no_recovery,
                                   profile=robot.robot_profile)
         _check_out(args.out)
     except ValueError as error:

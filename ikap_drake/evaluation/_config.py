@@ -420,7 +420,7 @@ class QualitativeConfig:
 
 def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | None = None,
                     turning_radii=None, navigation_pairs=None, max_time: float | None = None,
-                    navigation_pid: bool = False,
+                    navigation_pid: bool = False, recovery: bool = True,
                     profile: RobotProfile = DEFAULT_PROFILE) -> dict:
     """The configs of every command (keys ``tracking``, ``radius``,
     ``navigation``, ``transfer``, ``qualitative``).
@@ -437,11 +437,14 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         navigation_pairs: {env: pairs} (default the paper's; quick 1 each).
         max_time: navigation time limit, seconds (default 40; quick 6).
         navigation_pid: also run navigation with the PID.
+        recovery: the planners' collision-aware recovery in the closed-loop
+            experiments (navigation, transfer, qualitative).
         profile: the robot whose R_min, wheelbase and speed limit the
             bicycle of every experiment takes (the planners').
     """
     robot = dict(turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
                  max_speed=profile.max_speed)
+    closed_loop = dict(robot, recovery=RecoveryConfig() if recovery else None)
     envs = _check_envs("default_configs", envs)
     if tracking_pairs is None:
         tracking_pairs = (1 if quick else 50) * len(envs)
@@ -467,14 +470,14 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         worlds_per_env=1 if quick else NavigationConfig.worlds_per_env,
         distance=(2.5, 5.0) if quick else NavigationConfig.distance,
         max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
-        controllers=CONTROLLERS if navigation_pid else ("mpc",), **robot)
+        controllers=CONTROLLERS if navigation_pid else ("mpc",), **closed_loop)
     transfer = TransferConfig(tracking=tracking, navigation=navigation,
                               tracking_pairs_per_env=min(per_env, 1 if quick else 25),
                               navigation_pairs_per_env=min(
                                   1 if quick else 5, min(dict(navigation_pairs).values())))
     qualitative = (QualitativeConfig(star_radius=2.5, uturn_distance=3.0, max_time=3.0,
-                                     controllers=("pid",), **robot) if quick
-                   else QualitativeConfig(**robot))
+                                     controllers=("pid",), **closed_loop) if quick
+                   else QualitativeConfig(**closed_loop))
     return {"tracking": tracking, "radius": radius, "navigation": navigation,
             "transfer": transfer, "qualitative": qualitative}
 

@@ -46,7 +46,7 @@ from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_leng
                                                 project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
-__all__ = ["PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "compose_poses"]
+__all__ = ["PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "compose_poses", "reverse_arc"]
 
 
 def compose_poses(X_WB: np.ndarray, X_BP: np.ndarray) -> np.ndarray:
