@@ -41,6 +41,7 @@ from __future__ import annotations
 import abc
 import functools
 import math
+import numbers
 from dataclasses import dataclass
 
 import torch
@@ -67,6 +68,15 @@ __all__ = [
 _SERIES_THRESHOLD = 0.1
 # The Dubins turn-rate bound at zero speed is _EPSILON_SPEED / R_min.
 _EPSILON_SPEED = 1e-3
+# The dtypes the models compute in; half precision overflows at 65504 and
+# lacks the resolution of the small-angle series.
+_DTYPES = (torch.float32, torch.float64)
+# Lengths (m), speeds (m/s) and time steps (s) the models accept: a range
+# wide enough for any vehicle in which no product of the formulas overflows.
+_PARAMETER_RANGE = (1e-6, 1e6)
+# The largest |value| of a state (m, rad) or input a model accepts: beyond
+# it, products in the formulas below (v * v, v * dt**3) overflow float32.
+_MAX_VALUE = 1e9
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
@@ -330,42 +340,82 @@ class VehicleModel(abc.ABC):
 
     def time_derivatives(self, X: torch.Tensor, u: torch.Tensor) -> torch.Tensor:
         """Continuous-time vector field (..., 3): (v cos yaw, v sin yaw, omega)."""
+        self._check_tensor("state", X, self.state_size)
         v, omega = self.twist(u)
-        return torch.stack((v * torch.cos(X[..., 2]), v * torch.sin(X[..., 2]),
-                            omega), dim=-1)
+        return self._checked("the vector field", torch.stack(
+            (v * torch.cos(X[..., 2]), v * torch.sin(X[..., 2]), omega), dim=-1))
 
     def step(self, X: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
         """Exact step (..., 3) with ``u`` held for ``dt`` seconds."""
+        self._check_tensor("state", X, self.state_size)
         v, omega = self.twist(u)
-        return se2_step(X, v, omega, dt)
+        return self._checked("the step", se2_step(X, v, omega, _check_dt(self, dt)))
 
     def step_and_jacobians(self, X: torch.Tensor, u: torch.Tensor, dt: float):
         """Returns ``(X_next, A, B)`` with ``A = dX_next/dX`` (..., 3, 3) and
         ``B = dX_next/du`` (..., 3, 2), analytic."""
+        self._check_tensor("state", X, self.state_size)
         v, omega, J = self.twist_and_jacobian(u)
-        X_next, A, G = se2_step_jacobians(X, v, omega, dt)
-        return X_next, A, G @ J
+        X_next, A, G = se2_step_jacobians(X, v, omega, _check_dt(self, dt))
+        return self._checked("the step", X_next, A, G @ J)
 
     def rollout(self, X_init: torch.Tensor, u: torch.Tensor, dt: float) -> torch.Tensor:
         """Poses (..., T+1, 3) from ``X_init`` (..., 3) under inputs (..., T, 2)
         each held ``dt`` seconds: exact and without a loop over time."""
+        self._check_tensor("state", X_init, self.state_size)
         v, omega = self.twist(u)
-        return se2_rollout(X_init, v, omega, dt)
+        return self._checked("the rollout", se2_rollout(X_init, v, omega, _check_dt(self, dt)))
 
     def linearize_rollout(self, X_init: torch.Tensor, u: torch.Tensor, dt: float, *,
                           second_order: bool = False) -> "RolloutLinearization":
         """The rollout of inputs (..., T, 2) from ``X_init`` (..., 3), its
         Jacobian with respect to every input and, with ``second_order``, what
         :meth:`RolloutLinearization.weighted_hessian` needs."""
-        return RolloutLinearization(self, X_init, u, dt, second_order)
+        self._check_tensor("state", X_init, self.state_size)
+        linearization = RolloutLinearization(self, X_init, u, _check_dt(self, dt), second_order)
+        self._checked("the rollout", linearization.X, linearization.S)
+        return linearization
 
     def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
-        """Raises ValueError unless ``X``/``u`` end in the state/input size."""
+        """Raises ValueError unless ``X``/``u`` (those not None) are float32 or
+        float64 tensors ending in the state/input size, with every value finite
+        and at most 1e9 in magnitude."""
         for name, value, size in (("state", X, self.state_size),
                                   ("input", u, self.input_size)):
-            if value is not None and (value.ndim == 0 or value.shape[-1] != size):
-                raise ValueError(f"{type(self).__name__}: {name} must have shape "
-                                 f"(..., {size}), got {tuple(value.shape)}")
+            if value is not None:
+                self._check_tensor(name, value, size)
+
+    def _check_tensor(self, name: str, value, size: int):
+        """Raises ValueError unless ``value`` is a finite float32/float64 tensor
+        within +-1e9 whose last dimension is ``size`` (None: any shape)."""
+        owner = type(self).__name__
+        expected = f"(..., {size})" if size else "(...)"
+        if not torch.is_tensor(value):
+            raise ValueError(f"{owner}: {name} must be a torch.Tensor of shape {expected}, "
+                             f"got {type(value).__name__}")
+        if size and (value.ndim == 0 or value.shape[-1] != size):
+            raise ValueError(f"{owner}: {name} must have shape {expected}, got "
+                             f"{tuple(value.shape)}")
+        if value.dtype not in _DTYPES:
+            raise ValueError(f"{owner}: {name} must be float32 or float64, got {value.dtype}")
+        if _traced(value):
+            return  # torch.func transforms allow no data-dependent checks
+        if not torch.isfinite(value).all():
+            raise ValueError(f"{owner}: {name} contains NaN or inf")
+        if value.numel() and value.abs().max() > _MAX_VALUE:
+            raise ValueError(f"{owner}: {name} values must lie within +-{_MAX_VALUE:g}, got "
+                             f"{value.abs().max().item():g}")
+
+    def _check_twist(self, v, omega):
+        self._check_tensor("speed", v, None)
+        self._check_tensor("turn rate", omega, None)
+
+    def _checked(self, what: str, *outputs: torch.Tensor):
+        """``outputs``, or a ValueError if one overflowed (inputs too large)."""
+        if not _traced(outputs[0]) and not all(torch.isfinite(o).all() for o in outputs):
+            raise ValueError(f"{type(self).__name__}: {what} overflows "
+                             f"{outputs[0].dtype}; the inputs are too large")
+        return outputs if len(outputs) > 1 else outputs[0]
 
 
 class RolloutLinearization:
@@ -457,11 +507,30 @@ class RolloutLinearization:
         return H.reshape(X.shape[:-2] + (2 * T, 2 * T))
 
 
+def _traced(tensor: torch.Tensor) -> bool:
+    """Whether ``tensor`` is inside a torch.func transform (vmap, jacrev, ...)."""
+    return torch._C._functorch.is_functorch_wrapped_tensor(tensor)
+
+
+def _is_real(value) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool)
+
+
 def _check_positive(owner: str, **values):
+    low, high = _PARAMETER_RANGE
     for name, value in values.items():
-        if value is not None and not (math.isfinite(value) and value > 0):
-            raise ValueError(f"{owner}: {name} must be a positive finite number "
-                             f"or None, got {value!r}")
+        if value is not None and not (_is_real(value) and low <= value <= high):
+            raise ValueError(f"{owner}: {name} must be a positive finite number in "
+                             f"[{low:g}, {high:g}] or None, got {value!r}")
+
+
+def _check_dt(model: VehicleModel, dt) -> float:
+    """``dt`` as a float, or a ValueError naming the valid range."""
+    low, high = _PARAMETER_RANGE
+    if not (_is_real(dt) and low <= dt <= high):
+        raise ValueError(f"{type(model).__name__}: dt must be a number of seconds in "
+                         f"[{low:g}, {high:g}], got {dt!r}")
+    return float(dt)
 
 
 @dataclass(frozen=True)
@@ -487,19 +556,21 @@ class DubinsCar(VehicleModel):
 
     def _max_turn_rate(self, v):
         """omega_max(v) and its derivative with respect to v."""
+        # |v| <= _MAX_VALUE, so v * v cannot overflow (torch.hypot would change
+        # the last bit of the limit that the tests hold against this formula)
         norm = torch.sqrt(v * v + _EPSILON_SPEED ** 2)
         return norm / self.turning_radius, v / (norm * self.turning_radius)
 
     def twist(self, u):
-        self.check(u=u)
+        self._check_tensor("input", u, self.input_size)
         v = _saturate(u[..., 0], self.max_speed)
         if self.turning_radius is None:
             return v, u[..., 1]
         w_max = self._max_turn_rate(v)[0]
-        return v, w_max * torch.tanh(u[..., 1] / w_max)
+        return self._checked("the twist", v, w_max * torch.tanh(u[..., 1] / w_max))
 
     def twist_and_jacobian(self, u):
-        self.check(u=u)
+        self._check_tensor("input", u, self.input_size)
         v, dv = _saturate_and_derivative(u[..., 0], self.max_speed)
         if self.turning_radius is None:
             omega, dw_du, dw_dv = u[..., 1], torch.ones_like(v), torch.zeros_like(v)
@@ -511,10 +582,10 @@ class DubinsCar(VehicleModel):
             dw_dv = dwmax_dv * (t - z * dw_du) * dv
         J = torch.stack((torch.stack((dv, torch.zeros_like(v)), -1),
                          torch.stack((dw_dv, dw_du), -1)), -2)
-        return v, omega, J
+        return self._checked("the twist", v, omega, J)
 
     def twist_hessians(self, u):
-        self.check(u=u)
+        self._check_tensor("input", u, self.input_size)
         v, dv, d2v = _saturate_derivatives(u[..., 0], self.max_speed)
         zero = torch.zeros_like(v)
         H_v = torch.stack((torch.stack((d2v, zero), -1), torch.stack((zero, zero), -1)), -2)
@@ -526,9 +597,11 @@ class DubinsCar(VehicleModel):
         w = norm / self.turning_radius  # omega_max(v) and its derivatives in v
         dw = v / (norm * self.turning_radius)
         d2w = _EPSILON_SPEED ** 2 / (norm ** 3 * self.turning_radius)
-        z = u[..., 1] / w
-        t = torch.tanh(z)
+        t = torch.tanh(u[..., 1] / w)
         sech2 = 1 - t * t
+        # z only matters where sech2 > 0 (|z| < 20); elsewhere z * z could
+        # overflow and turn the zero terms into NaN.
+        z = torch.where(sech2 > 0, u[..., 1] / w, 0.0)
         omega = w * t
         F_w = t - z * sech2  # derivatives of w tanh(u/w) in (w, u)
         F_ww = -2 * t * z * z * sech2 / w
@@ -540,9 +613,10 @@ class DubinsCar(VehicleModel):
         H_vv = F_ww * dw_du * dw_du + F_w * (d2w * dv * dv + dw * d2v)
         H_omega = torch.stack((torch.stack((H_vv, F_wu * dw_du), -1),
                                torch.stack((F_wu * dw_du, F_uu), -1)), -2)
-        return v, omega, J, H_v, H_omega
+        return self._checked("the twist", v, omega, J, H_v, H_omega)
 
     def input_for_twist(self, v, omega):
+        self._check_twist(v, omega)
         u_v = _unsaturate(v, self.max_speed)
         v = _saturate(u_v, self.max_speed)
         if self.turning_radius is None:
@@ -567,9 +641,12 @@ class KinematicBicycle(VehicleModel):
     max_speed: float | None = None
 
     def __post_init__(self):
+        if self.wheelbase is None:
+            raise ValueError("KinematicBicycle: wheelbase must be a positive number of "
+                             "meters, got None")
         _check_positive("KinematicBicycle", wheelbase=self.wheelbase,
                         max_speed=self.max_speed)
-        if not 0 < self.max_steering < math.pi / 2:
+        if not (_is_real(self.max_steering) and 0 < self.max_steering < math.pi / 2):
             raise ValueError("KinematicBicycle: max_steering must lie in (0, pi/2) "
                              f"radians, got {self.max_steering!r}")
 
@@ -585,12 +662,13 @@ class KinematicBicycle(VehicleModel):
         return self.wheelbase / math.tan(self.max_steering)
 
     def twist(self, u):
-        self.check(u=u)
+        self._check_tensor("input", u, self.input_size)
         v = _saturate(u[..., 0], self.max_speed)
-        return v, v * torch.tan(_saturate(u[..., 1], self.max_steering)) / self.wheelbase
+        omega = v * torch.tan(_saturate(u[..., 1], self.max_steering)) / self.wheelbase
+        return self._checked("the twist", v, omega)
 
     def twist_and_jacobian(self, u):
-        self.check(u=u)
+        self._check_tensor("input", u, self.input_size)
         v, dv = _saturate_and_derivative(u[..., 0], self.max_speed)
         delta, ddelta = _saturate_and_derivative(u[..., 1], self.max_steering)
         tan = torch.tan(delta)
@@ -599,10 +677,10 @@ class KinematicBicycle(VehicleModel):
                          torch.stack((tan / self.wheelbase * dv,
                                       v * (1 + tan * tan) / self.wheelbase * ddelta),
                                      -1)), -2)
-        return v, omega, J
+        return self._checked("the twist", v, omega, J)
 
     def twist_hessians(self, u):
-        self.check(u=u)
+        self._check_tensor("input", u, self.input_size)
         v, dv, d2v = _saturate_derivatives(u[..., 0], self.max_speed)
         delta, ddelta, d2delta = _saturate_derivatives(u[..., 1], self.max_steering)
         L = self.wheelbase
@@ -616,12 +694,15 @@ class KinematicBicycle(VehicleModel):
         H_omega = torch.stack((torch.stack((tan / L * d2v, mixed), -1),
                                torch.stack((mixed, v / L * sec2 * (2 * tan * ddelta * ddelta
                                                                    + d2delta)), -1)), -2)
-        return v, v * tan / L, J, H_v, H_omega
+        return self._checked("the twist", v, v * tan / L, J, H_v, H_omega)
 
     def input_for_twist(self, v, omega):
+        self._check_twist(v, omega)
         u_v = _unsaturate(v, self.max_speed)
         v = _saturate(u_v, self.max_speed)
-        # Steering that yields omega at speed v; at v = 0 the limit is taken.
-        delta = torch.atan2(torch.where(v < 0, -omega, omega) * self.wheelbase,
-                            v.abs())
+        # Steering that yields omega at speed v; at v = 0 the limit is taken
+        # (and at v = omega = 0 straight ahead, where atan2 has no gradient).
+        y = torch.where(v < 0, -omega, omega) * self.wheelbase
+        rest = (y == 0) & (v == 0)
+        delta = torch.atan2(torch.where(rest, 0.0, y), torch.where(rest, 1.0, v.abs()))
         return torch.stack((u_v, _unsaturate(delta, self.max_steering)), -1)
