@@ -39,9 +39,9 @@ def check_depth(depth: torch.Tensor) -> torch.Tensor:
                          "with depth.float() / 1000)")
     if depth.dim() == 3:
         depth = depth.unsqueeze(1)
-    if depth.dim() != 4 or depth.shape[1] != 1 or depth.shape[0] == 0:
+    if depth.dim() != 4 or depth.shape[1] != 1 or min(depth.shape) == 0:
         raise ValueError(f"depth must have shape (B, 1, H, W) or (B, H, W) with "
-                         f"B >= 1, got {tuple(depth.shape)}")
+                         f"B >= 1, H >= 1 and W >= 1, got {tuple(depth.shape)}")
     return depth
 
 

@@ -22,7 +22,12 @@ from torch import nn
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._depth import check_depth, preprocess_depth
 
-__all__ = ["NetworkOutput", "PerceptionNetwork", "PlannerNetwork", "PlanningHead"]
+__all__ = ["MAX_GOAL_DISTANCE", "NetworkOutput", "PerceptionNetwork", "PlannerNetwork",
+           "PlanningHead"]
+
+MAX_GOAL_DISTANCE = 1e4
+"""The largest |x| or |y| of a goal the networks accept, meters: a local
+planner's goals lie meters away, and far larger values overflow its layers."""
 
 
 class NetworkOutput(NamedTuple):
@@ -154,6 +159,10 @@ class PlannerNetwork(nn.Module):
                 goal, torch.Tensor) else type(goal).__name__)
             raise ValueError(f"goal must be a float tensor of shape ({depth.shape[0]}, 2) "
                              f"(batch of depth, x/y in meters), got {described}")
+        bad = ~torch.isfinite(goal) | (goal.abs() > MAX_GOAL_DISTANCE)
+        if bad.any():
+            raise ValueError(f"goal must be finite and within {MAX_GOAL_DISTANCE:g} m of the "
+                             f"robot in x and y, got {goal[bad][0].item():g}")
         dtype = self.head.goal_encoder.weight.dtype
         config = self.config
         image = preprocess_depth(depth.to(dtype), (config.input_height, config.input_width),
