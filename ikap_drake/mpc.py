@@ -69,12 +69,13 @@ What the gradient drops:
 
 from __future__ import annotations
 
+import numbers
 from typing import NamedTuple
 
 import pypose as pp
 import torch
 
-from ikap_drake.kinematics import VehicleModel, wrap_angle
+from ikap_drake.kinematics import _DTYPES, _MAX_VALUE, VehicleModel, _trusted, wrap_angle
 
 __all__ = [
     "MpcSolution",
@@ -90,6 +91,10 @@ _LINE_SEARCH_STEPS = (1.0, 0.5, 0.25, 0.1, 0.03)
 # a step fails with damping above _DAMPING_MAX.
 _DAMPING_CONVERGED = 1e-3
 _DAMPING_MAX = 1e3
+# The largest |value| of a reference or initial pose (meters, radians): a
+# robot-frame reference 1,000 km away is no plan, and beyond this bound the
+# float32 cost and its curvature would overflow.
+MAX_REFERENCE = 1e6
 
 
 class _StockVehicleSystem(pp.module.NLS):
@@ -164,7 +169,9 @@ def warm_start_inputs(model: VehicleModel, reference: torch.Tensor, dt: float) -
     # An arc of length s turning by 2*half has chord s*sinc(half); a reference
     # behind the robot gives chord < 0, i.e. reversing.
     sinc = torch.sinc(half / torch.pi).clamp_min(0.2)
-    return model.input_for_twist(chord / (dt * sinc), dyaw / dt)
+    # (clamped to the inputs the models accept, for tiny dt)
+    return model.input_for_twist((chord / (dt * sinc)).clamp(-_MAX_VALUE, _MAX_VALUE),
+                                 (dyaw / dt).clamp(-_MAX_VALUE, _MAX_VALUE))
 
 
 def _symmetric_sqrt(weight: torch.Tensor) -> torch.Tensor:
@@ -173,7 +180,11 @@ def _symmetric_sqrt(weight: torch.Tensor) -> torch.Tensor:
 
 
 def _as_weight(value, size: int, name: str) -> torch.Tensor:
-    weight = torch.as_tensor(value, dtype=torch.float64)
+    try:
+        weight = torch.as_tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError, RuntimeError):
+        raise ValueError(f"TrackingMPC: {name} must be a finite ({size},) diagonal or "
+                         f"({size}, {size}) matrix, got {value!r}") from None
     if weight.shape == (size,):
         weight = torch.diag(weight)
     if weight.shape != (size, size) or not torch.isfinite(weight).all():
@@ -192,7 +203,16 @@ def _factor(H, H_fallback, damping):
     indefinite = info != 0
     if indefinite.any():
         damping = damping[indefinite] if torch.is_tensor(damping) else damping
-        factor[indefinite] = torch.linalg.cholesky_ex(H_fallback[indefinite] + damping)[0]
+        fallback, info = torch.linalg.cholesky_ex(H_fallback[indefinite] + damping)
+        # Rounding can leave even that singular (huge, ill-conditioned
+        # problems): then the diagonal, positive since R is.
+        singular = info != 0
+        if singular.any():
+            diagonal = torch.diagonal(H_fallback[indefinite][singular] + (
+                damping[singular] if torch.is_tensor(damping) else damping), dim1=-2, dim2=-1)
+            fallback[singular] = torch.diag_embed(diagonal.clamp_min(
+                torch.finfo(H.dtype).tiny).sqrt())
+        factor[indefinite] = fallback
     return factor
 
 
@@ -238,16 +258,22 @@ class TrackingMPC(torch.nn.Module):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
-        if not dt > 0:
-            raise ValueError(f"TrackingMPC: dt must be positive seconds, got {dt!r}")
+        if not (isinstance(dt, numbers.Real) and not isinstance(dt, bool) and 0 < dt <= 1e6):
+            raise ValueError(f"TrackingMPC: dt must be positive seconds (at most 1e6), "
+                             f"got {dt!r}")
         if solver not in ("batched", "pypose"):
             raise ValueError(f"TrackingMPC: solver must be 'batched' or 'pypose', "
                              f"got {solver!r}")
         if hessian not in ("newton", "gauss-newton"):
             raise ValueError(f"TrackingMPC: hessian must be 'newton' or 'gauss-newton', "
                              f"got {hessian!r}")
-        if int(max_iterations) < 1:
-            raise ValueError("TrackingMPC: max_iterations must be >= 1")
+        if isinstance(max_iterations, bool) or not isinstance(max_iterations, numbers.Integral) \
+                or max_iterations < 1:
+            raise ValueError(f"TrackingMPC: max_iterations must be an integer >= 1, "
+                             f"got {max_iterations!r}")
+        if not (isinstance(tolerance, numbers.Real) and tolerance >= 0):
+            raise ValueError(f"TrackingMPC: tolerance must be a non-negative number of input "
+                             f"units, got {tolerance!r}")
         self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
         self.register_buffer("Q", _as_weight(Q, 3, "Q"))
@@ -283,12 +309,17 @@ class TrackingMPC(torch.nn.Module):
         """
         reference, x_init, u_init = self._check(reference, x_init, u_init)
         if self.solver == "pypose":
-            return self._solve_pypose(reference, x_init, u_init)
-        if not (torch.is_grad_enabled() and reference.requires_grad):
+            solution = self._solve_pypose(reference, x_init, u_init)
+        elif not (torch.is_grad_enabled() and reference.requires_grad):
             with torch.no_grad():
-                return MpcSolution(*self._solve_batched(reference, x_init, u_init,
-                                                        need_gradient=False)[:5])
-        return MpcSolution(*_ImplicitMPC.apply(reference, x_init, u_init, self))
+                solution = MpcSolution(*self._solve_batched(reference, x_init, u_init,
+                                                            need_gradient=False)[:5])
+        else:
+            solution = MpcSolution(*_ImplicitMPC.apply(reference, x_init, u_init, self))
+        if not all(torch.isfinite(value).all() for value in solution[:3]):
+            raise ValueError("TrackingMPC: the solution overflows "
+                             f"{reference.dtype}; the reference, weights or dt are too large")
+        return solution
 
     def _check(self, reference, x_init, u_init):
         if not torch.is_tensor(reference) or reference.ndim != 3 \
@@ -299,23 +330,42 @@ class TrackingMPC(torch.nn.Module):
         if not reference.is_floating_point():
             raise ValueError(f"TrackingMPC: reference must be floating point, got "
                              f"{reference.dtype}")
+        if reference.dtype not in _DTYPES:
+            raise ValueError(f"TrackingMPC: reference must be float32 or float64, got "
+                             f"{reference.dtype} (half precision cannot hold the cost)")
         if not torch.isfinite(reference).all():
             raise ValueError("TrackingMPC: reference contains NaN or inf")
+        if reference.abs().max() > MAX_REFERENCE:
+            raise ValueError(f"TrackingMPC: reference values must lie within "
+                             f"+-{MAX_REFERENCE:g} (m, rad), got "
+                             f"{reference.abs().max().item():g}")
         B, T = reference.shape[0], reference.shape[1] - 1
-        x_init = reference.new_zeros(B, 3) if x_init is None else \
-            torch.as_tensor(x_init).to(reference)
+        if x_init is None:
+            x_init = reference.new_zeros(B, 3)
+        else:
+            try:
+                x_init = torch.as_tensor(x_init).to(reference)
+            except (TypeError, ValueError, RuntimeError):
+                raise ValueError(f"TrackingMPC: x_init must be a tensor of shape (3,) or "
+                                 f"({B}, 3), got {type(x_init).__name__}") from None
         if x_init.shape == (3,):
             x_init = x_init.expand(B, 3)
-        if x_init.shape != (B, 3) or not torch.isfinite(x_init).all():
+        if x_init.shape != (B, 3) or not torch.isfinite(x_init).all() \
+                or x_init.abs().max() > MAX_REFERENCE:
             raise ValueError(f"TrackingMPC: x_init must be finite with shape (3,) or "
-                             f"({B}, 3), got {tuple(x_init.shape)}")
+                             f"({B}, 3) and values within +-{MAX_REFERENCE:g}, got "
+                             f"{tuple(x_init.shape)}")
         if u_init is None:
             with torch.no_grad():
                 u_init = warm_start_inputs(self.model, reference.detach(), self.dt)
-        elif u_init.shape != (B, T, 2) or not torch.isfinite(u_init).all():
-            raise ValueError(f"TrackingMPC: u_init must be finite with shape ({B}, {T}, 2), "
-                             f"got {tuple(u_init.shape)}")
-        return reference, x_init.detach(), u_init.detach().to(reference)
+        elif not (torch.is_tensor(u_init) and u_init.is_floating_point()) \
+                or u_init.shape != (B, T, 2) or not torch.isfinite(u_init).all() \
+                or u_init.abs().max() > _MAX_VALUE:
+            shape = tuple(u_init.shape) if torch.is_tensor(u_init) else type(u_init).__name__
+            raise ValueError(f"TrackingMPC: u_init must be finite with shape ({B}, {T}, 2) "
+                             f"and values within +-{_MAX_VALUE:g}, got {shape}")
+        # (a copy: the solver updates its inputs in place)
+        return reference, x_init.detach(), u_init.detach().to(reference, copy=True)
 
     def _linearise(self, reference, x_init, u, R):
         """Newton system about inputs ``u`` (B, T, 2), with ``R`` the input
@@ -351,6 +401,10 @@ class TrackingMPC(torch.nn.Module):
         solution, for the backward pass (without ``need_gradient`` the samples
         that reach the iteration cap are not linearised again, and their
         factors are left undefined)."""
+        with _trusted():  # inputs checked in forward; overflow is handled here
+            return self._newton(reference, x_init, u, need_gradient)
+
+    def _newton(self, reference, x_init, u, need_gradient):
         B, T = u.shape[:2]
         cost = self.tracking_cost(self.model.rollout(x_init, u, self.dt), u, reference)
         wild = ~torch.isfinite(cost)
@@ -423,6 +477,21 @@ class TrackingMPC(torch.nn.Module):
         return C, -(C @ target.unsqueeze(-1)).squeeze(-1)
 
     def _solve_pypose(self, reference, x_init, u_init):
+        """:meth:`_solve_pypose_steps`; where float32 rounding makes PyPose's
+        Riccati recursion lose positive definiteness, again in float64 (the
+        solution is returned in the reference's dtype)."""
+        try:
+            return self._solve_pypose_steps(reference, x_init, u_init)
+        except torch.linalg.LinAlgError:
+            if reference.dtype == torch.float64:
+                raise ValueError("TrackingMPC: stock PyPose LQR failed (its Riccati recursion "
+                                 "is not positive definite on this reference); use "
+                                 "solver='batched'") from None
+        solution = self._solve_pypose(reference.double(), x_init.double(), u_init.double())
+        return MpcSolution(*(value.to(reference.dtype) for value in solution[:3]),
+                           *solution[3:])
+
+    def _solve_pypose_steps(self, reference, x_init, u_init):
         """Stock pypose.module.LQR Newton steps, then PyPose's differentiable pass."""
         B, N = reference.shape[:2]
         u = torch.cat((u_init, torch.zeros_like(u_init[:, :1])), dim=1)
