@@ -39,9 +39,11 @@ SE(2): the body moves along a circular arc (a line when ``omega = 0``),
 from __future__ import annotations
 
 import abc
+import contextlib
 import functools
 import math
 import numbers
+import threading
 from dataclasses import dataclass
 
 import torch
@@ -77,6 +79,20 @@ _PARAMETER_RANGE = (1e-6, 1e6)
 # The largest |value| of a state (m, rad) or input a model accepts: beyond
 # it, products in the formulas below (v * v, v * dt**3) overflow float32.
 _MAX_VALUE = 1e9
+# Set (per thread) by callers that validate their own inputs and handle
+# overflow, e.g. the MPC's inner loop: the checks below are then skipped.
+_TRUSTED = threading.local()
+
+
+@contextlib.contextmanager
+def _trusted():
+    """Skips the models' input and overflow checks inside the block."""
+    previous = getattr(_TRUSTED, "active", False)
+    _TRUSTED.active = True
+    try:
+        yield
+    finally:
+        _TRUSTED.active = previous
 
 
 def wrap_angle(angle: torch.Tensor) -> torch.Tensor:
@@ -398,13 +414,12 @@ class VehicleModel(abc.ABC):
                              f"{tuple(value.shape)}")
         if value.dtype not in _DTYPES:
             raise ValueError(f"{owner}: {name} must be float32 or float64, got {value.dtype}")
-        if _traced(value):
-            return  # torch.func transforms allow no data-dependent checks
+        if _traced(value) or not value.numel() or value.abs().max() <= _MAX_VALUE:
+            return  # (the comparison is False for NaN)
         if not torch.isfinite(value).all():
             raise ValueError(f"{owner}: {name} contains NaN or inf")
-        if value.numel() and value.abs().max() > _MAX_VALUE:
-            raise ValueError(f"{owner}: {name} values must lie within +-{_MAX_VALUE:g}, got "
-                             f"{value.abs().max().item():g}")
+        raise ValueError(f"{owner}: {name} values must lie within +-{_MAX_VALUE:g}, got "
+                         f"{value.abs().max().item():g}")
 
     def _check_twist(self, v, omega):
         self._check_tensor("speed", v, None)
@@ -508,8 +523,10 @@ class RolloutLinearization:
 
 
 def _traced(tensor: torch.Tensor) -> bool:
-    """Whether ``tensor`` is inside a torch.func transform (vmap, jacrev, ...)."""
-    return torch._C._functorch.is_functorch_wrapped_tensor(tensor)
+    """Whether ``tensor`` is inside a torch.func transform (vmap, jacrev, ...),
+    where data-dependent checks are impossible, or the caller is trusted."""
+    return getattr(_TRUSTED, "active", False) or \
+        torch._C._functorch.is_functorch_wrapped_tensor(tensor)
 
 
 def _is_real(value) -> bool:
@@ -654,7 +671,10 @@ class KinematicBicycle(VehicleModel):
     def from_turning_radius(cls, turning_radius: float, wheelbase: float = 0.5,
                             max_speed: float | None = None) -> "KinematicBicycle":
         """The bicycle whose minimum turning radius is ``turning_radius`` (m)."""
-        _check_positive("KinematicBicycle", turning_radius=turning_radius)
+        if turning_radius is None:
+            raise ValueError("KinematicBicycle: turning_radius must be a positive number of "
+                             "meters, got None")
+        _check_positive("KinematicBicycle", turning_radius=turning_radius, wheelbase=wheelbase)
         return cls(wheelbase, math.atan(wheelbase / turning_radius), max_speed)
 
     @property
