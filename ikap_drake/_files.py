@@ -3,13 +3,14 @@ saves results or reads checkpoints."""
 
 from __future__ import annotations
 
+import hashlib
 import os
 import tempfile
 from pathlib import Path
 
 import torch
 
-__all__ = ["load_weights_only", "write_atomic"]
+__all__ = ["load_weights_only", "tensor_digest", "write_atomic"]
 
 # Where torch's weights-only errors say what is wrong, and the paragraphs that
 # only advise (one advises weights_only=False, which is not for untrusted files).
@@ -35,6 +36,33 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
         Path(temp).unlink(missing_ok=True)
         raise
     return path
+
+
+def tensor_digest(state) -> str:
+    """SHA-256 (hex) of a nested state: dicts (in sorted key order), lists,
+    tuples, tensors (dtype, shape and raw bytes) and plain scalars (their repr),
+    e.g. a state_dict or a whole checkpoint. Equal states give equal digests
+    on any machine of the same byte order; a flipped byte changes it."""
+    digest = hashlib.sha256()
+
+    def visit(value, path: str) -> None:
+        if isinstance(value, dict):
+            digest.update(f"{path}:dict:{len(value)};".encode())
+            for key in sorted(value, key=repr):
+                visit(value[key], f"{path}/{key!r}")
+        elif isinstance(value, (list, tuple)):
+            digest.update(f"{path}:{type(value).__name__}:{len(value)};".encode())
+            for index, item in enumerate(value):
+                visit(item, f"{path}/{index}")
+        elif torch.is_tensor(value):
+            tensor = value.detach().cpu().contiguous()
+            digest.update(f"{path}:tensor:{tensor.dtype}:{tuple(tensor.shape)};".encode())
+            digest.update(tensor.reshape(-1).view(torch.uint8).numpy().tobytes())
+        else:
+            digest.update(f"{path}:{type(value).__name__}:{value!r};".encode())
+
+    visit(state, "")
+    return digest.hexdigest()
 
 
 def load_weights_only(path: str | os.PathLike):

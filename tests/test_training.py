@@ -280,3 +280,62 @@ def test_checkpoint_loading_uses_weights_only(tiny_data, tmp_path, monkeypatch):
     monkeypatch.setattr(_loop.torch, "load", spy)
     load_checkpoint(tmp_path / "run" / "checkpoint.pt")
     assert calls == [True]
+
+
+def test_a_kill_before_the_first_timed_checkpoint_keeps_the_early_steps(
+        tiny_data, tmp_path, monkeypatch):
+    original = UpperLevelObjective.__call__
+    calls = {"n": 0}
+
+    def killed(self, plan, batch):
+        calls["n"] += 1
+        if calls["n"] == 4:
+            raise KeyboardInterrupt  # in step 4, long before checkpoint_seconds (60 s)
+        return original(self, plan, batch)
+
+    monkeypatch.setattr(UpperLevelObjective, "__call__", killed)
+    with pytest.raises(KeyboardInterrupt):
+        train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["step"] == 2  # steps 1, 2, 4, ...
+
+
+def test_damaged_checkpoints_are_refused_naming_the_file(tiny_data, tmp_path):
+    train(tiny_config(tiny_data, tmp_path / "run", max_steps=1), progress=False)
+    path = tmp_path / "run" / "checkpoint.pt"
+    good = bytearray(path.read_bytes())
+    damaged = bytearray(good)
+    for offset in range(len(good) // 3, len(good) // 3 + 8):  # inside the weights
+        damaged[offset] ^= 0xFF
+    path.write_bytes(bytes(damaged))
+    with pytest.raises(CheckpointError, match=f"{path}.*(damaged|corrupted)"):
+        load_checkpoint(path)
+    path.write_bytes(bytes(good))
+    checkpoint = torch.load(path, weights_only=True)
+    checkpoint["state_dict"][next(iter(checkpoint["state_dict"]))].view(-1)[0] += 1e-3
+    torch.save(checkpoint, path)  # a plausible file whose digest no longer fits
+    with pytest.raises(CheckpointError, match="do not match the SHA-256 digest"):
+        load_checkpoint(path)
+
+
+def test_non_finite_plan_is_reported_as_divergence_with_the_step(
+        tiny_data, tmp_path, monkeypatch):
+    original = Planner.forward
+    calls = {"n": 0}
+
+    def diverging(self, depth, goal):
+        plan = original(self, depth, goal)
+        calls["n"] += 1
+        return plan._replace(reference=plan.reference * math.inf) if calls["n"] == 3 else plan
+
+    monkeypatch.setattr(Planner, "forward", diverging)
+    with pytest.raises(TrainingDiverged, match="non-finite plan .* at step 2"):
+        train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
+    assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["step"] == 2
+
+
+def test_cli_resume_of_an_unreadable_checkpoint_gives_a_message(tiny_data, tmp_path):
+    (tmp_path / "run" / "checkpoint.pt").mkdir(parents=True)
+    result = run_cli("--data", str(tiny_data), "--out", str(tmp_path / "run"), "--resume",
+                     "--quiet")
+    assert result.returncode == 1 and "Traceback" not in result.stderr
+    assert "cannot read the checkpoint" in result.stderr and "checkpoint.pt" in result.stderr

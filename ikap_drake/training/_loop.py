@@ -3,7 +3,8 @@
 Run directory layout (all files written atomically, temp + rename)::
 
     <run>/config.json        the TrainConfig of the run
-    <run>/checkpoint.pt      latest training state (see below), every
+    <run>/checkpoint.pt      latest training state (see below): after steps
+                             1, 2, 4, 8, ... (powers of two), then every
                              ``checkpoint_seconds`` and after every epoch
     <run>/planner.pt         the best planner so far (lowest validation U), a
                              planner file of ikap_drake.planning.save_planner
@@ -16,7 +17,9 @@ Run directory layout (all files written atomically, temp + rename)::
 ``torch.load(weights_only=True)``: ``format``, ``version``, ``config`` (the
 TrainConfig as a dict), ``model_args`` (the PlannerConfig as a dict),
 ``state_dict``, ``optimizer``, ``scheduler``, ``step``, ``epoch``,
-``batch_in_epoch``, ``epoch_sums``, ``best_val``, ``history``, ``elapsed``.
+``batch_in_epoch``, ``epoch_sums``, ``best_val``, ``history``, ``elapsed``
+and ``sha256``, the :func:`~ikap_drake._files.tensor_digest` of all the rest,
+checked on load (version 1 files, from before the digest, load unchecked).
 Resuming rebuilds the network from ``model_args``, loads the weights and
 continues with the same item order.
 """
@@ -36,7 +39,8 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ikap_drake._files import load_weights_only, write_atomic
+from ikap_drake._files import load_weights_only, tensor_digest, write_atomic
+from ikap_drake.mpc import MAX_REFERENCE
 from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
 from ikap_drake.planning import Planner, PlannerConfig, PlannerNetwork, save_planner
 from ikap_drake.training._config import TrainConfig, default_data_dir
@@ -45,7 +49,8 @@ from ikap_drake.training._objective import TERMS, VALIDATION_METRICS, UpperLevel
 __all__ = ["CheckpointError", "TrainingDiverged", "load_checkpoint", "train"]
 
 CHECKPOINT_FORMAT = "ikap_drake.training"
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
+_UNCHECKED_VERSIONS = (1,)  # written before checkpoints carried a digest
 # Config fields that may change when a run is resumed; all others must match.
 _RESUMABLE_CHANGES = {"epochs", "max_steps", "device", "workers", "threads",
                       "checkpoint_seconds", "out"}
@@ -57,6 +62,13 @@ class CheckpointError(ValueError):
 
 class TrainingDiverged(RuntimeError):
     """The loss became NaN or infinite; the last good checkpoint is kept."""
+
+
+def _finite_plan(plan) -> bool:
+    """Whether every planned tensor is finite and the reference within the
+    MPC's range."""
+    return all(torch.isfinite(value).all() for value in plan) \
+        and bool(plan.reference.abs().max() <= MAX_REFERENCE)
 
 
 def _save_torch(path: Path, obj) -> None:
@@ -76,14 +88,25 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         checkpoint = load_weights_only(path)
     except FileNotFoundError:
         raise CheckpointError(f"no checkpoint at {path}") from None
+    except OSError as error:
+        raise CheckpointError(f"cannot read the checkpoint {path}: "
+                              f"{error.strerror or error}") from None
     except ValueError as error:
         raise CheckpointError(f"{path} is not a readable training checkpoint (truncated or "
                               f"corrupted?): {error}") from None
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise CheckpointError(f"{path} is not an ikap_drake training checkpoint")
-    if checkpoint.get("version") != CHECKPOINT_VERSION:
-        raise CheckpointError(f"{path} has checkpoint version {checkpoint.get('version')!r}; "
-                              f"this ikap_drake reads version {CHECKPOINT_VERSION}")
+    version = checkpoint.get("version")
+    if version not in (CHECKPOINT_VERSION, *_UNCHECKED_VERSIONS):
+        raise CheckpointError(f"{path} has checkpoint version {version!r}; this ikap_drake "
+                              f"reads versions {CHECKPOINT_VERSION} and "
+                              f"{', '.join(map(str, _UNCHECKED_VERSIONS))}")
+    if version == CHECKPOINT_VERSION:
+        stored = checkpoint.pop("sha256", None)
+        if stored != tensor_digest(checkpoint):
+            raise CheckpointError(f"{path} is damaged: its contents do not match the "
+                                  f"SHA-256 digest stored in it (resume from a backup or "
+                                  f"start afresh with another --out)")
     missing = {"config", "model_args", "state_dict", "optimizer", "scheduler", "step",
                "epoch", "batch_in_epoch", "epoch_sums", "best_val", "history",
                "elapsed"} - set(checkpoint)
@@ -200,6 +223,9 @@ def _validate(planner, objective, dataset, indices, config, device) -> dict[str,
     for batch in loader:
         batch = _to_device(batch, device)
         plan = planner(batch["depth"], batch["goal_B"])
+        if not _finite_plan(plan):
+            raise TrainingDiverged("the network plans NaN, inf or beyond "
+                                   f"{MAX_REFERENCE:g} m on validation items")
         values = {**objective(plan, batch), **objective.metrics(plan, batch)}
         for name, value in values.items():
             sums[f"val_{name}"] += value.sum().item()
@@ -295,14 +321,15 @@ def _train(config, ddp, resume, progress, command):
 
     def save_checkpoint():
         if ddp.master:
-            _save_torch(checkpoint_path, {
+            state = {
                 "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
                 "config": config.to_dict(), "model_args": model_args.to_dict(),
                 "state_dict": network.state_dict(), "optimizer": optimizer.state_dict(),
                 "scheduler": scheduler.state_dict(), "step": step, "epoch": epoch,
                 "batch_in_epoch": batch_in_epoch, "epoch_sums": dict(epoch_sums),
                 "best_val": best_val, "history": history,
-                "elapsed": elapsed + time.perf_counter() - started})
+                "elapsed": elapsed + time.perf_counter() - started}
+            _save_torch(checkpoint_path, {**state, "sha256": tensor_digest(state)})
 
     started = time.perf_counter()
     last_checkpoint = started
@@ -320,6 +347,11 @@ def _train(config, ddp, resume, progress, command):
         for batch in loader:
             batch = _to_device(batch, device)
             plan = model(batch["depth"], batch["goal_B"])
+            if not _finite_plan(plan):
+                raise TrainingDiverged(
+                    f"non-finite plan (NaN, inf or beyond {MAX_REFERENCE:g} m) at step "
+                    f"{step}; the last good checkpoint is {checkpoint_path} (resume it with "
+                    "--resume, e.g. with a lower --lr)")
             terms = objective(plan, batch)
             loss = terms["total"].mean()
             if not torch.isfinite(loss):  # .item() here waits for the device
@@ -341,7 +373,10 @@ def _train(config, ddp, resume, progress, command):
             samples += config.batch_size
             bar.update()
             bar.set_postfix(loss=f"{means[0].item():.3f}", epoch=epoch)
-            if time.perf_counter() - last_checkpoint > config.checkpoint_seconds:
+            # Early steps are cheap to lose but a run killed before its first
+            # timed checkpoint would lose everything: steps 1, 2, 4, ... too.
+            if step & (step - 1) == 0 or \
+                    time.perf_counter() - last_checkpoint > config.checkpoint_seconds:
                 save_checkpoint()
                 last_checkpoint = time.perf_counter()
             if step >= total_steps:
