@@ -19,10 +19,13 @@ from __future__ import annotations
 import argparse
 import math
 import re
+import tempfile
+from pathlib import Path
 
 from ikap_drake.worlds import WORLD_FAMILIES
 
-__all__ = ["env_names", "non_negative_int", "positive_float", "positive_int", "resolution"]
+__all__ = ["env_names", "int_in", "float_in", "non_negative_int", "output_dir",
+           "positive_float", "positive_int", "resolution", "torch_device"]
 
 
 def _number(text: str, kind, what: str):
@@ -73,3 +76,63 @@ def env_names(text: str) -> tuple[str, ...]:
         raise argparse.ArgumentTypeError(f"envs must be distinct names among "
                                          f"{', '.join(WORLD_FAMILIES)}, got {text!r}")
     return names
+
+
+def int_in(low: int, high: int):
+    """The type of an integer in [low, high] (bounded counts and sizes)."""
+    def parse(text: str) -> int:
+        value = _number(text, int, f"an integer in [{low}, {high}]")
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"must be an integer in [{low}, {high}], "
+                                             f"got {text!r}")
+        return value
+    parse.__name__ = f"integer in [{low}, {high}]"
+    return parse
+
+
+def float_in(low: float, high: float):
+    """The type of a finite number in [low, high] (bounded lengths, durations)."""
+    def parse(text: str) -> float:
+        value = _number(text, float, f"a number in [{low:g}, {high:g}]")
+        if not (math.isfinite(value) and low <= value <= high):
+            raise argparse.ArgumentTypeError(f"must be a number in [{low:g}, {high:g}], "
+                                             f"got {text!r}")
+        return value
+    parse.__name__ = f"number in [{low:g}, {high:g}]"
+    return parse
+
+
+def torch_device(text: str) -> str:
+    """A torch device this machine has: ``cpu``, ``cuda``, ``cuda:N`` or ``mps``."""
+    import torch
+
+    cuda = torch.cuda.device_count() if torch.cuda.is_available() else 0
+    mps = getattr(torch.backends, "mps", None) is not None and torch.backends.mps.is_available()
+    valid = ["cpu"] + (["cuda", f"cuda:0..{cuda - 1}"] if cuda else []) + (["mps"] if mps else [])
+    try:
+        device = torch.device(text)
+    except (RuntimeError, TypeError, ValueError):
+        device = None
+    if device is None or not (
+            device.type == "cpu" and device.index in (None, 0)
+            or device.type == "cuda" and cuda and (device.index or 0) < cuda
+            or device.type == "mps" and mps):
+        raise argparse.ArgumentTypeError(f"device must be one this machine has: "
+                                         f"{', '.join(valid)}; got {text!r}")
+    return text
+
+
+def output_dir(text: str) -> Path:
+    """A folder to write into: created if missing, checked by writing a probe."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text!r} is a file; give a folder to write into")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path, prefix=".write_probe."):
+            pass
+    except OSError as error:
+        raise argparse.ArgumentTypeError(f"cannot write into {text!r} "
+                                         f"({error.strerror or error}); give a writable "
+                                         f"folder") from None
+    return path

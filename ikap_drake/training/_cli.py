@@ -23,9 +23,13 @@ examples:
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
+from pathlib import Path
 
+from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
+                                  torch_device)
 from ikap_drake.planning import PRESETS
 from ikap_drake.training._config import PLANNERS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
@@ -41,23 +45,51 @@ def _parser() -> argparse.ArgumentParser:
         help="ikap: bi-level, through the Dubins-car MPC; iplanner: the baseline, no MPC "
              "(default: ikap)")
     add("--preset", choices=tuple(PRESETS), help="network preset (default: cpu)")
-    add("--config", metavar="FILE", help="JSON object of TrainConfig fields "
-        "(see ikap_drake/training/_config.py); flags override it")
+    add("--config", metavar="FILE", type=_config,
+        help="JSON object of TrainConfig fields, a file or inline "
+             "(see ikap_drake/training/_config.py); flags override it")
     add("--data", metavar="DIR", help="dataset made by `python -m ikap_drake.data generate` "
         "(default: the embedded default dataset, generated into the cache once)")
     add("--out", metavar="DIR", help="run directory (default: runs/<planner>__<preset>__s<seed>)")
-    add("--epochs", type=int, help="passes over the training items (default: 10)")
-    add("--max-steps", type=int, help="stop after this many optimiser steps")
-    add("--batch-size", type=int, help="items per step over all processes (default: 64)")
-    add("--lr", type=float, help="peak AdamW learning rate (default: 2e-3)")
-    add("--seed", type=int, help="seed of the initialisation and item order (default: 0)")
-    add("--device", help="torch device, e.g. cpu, cuda, cuda:1 (default: cpu)")
-    add("--workers", type=int, help="DataLoader worker processes (default: 0)")
-    add("--threads", type=int, help="torch CPU threads (default: torch's choice)")
+    add("--epochs", type=positive_int, help="passes over the training items (default: 10)")
+    add("--max-steps", type=positive_int, help="stop after this many optimiser steps")
+    add("--batch-size", type=int,
+        help="items per step over all processes, >= 1 (default: 64)")
+    add("--lr", type=positive_float, help="peak AdamW learning rate (default: 2e-3)")
+    add("--seed", type=non_negative_int,
+        help="seed of the initialisation and item order, >= 0 (default: 0)")
+    add("--device", type=torch_device,
+        help="torch device, e.g. cpu, cuda, cuda:1 (default: cpu)")
+    add("--workers", type=non_negative_int, help="DataLoader worker processes (default: 0)")
+    add("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
     add("--resume", action="store_true",
         help="continue the run in --out from its checkpoint.pt")
     add("--quiet", action="store_true", help="no progress bars")
     return parser
+
+
+def _config(text: str) -> TrainConfig:
+    """``--config``: a JSON file, or a JSON object given inline."""
+    inline = text.lstrip().startswith("{")
+    source = "the inline config" if inline else f"config file {text}"
+    try:
+        try:
+            raw = text if inline else Path(text).read_text()
+        except (OSError, UnicodeDecodeError) as error:
+            raise ValueError(f"cannot read {source}: "
+                             f"{getattr(error, 'strerror', None) or error}") from None
+        try:
+            data = json.loads(raw)
+        except json.JSONDecodeError as error:
+            raise ValueError(f"{source} is not valid JSON: {error}") from None
+        if isinstance(data, dict) and not isinstance(data.get("network", {}), dict):
+            raise ValueError(f"network must be an object of PlannerConfig fields, got "
+                             f"{data['network']!r}")
+        return TrainConfig.from_dict(data)
+    except (TypeError, ValueError) as error:  # a field of the wrong type: TypeError
+        raise argparse.ArgumentTypeError(f"{error} (expected a JSON object of TrainConfig "
+                                         f"fields, e.g. '{{\"network\": "
+                                         f"{{\"num_keypoints\": 4}}}}')") from None
 
 
 _FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
@@ -68,11 +100,11 @@ def main(argv: list[str] | None = None) -> None:
     parser = _parser()
     args = parser.parse_args(argv)
     try:
-        config = TrainConfig.from_json_file(args.config) if args.config else TrainConfig()
+        config = args.config or TrainConfig()
         changes = {name: getattr(args, name) for name in _FLAG_FIELDS
                    if getattr(args, name) is not None}
         config = config.replace(**changes)
-    except ValueError as error:
+    except (TypeError, ValueError) as error:
         parser.error(str(error))
     command = shlex.join(["python", "-m", "ikap_drake.training",
                           *(sys.argv[1:] if argv is None else argv)])
