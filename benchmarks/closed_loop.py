@@ -31,7 +31,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake.cli_types import positive_float, positive_int, resolution
+from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
 from ikap_drake.planning import Planner, PlannerNetwork, preset
 from ikap_drake.systems import DepthCameraConfig, MonitorConfig, ScriptedPlanner
@@ -48,7 +48,7 @@ def parse_args(argv=None):
                         help="world family (default forest)")
     parser.add_argument("--world-size", type=positive_float, default=30.0,
                         help="side of the world, meters (default 30)")
-    parser.add_argument("--seed", type=int, default=0,
+    parser.add_argument("--seed", type=non_negative_int, default=0,
                         help="world, start/goal and network seed (default 0)")
     parser.add_argument("--duration", type=positive_float, default=20.0,
                         help="simulated seconds per episode (default 20)")

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ikap_drake.cli_types import resolution
+from ikap_drake.cli_types import non_negative_int, positive_int, resolution
 from ikap_drake.data import generate, read_manifest
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
 from ikap_drake.worlds import load_world, make_world
@@ -55,12 +55,12 @@ def _pure_rendering(root: Path, camera: DepthCameraConfig) -> tuple[float, float
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--frames", type=int, default=500, help="frames per env (default 500)")
-    parser.add_argument("--worlds-per-env", type=int, default=2,
+    parser.add_argument("--frames", type=positive_int, default=500, help="frames per env (default 500)")
+    parser.add_argument("--worlds-per-env", type=positive_int, default=2,
                         help="worlds per env (default 2: 250 frames per world, as the "
                              "default dataset)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--repeats", type=int, default=3,
+    parser.add_argument("--seed", type=non_negative_int, default=0)
+    parser.add_argument("--repeats", type=positive_int, default=3,
                         help="alternating end-to-end / rendering runs; medians are reported")
     parser.add_argument("--resolution", type=resolution, default=(160, 90),
                         help="training resolution WxH (default 160x90)")

@@ -18,6 +18,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ikap_drake.cli_types import positive_int
 from ikap_drake.evaluation import (Runner, default_configs, parse_planner_specs,
                                    run_navigation)
 
@@ -25,8 +26,8 @@ from ikap_drake.evaluation import (Runner, default_configs, parse_planner_specs,
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--pairs", type=int, default=3, help="pairs per env (default 3)")
-    parser.add_argument("--workers", type=int, default=2, help="workers to compare (default 2)")
+    parser.add_argument("--pairs", type=positive_int, default=3, help="pairs per env (default 3)")
+    parser.add_argument("--workers", type=positive_int, default=2, help="workers to compare (default 2)")
     parser.add_argument("--planners", nargs="+", help="NAME=PATH items (default: shipped)")
     args = parser.parse_args()
     planners = parse_planner_specs(args.planners)

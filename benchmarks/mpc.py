@@ -38,6 +38,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import ikap_drake
+from ikap_drake.cli_types import positive_int
 from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.kinematics import DubinsCar
 from ikap_drake.mpc import TrackingMPC, stock_pypose_mpc
@@ -139,16 +140,13 @@ def main():
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sets", nargs="+", default=["ikap", "iplanner", "synthetic"],
                         choices=["ikap", "iplanner", "synthetic"])
-    parser.add_argument("--batch", type=int, nargs="+", default=[1, 64, 256])
-    parser.add_argument("--horizon", type=int, nargs="+", default=[20, 25, 50])
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--repeats", type=int, default=5, help="timed repeats (best of)")
-    parser.add_argument("--stock-samples", type=int, default=2,
+    parser.add_argument("--batch", type=positive_int, nargs="+", default=[1, 64, 256])
+    parser.add_argument("--horizon", type=positive_int, nargs="+", default=[20, 25, 50])
+    parser.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
+    parser.add_argument("--repeats", type=positive_int, default=5, help="timed repeats (best of)")
+    parser.add_argument("--stock-samples", type=positive_int, default=2,
                         help="samples timed for the looped stock MPC, scaled to B")
     args = parser.parse_args()
-    if min(args.batch + args.horizon + args.threads) < 1 or args.repeats < 1 \
-            or args.stock_samples < 1:
-        parser.error("batch sizes, horizons, threads, repeats and stock samples must be >= 1")
     largest = max(args.batch)
     keypoints = {"synthetic": synthetic_keypoints(largest)}
     if {"ikap", "iplanner"} & set(args.sets):

@@ -22,7 +22,8 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from ikap_drake.cli_types import resolution
+from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int, resolution,
+                                  torch_device)
 from ikap_drake.planning import PRESETS, Planner, PlannerNetwork, preset
 
 TARGET_MS = 10.0  # the target for the cpu preset on one thread
@@ -78,21 +79,19 @@ def main(argv=None):
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--presets", nargs="+", default=["cpu", "paper"],
                         choices=sorted(PRESETS), help="presets to time")
-    parser.add_argument("--threads", nargs="+", type=int, default=[1, 2],
+    parser.add_argument("--threads", nargs="+", type=positive_int, default=[1, 2],
                         help="torch.set_num_threads values (default: 1 2)")
     parser.add_argument("--cpu-raw", type=resolution, default=(160, 90),
                         metavar="WxH", help="raw depth size for cpu (default 160x90)")
     parser.add_argument("--paper-raw", type=resolution, default=(640, 360),
                         metavar="WxH", help="raw depth size for paper (default 640x360)")
-    parser.add_argument("--warmup", type=int, default=5, help="untimed calls per case")
-    parser.add_argument("--repeats", type=int, default=300, help="timed calls per case")
-    parser.add_argument("--max-seconds", type=float, default=15.0,
+    parser.add_argument("--warmup", type=non_negative_int, default=5, help="untimed calls per case")
+    parser.add_argument("--repeats", type=positive_int, default=300, help="timed calls per case")
+    parser.add_argument("--max-seconds", type=positive_float, default=15.0,
                         help="stop a case after this long (at least 10 calls)")
-    parser.add_argument("--device", default="cpu", help="torch device (cpu, cuda)")
-    parser.add_argument("--seed", type=int, default=0, help="weights and depth seed")
+    parser.add_argument("--device", type=torch_device, default="cpu", help="torch device (cpu, cuda)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="weights and depth seed")
     args = parser.parse_args(argv)
-    if min(args.threads) < 1 or args.repeats < 1 or args.warmup < 0:
-        parser.error("--threads and --repeats must be >= 1, --warmup >= 0")
     device = torch.device(args.device)
     raw_sizes = {"cpu": args.cpu_raw, "paper": args.paper_raw}
 

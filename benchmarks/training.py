@@ -25,6 +25,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import ikap_drake
+from ikap_drake.cli_types import positive_int
 from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.planning import Planner, PlannerNetwork
 from ikap_drake.training import TrainConfig, UpperLevelObjective
@@ -75,12 +76,10 @@ def interleaved(batch: dict, weights: dict | None, repeats: int):
 def main():
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--batch", type=int, default=64)
-    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
-    parser.add_argument("--repeats", type=int, default=15)
+    parser.add_argument("--batch", type=positive_int, default=64)
+    parser.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
+    parser.add_argument("--repeats", type=positive_int, default=15)
     args = parser.parse_args()
-    if args.batch < 1 or args.repeats < 1 or min(args.threads) < 1:
-        parser.error("--batch, --repeats and --threads must be >= 1")
     with tempfile.TemporaryDirectory() as root:
         generate(f"{root}/data", envs=("forest", "garage", "indoor", "campus"),
                  frames_per_env=max(8, args.batch // 4), worlds_per_env=1, seed=0,

@@ -31,11 +31,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake.cli_types import positive_float
+from ikap_drake.cli_types import non_negative_int, output_dir, positive_float, positive_int
 from ikap_drake.diagrams import (CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig,
                                  build_closed_loop, plot_episode, run_episode,
                                  save_meshcat_replay, write_bytes_atomic)
-from ikap_drake.planning import Planner, PlannerNetwork, load_planner, preset
+from ikap_drake.planning import Planner, PlannerFileError, PlannerNetwork, load_planner, preset
 from ikap_drake.systems import ScriptedPlanner
 from ikap_drake.worlds import make_world, sample_start_goal
 
@@ -45,7 +45,8 @@ def parse_args(argv=None):
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--planner", default="scripted",
                         help="'scripted' (default), 'untrained' or a planner file")
-    parser.add_argument("--seed", type=int, default=0, help="world and start/goal seed")
+    parser.add_argument("--seed", type=non_negative_int, default=0,
+                        help="world and start/goal seed")
     parser.add_argument("--world-size", type=positive_float, default=30.0,
                         help="side of the square world, meters (>= 8; default 30)")
     parser.add_argument("--plant", choices=PLANTS, default="bicycle", help="vehicle model")
@@ -58,20 +59,27 @@ def parse_args(argv=None):
     parser.add_argument("--min-distance", type=positive_float, default=10.0,
                         help="straight-line start-goal distance, meters (default 10)")
     parser.add_argument("--out", type=Path, default=Path("runs/forest_example"),
-                        help="output folder")
+                        help="output folder (created; must be writable)")
     parser.add_argument("--meshcat", action="store_true",
                         help="show the run in Meshcat (localhost) and write HTML replays")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads (default 1)")
+    parser.add_argument("--threads", type=positive_int, default=1,
+                        help="torch threads (default 1)")
     args = parser.parse_args(argv)
-    if args.seed < 0:
-        parser.error(f"--seed must be >= 0, got {args.seed}")
-    if args.world_size < 8:
-        parser.error(f"--world-size must be at least 8 m, got {args.world_size}")
-    if args.threads < 1:
-        parser.error(f"--threads must be >= 1, got {args.threads}")
-    if args.planner not in ("scripted", "untrained") and not Path(args.planner).is_file():
-        parser.error(f"--planner must be 'scripted', 'untrained' or an existing planner "
-                     f"file, got {args.planner!r}")
+    if not 8 <= args.world_size <= 200:
+        parser.error(f"--world-size must be 8 to 200 m, got {args.world_size}")
+    if args.planner not in ("scripted", "untrained"):
+        valid = "'scripted', 'untrained' or a planner file"
+        if not Path(args.planner).is_file():
+            parser.error(f"--planner must be {valid}, got {args.planner!r}")
+        try:
+            load_planner(args.planner)
+        except (OSError, PlannerFileError) as error:
+            parser.error(f"--planner must be {valid}; {args.planner!r} is not readable: "
+                         f"{error}")
+    try:
+        output_dir(str(args.out))
+    except argparse.ArgumentTypeError as error:
+        parser.error(f"argument --out: {error}")
     return args
 
 

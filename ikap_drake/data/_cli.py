@@ -22,11 +22,12 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from ikap_drake.cli_types import env_names, positive_float, positive_int, resolution
+from ikap_drake.cli_types import (env_names, float_in, int_in, non_negative_int, positive_int,
+                                  resolution)
 from ikap_drake.data._format import read_manifest
-from ikap_drake.data._generate import DEFAULT_ENVS, generate
+from ikap_drake.data._generate import DEFAULT_ENVS, MAX_FRAMES_PER_ENV, generate
 from ikap_drake.systems import DepthCameraConfig
-from ikap_drake.worlds import DEFAULT_WORLD_SIZE
+from ikap_drake.worlds import DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -36,9 +37,10 @@ def _parser() -> argparse.ArgumentParser:
     gen = commands.add_parser("generate", help="generate or resume a dataset")
     gen.add_argument("--envs", type=env_names, default=DEFAULT_ENVS,
                      help="comma-separated env names (default: all four)")
-    gen.add_argument("--frames", type=positive_int, default=1000,
-                     help="frames PER ENV (default 1000)")
-    gen.add_argument("--seed", type=int, default=0, help="base seed of the worlds (default 0)")
+    gen.add_argument("--frames", type=int_in(1, MAX_FRAMES_PER_ENV), default=1000,
+                     help=f"frames PER ENV, at most {MAX_FRAMES_PER_ENV:,} (default 1000)")
+    gen.add_argument("--seed", type=non_negative_int, default=0,
+                     help="base seed of the worlds (default 0)")
     gen.add_argument("--out", type=Path, required=True, help="dataset directory")
     gen.add_argument("--workers", type=positive_int, default=1,
                      help="processes, each with its own Drake Diagram (default 1)")
@@ -46,8 +48,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="distinct worlds per env (default 4)")
     gen.add_argument("--resolution", type=resolution, default=(160, 90),
                      help="depth image WIDTHxHEIGHT (default 160x90; the paper: 640x360)")
-    gen.add_argument("--world-size", type=positive_float, default=DEFAULT_WORLD_SIZE,
-                     help=f"side of each square world in meters (default {DEFAULT_WORLD_SIZE:g})")
+    gen.add_argument("--world-size", type=float_in(8.0, MAX_WORLD_SIZE),
+                     default=DEFAULT_WORLD_SIZE,
+                     help=f"side of each square world in meters, 8 to {MAX_WORLD_SIZE:g} "
+                          f"(default {DEFAULT_WORLD_SIZE:g})")
     gen.add_argument("--shard-size", type=positive_int, default=256,
                      help="frames per shard (default 256)")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")

@@ -30,13 +30,16 @@ from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEP
                                      encode_depth, file_sha256, npz_bytes, read_manifest,
                                      world_seed, write_file, write_manifest)
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import (DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, WORLD_FAMILIES,
-                               compute_esdf, make_world)
+from ikap_drake.worlds import (DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE,
+                               WORLD_FAMILIES, compute_esdf, make_world)
 
-__all__ = ["DEFAULT_ENVS", "GenerationSettings", "generate"]
+__all__ = ["DEFAULT_ENVS", "MAX_FRAMES_PER_ENV", "GenerationSettings", "generate"]
 
 DEFAULT_ENVS = ("forest", "garage", "indoor", "campus")
 _MAX_DEPTH_FOR_UINT16 = 65.0
+MAX_FRAMES_PER_ENV = 10_000_000
+"""The most frames per env of one dataset (288 GB of 160x90 depth): the
+manifest lists every shard, so a count far beyond it would exhaust memory."""
 
 
 @dataclass(frozen=True)
@@ -74,17 +77,22 @@ class GenerationSettings:
                              f"{', '.join(sorted(WORLD_FAMILIES))}")
         if len(set(self.envs)) != len(self.envs):
             raise ValueError(f"env names repeat: {list(self.envs)}")
-        if not (isinstance(self.frames_per_env, (int, np.integer)) and self.frames_per_env >= 1):
-            raise ValueError(f"frames per env must be a positive integer, got "
-                             f"{self.frames_per_env!r} (zero frames make no dataset)")
+        if not (isinstance(self.frames_per_env, (int, np.integer))
+                and 1 <= self.frames_per_env <= MAX_FRAMES_PER_ENV):
+            raise ValueError(f"frames per env must be an integer in [1, {MAX_FRAMES_PER_ENV}], "
+                             f"got {self.frames_per_env!r} (zero frames make no dataset)")
         if not (isinstance(self.worlds_per_env, (int, np.integer)) and
                 1 <= self.worlds_per_env <= self.frames_per_env):
             raise ValueError(f"worlds per env must be between 1 and frames per env "
                              f"({self.frames_per_env}), got {self.worlds_per_env!r}")
         if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.shard_size < 1:
-            raise ValueError(f"shard size must be >= 1, got {self.shard_size!r}")
+        if not (isinstance(self.shard_size, (int, np.integer)) and self.shard_size >= 1):
+            raise ValueError(f"shard size must be an integer >= 1, got {self.shard_size!r}")
+        if not (isinstance(self.world_size, (int, float, np.floating, np.integer))
+                and self.world_size <= MAX_WORLD_SIZE):
+            raise ValueError(f"world size must be at most {MAX_WORLD_SIZE:g} m, got "
+                             f"{self.world_size!r}")
         if self.camera.depth_max > _MAX_DEPTH_FOR_UINT16:
             raise ValueError(f"depth_max {self.camera.depth_max} m does not fit the uint16 "
                              f"millimetre encoding (max {_MAX_DEPTH_FOR_UINT16} m)")

@@ -47,7 +47,8 @@ import torch
 
 import ikap_drake
 from ikap_drake._files import write_atomic
-from ikap_drake.cli_types import env_names, non_negative_int, positive_float, positive_int
+from ikap_drake.cli_types import (env_names, non_negative_int, output_dir, positive_float,
+                                  positive_int)
 from ikap_drake.evaluation import _plots, _report
 from ikap_drake.evaluation._config import ENVS, default_configs
 from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
@@ -160,15 +161,13 @@ def _write_json(path: Path, data: dict) -> None:
 
 
 def _check_out(out: Path) -> None:
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {out} is a file; give a folder")
-    out.mkdir(parents=True, exist_ok=True)
-    probe = out / ".write_probe"
     try:
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as error:
-        raise ValueError(f"--out {out} is not writable: {error}") from None
+        output_dir(str(out))
+    except argparse.ArgumentTypeError as error:
+        raise ValueError(f"--out: {error}") from None
+    cache = out / "episodes.jsonl"
+    if cache.exists() and not cache.is_file():
+        raise ValueError(f"--out: {cache} is not a file; remove it or give another folder")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -14,7 +14,8 @@
 
 from ikap_drake.worlds._esdf import (DEFAULT_ESDF_RESOLUTION, Esdf, compute_esdf, crop_esdf,
                                      sample_esdf)
-from ikap_drake.worlds._families import DEFAULT_WORLD_SIZE, WORLD_FAMILIES, make_world
+from ikap_drake.worlds._families import (DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE, WORLD_FAMILIES,
+                                         make_world)
 from ikap_drake.worlds._planning import (DEFAULT_ROBOT_RADIUS, PlanningGrid, StartGoal, astar,
                                          make_planning_grid, sample_start_goal)
 from ikap_drake.worlds._scene import WorldGeometry, obstacle_instances, register_world
@@ -22,7 +23,7 @@ from ikap_drake.worlds._world import Box, Cylinder, World, load_world, save_worl
 
 __all__ = [
     "Box", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE",
-    "Esdf", "PlanningGrid", "StartGoal", "WORLD_FAMILIES", "World", "WorldGeometry", "astar",
+    "Esdf", "MAX_WORLD_SIZE", "PlanningGrid", "StartGoal", "WORLD_FAMILIES", "World", "WorldGeometry", "astar",
     "compute_esdf", "crop_esdf", "load_world", "make_planning_grid", "make_world",
     "obstacle_instances", "register_world", "sample_esdf", "sample_start_goal", "save_world",
 ]

@@ -23,10 +23,12 @@ import numpy as np
 
 from ikap_drake.worlds._world import Box, Cylinder, Primitive, World
 
-__all__ = ["DEFAULT_WORLD_SIZE", "WORLD_FAMILIES", "make_world"]
+__all__ = ["DEFAULT_WORLD_SIZE", "MAX_WORLD_SIZE", "WORLD_FAMILIES", "make_world"]
 
 DEFAULT_WORLD_SIZE = 30.0
 _MIN_WORLD_SIZE = 8.0
+MAX_WORLD_SIZE = 200.0
+"""The largest world side, meters: its 5 cm ESDF holds 16 M cells (64 MB)."""
 _WALL_THICKNESS = 0.2
 
 
@@ -302,7 +304,7 @@ def make_world(family: str, seed: int, *, size: float = DEFAULT_WORLD_SIZE) -> W
     Args:
         family: one of :data:`WORLD_FAMILIES` (forest, garage, indoor, campus).
         seed: any non-negative integer; same seed, same world.
-        size: side of the square drivable region, meters (>= 8).
+        size: side of the square drivable region, meters (8 to 200).
 
     Raises:
         ValueError: for an unknown family, a negative seed or a too small size.
@@ -312,6 +314,8 @@ def make_world(family: str, seed: int, *, size: float = DEFAULT_WORLD_SIZE) -> W
                          f"{', '.join(sorted(WORLD_FAMILIES))}")
     if not (isinstance(seed, (int, np.integer)) and seed >= 0):
         raise ValueError(f"world seed must be a non-negative integer, got {seed!r}")
-    if not (math.isfinite(size) and size >= _MIN_WORLD_SIZE):
-        raise ValueError(f"world size must be at least {_MIN_WORLD_SIZE} m, got {size!r}")
+    if not (isinstance(size, (int, float, np.floating, np.integer)) and math.isfinite(size)
+            and _MIN_WORLD_SIZE <= size <= MAX_WORLD_SIZE):
+        raise ValueError(f"world size must be at least {_MIN_WORLD_SIZE} m and at most "
+                         f"{MAX_WORLD_SIZE} m, got {size!r}")
     return WORLD_FAMILIES[family](int(seed), size=float(size))
