@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake._workers import die_with_parent, exit_if_orphaned
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEPTH_NO_RETURN,
                                      DEPTH_TOO_CLOSE, DEPTH_UNIT, MANIFEST, DatasetError,
@@ -216,6 +217,12 @@ def _world_tasks(root: Path, manifest: dict, settings: GenerationSettings) -> li
     return tasks
 
 
+def _write(path: Path, data: bytes) -> str:
+    """:func:`write_file`, unless this is a worker whose parent is gone."""
+    exit_if_orphaned()
+    return write_file(path, data)
+
+
 def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> None:
     """Produces a world's files and unfinished shards, reporting each one."""
     root = Path(root)
@@ -223,8 +230,8 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
     world = make_world(task.env, task.seed, size=settings.world_size)
     esdf = compute_esdf(world, resolution=settings.esdf_resolution)
     if task.write_world_files:
-        world_sha = write_file(root / f"worlds/{task.name}.json", world.to_json().encode())
-        esdf_sha = write_file(root / f"worlds/{task.name}_esdf.npz", npz_bytes(
+        world_sha = _write(root / f"worlds/{task.name}.json", world.to_json().encode())
+        esdf_sha = _write(root / f"worlds/{task.name}_esdf.npz", npz_bytes(
             {"values": esdf.values, "origin_W": esdf.origin_W,
              "resolution": np.float64(esdf.resolution)}))
         report(("world", task.world_id, world_sha, esdf_sha))
@@ -242,7 +249,7 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
                 report(("frames", 16))
         report(("frames", count % 16))
         frames = slice(start, start + count)
-        sha = write_file(root / file, npz_bytes({
+        sha = _write(root / file, npz_bytes({
             "depth": encode_depth(depth), "X_WB": plan.X_WB[frames],
             "goals_B": plan.goals_B[frames],
             "goal_kind": plan.goal_kind[frames],
@@ -264,8 +271,9 @@ def _renderer(camera: DepthCameraConfig) -> DepthRenderer:
 _report_queue = None
 
 
-def _init_worker(report_queue) -> None:
+def _init_worker(report_queue, parent_pid: int) -> None:
     global _report_queue
+    die_with_parent(parent_pid)  # a killed parent leaves no orphan writing shards
     _report_queue = report_queue
     # Each worker is one of several processes on few cores.
     torch.set_num_threads(1)
@@ -352,7 +360,7 @@ def _run_pool(tasks: list[_WorldTask], root: Path, workers: int,
     context = multiprocessing.get_context("spawn")
     report_queue = context.Queue()
     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                               initargs=(report_queue,))
+                               initargs=(report_queue, os.getpid()))
     try:
         futures = [pool.submit(_worker, task, str(root)) for task in tasks]
         remaining = len(tasks)

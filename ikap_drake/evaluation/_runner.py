@@ -30,6 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake._workers import die_with_parent
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation._metrics import tracking_error
 from ikap_drake.evaluation._planners import PlannerSpec
@@ -114,7 +115,8 @@ _PLANNERS: dict = {}
 _WORLDS: dict = {}
 
 
-def _init_worker() -> None:
+def _init_worker(parent_pid: int) -> None:
+    die_with_parent(parent_pid)  # no orphan keeps running episodes after a kill -9
     torch.set_num_threads(1)
 
 
@@ -246,6 +248,8 @@ class Runner:
         self.stats = RunStats()
         self._pool = None
         if self.cache is not None and self.cache.exists():
+            if not self.cache.is_file():
+                raise ValueError(f"the episode cache {self.cache} is not a file")
             if resume:
                 self.records = _read_cache(self.cache)
                 _end_with_newline(self.cache)
@@ -302,7 +306,7 @@ class Runner:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker)
+                initializer=_init_worker, initargs=(os.getpid(),))
         pending = {self._pool.submit(_run_job, job): job for job in jobs}
         try:
             while pending:
@@ -342,12 +346,19 @@ def _end_with_newline(path: Path) -> None:
 
 
 def _read_cache(path: Path) -> dict[str, dict]:
+    """The records of the cache's intact lines; a line cut short by a kill,
+    or damaged (not UTF-8, not JSON, not a key and a record), is skipped and
+    its episode runs again."""
     records = {}
-    with path.open() as file:
+    with path.open("rb") as file:
         for line in file:
             try:
-                entry = json.loads(line)
+                entry = json.loads(line.decode("utf-8"))
+            except (UnicodeDecodeError, json.JSONDecodeError):
+                continue
+            if isinstance(entry, dict) and isinstance(entry.get("key"), str) \
+                    and isinstance(entry.get("record"), dict) \
+                    and isinstance(entry["record"].get("wall_time"), (int, float)) \
+                    and any(field in entry["record"] for field in ("error", "outcome", "legs")):
                 records[entry["key"]] = entry["record"]
-            except (json.JSONDecodeError, KeyError, TypeError):
-                continue  # a line cut short by a kill
     return records
