@@ -80,11 +80,12 @@ def env_names(text: str) -> tuple[str, ...]:
 
 def int_in(low: int, high: int):
     """The type of an integer in [low, high] (bounded counts and sizes)."""
+    what = f"{'a positive integer' if low == 1 else 'an integer'} in [{low}, {high}]"
+
     def parse(text: str) -> int:
-        value = _number(text, int, f"an integer in [{low}, {high}]")
+        value = _number(text, int, what)
         if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"must be an integer in [{low}, {high}], "
-                                             f"got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be {what}, got {text!r}")
         return value
     parse.__name__ = f"integer in [{low}, {high}]"
     return parse
