@@ -45,3 +45,19 @@ def test_truncated_file_names_the_archive_error(tmp_path):
     path.write_bytes(path.read_bytes()[:200])
     with pytest.raises(ValueError, match="zip archive"):
         load_weights_only(path)
+
+
+def test_tensor_digest_sees_every_byte_dtype_and_value_but_not_key_order():
+    from ikap_drake._files import tensor_digest
+
+    state = {"w": torch.arange(6, dtype=torch.float32).view(2, 3), "step": 3,
+             "nested": [torch.ones(2, dtype=torch.bfloat16), {"lr": 0.1, "name": None}]}
+    digest = tensor_digest(state)
+    assert digest == tensor_digest(dict(reversed(list(state.items()))))
+    assert len(digest) == 64
+    changed = [{**state, "w": state["w"].double()}, {**state, "step": 4},
+               {**state, "w": state["w"].view(3, 2)}, {**state, "nested": state["nested"][:1]}]
+    flipped = state["w"].clone()
+    flipped.view(torch.int32)[1, 1] ^= 1  # one bit of one weight
+    changed.append({**state, "w": flipped})
+    assert all(tensor_digest(other) != digest for other in changed)
