@@ -1,6 +1,6 @@
 """Seeded fuzz of the tracking MPC, the planner and the vehicle models at scale.
 
-Runs ``ikap_drake._fuzz.run_case`` for each target and counts the outcomes:
+Runs ``ikap_drake._fuzz.run_case`` for each entry point and counts the outcomes:
 clean rejections (ValueError), finite results, and the failures: crashes
 (any other exception), NaN/inf outputs, NaN/inf gradients and hangs (a case
 slower than --time-limit). Prints a table, the first failures and a final
@@ -20,7 +20,7 @@ import warnings
 
 import torch
 
-from ikap_drake._fuzz import OUTCOMES, TARGETS, run_case
+from ikap_drake._fuzz import OUTCOMES, SUBJECTS, run_case
 from ikap_drake.cli_types import non_negative_int, positive_float
 
 FAILURES = ("crash", "nonfinite", "nan_gradient", "hang")
@@ -39,29 +39,29 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore")  # the fuzz provokes torch's warnings on purpose
-    counts = {target: collections.Counter() for target in TARGETS}
+    counts = {subject: collections.Counter() for subject in SUBJECTS}
     seconds, examples = {}, []
-    for target in TARGETS:
+    for subject in SUBJECTS:
         started = time.perf_counter()
-        for index in range(getattr(args, target)):
-            result = run_case(target, args.seed, index, args.time_limit)
-            counts[target][result.outcome] += 1
+        for index in range(getattr(args, subject)):
+            result = run_case(subject, args.seed, index, args.time_limit)
+            counts[subject][result.outcome] += 1
             if result.outcome in FAILURES and len(examples) < 20:
-                examples.append(f"{target} #{index}: {result.outcome} {result.detail}")
-        seconds[target] = time.perf_counter() - started
-    print("| target | cases | " + " | ".join(OUTCOMES) + " | seconds |")
+                examples.append(f"{subject} #{index}: {result.outcome} {result.detail}")
+        seconds[subject] = time.perf_counter() - started
+    print("| subject | cases | " + " | ".join(OUTCOMES) + " | seconds |")
     print("| --- | ---: | " + " | ".join("---:" for _ in OUTCOMES) + " | ---: |")
-    for target in TARGETS:
-        row = " | ".join(str(counts[target][outcome]) for outcome in OUTCOMES)
-        print(f"| {target} | {sum(counts[target].values())} | {row} | {seconds[target]:.1f} |")
+    for subject in SUBJECTS:
+        row = " | ".join(str(counts[subject][outcome]) for outcome in OUTCOMES)
+        print(f"| {subject} | {sum(counts[subject].values())} | {row} | {seconds[subject]:.1f} |")
     for line in examples:
         print(line)
-    total = sum((counts[target] for target in TARGETS), collections.Counter())
+    total = sum((counts[subject] for subject in SUBJECTS), collections.Counter())
     print(json.dumps({"seed": args.seed, "cases": sum(total.values()),
                       "failures": sum(total[outcome] for outcome in FAILURES),
                       **{outcome: total[outcome] for outcome in OUTCOMES},
-                      "by_target": {target: dict(counts[target]) for target in TARGETS},
-                      "seconds": {target: round(value, 1) for target, value in seconds.items()}}))
+                      "by_subject": {subject: dict(counts[subject]) for subject in SUBJECTS},
+                      "seconds": {subject: round(value, 1) for subject, value in seconds.items()}}))
 
 
 if __name__ == "__main__":

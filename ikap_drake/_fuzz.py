@@ -28,9 +28,9 @@ import torch
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
 from ikap_drake.mpc import TrackingMPC, warm_start_inputs
 
-__all__ = ["OUTCOMES", "TARGETS", "CaseResult", "run_case"]
+__all__ = ["OUTCOMES", "SUBJECTS", "CaseResult", "run_case"]
 
-TARGETS = ("mpc", "planner", "kinematics")
+SUBJECTS = ("mpc", "planner", "kinematics")
 OUTCOMES = ("ok", "rejected", "crash", "nonfinite", "nan_gradient", "hang")
 
 _SCALES = (0.0, 1e-30, 1e-3, 1.0, 1.0, 1.0, 3.0, 10.0, 100.0, 1e4, 1e6, 1e10, 1e20, 1e38)
@@ -42,10 +42,10 @@ _JUNK = (None, "abc", [1.0, 2.0], 3.0)
 
 @dataclass
 class CaseResult:
-    """What one case did: its target, outcome, wall time and, for a crash,
+    """What one case did: its subject, outcome, wall time and, for a crash,
     non-finite output or gradient, a one-line description."""
 
-    target: str
+    subject: str
     outcome: str
     seconds: float
     detail: str = ""
@@ -246,12 +246,12 @@ def _kinematics_case(rng):
 _CASES = {"mpc": _mpc_case, "planner": _planner_case, "kinematics": _kinematics_case}
 
 
-def run_case(target: str, seed: int, index: int, time_limit: float = 10.0) -> CaseResult:
-    """Runs case ``index`` of ``target`` (one of :data:`TARGETS`) for ``seed``."""
-    rng = np.random.default_rng([seed, TARGETS.index(target), index])
+def run_case(subject: str, seed: int, index: int, time_limit: float = 10.0) -> CaseResult:
+    """Runs case ``index`` of ``subject`` (one of :data:`SUBJECTS`) for ``seed``."""
+    rng = np.random.default_rng([seed, SUBJECTS.index(subject), index])
     started = time.perf_counter()
     try:
-        outcome, detail = _CASES[target](rng)
+        outcome, detail = _CASES[subject](rng)
     except ValueError as error:
         outcome, detail = "rejected", str(error).splitlines()[0][:200] if str(error) else ""
     except Exception as error:  # the fuzz counts every other exception as a crash
@@ -262,4 +262,4 @@ def run_case(target: str, seed: int, index: int, time_limit: float = 10.0) -> Ca
     seconds = time.perf_counter() - started
     if seconds > time_limit and outcome in ("ok", "rejected"):
         outcome, detail = "hang", f"{seconds:.1f} s"
-    return CaseResult(target, outcome, seconds, detail)
+    return CaseResult(subject, outcome, seconds, detail)

@@ -24,9 +24,9 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
-@pytest.mark.parametrize("target", list(CASES))
-def test_fuzz_gives_clean_errors_or_finite_results(target):
-    results = [run_case(target, seed=0, index=i) for i in range(CASES[target])]
+@pytest.mark.parametrize("subject", list(CASES))
+def test_fuzz_gives_clean_errors_or_finite_results(subject):
+    results = [run_case(subject, seed=0, index=i) for i in range(CASES[subject])]
     outcomes = collections.Counter(result.outcome for result in results)
     failures = [(i, r.outcome, r.detail) for i, r in enumerate(results)
                 if r.outcome not in ("ok", "rejected")]
