@@ -24,19 +24,23 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake._workers import die_with_parent, exit_if_orphaned
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEPTH_NO_RETURN,
                                      DEPTH_TOO_CLOSE, DEPTH_UNIT, MANIFEST, DatasetError,
                                      encode_depth, file_sha256, npz_bytes, read_manifest,
                                      world_seed, write_file, write_manifest)
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import (DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, WORLD_FAMILIES,
-                               compute_esdf, make_world)
+from ikap_drake.worlds import (DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE,
+                               WORLD_FAMILIES, compute_esdf, make_world)
 
-__all__ = ["DEFAULT_ENVS", "GenerationSettings", "generate"]
+__all__ = ["DEFAULT_ENVS", "MAX_FRAMES_PER_ENV", "GenerationSettings", "generate"]
 
 DEFAULT_ENVS = ("forest", "garage", "indoor", "campus")
 _MAX_DEPTH_FOR_UINT16 = 65.0
+MAX_FRAMES_PER_ENV = 10_000_000
+"""The most frames per env of one dataset (288 GB of 160x90 depth): the
+manifest lists every shard, so a count far beyond it would exhaust memory."""
 
 
 @dataclass(frozen=True)
@@ -74,17 +78,22 @@ class GenerationSettings:
                              f"{', '.join(sorted(WORLD_FAMILIES))}")
         if len(set(self.envs)) != len(self.envs):
             raise ValueError(f"env names repeat: {list(self.envs)}")
-        if not (isinstance(self.frames_per_env, (int, np.integer)) and self.frames_per_env >= 1):
-            raise ValueError(f"frames per env must be a positive integer, got "
-                             f"{self.frames_per_env!r} (zero frames make no dataset)")
+        if not (isinstance(self.frames_per_env, (int, np.integer))
+                and 1 <= self.frames_per_env <= MAX_FRAMES_PER_ENV):
+            raise ValueError(f"frames per env must be an integer in [1, {MAX_FRAMES_PER_ENV}], "
+                             f"got {self.frames_per_env!r} (zero frames make no dataset)")
         if not (isinstance(self.worlds_per_env, (int, np.integer)) and
                 1 <= self.worlds_per_env <= self.frames_per_env):
             raise ValueError(f"worlds per env must be between 1 and frames per env "
                              f"({self.frames_per_env}), got {self.worlds_per_env!r}")
         if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
             raise ValueError(f"seed must be a non-negative integer, got {self.seed!r}")
-        if self.shard_size < 1:
-            raise ValueError(f"shard size must be >= 1, got {self.shard_size!r}")
+        if not (isinstance(self.shard_size, (int, np.integer)) and self.shard_size >= 1):
+            raise ValueError(f"shard size must be an integer >= 1, got {self.shard_size!r}")
+        if not (isinstance(self.world_size, (int, float, np.floating, np.integer))
+                and self.world_size <= MAX_WORLD_SIZE):
+            raise ValueError(f"world size must be at most {MAX_WORLD_SIZE:g} m, got "
+                             f"{self.world_size!r}")
         if self.camera.depth_max > _MAX_DEPTH_FOR_UINT16:
             raise ValueError(f"depth_max {self.camera.depth_max} m does not fit the uint16 "
                              f"millimetre encoding (max {_MAX_DEPTH_FOR_UINT16} m)")
@@ -208,6 +217,12 @@ def _world_tasks(root: Path, manifest: dict, settings: GenerationSettings) -> li
     return tasks
 
 
+def _write(path: Path, data: bytes) -> str:
+    """:func:`write_file`, unless this is a worker whose parent is gone."""
+    exit_if_orphaned()
+    return write_file(path, data)
+
+
 def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> None:
     """Produces a world's files and unfinished shards, reporting each one."""
     root = Path(root)
@@ -215,8 +230,8 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
     world = make_world(task.env, task.seed, size=settings.world_size)
     esdf = compute_esdf(world, resolution=settings.esdf_resolution)
     if task.write_world_files:
-        world_sha = write_file(root / f"worlds/{task.name}.json", world.to_json().encode())
-        esdf_sha = write_file(root / f"worlds/{task.name}_esdf.npz", npz_bytes(
+        world_sha = _write(root / f"worlds/{task.name}.json", world.to_json().encode())
+        esdf_sha = _write(root / f"worlds/{task.name}_esdf.npz", npz_bytes(
             {"values": esdf.values, "origin_W": esdf.origin_W,
              "resolution": np.float64(esdf.resolution)}))
         report(("world", task.world_id, world_sha, esdf_sha))
@@ -234,7 +249,7 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
                 report(("frames", 16))
         report(("frames", count % 16))
         frames = slice(start, start + count)
-        sha = write_file(root / file, npz_bytes({
+        sha = _write(root / file, npz_bytes({
             "depth": encode_depth(depth), "X_WB": plan.X_WB[frames],
             "goals_B": plan.goals_B[frames],
             "goal_kind": plan.goal_kind[frames],
@@ -256,8 +271,9 @@ def _renderer(camera: DepthCameraConfig) -> DepthRenderer:
 _report_queue = None
 
 
-def _init_worker(report_queue) -> None:
+def _init_worker(report_queue, parent_pid: int) -> None:
     global _report_queue
+    die_with_parent(parent_pid)  # a killed parent leaves no orphan writing shards
     _report_queue = report_queue
     # Each worker is one of several processes on few cores.
     torch.set_num_threads(1)
@@ -344,7 +360,7 @@ def _run_pool(tasks: list[_WorldTask], root: Path, workers: int,
     context = multiprocessing.get_context("spawn")
     report_queue = context.Queue()
     pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                               initargs=(report_queue,))
+                               initargs=(report_queue, os.getpid()))
     try:
         futures = [pool.submit(_worker, task, str(root)) for task in tasks]
         remaining = len(tasks)
