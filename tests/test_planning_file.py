@@ -187,3 +187,9 @@ def test_failed_save_keeps_the_previous_file(saved, network, monkeypatch):
     monkeypatch.undo()
     assert load_planner(saved).kind == "ikap"
     assert [p.name for p in saved.parent.iterdir()] == [saved.name]
+
+
+@pytest.mark.parametrize("goal", [None, "ahead", [[1.0, "x"]]])
+def test_plan_refuses_goals_that_are_not_arrays(network, goal):
+    with pytest.raises(ValueError, match="goal an array \\(B, 2\\) of meters"):
+        Planner(network).plan(torch.full((1, 90, 160), 4.0), goal)

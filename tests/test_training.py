@@ -264,10 +264,16 @@ def test_ddp_with_two_cpu_processes_matches_one_process(tiny_data, tmp_path):
     ddp = load_checkpoint(tmp_path / "ddp" / "checkpoint.pt")
     one = load_checkpoint(tmp_path / "single" / "checkpoint.pt")
     assert ddp["step"] == one["step"] == 2
-    # AdamW divides by the root of the squared gradient: for weights whose
-    # gradient is ~0 the all-reduce's rounding moves the step by up to ~1e-4.
+    # AdamW's early steps are ~lr * sign(gradient): for the rare weight whose
+    # gradient is ~0 the all-reduce's rounding can flip them, each step by at
+    # most (1 - beta1) / sqrt(1 - beta2) lr ~ 3.2 lr; a sharding error would
+    # move most weights.
+    lr = TrainConfig().lr
     for key, value in one["state_dict"].items():
-        torch.testing.assert_close(ddp["state_dict"][key], value, rtol=1e-3, atol=3e-4)
+        difference = (ddp["state_dict"][key] - value).abs()
+        off = difference > 1e-4 + 1e-3 * value.abs()
+        assert off.float().mean() < 1e-3, f"{key}: {int(off.sum())} of {off.numel()} differ"
+        assert difference.max() <= 2 * 3.2 * lr, key
 
 
 def test_checkpoint_loading_uses_weights_only(tiny_data, tmp_path, monkeypatch):

@@ -22,7 +22,7 @@ from torch import nn
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._depth import check_depth, preprocess_depth
 
-__all__ = ["MAX_GOAL_DISTANCE", "NetworkOutput", "PerceptionNetwork", "PlannerNetwork",
+__all__ = ["MAX_GOAL_DISTANCE", "NetworkOutput", "check_goal", "PerceptionNetwork", "PlannerNetwork",
            "PlanningHead"]
 
 MAX_GOAL_DISTANCE = 1e4
@@ -53,6 +53,22 @@ class _BasicBlock(nn.Module):
         identity = x if self.downsample is None else self.downsample(x)
         out = self.conv2(torch.relu(self.conv1(x)))
         return torch.relu(out + identity)
+
+
+def check_goal(goal, batch: int) -> torch.Tensor:
+    """``goal`` if it is a finite float tensor (batch, 2) within
+    :data:`MAX_GOAL_DISTANCE` meters in x and y; else a ValueError naming it."""
+    if (not isinstance(goal, torch.Tensor) or goal.dim() != 2
+            or goal.shape != (batch, 2) or not goal.is_floating_point()):
+        described = (f"{tuple(goal.shape)} {goal.dtype}" if isinstance(
+            goal, torch.Tensor) else type(goal).__name__)
+        raise ValueError(f"goal must be a float tensor of shape ({batch}, 2) "
+                         f"(batch of depth, x/y in meters), got {described}")
+    bad = ~torch.isfinite(goal) | (goal.abs() > MAX_GOAL_DISTANCE)
+    if bad.any():
+        raise ValueError(f"goal must be finite and within {MAX_GOAL_DISTANCE:g} m of the "
+                         f"robot in x and y, got {goal[bad][0].item():g}")
+    return goal
 
 
 class PerceptionNetwork(nn.Module):
@@ -153,16 +169,7 @@ class PlannerNetwork(nn.Module):
             goal: (B, 2) goal position in the robot frame, meters.
         """
         depth = check_depth(depth)
-        if (not isinstance(goal, torch.Tensor) or goal.dim() != 2
-                or goal.shape != (depth.shape[0], 2) or not goal.is_floating_point()):
-            described = (f"{tuple(goal.shape)} {goal.dtype}" if isinstance(
-                goal, torch.Tensor) else type(goal).__name__)
-            raise ValueError(f"goal must be a float tensor of shape ({depth.shape[0]}, 2) "
-                             f"(batch of depth, x/y in meters), got {described}")
-        bad = ~torch.isfinite(goal) | (goal.abs() > MAX_GOAL_DISTANCE)
-        if bad.any():
-            raise ValueError(f"goal must be finite and within {MAX_GOAL_DISTANCE:g} m of the "
-                             f"robot in x and y, got {goal[bad][0].item():g}")
+        check_goal(goal, depth.shape[0])
         dtype = self.head.goal_encoder.weight.dtype
         config = self.config
         image = preprocess_depth(depth.to(dtype), (config.input_height, config.input_width),

@@ -32,7 +32,8 @@ from torch import nn
 from ikap_drake._files import load_weights_only, write_atomic
 from ikap_drake.profile import DEFAULT_PROFILE, LEGACY_PROFILE, RobotProfile
 from ikap_drake.planning._config import PlannerConfig
-from ikap_drake.planning._networks import PlannerNetwork
+from ikap_drake.planning._depth import check_depth
+from ikap_drake.planning._networks import PlannerNetwork, check_goal
 from ikap_drake.planning._reference import keypoints_to_reference
 
 __all__ = ["FILE_FORMAT", "FILE_VERSION", "PlanResult", "Planner", "PlannerFileError",
@@ -122,7 +123,8 @@ class Planner(nn.Module):
             goal: (B, 2) goal position in the robot frame, meters (any
                 distance: the network sees it within the profile's reach).
         """
-        goal = self.profile.local_goal(goal)
+        depth = check_depth(depth)
+        goal = self.profile.local_goal(check_goal(goal, depth.shape[0]))
         keypoints, logit = self.network(depth, goal)
         return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
                           torch.sigmoid(logit), logit, goal)
@@ -132,8 +134,13 @@ class Planner(nn.Module):
         """:meth:`forward` without autograd; array inputs are converted and
         moved to the planner's device and dtype."""
         weight = self.network.head.goal_encoder.weight
-        return self(torch.as_tensor(depth, device=weight.device),
-                    torch.as_tensor(goal, dtype=weight.dtype, device=weight.device))
+        try:
+            depth = torch.as_tensor(depth, device=weight.device)
+            goal = torch.as_tensor(goal, dtype=weight.dtype, device=weight.device)
+        except (TypeError, ValueError, RuntimeError) as error:
+            raise ValueError(f"Planner.plan: depth must be an array of meters (B, [1,] H, W) "
+                             f"and goal an array (B, 2) of meters: {error}") from None
+        return self(depth, goal)
 
 
 def _unwrap(network_or_planner) -> tuple[PlannerNetwork, int, RobotProfile | None]:
