@@ -75,3 +75,12 @@ def test_recovery_config_is_validated():
         RecoveryConfig(threshold=1.5)
     with pytest.raises(ValueError, match="reverse_speed must be a number > 0 m/s"):
         RecoveryConfig(reverse_speed=0.0)
+
+
+def test_speeds_skip_the_sliver_step_of_a_final_pose():
+    from ikap_drake.diagrams import EpisodeResult
+    times = np.array([0.0, 0.02, 0.04, 0.04 + 4e-16])
+    path = np.array([[0.0, 0, 0], [0.02, 0, 0], [0.04, 0, 0], [0.04 + 1e-15, 0, 0]])
+    result = EpisodeResult(Outcome.COLLISION, "", 0.04, 1.0, path[0], np.zeros(2), times, path,
+                           np.zeros(0), np.zeros((0, 2)), [], [])
+    assert result.peak_speed() == pytest.approx(1.0)

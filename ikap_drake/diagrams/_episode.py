@@ -115,10 +115,13 @@ class EpisodeResult:
         return float(np.linalg.norm(np.diff(self.path[:, :2], axis=0), axis=1).sum())
 
     def speeds(self) -> np.ndarray:
-        """(N - 1,) executed speed between consecutive logged poses, m/s."""
+        """Executed speed between consecutive logged poses, m/s; steps shorter
+        than 1 ms (the final pose, logged when the episode ends just after a
+        sample) are skipped, since rounding dominates their quotient."""
         steps = np.diff(self.times)
         distances = np.linalg.norm(np.diff(self.path[:, :2], axis=0), axis=1)
-        return distances[steps > 0] / steps[steps > 0]
+        kept = steps >= 1e-3
+        return distances[kept] / steps[kept]
 
     def peak_speed(self) -> float:
         """Highest executed speed between logged poses, m/s."""
