@@ -167,7 +167,8 @@ def build_closed_loop(*, world: World, planner=None,
         visualizer = MeshcatVisualizer.AddToBuilder(
             builder, rig.scene_graph, meshcat, MeshcatVisualizerParams(publish_period=1 / 30))
         drawer = builder.AddNamedSystem("reference_path_visualizer", ReferencePathVisualizer(
-            meshcat, period=config.planner_period or planner.reference_dt))
+            meshcat, period=config.planner_period
+            or getattr(planner, "reference_dt", DEFAULT_PROFILE.dt)))
         builder.Connect(reference_path, drawer.get_reference_path_input_port())
 
     builder.ExportOutput(state, "state")
