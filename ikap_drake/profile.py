@@ -107,11 +107,6 @@ class RobotProfile:
         distance = np.linalg.norm(goal_B, axis=-1, keepdims=True)
         return goal_B * np.minimum(1.0, self.reach / np.maximum(distance, 1e-12))
 
-    def differences(self, other: "RobotProfile") -> dict:
-        """{field: (self's value, other's)} for the fields that differ."""
-        return {f.name: (getattr(self, f.name), getattr(other, f.name)) for f in fields(self)
-                if getattr(self, f.name) != getattr(other, f.name)}
-
     def describe(self) -> str:
         speed = "unlimited" if self.max_speed is None else f"{self.max_speed:g} m/s"
         return (f"{self.model}, R_min {self.turning_radius:g} m, wheelbase "
