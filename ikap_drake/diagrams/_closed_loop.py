@@ -118,7 +118,8 @@ def build_closed_loop(*, world: World, planner=None,
 
     Returns:
         the :class:`ClosedLoop`; ``config.plant`` None drives the planner's
-        robot profile (the default profile for a planner without one); the
+        robot profile (that of a PlannerSystem's network; the default profile
+        for a planner without one); the
         blocks are named ``plant``,
         ``controller``, ``planner``, ``monitor``, so swapping the controller
         or the plant changes that block only.
@@ -127,7 +128,12 @@ def build_closed_loop(*, world: World, planner=None,
         raise ValueError(f"build_closed_loop: config must be a ClosedLoopConfig, got "
                          f"{type(config).__name__}")
     esdf = compute_esdf(world) if esdf is None else esdf
-    profile = planner.profile if isinstance(planner, Planner) else DEFAULT_PROFILE
+    if isinstance(planner, Planner):
+        profile = planner.profile
+    elif isinstance(planner, PlannerSystem):
+        profile = planner.planner.profile
+    else:
+        profile = DEFAULT_PROFILE
     builder = DiagramBuilder()
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
                                      robot_radius=config.monitor.robot_radius)

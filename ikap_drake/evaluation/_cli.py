@@ -9,10 +9,15 @@ commands:
                planner against the baseline
   radius       tracking error against the bicycle's minimum turning radius
                (max steering swept, R_min 0.5-3 m), both controllers
-  navigation   Table II: closed-loop start/goal episodes with rendered depth,
-               the planner at 10 Hz, MPC (and PID with --pid); success per env
-               and every failure classified (collision, deadlock, untrackable,
-               timeout)
+  navigation   Table II (protocol v1): closed-loop start/goal episodes with
+               rendered depth, the planner at 10 Hz, MPC (and PID with --pid);
+               success per env and every failure classified (collision,
+               deadlock, untrackable, timeout), SPL; with the controls
+               straight, blind:iKap and oracle as rows
+  navigation-v2
+               Table II (protocol v2): pairs 5-15 m apart stratified in 1 m
+               bins, detour <= 1.25x, time limit scaled to the path; success
+               per distance bin besides
   transfer     the Dubins-trained planners on the Dubins plant and on the
                bicycle (equal R_min), both controllers: tracking and success
   qualitative  the paper's Fig. 5 cases as top-down PNGs: a star-shaped goal
@@ -62,9 +67,11 @@ from ikap_drake.worlds import WORLD_FAMILIES
 
 __all__ = ["COMMANDS", "main"]
 
-COMMANDS = ("tracking", "radius", "navigation", "transfer", "qualitative")
+COMMANDS = ("tracking", "radius", "navigation", "navigation-v2", "transfer", "qualitative")
+WITH_CONTROLS = ("navigation", "navigation-v2")
+"""The commands that also run the control planners; the others skip them."""
 _RUN = {"tracking": run_tracking, "radius": run_radius, "navigation": run_navigation,
-        "transfer": run_transfer, "qualitative": run_qualitative}
+        "navigation-v2": run_navigation, "transfer": run_transfer, "qualitative": run_qualitative}
 
 
 def _figures(command: str, result: dict) -> dict[str, bytes]:
@@ -73,7 +80,7 @@ def _figures(command: str, result: dict) -> dict[str, bytes]:
                 "examples.png": _plots.tracking_examples_figure(result)}
     if command == "radius":
         return {"radius.png": _plots.radius_figure(result)}
-    if command == "navigation":
+    if command in ("navigation", "navigation-v2"):
         return {"outcomes.png": _plots.navigation_outcomes_figure(result),
                 "paths.png": _plots.navigation_paths_figure(result)}
     if command == "transfer":
@@ -102,6 +109,20 @@ def _navigation_pairs(text: str) -> dict[str, int]:
     return pairs
 
 
+def _max_detour(text: str) -> float | None:
+    if text.strip().lower() == "none":
+        return None
+    value = positive_float(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"the detour cap must be >= 1 (a grid path is never "
+                                         f"shorter than the straight line) or 'none', got "
+                                         f"{text!r}")
+    return value
+
+
+_UNSET = object()
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m ikap_drake.evaluation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -110,7 +131,9 @@ def _parser() -> argparse.ArgumentParser:
     add("--out", type=Path, default=Path("runs/evaluation"),
         help="output folder (default runs/evaluation)")
     add("--planners", nargs="+", metavar="NAME=PATH",
-        help="planner files to compare (default: the shipped iPlanner and iKap)")
+        help="planner files to compare (NAME=PATH or PATH) and controls for the navigation "
+             "tables: 'straight', 'oracle', 'blind:NAME' or 'blind:PATH' (default: the "
+             "shipped iPlanner and iKap, straight, blind:iKap, oracle)")
     add("--baseline", metavar="NAME",
         help="the planner the others are compared with (default: the one of kind "
              "'iplanner', else the first)")
@@ -130,6 +153,11 @@ def _parser() -> argparse.ArgumentParser:
         help="pairs per env, e.g. forest=17,garage=23,indoor=31,campus=29 (the default)")
     add("--max-time", type=positive_float,
         help="navigation time limit per episode, simulated seconds (default 40)")
+    add("--v2-pairs", type=positive_int,
+        help="navigation-v2: pairs per env (default 25)")
+    add("--max-detour", type=_max_detour, default=_UNSET,
+        help="navigation-v2: the cap on grid path / straight line, >= 1 or 'none' "
+             "(default 1.25)")
     add("--pid", action="store_true", help="navigation: also run the PID")
     add("--no-recovery", action="store_true",
         help="closed-loop experiments without the planners' collision-aware recovery")
@@ -176,22 +204,30 @@ def _check_out(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    commands = COMMANDS if args.command == "all" else (args.command,)
     command_line = "python -m ikap_drake.evaluation " + shlex.join(
         sys.argv[1:] if argv is None else argv)
     try:
         planners = parse_planner_specs(args.planners)
-        baseline = choose_baseline(planners, args.baseline)
-        robot = next((spec for spec in planners if spec.name == baseline), planners[0])
+        learned = [spec for spec in planners if spec.is_learned]
+        needs_files = [command for command in commands if command not in WITH_CONTROLS]
+        if needs_files and not learned:
+            raise ValueError(f"{', '.join(needs_files)} compare planner files; --planners names "
+                             f"only controls (they run in {', '.join(WITH_CONTROLS)})")
+        baseline = choose_baseline(learned, args.baseline)
+        robot = next((spec for spec in learned if spec.name == baseline),
+                     (learned or planners)[0])
         configs = default_configs(quick=args.quick, envs=args.envs, tracking_pairs=args.pairs,
                                   turning_radii=args.radii,
                                   navigation_pairs=args.navigation_pairs,
                                   max_time=args.max_time, navigation_pid=args.pid,
                                   recovery=not args.no_recovery,
-                                  profile=robot.robot_profile)
+                                  profile=robot.robot_profile, v2_pairs=args.v2_pairs,
+                                  **({} if args.max_detour is _UNSET else
+                                     {"max_detour": args.max_detour}))
         _check_out(args.out)
     except ValueError as error:
         parser.error(str(error))
-    commands = COMMANDS if args.command == "all" else (args.command,)
     environment = {"ikap_drake": ikap_drake.__version__, "git_commit": _git_commit(),
                    "torch": torch.__version__, "drake": importlib.metadata.version("drake"),
                    "python": sys.version.split()[0]}
@@ -202,7 +238,8 @@ def main(argv: list[str] | None = None) -> int:
                     resume=not args.restart, progress=not args.quiet) as runner:
             for command in commands:
                 began, run, cached = time.perf_counter(), runner.stats.run, runner.stats.cached
-                result = _RUN[command](runner, planners, configs[command], seed=args.seed,
+                chosen = planners if command in WITH_CONTROLS else learned
+                result = _RUN[command](runner, chosen, configs[command], seed=args.seed,
                                        split=args.split, baseline=baseline)
                 timings[command] = {"wall_time_s": time.perf_counter() - began,
                                     "episodes_run": runner.stats.run - run,

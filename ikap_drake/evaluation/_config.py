@@ -16,7 +16,7 @@ from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
 
-__all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "QualitativeConfig",
+__all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "PROTOCOLS", "PROTOCOL_V2", "QualitativeConfig",
            "RadiusConfig", "TrackingConfig", "TrackingPairsConfig", "TransferConfig",
            "default_configs"]
 
@@ -30,6 +30,20 @@ _OPEN_LOOP_MONITOR = MonitorConfig(goal_tolerance=None, deadlock_window=None,
                                    untrackable_duration=None)
 
 _PAPER_NAVIGATION_PAIRS = (("forest", 17), ("garage", 23), ("indoor", 31), ("campus", 29))
+
+_DEFAULT = object()  # an argument left out (None has a meaning)
+
+PROTOCOLS = ("v1", "v2")
+"""How navigation pairs are drawn (:class:`NavigationConfig`)."""
+
+PROTOCOL_V2 = dict(pairs_per_env=25, worlds_per_env=5, distance=(5.0, 15.0), bin_width=1.0,
+                   max_detour=1.25, max_time=60.0, time_base=10.0, time_factor=2.0)
+"""The navigation protocol v2, fixed on ``split="dev"`` worlds before its
+first run on the evaluation worlds (see the evaluation notes): straight-line
+distances of 5-15 m in 1 m bins as ViPlanner's evaluator draws them, goals
+whose grid path is at most 1.25x the straight line (a mapless local planner
+cannot know the way around walls), 25 pairs per env over 5 worlds, and a
+time limit of 10 s + twice the grid path at the speed limit (at most 60 s)."""
 
 
 def _fail(owner: str, message: str):
@@ -238,6 +252,14 @@ class NavigationConfig:
         pid, mpc: the trackers' settings.
         world_size: side of each world, meters.
         recovery: the planners' collision-aware recovery (None: off).
+        protocol: how pairs are drawn: ``"v1"`` (above) or ``"v2"``
+            (:data:`PROTOCOL_V2`): the straight-line distance stratified
+            in ``bin_width`` bins over ``distance``, the detour (grid path
+            length / straight line) at most ``max_detour``, a free start
+            (ESDF >= robot radius + 0.2 m) and a time limit per pair of
+            ``time_base + time_factor * path_length / max_speed`` seconds
+            (at most ``max_time``).
+        bin_width, max_detour, time_base, time_factor: v2 only.
     """
 
     pairs_per_env: tuple[tuple[str, int], ...] = _PAPER_NAVIGATION_PAIRS
@@ -253,9 +275,25 @@ class NavigationConfig:
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
     world_size: float = DEFAULT_WORLD_SIZE
     recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
+    protocol: str = "v1"
+    bin_width: float = 1.0
+    max_detour: float | None = None
+    time_base: float = 10.0
+    time_factor: float = 2.0
 
     def __post_init__(self):
         owner = type(self).__name__
+        if self.protocol not in PROTOCOLS:
+            _fail(owner, f"protocol must be one of {list(PROTOCOLS)}, got {self.protocol!r}")
+        _check_positive(owner, bin_width=self.bin_width, time_base=self.time_base,
+                        time_factor=self.time_factor)
+        if self.max_detour is not None:
+            _check_positive(owner, max_detour=self.max_detour)
+            if self.max_detour < 1:
+                _fail(owner, f"max_detour must be >= 1 (a path is never shorter than the "
+                             f"straight line), got {self.max_detour!r}")
+        if self.protocol == "v2" and self.max_speed is None:
+            _fail(owner, "protocol v2 scales the time limit by max_speed, which is None")
         pairs = tuple((str(env), count) for env, count in dict(self.pairs_per_env).items())
         _check_envs(owner, [env for env, _ in pairs])
         for env, count in pairs:
@@ -277,6 +315,21 @@ class NavigationConfig:
     def envs(self) -> tuple[str, ...]:
         return tuple(env for env, _ in self.pairs_per_env)
 
+    @property
+    def distance_bins(self) -> list[tuple[float, float]]:
+        """v2: the [low, high) straight-line distance bins, meters."""
+        low, high = self.distance
+        count = max(1, math.ceil((high - low) / self.bin_width - 1e-9))
+        edges = [min(high, low + k * self.bin_width) for k in range(count + 1)]
+        return list(zip(edges[:-1], edges[1:]))
+
+    def time_limit(self, path_length: float) -> float:
+        """The time limit of a pair whose grid path is ``path_length`` m, s."""
+        if self.protocol == "v1":
+            return self.max_time
+        return min(self.max_time, self.time_base + self.time_factor * path_length
+                   / self.max_speed)
+
     def plant(self, kind: str = "bicycle") -> PlantConfig:
         return PlantConfig(kind, self.turning_radius, self.wheelbase, self.max_speed)
 
@@ -293,7 +346,11 @@ class NavigationConfig:
                 "max_speed": self.max_speed,
                 "planner_period": self.planner_period, "pid": self.pid.to_dict(),
                 "mpc": self.mpc.to_dict(), "world_size": self.world_size,
-                "recovery": None if self.recovery is None else self.recovery.to_dict()}
+                "recovery": None if self.recovery is None else self.recovery.to_dict(),
+                **({} if self.protocol == "v1" else
+                   {"protocol": self.protocol, "bin_width": self.bin_width,
+                    "max_detour": self.max_detour, "time_base": self.time_base,
+                    "time_factor": self.time_factor})}
 
 
 @dataclass(frozen=True)
@@ -421,9 +478,11 @@ class QualitativeConfig:
 def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | None = None,
                     turning_radii=None, navigation_pairs=None, max_time: float | None = None,
                     navigation_pid: bool = False, recovery: bool = True,
-                    profile: RobotProfile = DEFAULT_PROFILE) -> dict:
+                    profile: RobotProfile = DEFAULT_PROFILE, v2_pairs: int | None = None,
+                    max_detour=_DEFAULT) -> dict:
     """The configs of every command (keys ``tracking``, ``radius``,
-    ``navigation``, ``transfer``, ``qualitative``).
+    ``navigation`` (protocol v1), ``navigation-v2`` (:data:`PROTOCOL_V2`),
+    ``transfer``, ``qualitative``).
 
     Args:
         quick: the small CI versions (seconds each): 1 tracking pair and 1
@@ -441,6 +500,8 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
             experiments (navigation, transfer, qualitative).
         profile: the robot whose R_min, wheelbase and speed limit the
             bicycle of every experiment takes (the planners').
+        v2_pairs: navigation-v2 pairs per env (default 25; quick 1).
+        max_detour: navigation-v2's detour cap (default 1.25; None: no cap).
     """
     robot = dict(turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
                  max_speed=profile.max_speed)
@@ -471,6 +532,18 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         distance=(2.5, 5.0) if quick else NavigationConfig.distance,
         max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
         controllers=CONTROLLERS if navigation_pid else ("mpc",), **closed_loop)
+    v2 = PROTOCOL_V2
+    if v2_pairs is None:
+        v2_pairs = 1 if quick else v2["pairs_per_env"]
+    navigation_v2 = NavigationConfig(
+        pairs_per_env=tuple((env, v2_pairs) for env in envs),
+        worlds_per_env=1 if quick else v2["worlds_per_env"],
+        distance=(2.5, 5.0) if quick else v2["distance"], bin_width=v2["bin_width"],
+        max_detour=v2["max_detour"] if max_detour is _DEFAULT else max_detour,
+        max_time=8.0 if quick else v2["max_time"],
+        time_base=2.0 if quick else v2["time_base"], time_factor=v2["time_factor"],
+        controllers=CONTROLLERS if navigation_pid else ("mpc",), protocol="v2",
+        **closed_loop)
     transfer = TransferConfig(tracking=tracking, navigation=navigation,
                               tracking_pairs_per_env=min(per_env, 1 if quick else 25),
                               navigation_pairs_per_env=min(
@@ -479,5 +552,5 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
                                      controllers=("pid",), **closed_loop) if quick
                    else QualitativeConfig(**closed_loop))
     return {"tracking": tracking, "radius": radius, "navigation": navigation,
-            "transfer": transfer, "qualitative": qualitative}
+            "navigation-v2": navigation_v2, "transfer": transfer, "qualitative": qualitative}
 

@@ -25,7 +25,8 @@ from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, Worl
                                               tracking_pairs)
 
 __all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
-           "run_radius", "run_tracking", "run_transfer", "success_by_detour"]
+           "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
+           "success_by_distance"]
 
 OUTCOMES = ("reached_goal", "collision", "deadlock", "untrackable", "timeout")
 ERROR_MEASURES = ("time", "closest", "rms")
@@ -224,11 +225,37 @@ def run_radius(runner: Runner, planners: list[PlannerSpec], config: RadiusConfig
 
 
 def _navigation_episodes(pairs: list[NavigationPair], planners, loops: dict,
-                         max_time: float) -> dict:
-    return {(spec.name, label): [Episode(pair.world, spec, loop,
-                                         navigate_task(pair.X_WS, pair.p_WG, max_time))
-                                 for pair in pairs]
+                         config: NavigationConfig) -> dict:
+    return {(spec.name, label): [Episode(pair.world, spec, loop, navigate_task(
+        pair.X_WS, pair.p_WG, config.time_limit(pair.path_length))) for pair in pairs]
             for spec in planners for label, loop in loops.items()}
+
+
+def spl(pairs: list[NavigationPair], rows: list[dict]) -> float:
+    """Success weighted by path length: the mean over episodes of
+    ``S * l / max(p, l)``, with S the success (0/1), l the pair's grid path
+    length and p the driven length (1: every goal reached along paths no
+    longer than the grid's)."""
+    if not rows:
+        return math.nan
+    return float(np.mean([(r["outcome"] == "reached_goal") * pair.path_length
+                          / max(r["path_length"], pair.path_length)
+                          for pair, r in zip(pairs, rows)]))
+
+
+def success_by_distance(pairs: list[NavigationPair], records: dict) -> dict:
+    """v2: successes per straight-line distance bin, per (planner, loop)."""
+    names = sorted({pair.distance_bin for pair in pairs})
+    summary = {}
+    for (planner, label), rows in records.items():
+        summary.setdefault(label, {})[planner] = {
+            f"{low:g}-{high:g}": {
+                "episodes": sum(pair.distance_bin == (low, high) for pair in pairs),
+                "successes": sum(pair.distance_bin == (low, high)
+                                 and r["outcome"] == "reached_goal"
+                                 for pair, r in zip(pairs, rows))}
+            for low, high in names}
+    return summary
 
 
 DETOUR_BINS = (1.0, 1.25, 1.5, math.inf)
@@ -258,12 +285,16 @@ def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
     for (planner, label), rows in records.items():
         table = {}
         for env in [*order, "overall"]:
-            chosen = [r for pair, r in zip(pairs, rows) if env in ("overall", pair.env)]
+            members = [(pair, r) for pair, r in zip(pairs, rows) if env in ("overall", pair.env)]
+            chosen = [r for _, r in members]
             counts = Counter(r["outcome"] for r in chosen)
             successes = counts["reached_goal"]
             table[env] = {"episodes": len(chosen), "successes": successes,
                           "success_rate": successes / len(chosen) if chosen else math.nan,
                           "success_ci95": list(wilson_interval(successes, len(chosen))),
+                          "spl": spl([pair for pair, _ in members], chosen),
+                          "collision_rate": counts["collision"] / len(chosen) if chosen
+                          else math.nan,
                           "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
                           "mean_time_success": float(np.mean(
                               [r["time"] for r in chosen if r["outcome"] == "reached_goal"]))
@@ -296,8 +327,8 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
     """Table II: closed-loop episodes with rendered depth and replanning."""
     pairs = navigation_pairs(config, seed, split)
     loops = {controller: config.loop(controller) for controller in config.controllers}
-    records = _run_grouped(runner, _navigation_episodes(pairs, planners, loops,
-                                                        config.max_time), "navigation")
+    records = _run_grouped(runner, _navigation_episodes(pairs, planners, loops, config),
+                           f"navigation {config.protocol}")
     walls = [r["wall_time"] for rows in records.values() for r in rows]
     times = [r["time"] for rows in records.values() for r in rows]
     return {**_header(planners, seed, split, config, baseline, loops),
@@ -305,6 +336,8 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
             "envs": config.envs, "controllers": list(config.controllers),
             "success": navigation_summary(pairs, records),
             "success_by_detour": success_by_detour(pairs, records),
+            **({"success_by_distance": success_by_distance(pairs, records)}
+               if config.protocol == "v2" else {}),
             "episode_wall_time_s": {"mean": float(np.mean(walls)),
                                     "median": float(np.median(walls)),
                                     "max": float(np.max(walls)),
@@ -340,7 +373,7 @@ def run_transfer(runner: Runner, planners: list[PlannerSpec], config: TransferCo
     grouped = {("track", key): episodes for key, episodes in
                _tracking_episodes(track_pairs, planners, track_loops).items()}
     grouped.update({("navigate", key): episodes for key, episodes in _navigation_episodes(
-        nav_pairs, planners, nav_loops, config.navigation.max_time).items()})
+        nav_pairs, planners, nav_loops, config.navigation).items()})
     records = _run_grouped(runner, grouped, "transfer")
     names = [spec.name for spec in planners]
     tracking = tracking_summary(track_pairs, {key: rows for (kind, key), rows in records.items()

@@ -1,19 +1,43 @@
 """Which planners an evaluation compares: the shipped checkpoints or files
-named on the command line (``NAME=PATH`` or ``PATH``)."""
+named on the command line (``NAME=PATH`` or ``PATH``), and the controls of
+the navigation experiments:
+
+- ``straight``: the segment to the (local) goal at the speed limit, no
+  network (:class:`~ikap_drake.systems.ScriptedPlanner`);
+- ``blind:NAME`` / ``blind:PATH``: a planner fed the depth image of an empty
+  world (ground only) instead of the rendered one;
+- ``oracle``: the cheapest collision-free grid path on the world's map at the
+  speed limit (:class:`~ikap_drake.systems.OraclePlanner`).
+
+Controls run with the same plant, tracker, recovery settings and monitor as
+the learned planners; straight and oracle predict no collision, so their
+recovery never triggers. They take the robot profile of the first planner
+file listed (the default profile if none).
+"""
 
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 from dataclasses import dataclass
 from pathlib import Path
 
-import ikap_drake
-from ikap_drake.planning import Planner, load_planner
-from ikap_drake.profile import RobotProfile
+import numpy as np
 
-__all__ = ["CHECKPOINT_DIR", "PlannerSpec", "default_planner_specs", "parse_planner_specs",
-           "planner_spec"]
+import ikap_drake
+from ikap_drake.diagrams import ClosedLoopConfig
+from ikap_drake.planning import Planner, load_planner
+from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, OraclePlanner, PlannerSystem,
+                                ScriptedPlanner)
+from ikap_drake.worlds import Esdf, World, make_planning_grid
+
+__all__ = ["CHECKPOINT_DIR", "CONTROLS", "PlannerSpec", "control_spec", "default_planner_specs",
+           "parse_planner_specs", "planner_block", "planner_spec"]
+
+CONTROLS = ("straight", "blind", "oracle")
+"""The control planners (module docstring)."""
 
 CHECKPOINT_DIR = Path(ikap_drake.__file__).resolve().parent / "checkpoints"
 """Package data: the planners shipped with the package."""
@@ -35,25 +59,47 @@ class PlannerSpec:
         kind: how it was trained, from the file (``"ikap"``, ``"iplanner"``).
         training: the training settings recorded in the file's metadata
             (``metadata["config"]``, empty if absent).
-        profile: the robot profile the file records (a dict).
+        profile: the robot profile the file records (a dict); a control's
+            is the robot it drives.
+        control: None for a planner file, else one of :data:`CONTROLS`.
+        file_sha256: a blind control's planner file digest (``sha256`` is
+            then that of the control as a whole).
     """
 
     name: str
-    path: str
+    path: str | None
     sha256: str
     kind: str | None
     training: dict
     profile: dict
+    control: str | None = None
+    file_sha256: str | None = None
 
     @property
     def robot_profile(self) -> RobotProfile:
         return RobotProfile.from_dict(self.profile)
 
+    @property
+    def is_learned(self) -> bool:
+        """A planner file run as trained (not a control)."""
+        return self.control is None
+
     def load(self) -> Planner:
-        """The planner (checks that the file did not change since the spec)."""
-        if _sha256(Path(self.path)) != self.sha256:
+        """The planner of the file (checks that it did not change since the spec).
+
+        Raises:
+            ValueError: for the straight and oracle controls, which have none.
+        """
+        if self.path is None:
+            raise ValueError(f"planner {self.name!r} ({self.control}) has no planner file")
+        if _sha256(Path(self.path)) != (self.file_sha256 or self.sha256):
             raise ValueError(f"planner file {self.path} changed during the evaluation")
         return load_planner(self.path)
+
+    def identity(self) -> dict:
+        """What an episode's cache key holds of the planner."""
+        identity = {"name": self.name, "sha256": self.sha256}
+        return identity if self.control is None else {**identity, "control": self.control}
 
     def to_dict(self) -> dict:
         training = self.training
@@ -62,8 +108,10 @@ class PlannerSpec:
                     "seed", "data_seed",
                     "data_frames_per_env", "data_worlds_per_env", "data_free_goal_fov_deg")
                    if key in training}
-        return {"name": self.name, "path": _display_path(self.path), "sha256": self.sha256,
-                "kind": self.kind, "training": summary, "profile": dict(self.profile)}
+        return {"name": self.name,
+                "path": None if self.path is None else _display_path(self.path),
+                "sha256": self.sha256, "kind": self.kind, "control": self.control,
+                "training": summary, "profile": dict(self.profile)}
 
 
 def _display_path(path: str) -> str:
@@ -104,8 +152,38 @@ def planner_spec(name: str, path) -> PlannerSpec:
                        planner.profile.to_dict())
 
 
-def default_planner_specs() -> list[PlannerSpec]:
-    """The shipped iPlanner and iKap checkpoints (package data).
+def control_spec(control: str, profile: RobotProfile = DEFAULT_PROFILE,
+                 source: PlannerSpec | None = None) -> PlannerSpec:
+    """A control planner (module docstring) driving ``profile``'s robot;
+    ``source`` is the planner file a ``"blind"`` control feeds (its profile
+    is then the file's).
+
+    Raises:
+        ValueError: for an unknown control, a blind control without a
+            planner file, or a profile without a speed limit.
+    """
+    if control not in CONTROLS:
+        raise ValueError(f"control must be one of {list(CONTROLS)}, got {control!r}")
+    if control == "blind":
+        if source is None or not source.is_learned:
+            raise ValueError("the blind control needs a planner file (blind:NAME or blind:PATH)")
+        identity = {"control": control, "file_sha256": source.sha256}
+        return PlannerSpec(f"blind-{source.name}", source.path, _digest(identity), source.kind,
+                           source.training, source.profile, control, source.sha256)
+    if profile.max_speed is None:
+        raise ValueError(f"the {control} control drives at the profile's max_speed, which is "
+                         f"None; give a planner file whose profile has a speed limit")
+    identity = {"control": control, "profile": profile.to_dict()}
+    return PlannerSpec(control, None, _digest(identity), None, {}, profile.to_dict(), control)
+
+
+def _digest(data: dict) -> str:
+    return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def default_planner_specs(controls: bool = True) -> list[PlannerSpec]:
+    """The shipped iPlanner and iKap checkpoints (package data), then (with
+    ``controls``) ``straight``, ``blind-iKap`` and ``oracle``.
 
     Raises:
         ValueError: if a shipped file is missing, saying what to do.
@@ -115,12 +193,21 @@ def default_planner_specs() -> list[PlannerSpec]:
         raise ValueError(f"the shipped planner files {missing} are missing from "
                          f"{CHECKPOINT_DIR}; train them (python -m ikap_drake.training) or "
                          f"name planner files with --planners NAME=PATH [NAME=PATH ...]")
-    return [planner_spec(name, CHECKPOINT_DIR / file) for name, file in SHIPPED]
+    specs = [planner_spec(name, CHECKPOINT_DIR / file) for name, file in SHIPPED]
+    if not controls:
+        return specs
+    return parse_planner_specs([f"{name}={CHECKPOINT_DIR / file}" for name, file in SHIPPED]
+                               + ["straight", "blind:iKap", "oracle"])
+
+
+def _is_control(item: str) -> bool:
+    return item in ("straight", "oracle") or item.startswith("blind:")
 
 
 def parse_planner_specs(items: list[str] | None) -> list[PlannerSpec]:
-    """``NAME=PATH`` or ``PATH`` items (the name then is the file's stem);
-    None or empty: :func:`default_planner_specs`.
+    """``NAME=PATH`` or ``PATH`` items (the name then is the file's stem) and
+    controls (``straight``, ``oracle``, ``blind:NAME`` for a planner listed by
+    name or ``blind:PATH``); None or empty: :func:`default_planner_specs`.
 
     Raises:
         ValueError: for an invalid or repeated name, or an unreadable file.
@@ -129,15 +216,63 @@ def parse_planner_specs(items: list[str] | None) -> list[PlannerSpec]:
         return default_planner_specs()
     specs = []
     for item in items:
+        if _is_control(item):
+            continue
         name, separator, path = item.partition("=")
         if not separator:
             name, path = Path(item).stem, item
         if not path:
-            raise ValueError(f"--planners item {item!r} has no path: use NAME=PATH or PATH")
+            raise ValueError(f"--planners item {item!r} has no path: use NAME=PATH or PATH "
+                             f"(or a control: {', '.join(['straight', 'oracle', 'blind:NAME'])})")
         specs.append(planner_spec(name, path))
+    profile = specs[0].robot_profile if specs else DEFAULT_PROFILE
+    by_name = {spec.name: spec for spec in specs}
+    for item in items:
+        if not _is_control(item):
+            continue
+        if item.startswith("blind:"):
+            source = item[len("blind:"):]
+            if not source:
+                raise ValueError(f"--planners item {item!r}: use blind:NAME (a planner "
+                                 f"listed) or blind:PATH")
+            source = by_name.get(source) or planner_spec(Path(source).stem, source)
+            specs.append(control_spec("blind", source=source))
+        else:
+            specs.append(control_spec(item, profile))
     names = [spec.name for spec in specs]
     repeated = sorted({name for name in names if names.count(name) > 1})
     if repeated:
         raise ValueError(f"planner names must be unique, got {repeated} more than once "
                          f"(name them with NAME=PATH)")
     return specs
+
+
+_EMPTY_DEPTH: dict = {}  # per process: camera config -> the ground-only depth image
+
+
+def empty_world_depth(camera: DepthCameraConfig) -> np.ndarray:
+    """The (H, W) float32 depth image of an empty world (ground only),
+    meters; the same (to float rounding) from every pose on the flat ground."""
+    if camera not in _EMPTY_DEPTH:
+        _EMPTY_DEPTH[camera] = DepthRenderer(None, camera).render([0.0, 0.0, 0.0])
+    return _EMPTY_DEPTH[camera]
+
+
+def planner_block(spec: PlannerSpec, planner: Planner | None, world: World, esdf: Esdf,
+                  loop: ClosedLoopConfig):
+    """What :func:`~ikap_drake.diagrams.build_closed_loop` takes for ``spec``:
+    the loaded ``planner`` itself for a planner file, a planner LeafSystem
+    for a control (``planner``: the blind control's loaded file, else None)."""
+    if spec.control is None:
+        return planner
+    if spec.control == "blind":
+        return PlannerSystem(planner, period=loop.planner_period,
+                             reference_dt=loop.reference_dt, recovery=loop.recovery,
+                             depth_override=empty_world_depth(loop.camera))
+    profile = spec.robot_profile
+    options = dict(speed=profile.max_speed, num_poses=profile.num_poses,
+                   period=loop.planner_period, reference_dt=loop.reference_dt or profile.dt)
+    if spec.control == "straight":
+        return ScriptedPlanner(**options)
+    grid = make_planning_grid(world, esdf, robot_radius=profile.radius)
+    return OraclePlanner(grid, **options)

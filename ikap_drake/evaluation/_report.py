@@ -30,8 +30,9 @@ _PAPER_NAMES = {"iplanner": "iPlanner", "ikap": "iKap"}
 
 def paper_rows(result: dict) -> dict[str, str]:
     """{our planner name: the paper's row ("iPlanner"/"iKap")}: by the file's
-    kind where it tells them apart, else by a name that says it."""
-    planners = result["planners"]
+    kind where it tells them apart, else by a name that says it (controls
+    have no row)."""
+    planners = [p for p in result["planners"] if p.get("control") is None]
     kinds = [p["kind"] for p in planners]
     rows = {}
     for planner in planners:
@@ -70,12 +71,17 @@ def _names(result: dict) -> list[str]:
 def _planner_lines(result: dict) -> str:
     lines = []
     for p in result["planners"]:
+        robot = RobotProfile.from_dict(p["profile"]).describe()
+        if p.get("control") in ("straight", "oracle"):
+            lines.append(f"- **{p['name']}**: control, no network (robot: {robot})")
+            continue
         training = p["training"]
         detail = ", ".join(f"{k} {training[k]}" for k in ("planner", "preset", "turning_radius",
                                                           "epochs") if k in training)
-        lines.append(f"- **{p['name']}**: `{p['path']}` (kind `{p['kind']}`, sha256 "
+        blind = " fed an empty world's depth (control)" if p.get("control") == "blind" else ""
+        lines.append(f"- **{p['name']}**: `{p['path']}`{blind} (kind `{p['kind']}`, sha256 "
                      f"`{p['sha256'][:12]}`; trained: {detail or 'no metadata'}; robot: "
-                     f"{RobotProfile.from_dict(p['profile']).describe()})")
+                     f"{robot})")
     return "\n".join(lines) + "\n"
 
 
@@ -185,19 +191,34 @@ def _rate(cell: dict) -> str:
     return f"{cell['successes']}/{cell['episodes']} ({100 * cell['success_rate']:.1f} %)"
 
 
+def _pairs_protocol(config: dict) -> str:
+    low, high = config["distance"]
+    if config.get("protocol", "v1") == "v1":
+        return (f"protocol v1: start/goal {low:g}-{high:g} m apart (straight line) with a "
+                f"collision-free grid path, time limit {config['max_time']:g} s")
+    detour = config["max_detour"]
+    return (f"protocol v2: start/goal {low:g}-{high:g} m apart (straight line) stratified in "
+            f"{config['bin_width']:g} m bins, grid path at most "
+            f"{'any' if detour is None else f'{detour:g}x'} the straight line, a free start, "
+            f"time limit {config['time_base']:g} s + {config['time_factor']:g} x grid path / "
+            f"speed limit (at most {config['max_time']:g} s)")
+
+
 def navigation_markdown(result: dict) -> str:
     config = result["config"]
     envs = result["envs"]
-    low, high = config["distance"]
-    text = (f"### Table II: navigation success\n\n"
+    protocol = config.get("protocol", "v1")
+    text = (f"### Table II ({protocol}): navigation success\n\n"
             f"Closed loop in Drake: depth rendered at {1 / config['planner_period']:g} Hz, "
             f"the planner replanning at that rate, the controller at 50 Hz, bicycle R_min = "
-            f"{config['turning_radius']:g} m; start/goal {low:g}-{high:g} m apart (straight "
-            f"line) with a collision-free grid path, time limit {config['max_time']:g} s "
+            f"{config['turning_radius']:g} m; {_pairs_protocol(config)} "
             f"(split `{result['split']}`, seed {result['seed']}, "
             f"{config['worlds_per_env']} worlds per env); speed limit "
             f"{_speed(config.get('max_speed'))}, recovery "
-            f"{'on' if config.get('recovery') else 'off'}.\n\n")
+            f"{'on' if config.get('recovery') else 'off'}. Controls: `straight` drives the "
+            f"segment to the goal, `blind-*` is that planner fed an empty world's depth, "
+            f"`oracle` follows the cheapest grid path on the map, all at the speed limit "
+            f"with the same tracker and plant.\n\n")
     rows = [[name, controller.upper(),
              *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]]]
             for controller in result["controllers"] for name in _names(result)]
@@ -212,9 +233,9 @@ def navigation_markdown(result: dict) -> str:
                 rows.append([name, controller.upper(), env,
                              *[cell["outcomes"][o] for o in OUTCOMES],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
-                             _f(cell["mean_time_success"], 1)])
+                             _f(cell.get("spl"), 3), _f(cell["mean_time_success"], 1)])
     text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
-                    "mean time to goal (s)"], rows, "lll" + "r" * (len(OUTCOMES) + 2))
+                    "SPL", "mean time to goal (s)"], rows, "lll" + "r" * (len(OUTCOMES) + 3))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
     rows = [[name, controller.upper(), env, _f(cell["peak_speed_max"], 2),
@@ -233,6 +254,14 @@ def navigation_markdown(result: dict) -> str:
             for controller in result["controllers"] for name in _names(result)]
     text += _table(["planner", "controller", *[f"detour {b}" for b in bins]], rows,
                    "ll" + "r" * len(bins))
+    if "success_by_distance" in result:
+        text += "\nSuccess by straight-line distance (m):\n\n"
+        bins = list(next(iter(next(iter(result["success_by_distance"].values())).values())))
+        rows = [[name, controller.upper(),
+                 *[f"{cell['successes']}/{cell['episodes']}" for cell in
+                   result["success_by_distance"][controller][name].values()]]
+                for controller in result["controllers"] for name in _names(result)]
+        text += _table(["planner", "controller", *bins], rows, "ll" + "r" * len(bins))
     wall = result["episode_wall_time_s"]
     text += (f"\nWall time per episode (simulation only): mean {wall['mean']:.2f} s, median "
              f"{wall['median']:.2f} s, max {wall['max']:.2f} s, for {wall['simulated_s_mean']:.1f} "
@@ -276,7 +305,8 @@ def qualitative_markdown(result: dict) -> str:
 
 
 _MARKDOWN = {"tracking": tracking_markdown, "radius": radius_markdown,
-             "navigation": navigation_markdown, "transfer": transfer_markdown,
+             "navigation": navigation_markdown, "navigation-v2": navigation_markdown,
+             "transfer": transfer_markdown,
              "qualitative": qualitative_markdown}
 
 
@@ -370,7 +400,8 @@ def _navigation_comparison(result: dict) -> tuple[str, list[str]]:
 
 
 _FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"],
-            "navigation": ["outcomes.png", "paths.png"], "transfer": ["transfer.png"],
+            "navigation": ["outcomes.png", "paths.png"],
+            "navigation-v2": ["outcomes.png", "paths.png"], "transfer": ["transfer.png"],
             "qualitative": []}
 
 

@@ -33,7 +33,7 @@ from tqdm import tqdm
 from ikap_drake._workers import die_with_parent
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation._metrics import tracking_error
-from ikap_drake.evaluation._planners import PlannerSpec
+from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
 from ikap_drake.worlds import compute_esdf
 
@@ -87,7 +87,7 @@ class Episode:
 
     def _identity(self) -> dict:
         return {"version": CACHE_VERSION, "world": self.world.to_dict(),
-                "planner": {"name": self.planner.name, "sha256": self.planner.sha256},
+                "planner": self.planner.identity(),
                 "loop": self.loop.to_dict()}
 
     def group(self) -> str:
@@ -135,9 +135,13 @@ def _world_and_esdf(spec: WorldSpec):
 
 
 def _planner(spec: PlannerSpec):
-    if spec.sha256 not in _PLANNERS:
-        _PLANNERS[spec.sha256] = spec.load()
-    return _PLANNERS[spec.sha256]
+    """The loaded planner file of ``spec`` (None for a control without one)."""
+    if spec.path is None:
+        return None
+    key = spec.file_sha256 or spec.sha256
+    if key not in _PLANNERS:
+        _PLANNERS[key] = spec.load()
+    return _PLANNERS[key]
 
 
 def _episode(loop, X_WB, p_WG, max_time):
@@ -194,7 +198,9 @@ def _run_job(job: _Job) -> list[tuple[str, dict]]:
     """Builds the job's loop once and runs its tasks (in a worker or here)."""
     world, esdf = _world_and_esdf(job.world)
     planner = _planner(job.planner)
-    loop = build_closed_loop(world=world, planner=planner, config=job.loop, esdf=esdf)
+    loop = build_closed_loop(world=world, planner=planner_block(job.planner, planner, world, esdf,
+                                                                job.loop),
+                             config=job.loop, esdf=esdf)
     records = []
     for key, task in job.tasks:
         if task["kind"] == "track":

@@ -17,16 +17,19 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import csgraph
 
 from ikap_drake.data import ExplorationConfig, plan_frames, world_seed
 from ikap_drake.evaluation._config import NavigationConfig, QualitativeConfig, TrackingPairsConfig
-from ikap_drake.worlds import Box, Cylinder, World, compute_esdf, make_world, sample_start_goal
+from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, make_planning_grid,
+                               make_world, sample_start_goal)
 
 __all__ = ["NavigationPair", "SPLITS", "Scene", "TrackingPair", "WorldSpec", "navigation_pairs",
            "qualitative_scenes", "tracking_pairs"]
 
 SPLITS = ("eval", "dev")
-_TRACKING, _NAVIGATION = 1, 2  # purposes of the per-world generators
+_TRACKING, _NAVIGATION, _NAVIGATION_V2 = 1, 2, 3  # purposes of the per-world generators
+_START_MARGIN = 0.2  # v2: a start is at least this much farther than the robot radius, m
 
 
 @dataclass(frozen=True)
@@ -99,6 +102,8 @@ class NavigationPair:
         X_WS: start (x, y, yaw), heading along the grid path's first meter.
         p_WG: goal, meters.
         path_length: length of the collision-free grid path between them, m.
+        start_clearance: v2: the ESDF at the start, meters (None: v1).
+        distance_bin: v2: the [low, high) straight-line distance bin, m.
     """
 
     id: str
@@ -108,16 +113,27 @@ class NavigationPair:
     X_WS: tuple[float, float, float]
     p_WG: tuple[float, float]
     path_length: float
+    start_clearance: float | None = None
+    distance_bin: tuple[float, float] | None = None
 
     @property
     def distance(self) -> float:
         return math.dist(self.X_WS[:2], self.p_WG)
 
+    @property
+    def detour(self) -> float:
+        """Grid path length / straight-line distance (>= 1)."""
+        return self.path_length / self.distance
+
     def to_dict(self) -> dict:
-        return {"id": self.id, "env": self.env, "world_index": self.world_index,
+        data = {"id": self.id, "env": self.env, "world_index": self.world_index,
                 "world_seed": self.world.seed, "X_WS": list(self.X_WS),
                 "p_WG": list(self.p_WG), "distance": self.distance,
                 "path_length": self.path_length}
+        if self.start_clearance is not None:
+            data.update(start_clearance=self.start_clearance,
+                        distance_bin=list(self.distance_bin))
+        return data
 
 
 def _check_split(split: str) -> None:
@@ -172,8 +188,11 @@ def tracking_pairs(config: TrackingPairsConfig, seed: int, split: str = "eval"
 
 def navigation_pairs(config: NavigationConfig, seed: int, split: str = "eval"
                      ) -> list[NavigationPair]:
-    """The start/goal pairs of every env (env-major, then round-robin over worlds)."""
+    """The start/goal pairs of every env (env-major, then round-robin over
+    worlds) under ``config.protocol``."""
     _check_split(split)
+    if config.protocol == "v2":
+        return _navigation_pairs_v2(config, seed, split)
     low, high = config.distance
     pairs = []
     for env, total in config.pairs_per_env:
@@ -191,6 +210,74 @@ def navigation_pairs(config: NavigationConfig, seed: int, split: str = "eval"
                                             tuple(map(float, pair.X_WS)),
                                             tuple(map(float, pair.p_WG)), float(pair.length))
                              for rank, pair in enumerate(drawn)])
+        pairs += _order(by_world, total)
+    return pairs
+
+
+def _pair_bin(index: int, bins: int) -> int:
+    """v2: the distance bin of an env's pair ``index``: every ``bins``
+    consecutive pairs cover each bin once (any prefix is stratified), and the
+    order rotates by one per round, so each world's pairs (``index % W``)
+    visit many bins."""
+    return (index + index // bins) % bins
+
+
+def _draw_v2(world, esdf, grid, rng, bin_range, max_detour, max_tries: int = 400,
+             goals_per_start: int = 40) -> StartGoal:
+    """One v2 pair: a free start drawn uniformly, a goal drawn uniformly
+    among the reachable cells in ``bin_range`` whose cheapest grid path is at
+    most ``max_detour`` times the straight line."""
+    cells = np.argwhere(grid.free)
+    w = grid.free.shape[1]
+    low, high = bin_range
+    for _ in range(max_tries):
+        start = cells[rng.integers(len(cells))]
+        cost, parent = csgraph.dijkstra(grid.graph, indices=start[0] * w + start[1],
+                                        return_predecessors=True)
+        straight = np.hypot(*(cells - start).T) * grid.resolution
+        choices = cells[np.isfinite(cost[cells[:, 0] * w + cells[:, 1]])
+                        & (straight >= low) & (straight < high)]
+        for goal in choices[rng.permutation(len(choices))[:goals_per_start]]:
+            path = [goal[0] * w + goal[1]]
+            while parent[path[-1]] >= 0:
+                path.append(parent[path[-1]])
+            pair = StartGoal.along(grid.to_point(np.array([divmod(i, w)
+                                                           for i in reversed(path)])))
+            if max_detour is None or pair.length <= max_detour * math.dist(pair.X_WS[:2],
+                                                                           pair.p_WG):
+                return pair
+    raise ValueError(f"no start/goal pair {low:g}-{high:g} m apart with a detour <= "
+                     f"{max_detour} found in world {world.family}/{world.seed} after "
+                     f"{max_tries} starts")
+
+
+def _navigation_pairs_v2(config: NavigationConfig, seed: int, split: str
+                         ) -> list[NavigationPair]:
+    """Protocol v2 (:class:`NavigationConfig`): pair j of an env lies in world
+    ``j % W`` and distance bin ``(j + j // B) % B``; each world's pairs are
+    drawn in order from the world's own generator."""
+    bins = config.distance_bins
+    pairs = []
+    for env, total in config.pairs_per_env:
+        by_world = []
+        for index, count in enumerate(_deal(total, config.worlds_per_env)):
+            spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
+            if count == 0:
+                by_world.append([])
+                continue
+            world = spec.build()
+            esdf = compute_esdf(world)
+            grid = make_planning_grid(world, esdf, margin=_START_MARGIN)
+            rng = np.random.default_rng([spec.seed, _NAVIGATION_V2])
+            chosen = []
+            for rank in range(count):
+                bin_range = bins[_pair_bin(rank * config.worlds_per_env + index, len(bins))]
+                pair = _draw_v2(world, esdf, grid, rng, bin_range, config.max_detour)
+                chosen.append(NavigationPair(
+                    f"{env}-{index}-{rank}", env, index, spec, tuple(map(float, pair.X_WS)),
+                    tuple(map(float, pair.p_WG)), float(pair.length),
+                    float(esdf.distance(pair.X_WS[None, :2])[0]), bin_range))
+            by_world.append(chosen)
         pairs += _order(by_world, total)
     return pairs
 

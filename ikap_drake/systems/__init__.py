@@ -6,8 +6,10 @@
   RenderEngineVtk depth camera on the vehicle.
 - :class:`DubinsPlant`, :class:`BicyclePlant` (:class:`VehiclePlant`): the
   shared kinematics as continuous-time plants.
-- :class:`PlannerSystem` (a trained network) and :class:`ScriptedPlanner`:
-  fixed-rate planners writing a :class:`ReferencePath` in the world frame.
+- :class:`PlannerSystem` (a trained network), :class:`ScriptedPlanner` (a
+  straight line or a given path) and :class:`OraclePlanner` (the cheapest
+  grid path on the map): fixed-rate planners writing a :class:`ReferencePath`
+  in the world frame.
 - :class:`PidTracker`, :class:`MpcTracker`: fixed-rate trackers with the
   same ports.
 - :class:`EpisodeMonitor` (:class:`MonitorConfig`, :class:`Outcome`) and
@@ -20,8 +22,8 @@ from ikap_drake.systems._camera import (DepthCameraConfig, DepthCameraRig, Depth
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
                                              PidTrackerConfig, relative_poses)
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
-from ikap_drake.systems._planner_system import (PlannerSystem, RecoveryConfig, ScriptedPlanner,
-                                                compose_poses, reverse_arc)
+from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, RecoveryConfig,
+                                                ScriptedPlanner, compose_poses, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
 from ikap_drake.systems._recording import ReferencePathLogger
@@ -45,6 +47,7 @@ __all__ = [
     "MonitorConfig",
     "MpcTracker",
     "MpcTrackerConfig",
+    "OraclePlanner",
     "Outcome",
     "PathProjection",
     "PidTracker",

@@ -1,5 +1,6 @@
-r"""Planner blocks: a trained network (:class:`PlannerSystem`) or a scripted
-path (:class:`ScriptedPlanner`), with the same ports so they swap.
+r"""Planner blocks: a trained network (:class:`PlannerSystem`), a scripted
+path (:class:`ScriptedPlanner`) or the map's cheapest path
+(:class:`OraclePlanner`), with the same ports so they swap.
 
 A planner samples its inputs at a fixed rate (or once, at initialization)
 and holds its output in abstract state: ``reference_path`` is a
@@ -36,17 +37,21 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
+from scipy import ndimage
+from scipy.sparse import csgraph
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
 from ikap_drake.planning import Planner
 from ikap_drake.profile import DEFAULT_PROFILE
+from ikap_drake.worlds import PlanningGrid
 from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
                                                 project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
-__all__ = ["PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "compose_poses", "reverse_arc"]
+__all__ = ["OraclePlanner", "PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "compose_poses",
+           "poses_along", "reverse_arc"]
 
 
 def compose_poses(X_WB: np.ndarray, X_BP: np.ndarray) -> np.ndarray:
@@ -233,6 +238,10 @@ class PlannerSystem(_PlannerBase):
         reference_dt: time between reference poses, seconds; None: the
             planner profile's ``dt`` (the MPC step it was trained with).
         recovery: the recovery behaviour, or None for none.
+        depth_override: a fixed (H, W) depth image, meters, fed to the
+            network instead of the ``depth_image`` input (then never
+            evaluated), e.g. an empty world's image for a planner "without
+            its input"; None: the rendered image.
 
     Attributes:
         render_timer, network_timer: wall time spent rendering the depth
@@ -240,20 +249,33 @@ class PlannerSystem(_PlannerBase):
     """
 
     def __init__(self, planner: Planner, period: float | None = 0.1,
-                 reference_dt: float | None = None, recovery: RecoveryConfig | None = None):
+                 reference_dt: float | None = None, recovery: RecoveryConfig | None = None,
+                 depth_override: np.ndarray | None = None):
         if not isinstance(planner, Planner):
             raise ValueError(f"PlannerSystem needs a Planner (see load_planner), got "
                              f"{type(planner).__name__}")
+        if depth_override is not None:
+            depth_override = np.asarray(depth_override, dtype=np.float32)
+            if depth_override.ndim != 2 or min(depth_override.shape) < 1 \
+                    or np.isnan(depth_override).any():
+                raise ValueError(f"PlannerSystem: depth_override must be an (H, W) depth "
+                                 f"image without NaN, got shape {depth_override.shape}")
         profile = planner.profile
         super().__init__(period, profile.dt if reference_dt is None else reference_dt,
                          recovery, planner.num_poses, profile.turning_radius)
         self.planner = planner.eval()
+        self.depth_override = depth_override
         self.render_timer, self.network_timer = WallTimer(), WallTimer()
+
+    def _depth(self, context) -> np.ndarray:
+        """The (H, W) float32 depth the network sees (a view: copy to keep)."""
+        if self.depth_override is not None:
+            return self.depth_override
+        return self._depth_image_port.Eval(context).data[:, :, 0]
 
     def _plan(self, context, X_WB, p_WG):
         with self.render_timer:
-            image = self._depth_image_port.Eval(context)
-            depth = torch.tensor(image.data[:, :, 0])  # a copy: the cache is reused
+            depth = torch.tensor(self._depth(context))  # a copy: the cache is reused
         cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
         dx, dy = p_WG[0] - X_WB[0], p_WG[1] - X_WB[1]
         p_BG = torch.tensor([[cos * dx + sin * dy, -sin * dx + cos * dy]])
@@ -264,7 +286,7 @@ class PlannerSystem(_PlannerBase):
         return compose_poses(X_WB, X_BP), probability
 
     def _free_side_is_left(self, context) -> bool:
-        depth = np.array(self._depth_image_port.Eval(context).data[:, :, 0], dtype=np.float64)
+        depth = np.array(self._depth(context), dtype=np.float64)
         max_depth = self.planner.network.config.max_depth
         depth = np.where(np.isfinite(depth), np.clip(depth, 0.0, max_depth), max_depth)
         half = depth.shape[1] // 2  # image columns run to the robot's right
@@ -332,14 +354,143 @@ class ScriptedPlanner(_PlannerBase):
         else:
             points, arc_lengths = self.path_W, self._arc_lengths
             start = project_onto_path(points, X_WB[:2], arc_lengths).arc_length
-        s = np.minimum(start + self.speed * self.reference_dt * np.arange(self.num_poses),
-                       arc_lengths[-1])
-        positions = np.stack([point_at_arc_length(points, arc_lengths, value)
-                              for value in s])
-        segment = np.clip(np.searchsorted(arc_lengths, s, side="right") - 1, 0,
-                          len(points) - 2)
-        step = points[segment + 1] - points[segment]
-        yaw = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
-        # Start the headings within pi of the vehicle's, as a network would.
-        yaw += 2 * math.pi * np.round((X_WB[2] - yaw[0]) / (2 * math.pi))
-        return np.column_stack((positions, yaw)), 0.0
+        return poses_along(points, arc_lengths, start, self.speed * self.reference_dt,
+                           self.num_poses, X_WB[2]), 0.0
+
+
+def poses_along(points: np.ndarray, arc_lengths: np.ndarray, start: float, spacing: float,
+                num_poses: int, yaw_near: float) -> np.ndarray:
+    """``num_poses`` poses X_WP (num_poses, 3) ``spacing`` meters apart along
+    the polyline ``points`` (K, 2) from arc length ``start`` (stopping at its
+    end), headed along its segments, the first heading within pi of
+    ``yaw_near`` (as a network's would be); ``arc_lengths`` (K,) cumulative."""
+    s = np.minimum(start + spacing * np.arange(num_poses), arc_lengths[-1])
+    positions = np.stack([point_at_arc_length(points, arc_lengths, value) for value in s])
+    segment = np.clip(np.searchsorted(arc_lengths, s, side="right") - 1, 0, len(points) - 2)
+    step = points[segment + 1] - points[segment]
+    yaw = np.unwrap(np.arctan2(step[:, 1], step[:, 0]))
+    yaw += 2 * math.pi * np.round((yaw_near - yaw[0]) / (2 * math.pi))
+    return np.column_stack((positions, yaw))
+
+
+class OraclePlanner(_PlannerBase):
+    """A planner that knows the map: it follows the cheapest collision-free
+    grid path to the goal, at a fixed speed (the oracle control of the
+    navigation experiments).
+
+    .. pydrake_system::
+
+        name: OraclePlanner
+        input_ports:
+        - depth_image
+        - state
+        - goal
+        output_ports:
+        - reference_path
+        - collision_probability
+
+    The ports are those of :class:`PlannerSystem`; ``depth_image`` is never
+    evaluated and ``collision_probability`` is 0. For each goal it computes
+    once the cost to go of every cell of ``grid`` (scipy's Dijkstra on
+    :attr:`~ikap_drake.worlds.PlanningGrid.graph`, reversed); each update
+    walks the cheapest path from the vehicle's cell (the nearest cell that
+    reaches the goal when its own does not) toward the goal's cell (the
+    nearest reachable one to a goal in an obstacle), smooths it with a
+    moving average over ``smoothing`` meters and lays ``num_poses`` poses
+    ``speed * reference_dt`` apart along it, ending at the goal.
+
+    Args:
+        grid: the world's planning grid (``ikap_drake.worlds.make_planning_grid``).
+        speed: speed along the path, m/s.
+        num_poses: poses of each reference (T + 1).
+        period: planning period, seconds; None plans once.
+        reference_dt: time between poses, seconds.
+        smoothing: width of the moving average, meters (0: the raw
+            8-connected path).
+    """
+
+    def __init__(self, grid: PlanningGrid, speed: float = 1.0,
+                 num_poses: int = DEFAULT_PROFILE.num_poses, period: float | None = 0.1,
+                 reference_dt: float = DEFAULT_PROFILE.dt, smoothing: float = 0.6):
+        super().__init__(period, reference_dt)
+        if not isinstance(grid, PlanningGrid):
+            raise ValueError(f"OraclePlanner: grid must be a PlanningGrid "
+                             f"(make_planning_grid), got {type(grid).__name__}")
+        if not grid.free.any():
+            raise ValueError("OraclePlanner: the planning grid has no free cell")
+        for name, value in (("speed", speed), ("smoothing", smoothing)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value < 0 or (name == "speed" and value == 0):
+                raise ValueError(f"OraclePlanner: {name} must be a finite number "
+                                 f"{'> 0 m/s' if name == 'speed' else '>= 0 meters'}, "
+                                 f"got {value!r}")
+        if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
+            raise ValueError(f"OraclePlanner: num_poses must be an int >= 2, got {num_poses!r}")
+        self.grid, self.speed, self.num_poses = grid, float(speed), num_poses
+        self._window = 1 + 2 * int(round(smoothing / grid.resolution / 2))
+        self._fields: dict = {}  # goal cell -> (next cell, nearest reaching cell): a memo
+        self._reverse_graph = None
+
+    def _cell(self, p_W) -> tuple[int, int]:
+        h, w = self.grid.free.shape
+        i, j = self.grid.to_cell(p_W)
+        return min(max(i, 0), h - 1), min(max(j, 0), w - 1)
+
+    def _field(self, goal: tuple[int, int]):
+        """(next (h*w,) cell index toward the goal or -9999, nearest reaching
+        cell (2, h, w)), for the goal cell ``goal`` (free)."""
+        if goal not in self._fields:
+            h, w = self.grid.free.shape
+            if self._reverse_graph is None:
+                self._reverse_graph = self.grid.graph.T.tocsr()
+            cost, next_cell = csgraph.dijkstra(self._reverse_graph,
+                                               indices=goal[0] * w + goal[1],
+                                               return_predecessors=True)
+            reaches = np.isfinite(cost).reshape(h, w)
+            _, nearest = ndimage.distance_transform_edt(~reaches, return_indices=True)
+            if len(self._fields) >= 16:
+                self._fields.pop(next(iter(self._fields)))
+            self._fields[goal] = (next_cell, nearest)
+        return self._fields[goal]
+
+    def path(self, p_WB, p_WG) -> np.ndarray:
+        """The smoothed grid path (K, 2) from ``p_WB`` to ``p_WG``, meters,
+        starting at ``p_WB`` and ending at ``p_WG`` (or at the reachable
+        cell nearest to a goal that lies in an obstacle)."""
+        h, w = self.grid.free.shape
+        p_WB, p_WG = np.asarray(p_WB, dtype=np.float64), np.asarray(p_WG, dtype=np.float64)
+        goal = self._cell(p_WG)
+        if not self.grid.free[goal]:
+            _, free_nearest = ndimage.distance_transform_edt(
+                ~self.grid.free, return_indices=True)
+            goal = (int(free_nearest[0][goal]), int(free_nearest[1][goal]))
+        next_cell, nearest = self._field(goal)
+        cell = self._cell(p_WB)
+        index = int(nearest[0][cell]) * w + int(nearest[1][cell])
+        cells = [index]
+        while next_cell[cells[-1]] >= 0:
+            cells.append(int(next_cell[cells[-1]]))
+        points = self.grid.to_point(np.array([divmod(c, w) for c in cells]))
+        end = p_WG if self._cell(p_WG) == goal else points[-1]
+        points = np.vstack((p_WB, points[1:-1], end)) if len(points) > 1 \
+            else np.vstack((p_WB, end))
+        if self._window > 1 and len(points) > 2:
+            pad = self._window // 2
+            padded = np.vstack((np.repeat(points[:1], pad, 0), points,
+                                np.repeat(points[-1:], pad, 0)))
+            kernel = np.ones(self._window) / self._window
+            smooth = np.column_stack([np.convolve(padded[:, k], kernel, "valid")
+                                      for k in range(2)])
+            points = np.vstack((p_WB, smooth[1:-1], end))
+        keep = np.concatenate(([True], np.linalg.norm(np.diff(points, axis=0), axis=1) > 1e-9))
+        points = points[keep]
+        if len(points) < 2:  # at the goal: hold it
+            points = np.vstack((points, points))
+        return points
+
+    def _plan(self, context, X_WB, p_WG):
+        points = self.path(X_WB[:2], p_WG)
+        steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        arc_lengths = np.concatenate(([0.0], np.cumsum(steps)))
+        return poses_along(points, arc_lengths, 0.0, self.speed * self.reference_dt,
+                           self.num_poses, X_WB[2]), 0.0
