@@ -12,7 +12,7 @@ import torch
 
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation import NavigationConfig, default_configs, navigation_pairs
-from ikap_drake.evaluation._experiments import spl
+from ikap_drake.evaluation._experiments import navigation_summary, spl
 from ikap_drake.evaluation._planners import (CONTROLS, control_spec, empty_world_depth,
                                              parse_planner_specs, planner_block, planner_spec)
 from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin
@@ -131,6 +131,11 @@ def test_spl_on_known_cases():
             {"outcome": "collision", "path_length": 3.0}]      # failed: 0
     assert spl(pairs, rows) == pytest.approx((1 + 0.5 + 1 + 0) / 4)
     assert math.isnan(spl([], []))
+    full = [{**row, "time": 10.0, "peak_speed": 1.5, "mean_speed": 1.0, "recoveries": 0}
+            for row in rows]
+    cell = navigation_summary(pairs, {("net", "mpc"): full})["mpc"]["net"]["overall"]
+    assert cell["spl"] == pytest.approx(0.625) and cell["collision_rate"] == 0.25
+    assert cell["driven_over_grid"] == pytest.approx((8 + 16 + 7) / 8 / 3)
 
 
 V2 = NavigationConfig(pairs_per_env=(("forest", 6), ("indoor", 6)), worlds_per_env=2,

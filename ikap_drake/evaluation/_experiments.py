@@ -235,7 +235,10 @@ def spl(pairs: list[NavigationPair], rows: list[dict]) -> float:
     """Success weighted by path length: the mean over episodes of
     ``S * l / max(p, l)``, with S the success (0/1), l the pair's grid path
     length and p the driven length (1: every goal reached along paths no
-    longer than the grid's)."""
+    longer than the grid's). The grid path is 8-connected, keeps off walls
+    and runs to the goal itself, while an episode ends within the goal
+    tolerance, so p < l is common and SPL stays close to the success rate;
+    ``driven_over_grid`` in :func:`navigation_summary` gives p / l."""
     if not rows:
         return math.nan
     return float(np.mean([(r["outcome"] == "reached_goal") * pair.path_length
@@ -279,7 +282,9 @@ def success_by_detour(pairs: list[NavigationPair], records: dict) -> dict:
 
 
 def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
-    """Success counts and failure classes per env and overall, per (planner, loop)."""
+    """Success counts and failure classes per env and overall, per (planner,
+    loop), with SPL, the collision rate and ``driven_over_grid`` (the mean
+    driven length / grid path length of the successes)."""
     order = list(dict.fromkeys(pair.env for pair in pairs))
     summary = {}
     for (planner, label), rows in records.items():
@@ -293,6 +298,9 @@ def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
                           "success_rate": successes / len(chosen) if chosen else math.nan,
                           "success_ci95": list(wilson_interval(successes, len(chosen))),
                           "spl": spl([pair for pair, _ in members], chosen),
+                          "driven_over_grid": float(np.mean(
+                              [r["path_length"] / pair.path_length for pair, r in members
+                               if r["outcome"] == "reached_goal"])) if successes else math.nan,
                           "collision_rate": counts["collision"] / len(chosen) if chosen
                           else math.nan,
                           "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},

@@ -233,9 +233,11 @@ def navigation_markdown(result: dict) -> str:
                 rows.append([name, controller.upper(), env,
                              *[cell["outcomes"][o] for o in OUTCOMES],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
-                             _f(cell.get("spl"), 3), _f(cell["mean_time_success"], 1)])
+                             _f(cell.get("spl"), 3), _f(cell.get("driven_over_grid"), 2),
+                             _f(cell["mean_time_success"], 1)])
     text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
-                    "SPL", "mean time to goal (s)"], rows, "lll" + "r" * (len(OUTCOMES) + 3))
+                    "SPL", "driven / grid path (successes)", "mean time to goal (s)"], rows,
+                   "lll" + "r" * (len(OUTCOMES) + 4))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
     rows = [[name, controller.upper(), env, _f(cell["peak_speed_max"], 2),
@@ -399,6 +401,49 @@ def _navigation_comparison(result: dict) -> tuple[str, list[str]]:
     return _table(["planner", *envs, "overall"], rows, "l" + "r" * (len(envs) + 1)), claims
 
 
+def _controls_comparison(result: dict) -> list[str]:
+    """Claims about iKap against iPlanner and the controls (MPC), in points
+    of success rate; empty without iKap or the MPC."""
+    rows = {row: name for name, row in paper_rows(result).items()}
+    if "iKap" not in rows or "mpc" not in result["success"]:
+        return []
+    table = result["success"]["mpc"]
+    envs, ikap = result["envs"], rows["iKap"]
+    protocol = result["config"].get("protocol", "v1")
+    rate = {name: 100 * cells["overall"]["success_rate"] for name, cells in table.items()}
+
+    def holds(ok: bool) -> str:
+        return "**holds**" if ok else "**does not hold**"
+
+    claims = []
+    if protocol == "v2":
+        low = [env for env in envs if table[ikap][env]["success_rate"] < 0.8]
+        claims.append(f"Navigation {protocol}: iKap reaches {_rate(table[ikap]['overall'])} "
+                      f"(>= 90 % overall and >= 80 % in every env "
+                      f"{holds(rate[ikap] >= 90 and not low)}"
+                      + (f"; below 80 % in {', '.join(low)}" if low else "") + ").")
+    if "iPlanner" in rows:
+        behind = [env for env in envs if table[ikap][env]["success_rate"]
+                  < table[rows["iPlanner"]][env]["success_rate"]]
+        claims.append(f"Navigation {protocol}: iKap >= iPlanner in every env "
+                      f"{holds(not behind)}" + (f" (behind in {', '.join(behind)})" if behind
+                                                else "") + ".")
+    controls = {p["name"]: p["control"] for p in result["planners"] if p.get("control")}
+    for name, control in controls.items():
+        if control == "blind" and name != f"blind-{ikap}":
+            continue
+        gap = rate[ikap] - rate[name]
+        if control == "oracle":
+            claims.append(f"Navigation {protocol}: iKap {rate[ikap]:.0f} % vs oracle "
+                          f"{rate[name]:.0f} % ({gap:+.0f} points; within 10 points "
+                          f"{holds(gap >= -10)}).")
+        else:
+            claims.append(f"Navigation {protocol}: iKap {rate[ikap]:.0f} % vs {name} "
+                          f"{rate[name]:.0f} % ({gap:+.0f} points; at least 40 points above "
+                          f"{holds(gap >= 40)}).")
+    return claims
+
+
 _FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"],
             "navigation": ["outcomes.png", "paths.png"],
             "navigation-v2": ["outcomes.png", "paths.png"], "transfer": ["transfer.png"],
@@ -422,8 +467,12 @@ def report(results: dict[str, dict], *, command_line: str, timings: dict) -> str
         table, found = _navigation_comparison(results["navigation"])
         claims += found
         text += ["## Against the paper: Table II (navigation success, MPC)\n", table]
+    for command in ("navigation", "navigation-v2"):
+        if command in results:
+            claims += _controls_comparison(results[command])
     if claims:
-        text += ["## The paper's claims\n", "\n".join(f"- {c}" for c in claims) + "\n"]
+        text += ["## The paper's claims and the controls\n",
+                 "\n".join(f"- {c}" for c in claims) + "\n"]
     for command, result in results.items():
         body = _MARKDOWN[command](result).replace("](", f"]({command}/")
         figures = "\n".join(f"![{command} {name}]({command}/{name})"
