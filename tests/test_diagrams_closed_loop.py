@@ -1,10 +1,12 @@
 """The closed-loop Diagram, the episode runner and their outputs."""
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
+import matplotlib.image
 import numpy as np
 import pytest
 import torch
@@ -13,7 +15,7 @@ from pydrake.systems.framework import LeafSystem
 
 from ikap_drake.diagrams import (ClosedLoopConfig, EpisodeResult, PlantConfig,
                                  build_closed_loop, plan_deviation, plot_episode, run_episode,
-                                 save_meshcat_replay)
+                                 replay_camera, save_meshcat_replay)
 from ikap_drake.planning import Planner, PlannerNetwork, preset
 from ikap_drake.systems import (DepthCameraConfig, MonitorConfig, MpcTrackerConfig, Outcome,
                                 ReferencePath, ScriptedPlanner)
@@ -240,6 +242,51 @@ def test_meshcat_live_view_and_html_replay(tmp_path):
     html = save_meshcat_replay(loop, result, tmp_path / "replay.html").read_text()
     assert html.startswith("<!DOCTYPE html>") and "meshcat" in html.lower()
     assert len(html) > 100_000  # the viewer and the recorded scene are inlined
+
+
+def test_the_replay_camera_frames_the_driven_path():
+    path = np.array([[0.0, 0.0], [6.0, 2.0], [10.0, -4.0]])
+    p_WC, p_WT = replay_camera(path, margin=3.0)
+    assert np.allclose(p_WT, [5.0, -1.0, 0.0])
+    view = (p_WT - p_WC) / np.linalg.norm(p_WT - p_WC)
+    assert p_WC[2] > 0 and p_WC[0] < p_WT[0] and p_WC[1] < p_WT[1]  # above, from the south-west
+    corners = [[x, y, 0.0] for x in (-3.0, 13.0) for y in (-7.0, 5.0)]
+    for corner in corners:  # the margin box lies inside the 75-degree view cone
+        ray = (np.array(corner) - p_WC) / np.linalg.norm(np.array(corner) - p_WC)
+        assert np.degrees(np.arccos(np.clip(ray @ view, -1, 1))) < 37.5
+
+
+def _browser():
+    return next((shutil.which(name) for name in ("chromium", "chromium-browser", "google-chrome")
+                 if shutil.which(name)), None)
+
+
+@pytest.mark.skipif(_browser() is None, reason="no chromium on PATH (Debian: apt-get install "
+                                               "chromium), so the replay is not opened in a "
+                                               "browser")
+def test_the_replay_opens_on_the_course_in_headless_chromium(tmp_path):
+    """(~15 s: an episode, then chromium renders the HTML with WebGL.)"""
+    try:
+        from pydrake.geometry import StartMeshcat
+        meshcat = StartMeshcat()
+    except Exception as error:  # no free port or no network stack here
+        pytest.skip(f"Meshcat could not start: {error}")
+    loop = build_closed_loop(world=WALL, config=ClosedLoopConfig(controller="pid",
+                                                                 camera=SMALL_CAMERA),
+                             meshcat=meshcat)
+    result = run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[2.0, 1.0], max_time=10.0,
+                         record=True)
+    html = save_meshcat_replay(loop, result, tmp_path / "replay.html")
+    screenshot = tmp_path / "replay.png"
+    subprocess.run([_browser(), "--headless", "--no-sandbox", "--disable-gpu",
+                    f"--screenshot={screenshot}", "--window-size=800,600",
+                    "--virtual-time-budget=15000", html.resolve().as_uri()],
+                   capture_output=True, timeout=180, check=True)
+    image = matplotlib.image.imread(screenshot)[:, :, :3]
+    assert image.std() > 0.05  # not blank
+    red, green, blue = image[..., 0], image[..., 1], image[..., 2]
+    robot = (red > 0.8) & (green > 0.3) & (green < 0.7) & (blue < 0.3)  # the orange vehicle
+    assert robot.sum() > 30, "the vehicle is not in view"
 
 
 def test_example_script_runs_and_writes_results(tmp_path):

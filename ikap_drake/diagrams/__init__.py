@@ -13,8 +13,8 @@
 from ikap_drake.diagrams._closed_loop import ClosedLoop, build_closed_loop
 from ikap_drake.diagrams._config import CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig
 from ikap_drake.diagrams._episode import EpisodeResult, plan_deviation, run_episode
-from ikap_drake.diagrams._output import (draw_world, plot_episode, save_meshcat_replay,
-                                         write_bytes_atomic)
+from ikap_drake.diagrams._output import (draw_world, plot_episode, replay_camera,
+                                         save_meshcat_replay, write_bytes_atomic)
 
 __all__ = [
     "CONTROLLERS",
@@ -28,6 +28,7 @@ __all__ = [
     "plan_deviation",
     "plot_episode",
     "run_episode",
+    "replay_camera",
     "save_meshcat_replay",
     "write_bytes_atomic",
 ]

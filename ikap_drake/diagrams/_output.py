@@ -15,7 +15,8 @@ from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.diagrams._episode import EpisodeResult
 from ikap_drake.worlds import Box, Cylinder, World
 
-__all__ = ["draw_world", "plot_episode", "save_meshcat_replay", "write_bytes_atomic"]
+__all__ = ["draw_world", "plot_episode", "replay_camera", "save_meshcat_replay",
+           "write_bytes_atomic"]
 
 _OUTCOME_COLOURS = {"reached_goal": "tab:green", "collision": "tab:red",
                     "deadlock": "tab:orange", "untrackable": "tab:purple",
@@ -95,7 +96,8 @@ def plot_episode(result: EpisodeResult, world: World, path, *, title: str | None
 def save_meshcat_replay(loop: ClosedLoop, result: EpisodeResult, path) -> Path:
     """Writes the Meshcat recording of an episode (``run_episode(...,
     record=True)``) as a self-contained HTML file, with the executed path and
-    the plans drawn as lines.
+    the plans drawn as lines, opening at :func:`replay_camera`'s view of the
+    driven path.
 
     Returns:
         the path written.
@@ -111,4 +113,29 @@ def save_meshcat_replay(loop: ClosedLoop, result: EpisodeResult, path) -> Path:
     for i, plan in enumerate(result.plans[::5]):
         meshcat.SetLine(f"/episode/plans/{i}",
                         np.vstack((plan.X_WP[:, :2].T, np.full(plan.num_poses, height))), 1.0)
+    p_WC, p_WT = replay_camera(result.path[:, :2])
+    meshcat.SetCameraPose(p_WC, p_WT)
     return write_bytes_atomic(path, meshcat.StaticHtml().encode())
+
+
+def replay_camera(path_xy: np.ndarray, margin: float = 3.0) -> tuple[np.ndarray, np.ndarray]:
+    """A three-quarter view (from the south-west, 45 degrees above the
+    ground) that frames the driven path ``path_xy`` (N, 2) plus ``margin``
+    meters: the camera position p_WC and the target p_WT (3,), meters, for
+    ``Meshcat.SetCameraPose``. The camera backs off until every corner of
+    that box is within 33 degrees of the view axis (Meshcat's default
+    perspective camera sees 37.5 degrees either side vertically)."""
+    low, high = path_xy.min(axis=0) - margin, path_xy.max(axis=0) + margin
+    p_WT = np.array([*(low + high) / 2, 0.0])
+    elevation = math.radians(45)
+    toward_camera = np.array([-math.cos(elevation) / math.sqrt(2),
+                              -math.cos(elevation) / math.sqrt(2), math.sin(elevation)])
+    corners = np.array([[x, y, 0.0] for x in (low[0], high[0]) for y in (low[1], high[1])])
+    distance = float(np.linalg.norm(high - low)) / 2
+    while True:
+        p_WC = p_WT + distance * toward_camera
+        rays = corners - p_WC
+        cosines = rays @ (p_WT - p_WC) / (np.linalg.norm(rays, axis=1) * distance)
+        if np.all(cosines >= math.cos(math.radians(33))):
+            return p_WC, p_WT
+        distance *= 1.1
