@@ -37,14 +37,19 @@ from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
 from ikap_drake.worlds import compute_esdf
 
-__all__ = ["CACHE_VERSION", "Episode", "Runner", "navigate_task", "sequence_task",
-           "track_task"]
+__all__ = ["CACHE_VERSION", "Episode", "JOBS_PER_WORKER", "Runner", "navigate_task",
+           "sequence_task", "track_task"]
 
 CACHE_VERSION = 2
 """Bumped whenever a change of code changes what an episode returns."""
 
 # Episodes per job, by task kind: jobs balance the workers; each builds a loop.
 _CHUNK = {"track": 10, "navigate": 2, "sequence": 1}
+JOBS_PER_WORKER = 20
+"""A worker process is replaced after this many jobs: every closed loop built
+in a process stays in memory (Python LeafSystems in pydrake diagrams are
+never freed; measured ~31 MB per loop with the forest world and the depth
+camera), so a worker's memory grows by at most ~0.6 GB."""
 # Executed paths are kept every this many logged samples (20 ms each).
 _PATH_STRIDE = {"navigate": 10, "sequence": 5}
 _PLAN_STRIDE = 10  # sequences keep every tenth plan (1 Hz of the 10 Hz), every 2nd pose
@@ -312,7 +317,8 @@ class Runner:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(os.getpid(),))
+                initializer=_init_worker, initargs=(os.getpid(),),
+                max_tasks_per_child=JOBS_PER_WORKER)
         pending = {self._pool.submit(_run_job, job): job for job in jobs}
         try:
             while pending:
