@@ -279,8 +279,10 @@ def test_the_replay_opens_on_the_course_in_headless_chromium(tmp_path):
     html = save_meshcat_replay(loop, result, tmp_path / "replay.html")
     screenshot = tmp_path / "replay.png"
     subprocess.run([_browser(), "--headless", "--no-sandbox", "--disable-gpu",
-                    f"--screenshot={screenshot}", "--window-size=800,600",
-                    "--virtual-time-budget=15000", html.resolve().as_uri()],
+                    "--disable-dev-shm-usage", "--no-first-run",
+                    f"--user-data-dir={tmp_path / 'profile'}", f"--screenshot={screenshot}",
+                    "--window-size=800,600", "--virtual-time-budget=15000",
+                    html.resolve().as_uri()],
                    capture_output=True, timeout=180, check=True)
     image = matplotlib.image.imread(screenshot)[:, :, :3]
     assert image.std() > 0.05  # not blank
