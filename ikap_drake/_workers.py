@@ -3,17 +3,27 @@
 A spawned worker of ``ProcessPoolExecutor`` outlives a parent killed with
 SIGKILL: nothing tells it, so it keeps computing (and writing) as an orphan.
 :func:`die_with_parent`, called first thing in the worker, prevents that.
+
+"First thing" has to come before the heavy imports: a spawned worker
+unpickles its pool initializer, importing the initializer's module (torch,
+Drake: seconds), before calling it. Give the pool :func:`start_worker`, which
+lives in this light module and imports the real initializer by name only
+after :func:`die_with_parent`::
+
+    ProcessPoolExecutor(..., initializer=start_worker,
+                        initargs=(os.getpid(), "package.module:init", *init_args))
 """
 
 from __future__ import annotations
 
 import ctypes
+import importlib
 import os
 import signal
 import sys
 import threading
 
-__all__ = ["die_with_parent", "exit_if_orphaned"]
+__all__ = ["die_with_parent", "exit_if_orphaned", "start_worker"]
 
 _PR_SET_PDEATHSIG = 1  # linux/prctl.h
 _POLL_SECONDS = 0.1
@@ -37,6 +47,19 @@ def die_with_parent(parent_pid: int) -> None:
             pass  # the polling thread still works
     exit_if_orphaned()
     threading.Thread(target=_watch, name="die-with-parent", daemon=True).start()
+
+
+def start_worker(parent_pid: int, initializer: str | None = None, *args) -> None:
+    """A pool initializer: :func:`die_with_parent` (``parent_pid``), then
+    ``initializer`` (``"module:function"``, imported only now) with ``args``.
+
+    A worker whose parent is killed while it is still importing is killed
+    with it, instead of living on until its imports end.
+    """
+    die_with_parent(parent_pid)
+    if initializer is not None:
+        module, _, name = initializer.partition(":")
+        getattr(importlib.import_module(module), name)(*args)
 
 
 def exit_if_orphaned() -> None:

@@ -165,3 +165,39 @@ def test_kill_9_of_generate_leaves_no_orphans_and_resumes_to_the_same_dataset(tm
     assert (killed / "manifest.json").read_bytes() == (straight / "manifest.json").read_bytes()
     for shard in (straight / "shards").iterdir():
         assert (killed / "shards" / shard.name).read_bytes() == shard.read_bytes()
+
+
+def _evaluation_command(out: Path) -> list[str]:
+    return [sys.executable, "-m", "ikap_drake.evaluation", "navigation", "--quick", "--envs",
+            "forest", "--navigation-pairs", "forest=3", "--workers", "2", "--out", str(out),
+            "--quiet"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("command", ["generate", "evaluation"])
+def test_kill_9_while_the_workers_start_leaves_no_orphans(tmp_path, command):
+    """Workers killed with their parent while they still import torch and Drake
+    (seconds) die at once, not when their imports end. (~10-20 s each.)"""
+    out = tmp_path / "out"
+    args = _generate_command(out, 2) if command == "generate" else _evaluation_command(out)
+    parent = subprocess.Popen(args, cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        workers = set()
+        # Two workers and multiprocessing's resource tracker, just spawned.
+        while time.monotonic() < deadline and len(workers) < 3:
+            workers |= _children(parent.pid)
+            assert parent.poll() is None, parent.stderr.read().decode()[-2000:]
+            time.sleep(0.02)
+        assert len(workers) >= 3, "no workers seen"
+        parent.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        parent.wait(timeout=10)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    while _alive(workers) and time.monotonic() - killed < 30:
+        time.sleep(0.05)
+    gone = time.monotonic() - killed
+    assert gone < 2.0, f"workers alive {gone:.1f} s after the kill: still importing?"

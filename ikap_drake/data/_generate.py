@@ -24,7 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake._workers import die_with_parent, exit_if_orphaned
+from ikap_drake._workers import exit_if_orphaned, start_worker
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEPTH_NO_RETURN,
                                      DEPTH_TOO_CLOSE, DEPTH_UNIT, MANIFEST, DatasetError,
@@ -271,9 +271,10 @@ def _renderer(camera: DepthCameraConfig) -> DepthRenderer:
 _report_queue = None
 
 
-def _init_worker(report_queue, parent_pid: int) -> None:
+def _init_worker(report_queue) -> None:
+    """Run by :func:`~ikap_drake._workers.start_worker` once the worker dies
+    with its parent (a killed parent leaves no orphan writing shards)."""
     global _report_queue
-    die_with_parent(parent_pid)  # a killed parent leaves no orphan writing shards
     _report_queue = report_queue
     # Each worker is one of several processes on few cores.
     torch.set_num_threads(1)
@@ -359,8 +360,10 @@ def _run_pool(tasks: list[_WorldTask], root: Path, workers: int,
     A worker's exception (or its death) is re-raised here."""
     context = multiprocessing.get_context("spawn")
     report_queue = context.Queue()
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=_init_worker,
-                               initargs=(report_queue, os.getpid()))
+    # start_worker: the worker dies with this process even while it imports
+    # this module (torch, Drake), which the named initializer needs.
+    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=start_worker,
+                               initargs=(os.getpid(), f"{__name__}:_init_worker", report_queue))
     try:
         futures = [pool.submit(_worker, task, str(root)) for task in tasks]
         remaining = len(tasks)

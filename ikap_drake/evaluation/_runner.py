@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake._workers import die_with_parent
+from ikap_drake._workers import start_worker
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation._metrics import tracking_error
 from ikap_drake.evaluation._planners import PlannerSpec
@@ -115,8 +115,9 @@ _PLANNERS: dict = {}
 _WORLDS: dict = {}
 
 
-def _init_worker(parent_pid: int) -> None:
-    die_with_parent(parent_pid)  # no orphan keeps running episodes after a kill -9
+def _init_worker() -> None:
+    # Run by start_worker once the worker dies with its parent: no orphan keeps
+    # running episodes after a kill -9, not even one still importing this module.
     torch.set_num_threads(1)
 
 
@@ -306,7 +307,7 @@ class Runner:
         if self._pool is None:
             self._pool = ProcessPoolExecutor(
                 max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=_init_worker, initargs=(os.getpid(),))
+                initializer=start_worker, initargs=(os.getpid(), f"{__name__}:_init_worker"))
         pending = {self._pool.submit(_run_job, job): job for job in jobs}
         try:
             while pending:
