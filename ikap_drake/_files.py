@@ -10,7 +10,7 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["load_weights_only", "tensor_digest", "write_atomic"]
+__all__ = ["load_weights_only", "remove_stale_temporaries", "tensor_digest", "write_atomic"]
 
 # Where torch's weights-only errors say what is wrong, and the paragraphs that
 # only advise (one advises weights_only=False, which is not for untrusted files).
@@ -21,10 +21,14 @@ _TORCH_ADVICE = ("Weights only load failed", "Check the documentation")
 def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
     """Writes ``data`` to ``path`` through a temporary file in the same
     directory, fsync and a rename, so a reader (or a crash) never sees a
-    partial file; creates missing parent directories. Returns the path."""
+    partial file; creates missing parent directories. Returns the path.
+
+    The temporary file is ``.<name>.<pid>.<random>.tmp``: one left by a
+    process killed mid-write is removed by :func:`remove_stale_temporaries`."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    descriptor, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    descriptor, temp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.",
+                                        suffix=".tmp")
     try:
         with os.fdopen(descriptor, "wb") as file:
             file.write(data)
@@ -36,6 +40,45 @@ def write_atomic(path: str | os.PathLike, data: bytes) -> Path:
         Path(temp).unlink(missing_ok=True)
         raise
     return path
+
+
+def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Deletes the temporary files of :func:`write_atomic` (and other
+    ``.<name>.<pid>.<random>.tmp`` files) in ``folder`` whose writing process
+    is gone: what a kill -9 in the middle of a write leaves. A live process's
+    files are kept, so a resumed command may call this while another one
+    writes there. Not recursive; a missing folder is fine. Returns the paths
+    removed."""
+    removed = []
+    try:
+        entries = list(os.scandir(folder))
+    except (FileNotFoundError, NotADirectoryError):
+        return removed
+    for entry in entries:
+        parts = entry.name[1:-len(".tmp")].rsplit(".", 2)
+        if not (entry.name.startswith(".") and entry.name.endswith(".tmp") and len(parts) == 3
+                and parts[1].isdigit() and entry.is_file(follow_symlinks=False)):
+            continue
+        if _process_exists(int(parts[1])):
+            continue
+        try:
+            os.unlink(entry.path)
+        except FileNotFoundError:
+            continue
+        removed.append(Path(entry.path))
+    return removed
+
+
+def _process_exists(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, OverflowError):
+        return pid > 0  # another user's process (an impossible pid is none)
+    return True
 
 
 def tensor_digest(state) -> str:

@@ -1,9 +1,17 @@
 import os
+import subprocess
+import sys
 
 import pytest
 import torch
 
-from ikap_drake._files import load_weights_only, write_atomic
+from ikap_drake._files import load_weights_only, remove_stale_temporaries, write_atomic
+
+
+def dead_pid() -> int:
+    """The pid of a process that has exited."""
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
 
 
 class _RunsCode:
@@ -16,6 +24,36 @@ def test_write_atomic_replaces_whole_files_and_leaves_no_temporaries(tmp_path):
     write_atomic(path, b"second")
     assert path.read_bytes() == b"second" and sorted(p.name for p in path.parent.iterdir()) \
         == ["out.bin"]
+
+
+def test_write_atomic_names_its_temporary_file_by_the_writing_process(tmp_path, monkeypatch):
+    during = []
+    fsync = os.fsync
+
+    def spy(descriptor):
+        during.extend(p.name for p in tmp_path.iterdir() if p.name != "out.bin")
+        fsync(descriptor)
+
+    monkeypatch.setattr(os, "fsync", spy)
+    write_atomic(tmp_path / "out.bin", b"data")
+    assert len(during) == 1 and during[0].startswith(f".out.bin.{os.getpid()}.") \
+        and during[0].endswith(".tmp")
+
+
+def test_remove_stale_temporaries_removes_only_those_of_gone_processes(tmp_path):
+    gone = dead_pid()
+    stale = [tmp_path / f".out.bin.{gone}.abcd1234.tmp", tmp_path / f".x.{gone}.k_9.tmp"]
+    kept = [tmp_path / f".out.bin.{os.getpid()}.abcd1234.tmp",  # a write in progress
+            tmp_path / f".out.bin.{os.getppid()}.abcd1234.tmp",
+            tmp_path / "out.bin", tmp_path / f"out.{gone}.abc.tmp", tmp_path / ".out.bin.tmp",
+            tmp_path / f".out.bin.x{gone}.abc.tmp"]
+    for path in stale + kept:
+        path.write_bytes(b"partial")
+    (tmp_path / f".dir.{gone}.abc.tmp").mkdir()
+    kept.append(tmp_path / f".dir.{gone}.abc.tmp")
+    assert sorted(remove_stale_temporaries(tmp_path)) == sorted(stale)
+    assert sorted(tmp_path.iterdir()) == sorted(kept)
+    assert remove_stale_temporaries(tmp_path / "missing") == []
 
 
 def test_load_weights_only_round_trip(tmp_path):

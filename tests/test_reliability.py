@@ -201,3 +201,31 @@ def test_kill_9_while_the_workers_start_leaves_no_orphans(tmp_path, command):
         time.sleep(0.05)
     gone = time.monotonic() - killed
     assert gone < 2.0, f"workers alive {gone:.1f} s after the kill: still importing?"
+
+
+def _dead_pid() -> int:
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
+
+
+def test_a_resumed_generate_removes_the_temporary_files_of_killed_writes(tmp_path):
+    """A kill -9 during an atomic write leaves its temporary file; the resume
+    deletes it (kill.py found a ``.manifest.json.*.tmp`` after 15 kills)."""
+    from ikap_drake.data import generate
+
+    root = tmp_path / "d"
+    settings = dict(envs=("forest",), frames_per_env=10, worlds_per_env=1, shard_size=10,
+                    progress=False)
+    generate(root, **settings)
+    files = {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    gone = _dead_pid()
+    stale = [root / f".manifest.json.{gone}.a1b2c3d4.tmp",
+             root / "shards" / f".forest_000_000.npz.{gone}.a1b2c3d4.tmp",
+             root / "worlds" / f".forest_000.json.{gone}.a1b2c3d4.tmp"]
+    live = root / f".manifest.json.{os.getpid()}.a1b2c3d4.tmp"  # a write in progress
+    for path in stale + [live]:
+        path.write_bytes(b"cut short")
+    generate(root, **settings)
+    assert not any(path.exists() for path in stale) and live.exists()
+    live.unlink()
+    assert {p: p.read_bytes() for p in root.rglob("*") if p.is_file()} == files

@@ -157,6 +157,18 @@ def test_killed_run_resumes_to_the_same_weights(tiny_data, tmp_path, monkeypatch
     assert resumed["optimizer"]["state"][0]["step"] == reference["optimizer"]["state"][0]["step"]
 
 
+def test_a_resume_removes_the_temporary_files_of_killed_writes(tiny_data, tmp_path):
+    run = tmp_path / "run"
+    train(tiny_config(tiny_data, run, max_steps=1), progress=False)
+    gone = int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
+    stale = run / f".checkpoint.pt.{gone}.a1b2c3d4.tmp"  # a kill -9 during the write
+    stale.write_bytes(b"cut short")
+    train(tiny_config(tiny_data, run, max_steps=2), resume=True, progress=False)
+    assert not stale.exists() and load_checkpoint(run / "checkpoint.pt")["step"] == 2
+    assert not list(run.glob(".*.tmp"))
+
+
 def test_resume_refuses_a_different_configuration(tiny_data, tmp_path):
     train(tiny_config(tiny_data, tmp_path / "run", max_steps=1), progress=False)
     with pytest.raises(CheckpointError, match="lr: 0.002 there, 0.01 now"):

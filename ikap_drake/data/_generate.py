@@ -24,6 +24,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake._files import remove_stale_temporaries
 from ikap_drake._workers import exit_if_orphaned, start_worker
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEPTH_NO_RETURN,
@@ -163,10 +164,14 @@ def _open_directory(root: Path, settings: GenerationSettings) -> dict | None:
         raise DatasetError(f"output {root} exists and is not a directory")
     try:
         root.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=root, prefix=".write_test."):
+        with tempfile.NamedTemporaryFile(dir=root, prefix=f".write_test.{os.getpid()}.",
+                                         suffix=".tmp"):
             pass
     except OSError as error:
         raise DatasetError(f"cannot write to output directory {root}: {error}") from error
+    # The temporary files of writes cut short by a kill -9.
+    for folder in (root, root / "shards", root / "worlds"):
+        remove_stale_temporaries(folder)
     if not (root / MANIFEST).exists():
         # Leftovers of an atomic write killed before the first manifest are ours.
         if any(not (p.name.startswith(".") and p.name.endswith(".tmp")) for p in root.iterdir()):

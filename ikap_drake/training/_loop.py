@@ -39,7 +39,8 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ikap_drake._files import load_weights_only, tensor_digest, write_atomic
+from ikap_drake._files import (load_weights_only, remove_stale_temporaries, tensor_digest,
+                               write_atomic)
 from ikap_drake.mpc import MAX_REFERENCE
 from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
 from ikap_drake.planning import Planner, PlannerConfig, PlannerNetwork, save_planner
@@ -271,6 +272,7 @@ def _train(config, ddp, resume, progress, command):
     if ddp.master:
         try:
             run_dir.mkdir(parents=True, exist_ok=True)
+            remove_stale_temporaries(run_dir)  # of writes cut short by a kill -9
             write_atomic(run_dir / "config.json",
                           json.dumps(config.to_dict(), indent=2).encode())
         except OSError as error:
