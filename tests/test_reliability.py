@@ -56,6 +56,10 @@ CLI_CASES = [
     (["benchmarks/training.py", "--repeats", "0"], "--repeats", "positive integer"),
     (["benchmarks/planner.py", "--max-seconds", "-1"], "--max-seconds", "positive number"),
     (["benchmarks/closed_loop.py", "--repeats", "0"], "--repeats", "positive integer"),
+    (["benchmarks/kill.py", "--kills", "0"], "--kills", "[1, 1000]"),
+    (["benchmarks/kill.py", "--orphan-wait", "1e9"], "--orphan-wait", "[0.1, 60]"),
+    (["benchmarks/soak.py", "--episodes", "0"], "--episodes", "[1, 1000000]"),
+    (["benchmarks/soak.py", "--duration", "-1"], "--duration", "[0.1, 600]"),
 ]
 if NO_CUDA:
     CLI_CASES.append((["-m", "ikap_drake.training", "--device", "cuda"], "--device",
