@@ -56,6 +56,10 @@ CLI_CASES = [
     (["benchmarks/training.py", "--repeats", "0"], "--repeats", "positive integer"),
     (["benchmarks/planner.py", "--max-seconds", "-1"], "--max-seconds", "positive number"),
     (["benchmarks/closed_loop.py", "--repeats", "0"], "--repeats", "positive integer"),
+    (["benchmarks/kill.py", "--kills", "0"], "--kills", "[1, 1000]"),
+    (["benchmarks/kill.py", "--orphan-wait", "1e9"], "--orphan-wait", "[0.1, 60]"),
+    (["benchmarks/soak.py", "--episodes", "0"], "--episodes", "[1, 1000000]"),
+    (["benchmarks/soak.py", "--duration", "-1"], "--duration", "[0.1, 600]"),
 ]
 if NO_CUDA:
     CLI_CASES.append((["-m", "ikap_drake.training", "--device", "cuda"], "--device",
@@ -165,3 +169,67 @@ def test_kill_9_of_generate_leaves_no_orphans_and_resumes_to_the_same_dataset(tm
     assert (killed / "manifest.json").read_bytes() == (straight / "manifest.json").read_bytes()
     for shard in (straight / "shards").iterdir():
         assert (killed / "shards" / shard.name).read_bytes() == shard.read_bytes()
+
+
+def _evaluation_command(out: Path) -> list[str]:
+    return [sys.executable, "-m", "ikap_drake.evaluation", "navigation", "--quick", "--envs",
+            "forest", "--navigation-pairs", "forest=3", "--workers", "2", "--out", str(out),
+            "--quiet"]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+@pytest.mark.parametrize("command", ["generate", "evaluation"])
+def test_kill_9_while_the_workers_start_leaves_no_orphans(tmp_path, command):
+    """Workers killed with their parent while they still import torch and Drake
+    (seconds) die at once, not when their imports end. (~10-20 s each.)"""
+    out = tmp_path / "out"
+    args = _generate_command(out, 2) if command == "generate" else _evaluation_command(out)
+    parent = subprocess.Popen(args, cwd=ROOT, env=ENV, stdout=subprocess.DEVNULL,
+                              stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 120
+        workers = set()
+        # Two workers and multiprocessing's resource tracker, just spawned.
+        while time.monotonic() < deadline and len(workers) < 3:
+            workers |= _children(parent.pid)
+            assert parent.poll() is None, parent.stderr.read().decode()[-2000:]
+            time.sleep(0.02)
+        assert len(workers) >= 3, "no workers seen"
+        parent.send_signal(signal.SIGKILL)
+        killed = time.monotonic()
+        parent.wait(timeout=10)
+    finally:
+        if parent.poll() is None:
+            parent.kill()
+    while _alive(workers) and time.monotonic() - killed < 30:
+        time.sleep(0.05)
+    gone = time.monotonic() - killed
+    assert gone < 2.0, f"workers alive {gone:.1f} s after the kill: still importing?"
+
+
+def _dead_pid() -> int:
+    return int(subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                              capture_output=True, text=True, check=True).stdout)
+
+
+def test_a_resumed_generate_removes_the_temporary_files_of_killed_writes(tmp_path):
+    """A kill -9 during an atomic write leaves its temporary file; the resume
+    deletes it (kill.py found a ``.manifest.json.*.tmp`` after 15 kills)."""
+    from ikap_drake.data import generate
+
+    root = tmp_path / "d"
+    settings = dict(envs=("forest",), frames_per_env=10, worlds_per_env=1, shard_size=10,
+                    progress=False)
+    generate(root, **settings)
+    files = {p: p.read_bytes() for p in root.rglob("*") if p.is_file()}
+    gone = _dead_pid()
+    stale = [root / f".manifest.json.{gone}.a1b2c3d4.tmp",
+             root / "shards" / f".forest_000_000.npz.{gone}.a1b2c3d4.tmp",
+             root / "worlds" / f".forest_000.json.{gone}.a1b2c3d4.tmp"]
+    live = root / f".manifest.json.{os.getpid()}.a1b2c3d4.tmp"  # a write in progress
+    for path in stale + [live]:
+        path.write_bytes(b"cut short")
+    generate(root, **settings)
+    assert not any(path.exists() for path in stale) and live.exists()
+    live.unlink()
+    assert {p: p.read_bytes() for p in root.rglob("*") if p.is_file()} == files
