@@ -430,6 +430,7 @@ class OraclePlanner(_PlannerBase):
         self._window = 1 + 2 * int(round(smoothing / grid.resolution / 2))
         self._fields: dict = {}  # goal cell -> (next cell, nearest reaching cell): a memo
         self._reverse_graph = None
+        self._nearest_free = None  # (2, h, w) nearest free cell, computed once if needed
 
     def _cell(self, p_W) -> tuple[int, int]:
         h, w = self.grid.free.shape
@@ -461,9 +462,10 @@ class OraclePlanner(_PlannerBase):
         p_WB, p_WG = np.asarray(p_WB, dtype=np.float64), np.asarray(p_WG, dtype=np.float64)
         goal = self._cell(p_WG)
         if not self.grid.free[goal]:
-            _, free_nearest = ndimage.distance_transform_edt(
-                ~self.grid.free, return_indices=True)
-            goal = (int(free_nearest[0][goal]), int(free_nearest[1][goal]))
+            if self._nearest_free is None:
+                _, self._nearest_free = ndimage.distance_transform_edt(
+                    ~self.grid.free, return_indices=True)
+            goal = (int(self._nearest_free[0][goal]), int(self._nearest_free[1][goal]))
         next_cell, nearest = self._field(goal)
         cell = self._cell(p_WB)
         index = int(nearest[0][cell]) * w + int(nearest[1][cell])
