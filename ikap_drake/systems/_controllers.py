@@ -29,14 +29,13 @@ from pydrake.systems.framework import LeafSystem
 
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
+from ikap_drake.systems._realtime_iteration import GaussNewtonStep
 from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
                                                 project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
 __all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig",
            "relative_poses"]
-
-# Fractions of the Gauss-Newton step tried by MpcTracker (0: keep the inputs).
 
 
 def relative_poses(X_WB: np.ndarray, X_WP: np.ndarray) -> np.ndarray:
@@ -324,6 +323,9 @@ class MpcTracker(_Tracker):
                                **weights)
         self._warm_mpc = TrackingMPC(model, config.dt, max_iterations=config.iterations_per_step,
                                      hessian=config.hessian, **weights)
+        self._gauss_newton_step = GaussNewtonStep(
+            model, config.dt, self.mpc.Q.numpy(), self.mpc.R.numpy(),
+            self.mpc.Q_terminal.numpy(), T, config.tolerance)
         self._steps = np.arange(T + 1) * config.dt
         self._knots = np.arange(T)
         self.cold_solves = 0
@@ -331,20 +333,27 @@ class MpcTracker(_Tracker):
     def _control(self, time, X_WB, reference, memory):
         T = self.config.horizon
         X_BP = relative_poses(X_WB, reference.sample(time + self._steps))
-        target = torch.from_numpy(X_BP).unsqueeze(0)
-        u = None
-        with torch.inference_mode():
-            if not math.isnan(memory[0]):
-                previous = memory[1:].reshape(T, 2)
-                shifted = self._knots + (time - memory[0]) / self.config.dt
-                u = torch.from_numpy(np.stack(
-                    [np.interp(shifted, self._knots, previous[:, i]) for i in range(2)],
-                    axis=-1)).unsqueeze(0)
-                u = self._warm_mpc(target, u_init=u).inputs
-                if not torch.isfinite(u).all():
-                    u = None
-            if u is None:
-                self.cold_solves += 1
-                u = self.mpc(target).inputs
-        inputs = u[0].numpy()
+        inputs = None
+        if not math.isnan(memory[0]):
+            previous = memory[1:].reshape(T, 2)
+            shifted = self._knots + (time - memory[0]) / self.config.dt
+            inputs = np.stack([np.interp(shifted, self._knots, previous[:, i])
+                               for i in range(2)], axis=-1)
+            inputs = self._warm_step(X_BP, inputs)
+            if not np.isfinite(inputs).all():
+                inputs = None
+        if inputs is None:
+            self.cold_solves += 1
+            with torch.inference_mode():
+                inputs = self.mpc(torch.from_numpy(X_BP).unsqueeze(0)).inputs[0].numpy()
         return inputs[0], np.concatenate(([time], inputs.ravel()))
+
+    def _warm_step(self, X_BP: np.ndarray, inputs: np.ndarray) -> np.ndarray:
+        """``iterations_per_step`` steps from the shifted inputs (T, 2)."""
+        if self.config.hessian == "gauss-newton":
+            for _ in range(self.config.iterations_per_step):
+                inputs = self._gauss_newton_step(X_BP, inputs)
+            return inputs
+        with torch.inference_mode():
+            return self._warm_mpc(torch.from_numpy(X_BP).unsqueeze(0),
+                                  u_init=torch.from_numpy(inputs).unsqueeze(0)).inputs[0].numpy()

@@ -1,0 +1,107 @@
+"""The numpy Gauss-Newton step of the closed-loop MPC tracker against the
+batched torch solver, finite differences, and the converged MPC."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from ikap_drake.kinematics import DubinsCar, KinematicBicycle
+from ikap_drake.mpc import TrackingMPC
+from ikap_drake.systems import MpcTracker, MpcTrackerConfig, ReferencePath, relative_poses
+from ikap_drake.systems._realtime_iteration import GaussNewtonStep
+
+T, DT = 15, 0.1
+MODELS = {"bicycle": KinematicBicycle.from_turning_radius(1.46, max_speed=1.5),
+          "dubins": DubinsCar(turning_radius=1.0, max_speed=1.5),
+          "unicycle": DubinsCar()}
+
+
+def step_for(model, mpc: TrackingMPC) -> GaussNewtonStep:
+    return GaussNewtonStep(model, DT, mpc.Q.numpy(), mpc.R.numpy(), mpc.Q_terminal.numpy(), T,
+                           mpc.tolerance)
+
+
+def random_problem(rng):
+    t = np.arange(T + 1) * DT
+    reference = np.stack([1.2 * t + rng.normal(0, 0.05, T + 1), rng.normal(0, 0.4) * t ** 2,
+                          rng.normal(0, 0.6) * t], -1)
+    u = np.stack([rng.uniform(0, 1.5, T), rng.normal(0, 0.3, T)], -1)
+    return reference, u
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_step_equals_the_torch_gauss_newton_iteration(name):
+    model, rng = MODELS[name], np.random.default_rng(0)
+    mpc = TrackingMPC(model, DT, max_iterations=1, hessian="gauss-newton")
+    step = step_for(model, mpc)
+    problems = [random_problem(rng) for _ in range(20)]
+    # Straight driving: turn rates exactly 0 and ~1e-9 (the series branches).
+    straight = np.stack([np.arange(T + 1) * 0.15, np.zeros(T + 1), np.zeros(T + 1)], -1)
+    problems += [(straight, np.stack([np.full(T, 1.0), np.full(T, w)], -1)) for w in (0.0, 1e-9)]
+    moved = 0
+    for reference, u in problems:
+        expected = mpc(torch.from_numpy(reference)[None],
+                       u_init=torch.from_numpy(u)[None]).inputs[0].numpy()
+        actual = step(reference, u)
+        np.testing.assert_allclose(actual, expected, rtol=0, atol=1e-10)
+        moved += not np.array_equal(actual, u)
+    assert moved >= 20  # the steps did change the inputs
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_jacobian_matches_finite_differences(name):
+    model, rng = MODELS[name], np.random.default_rng(1)
+    step = step_for(model, TrackingMPC(model, DT))
+    _, u = random_problem(rng)
+    with torch.inference_mode():
+        v, omega, J = (x.numpy() for x in model.twist_and_jacobian(torch.from_numpy(u)))
+    S = step._jacobian(step._rollout(v, omega), v, omega, J)
+    eps = 1e-6
+    for s in range(T):
+        for j in range(2):
+            du = np.zeros_like(u)
+            du[s, j] = eps
+            numeric = (step._rollout(*step._twist(u + du)) -
+                       step._rollout(*step._twist(u - du))) / (2 * eps)
+            np.testing.assert_allclose(S[:, :, s, j], numeric, atol=1e-6)
+
+
+def test_repeated_steps_reach_the_mpc_optimum():
+    model = MODELS["bicycle"]
+    solver = TrackingMPC(model, DT, max_iterations=50, tolerance=1e-9)
+    step = GaussNewtonStep(model, DT, solver.Q.numpy(), solver.R.numpy(),
+                           solver.Q_terminal.numpy(), T, 1e-9)
+    reference, u = random_problem(np.random.default_rng(2))
+    for _ in range(40):
+        u = step(reference, u)
+    expected = solver(torch.from_numpy(reference)[None]).inputs[0].numpy()
+    np.testing.assert_allclose(u, expected, atol=1e-6)
+
+
+def test_tracker_gauss_newton_updates_equal_the_torch_solver():
+    """The tracker's warm updates with hessian="gauss-newton" (numpy) give
+    the actuation of the same update made by the torch solver."""
+    model = MODELS["bicycle"]
+    tracker = MpcTracker(model, MpcTrackerConfig(hessian="gauss-newton"))
+    torch_step = TrackingMPC(model, DT, max_iterations=1, hessian="gauss-newton")
+    t = np.arange(40) * DT
+    X_WP = np.stack([1.2 * t, 0.6 * np.sin(0.4 * t), np.arctan(0.24 * np.cos(0.4 * t))], -1)
+    reference = ReferencePath(X_WP, 0.0, DT)
+    memory = np.concatenate(([math.nan], np.zeros(2 * T)))
+    X_WB = np.array([0.0, 0.1, 0.05])
+    for k in range(10):
+        time = 0.02 * k
+        previous = memory.copy()
+        u, memory = tracker._control(time, X_WB, reference, memory)
+        if k > 0:
+            shifted = np.arange(T) + (time - previous[0]) / DT
+            u_init = np.stack([np.interp(shifted, np.arange(T), previous[1:].reshape(T, 2)[:, i])
+                               for i in range(2)], -1)
+            target = relative_poses(X_WB, reference.sample(time + np.arange(T + 1) * DT))
+            expected = torch_step(torch.from_numpy(target)[None],
+                                  u_init=torch.from_numpy(u_init)[None]).inputs[0, 0].numpy()
+            np.testing.assert_allclose(u, expected, atol=1e-10)
+        X_WB = X_WB + np.array([0.024, 0.002, 0.001])
+    assert tracker.cold_solves == 1
