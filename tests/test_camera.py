@@ -2,13 +2,13 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.geometry import FrameId, FramePoseVector
+from pydrake.geometry import FrameId, FramePoseVector, PerceptionProperties, RenderLabel, Role
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
 from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, VehiclePoseSource,
                                 add_world_and_depth_camera)
-from ikap_drake.worlds import Box, Cylinder, World
+from ikap_drake.worlds import Box, Cylinder, World, make_world, obstacle_instances
 
 BOUNDS = (-10.0, -10.0, 10.0, 10.0)
 
@@ -171,3 +171,36 @@ def test_set_world_swaps_obstacles_exactly():
     assert not np.array_equal(renderer.render(X_WB), seen_first)
     renderer.set_world(World("test", 2, BOUNDS))  # ground only
     np.testing.assert_allclose(renderer.render(X_WB), ray_cast(camera, X_WB), atol=0.01)
+
+
+def test_merged_perception_meshes_render_as_the_primitives():
+    """The camera sees a world's obstacles as one prism mesh per tag; a
+    forest rendered that way matches the same obstacles registered as Drake
+    Box / Cylinder primitives."""
+    world = make_world("forest", 0, size=30.0)
+    camera = DepthCameraConfig()
+    merged = DepthRenderer(world, camera)
+    primitives = DepthRenderer(None, camera)
+    scene_graph = primitives._scene_graph
+    context = scene_graph.GetMyMutableContextFromRoot(primitives._context)
+    for instance in obstacle_instances(world):
+        properties = PerceptionProperties()
+        properties.AddProperty("label", "id", RenderLabel(1))
+        instance.set_perception_properties(properties)
+        scene_graph.RegisterGeometry(context, primitives._source_id,
+                                     scene_graph.world_frame_id(), instance)
+    inspector = merged._scene_graph.get_query_output_port().Eval(
+        merged._scene_graph.GetMyContextFromRoot(merged._context)).inspector()
+    assert inspector.NumGeometriesWithRole(Role.kPerception) == 1 + len(
+        {obstacle.tag for obstacle in world.obstacles})
+    a, b = [], []
+    for x in np.linspace(-10.0, 10.0, 12):
+        X_WB = [x, 0.3 * x, 0.3 * x]
+        a.append(merged.render(X_WB))
+        b.append(primitives.render(X_WB))
+    a, b = np.stack(a), np.stack(b)
+    hit_a, hit_b = np.isfinite(a) & (a > 0), np.isfinite(b) & (b > 0)
+    assert (hit_a != hit_b).mean() < 1e-3  # silhouette pixels only
+    both = hit_a & hit_b
+    assert both.mean() > 0.3
+    assert np.percentile(np.abs(a[both] - b[both]), 99) < 0.005  # m

@@ -224,16 +224,20 @@ def test_astar_is_optimal_and_reports_unreachable_goals():
                           max_tries=3)
 
 
-def test_register_world_gives_every_obstacle_all_three_roles():
+def test_register_world_gives_every_obstacle_its_roles():
     world = make_world("garage", 2, size=12.0)
     scene_graph = SceneGraph()
     handles = register_world(scene_graph, world)
     inspector = scene_graph.model_inspector()
-    n = len(world.obstacles)
+    n, tags = len(world.obstacles), {obstacle.tag for obstacle in world.obstacles}
     assert len(handles.obstacle_ids) == n
     assert inspector.NumGeometriesWithRole(Role.kProximity) == n
-    # The ground half space is seen and drawn, but is not a collision geometry.
-    assert inspector.NumGeometriesWithRole(Role.kPerception) == n + 1
+    # The ground half space is seen and drawn, but is not a collision geometry;
+    # cameras see one merged mesh per obstacle tag.
+    assert len(handles.perception_ids) == len(tags)
+    assert inspector.NumGeometriesWithRole(Role.kPerception) == len(tags) + 1
     assert inspector.NumGeometriesWithRole(Role.kIllustration) == n + 1
+    assert {inspector.GetName(i) for i in handles.perception_ids} == \
+        {f"{tag}_mesh" for tag in tags}
     pose = inspector.GetPoseInFrame(handles.obstacle_ids[0]).translation()
     np.testing.assert_allclose(pose, [*world.obstacles[0].center, world.obstacles[0].height / 2])

@@ -39,8 +39,8 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from ikap_drake.systems._pose_source import VehiclePoseSource
-from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, World, WorldGeometry, obstacle_instances,
-                               register_world)
+from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, World, WorldGeometry,
+                               perception_instances, register_world)
 
 __all__ = ["DepthCameraConfig", "DepthCameraRig", "DepthRenderer",
            "add_world_and_depth_camera"]
@@ -273,14 +273,15 @@ class DepthRenderer:
             self.set_world(world)
 
     def set_world(self, world: World) -> None:
-        """Replaces the obstacles by those of ``world`` (the ground stays)."""
+        """Replaces the obstacles by those of ``world`` (the ground stays);
+        only what the camera sees (:func:`perception_instances`) is registered."""
         context = self._scene_graph.GetMyMutableContextFromRoot(self._context)
         for geometry_id in self._obstacle_ids:
             self._scene_graph.RemoveGeometry(context, self._source_id, geometry_id)
         frame_id = self._scene_graph.world_frame_id()
         self._obstacle_ids = [
             self._scene_graph.RegisterGeometry(context, self._source_id, frame_id, instance)
-            for instance in obstacle_instances(world)]
+            for instance in perception_instances(world)]
 
     def render(self, X_WB) -> np.ndarray:
         """The depth image (height, width) float32 in meters (0 too close,

@@ -2,8 +2,8 @@
 
 - :class:`World` (with :class:`Box` and :class:`Cylinder` obstacles on a
   ground plane), JSON :func:`save_world` / :func:`load_world`, and
-  :func:`register_world` (or :func:`obstacle_instances`) into a Drake
-  ``SceneGraph``.
+  :func:`register_world` (or :func:`obstacle_instances` and
+  :func:`perception_instances`) into a Drake ``SceneGraph``.
 - :func:`make_world` with the four seeded families of :data:`WORLD_FAMILIES`:
   forest, garage, indoor, campus.
 - :class:`Esdf`, :func:`compute_esdf`, :func:`crop_esdf` (numpy) and
@@ -18,12 +18,14 @@ from ikap_drake.worlds._families import (DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE, WOR
                                          make_world)
 from ikap_drake.worlds._planning import (DEFAULT_ROBOT_RADIUS, PlanningGrid, StartGoal, astar,
                                          make_planning_grid, sample_start_goal)
-from ikap_drake.worlds._scene import WorldGeometry, obstacle_instances, register_world
+from ikap_drake.worlds._scene import (CYLINDER_SIDES, WorldGeometry, obstacle_instances,
+                                      perception_instances, register_world)
 from ikap_drake.worlds._world import Box, Cylinder, World, load_world, save_world
 
 __all__ = [
-    "Box", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE",
-    "Esdf", "MAX_WORLD_SIZE", "PlanningGrid", "StartGoal", "WORLD_FAMILIES", "World", "WorldGeometry", "astar",
-    "compute_esdf", "crop_esdf", "load_world", "make_planning_grid", "make_world",
-    "obstacle_instances", "register_world", "sample_esdf", "sample_start_goal", "save_world",
+    "Box", "CYLINDER_SIDES", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_ROBOT_RADIUS",
+    "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid", "StartGoal", "WORLD_FAMILIES",
+    "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf", "load_world",
+    "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
+    "register_world", "sample_esdf", "sample_start_goal", "save_world",
 ]

@@ -1,18 +1,34 @@
-"""Registration of a :class:`World` into a Drake ``SceneGraph``."""
+"""Registration of a :class:`World` into a Drake ``SceneGraph``.
+
+Every obstacle is its own geometry for collision queries (proximity) and
+visualisers (illustration). Cameras (perception) see the same shapes merged
+into one triangle mesh per obstacle tag: RenderEngineVtk's cost grows with
+the number of geometries it draws, and a forest of 123 obstacles renders a
+160x90 depth frame about 2x faster as three meshes than as 123 primitives
+(``benchmarks/render.py``). Cylinders become prisms of
+:data:`CYLINDER_SIDES` sides, the ring RenderEngineVtk draws for a
+``Cylinder``, so the depth images agree with the primitives' to a few mm.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
+from pydrake.common import MemoryFile
 from pydrake.geometry import (Box as DrakeBox, Cylinder as DrakeCylinder, GeometryId,
-                              GeometryInstance, HalfSpace, IllustrationProperties,
-                              PerceptionProperties, ProximityProperties, RenderLabel, Rgba,
+                              GeometryInstance, HalfSpace, IllustrationProperties, InMemoryMesh,
+                              Mesh, PerceptionProperties, ProximityProperties, RenderLabel, Rgba,
                               SceneGraph, SourceId)
 from pydrake.math import RigidTransform, RotationMatrix
 
-from ikap_drake.worlds._world import Box, World
+from ikap_drake.worlds._world import Box, Primitive, World
 
-__all__ = ["WorldGeometry", "obstacle_instances", "register_world"]
+__all__ = ["CYLINDER_SIDES", "WorldGeometry", "obstacle_instances", "perception_instances",
+           "register_world"]
+
+CYLINDER_SIDES = 50
+"""Sides of the prism that stands for a cylinder in the perception meshes."""
 
 _COLOURS = {
     "tree": (0.35, 0.25, 0.15), "rock": (0.5, 0.5, 0.5), "log": (0.45, 0.3, 0.2),
@@ -33,12 +49,15 @@ class WorldGeometry:
     Args:
         source_id: the SceneGraph source that owns the geometry.
         ground_id: the ground half space.
-        obstacle_ids: one id per ``world.obstacles`` entry, in order.
+        obstacle_ids: one id per ``world.obstacles`` entry, in order
+            (proximity and illustration roles).
+        perception_ids: the merged meshes the cameras see, one per tag.
     """
 
     source_id: SourceId
     ground_id: GeometryId
     obstacle_ids: tuple[GeometryId, ...]
+    perception_ids: tuple[GeometryId, ...]
 
 
 def _perception(colour, label: RenderLabel) -> PerceptionProperties:
@@ -56,10 +75,11 @@ def _illustration(colour) -> IllustrationProperties:
 
 def obstacle_instances(world: World) -> list[GeometryInstance]:
     """One anchored ``GeometryInstance`` per obstacle of ``world`` (pose X_WG,
-    shape, name ``<tag>_<index>``) carrying perception, proximity and
-    illustration properties, so that registering it assigns all three roles;
-    usable with ``SceneGraph.RegisterAnchoredGeometry`` or, on a Context,
-    ``RegisterGeometry(context, source_id, scene_graph.world_frame_id(), ...)``."""
+    shape, name ``<tag>_<index>``) carrying proximity and illustration
+    properties, so that registering it assigns both roles; usable with
+    ``SceneGraph.RegisterAnchoredGeometry`` or, on a Context,
+    ``RegisterGeometry(context, source_id, scene_graph.world_frame_id(), ...)``.
+    Cameras see :func:`perception_instances` instead."""
     instances = []
     for index, obstacle in enumerate(world.obstacles):
         if isinstance(obstacle, Box):
@@ -70,10 +90,66 @@ def obstacle_instances(world: World) -> list[GeometryInstance]:
             rotation = RotationMatrix()
         X_WG = RigidTransform(rotation, [*obstacle.center, obstacle.height / 2])
         instance = GeometryInstance(X_WG, shape, f"{obstacle.tag}_{index}")
-        colour = _COLOURS.get(obstacle.tag, _DEFAULT_COLOUR)
-        instance.set_perception_properties(_perception(colour, _OBSTACLE_LABEL))
         instance.set_proximity_properties(ProximityProperties())
-        instance.set_illustration_properties(_illustration(colour))
+        instance.set_illustration_properties(
+            _illustration(_COLOURS.get(obstacle.tag, _DEFAULT_COLOUR)))
+        instances.append(instance)
+    return instances
+
+
+def _footprint(obstacle: Primitive) -> np.ndarray:
+    """The obstacle's outline on the ground, counter-clockwise: (n, 2) in W."""
+    if isinstance(obstacle, Box):
+        hx, hy = 0.5 * obstacle.size[0], 0.5 * obstacle.size[1]
+        corners = np.array([(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)])
+        c, s = np.cos(obstacle.yaw), np.sin(obstacle.yaw)
+        return np.asarray(obstacle.center) + corners @ np.array([[c, s], [-s, c]])
+    angles = 2 * np.pi * np.arange(CYLINDER_SIDES) / CYLINDER_SIDES
+    return np.asarray(obstacle.center) + obstacle.radius * np.stack(
+        (np.cos(angles), np.sin(angles)), -1)
+
+
+def _prisms_obj(obstacles: list[Primitive]) -> str:
+    """Wavefront OBJ text of the obstacles as upright prisms from z = 0 to
+    their height: the sides and the top (the bottom lies on the ground and
+    is never seen), with outward face normals."""
+    vertices, normals, faces = [], [], []
+    first = 1  # OBJ indices start at 1
+    for obstacle in obstacles:
+        ring = _footprint(obstacle)
+        n = len(ring)
+        vertices += [(x, y, 0.0) for x, y in ring] + [(x, y, obstacle.height) for x, y in ring]
+        edges = np.roll(ring, -1, axis=0) - ring
+        outward = np.stack((edges[:, 1], -edges[:, 0]), -1)
+        outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+        side_normal = len(normals) + 1
+        normals += [(x, y, 0.0) for x, y in outward] + [(0.0, 0.0, 1.0)]
+        for k in range(n):
+            a, b, m = first + k, first + (k + 1) % n, side_normal + k
+            faces += [(a, b, b + n, m), (a, b + n, a + n, m)]
+        top = side_normal + n
+        faces += [(first + n, first + n + k, first + n + k + 1, top) for k in range(1, n - 1)]
+        first += 2 * n
+    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
+    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals]
+    lines += [f"f {a}//{m} {b}//{m} {c}//{m}" for a, b, c, m in faces]
+    return "\n".join(lines) + "\n"
+
+
+def perception_instances(world: World) -> list[GeometryInstance]:
+    """What cameras see of ``world``'s obstacles: one anchored mesh per
+    obstacle tag (name ``<tag>_mesh``, perception role only, the tag's
+    colour, the obstacle render label); none for a world without obstacles."""
+    by_tag: dict[str, list[Primitive]] = {}
+    for obstacle in world.obstacles:
+        by_tag.setdefault(obstacle.tag, []).append(obstacle)
+    instances = []
+    for tag, obstacles in by_tag.items():
+        mesh = Mesh(InMemoryMesh(mesh_file=MemoryFile(_prisms_obj(obstacles), ".obj",
+                                                      f"{tag}.obj")), 1.0)
+        instance = GeometryInstance(RigidTransform(), mesh, f"{tag}_mesh")
+        instance.set_perception_properties(
+            _perception(_COLOURS.get(tag, _DEFAULT_COLOUR), _OBSTACLE_LABEL))
         instances.append(instance)
     return instances
 
@@ -82,12 +158,12 @@ def register_world(scene_graph: SceneGraph, world: World, *,
                    source_name: str = "world") -> WorldGeometry:
     """Registers ``world`` as anchored geometry of a new source.
 
-    Every obstacle gets the perception (cameras), proximity (collision
-    queries) and illustration (visualisers) roles. The ground is a
-    ``HalfSpace`` at z = 0 with the perception and illustration roles only:
-    touching the ground is not a collision, and (measured with drake 1.51.1)
-    a proximity ``HalfSpace`` among a few hundred anchored proximity
-    geometries crashes SceneGraph.
+    Every obstacle gets the proximity (collision queries) and illustration
+    (visualisers) roles; the cameras see :func:`perception_instances`. The
+    ground is a ``HalfSpace`` at z = 0 with the perception and illustration
+    roles only: touching the ground is not a collision, and (measured with
+    drake 1.51.1) a proximity ``HalfSpace`` among a few hundred anchored
+    proximity geometries crashes SceneGraph.
 
     Returns:
         the :class:`WorldGeometry` handles.
@@ -100,4 +176,6 @@ def register_world(scene_graph: SceneGraph, world: World, *,
     scene_graph.AssignRole(source_id, ground_id, _illustration(colour))
     ids = tuple(scene_graph.RegisterAnchoredGeometry(source_id, instance)
                 for instance in obstacle_instances(world))
-    return WorldGeometry(source_id, ground_id, ids)
+    perception_ids = tuple(scene_graph.RegisterAnchoredGeometry(source_id, instance)
+                           for instance in perception_instances(world))
+    return WorldGeometry(source_id, ground_id, ids, perception_ids)

@@ -1,0 +1,123 @@
+"""Depth rendering speed: a world's obstacles as Drake primitives against
+the merged perception meshes the project registers.
+
+For each world family, two ``DepthRenderer`` s see the same seeded world: one
+with the obstacles registered as they are for cameras (one prism mesh per
+obstacle tag, ``ikap_drake.worlds.perception_instances``), one with one Drake
+``Box`` / ``Cylinder`` per obstacle (what ``obstacle_instances`` registers
+for collisions, given the perception role here). Both render the same poses
+along a diagonal through the world, interleaved in rounds so that load on
+the machine hits both alike; medians over rounds are reported with the
+ratio, the ground-only frame as the floor, and the depth agreement of the
+two (99th percentile of |difference| where both hit, and the share of
+pixels where one hits and the other does not). Prints a table and a final
+JSON line.
+
+Example:
+    python benchmarks/render.py
+    python benchmarks/render.py --worlds forest --camera 640x360 --rounds 9
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+
+import numpy as np
+from pydrake.geometry import PerceptionProperties, RenderLabel
+
+from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
+from ikap_drake.systems import DepthCameraConfig, DepthRenderer
+from ikap_drake.worlds import WORLD_FAMILIES, World, make_world, obstacle_instances
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--worlds", nargs="+", default=sorted(WORLD_FAMILIES),
+                        choices=sorted(WORLD_FAMILIES), help="world families (default all)")
+    parser.add_argument("--world-size", type=positive_float, default=30.0,
+                        help="side of the world, meters (default 30)")
+    parser.add_argument("--seed", type=non_negative_int, default=0, help="world seed (default 0)")
+    parser.add_argument("--frames", type=positive_int, default=40,
+                        help="poses per round (default 40)")
+    parser.add_argument("--rounds", type=positive_int, default=5,
+                        help="interleaved rounds; medians are reported (default 5)")
+    parser.add_argument("--camera", type=resolution, default=(160, 90),
+                        help="depth image WIDTHxHEIGHT (default 160x90)")
+    return parser.parse_args(argv)
+
+
+def primitives_renderer(world: World, camera: DepthCameraConfig) -> DepthRenderer:
+    """A renderer that sees one Drake Box / Cylinder per obstacle."""
+    renderer = DepthRenderer(None, camera)
+    scene_graph = renderer._scene_graph
+    context = scene_graph.GetMyMutableContextFromRoot(renderer._context)
+    for instance in obstacle_instances(world):
+        properties = PerceptionProperties()
+        properties.AddProperty("label", "id", RenderLabel(1))
+        instance.set_perception_properties(properties)
+        scene_graph.RegisterGeometry(context, renderer._source_id,
+                                     scene_graph.world_frame_id(), instance)
+    return renderer
+
+
+def ms_per_frame(renderer: DepthRenderer, poses) -> tuple[float, np.ndarray]:
+    start = time.perf_counter()
+    images = [renderer.render(X_WB) for X_WB in poses]
+    return 1e3 * (time.perf_counter() - start) / len(poses), np.stack(images)
+
+
+def time_world(family: str, args, camera: DepthCameraConfig) -> dict:
+    world = make_world(family, args.seed, size=args.world_size)
+    renderers = {"meshes": DepthRenderer(world, camera),
+                 "primitives": primitives_renderer(world, camera),
+                 "ground": DepthRenderer(None, camera)}
+    half = 0.35 * args.world_size
+    poses = [np.array([x, 0.3 * x, 0.7 * x]) for x in np.linspace(-half, half, args.frames)]
+    for renderer in renderers.values():  # VTK's first frames are slow
+        renderer.render(poses[0])
+    times = {name: [] for name in renderers}
+    images = {}
+    for _ in range(args.rounds):
+        for name, renderer in renderers.items():
+            ms, images[name] = ms_per_frame(renderer, poses)
+            times[name].append(ms)
+    a, b = images["meshes"], images["primitives"]
+    hit_a, hit_b = np.isfinite(a) & (a > 0), np.isfinite(b) & (b > 0)
+    both = hit_a & hit_b
+    median = {name: statistics.median(values) for name, values in times.items()}
+    return {"obstacles": len(world.obstacles),
+            "perception_geometries": len({o.tag for o in world.obstacles}),
+            "ms_per_frame": median, "ms_per_frame_rounds": times,
+            "speedup": median["primitives"] / median["meshes"],
+            "depth_p99_difference_m": float(np.percentile(np.abs(a[both] - b[both]), 99))
+            if both.any() else 0.0,
+            "hit_mismatch_share": float((hit_a != hit_b).mean())}
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    width, height = args.camera
+    camera = DepthCameraConfig(width=width, height=height)
+    rows = {family: time_world(family, args, camera) for family in args.worlds}
+    print(f"\nDepth frame {width}x{height}, worlds {args.world_size:g} m (seed {args.seed}), "
+          f"{args.frames} poses x {args.rounds} interleaved rounds; medians")
+    print("| world | obstacles | primitives ms | meshes ms | speedup | ground only ms "
+          "| depth p99 diff | hit mismatch |")
+    print("|" + "---|" * 8)
+    for family, row in rows.items():
+        ms = row["ms_per_frame"]
+        print(f"| {family} | {row['obstacles']} | {ms['primitives']:.2f} | {ms['meshes']:.2f} "
+              f"| {row['speedup']:.2f}x | {ms['ground']:.2f} "
+              f"| {1e3 * row['depth_p99_difference_m']:.1f} mm "
+              f"| {100 * row['hit_mismatch_share']:.3f} % |")
+    print(json.dumps({"benchmark": "render", "camera": [width, height],
+                      "world_size": args.world_size, "seed": args.seed, "frames": args.frames,
+                      "rounds": args.rounds, "rows": rows}))
+
+
+if __name__ == "__main__":
+    main()
