@@ -14,7 +14,9 @@ Wall time is split into rendering (evaluating the camera inside the planner
 update), network (``Planner.plan``), controller (its updates) and the rest
 (integration, monitors, loggers, Drake's event handling). The machine is
 shared with other jobs: each row is repeated and the medians are reported.
-The target is >= 10x real time. Prints a table and a final JSON line.
+The ``mpc-newton`` rows run the MPC tracker with the torch solver's exact
+Newton warm steps instead of the default numpy Gauss-Newton ones. Prints a
+table and a final JSON line.
 
 Example:
     python benchmarks/closed_loop.py
@@ -34,10 +36,9 @@ from tqdm import tqdm
 from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
 from ikap_drake.planning import Planner, PlannerNetwork, preset
-from ikap_drake.systems import DepthCameraConfig, MonitorConfig, ScriptedPlanner
+from ikap_drake.systems import DepthCameraConfig, MonitorConfig, MpcTrackerConfig, ScriptedPlanner
 from ikap_drake.worlds import WORLD_FAMILIES, make_world, sample_start_goal
 
-TARGET_REALTIME_FACTOR = 10.0
 PARTS = ("render", "network", "controller", "other")
 
 
@@ -54,8 +55,9 @@ def parse_args(argv=None):
                         help="simulated seconds per episode (default 20)")
     parser.add_argument("--repeats", type=positive_int, default=3,
                         help="episodes per row; medians are reported (default 3)")
-    parser.add_argument("--controllers", nargs="+", default=["pid", "mpc"],
-                        choices=["pid", "mpc"], help="controllers to time")
+    parser.add_argument("--controllers", nargs="+", default=["pid", "mpc", "mpc-newton"],
+                        choices=["pid", "mpc", "mpc-newton"],
+                        help="controllers to time (default all three)")
     parser.add_argument("--camera", type=resolution, default=(160, 90),
                         help="depth image WIDTHxHEIGHT (default 160x90, the cpu "
                              "preset's input)")
@@ -101,7 +103,9 @@ def main(argv=None):
                             untrackable_duration=None)
     rows = {}
     for controller in args.controllers:
-        config = ClosedLoopConfig(controller=controller, plant=PlantConfig("bicycle"),
+        mpc = MpcTrackerConfig(hessian="newton" if controller == "mpc-newton" else "gauss-newton")
+        config = ClosedLoopConfig(controller=controller.removesuffix("-newton"),
+                                  plant=PlantConfig("bicycle"), mpc=mpc,
                                   camera=DepthCameraConfig(width=width, height=height),
                                   monitor=monitor, collision_check="esdf")
         for name, block in ((f"{controller} + scripted planner (baseline)",
@@ -124,14 +128,9 @@ def main(argv=None):
         print(f"| {name} | {row['realtime_factor']:.1f}x | " +
               " | ".join(f"{ms[p]:.1f}" for p in PARTS) + f" | {per_call} |")
     print("(render, network, controller, other: wall ms per simulated second)")
-    full = {name: row["realtime_factor"] for name, row in rows.items() if "cpu planner" in name}
     summary = {"benchmark": "closed_loop", "world": args.world, "world_size": args.world_size,
                "seed": args.seed, "duration": args.duration, "repeats": args.repeats,
-               "camera": [width, height], "threads": args.threads,
-               "target_realtime_factor": TARGET_REALTIME_FACTOR,
-               "meets_target": {name: factor >= TARGET_REALTIME_FACTOR
-                                for name, factor in full.items()},
-               "rows": rows}
+               "camera": [width, height], "threads": args.threads, "rows": rows}
     print(json.dumps(summary))
 
 

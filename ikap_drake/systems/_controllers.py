@@ -232,12 +232,13 @@ class MpcTrackerConfig:
         horizon: MPC steps T (prediction ``T * dt`` seconds).
         Q, R, Q_terminal: :class:`~ikap_drake.mpc.TrackingMPC` weights on
             (x, y, yaw) errors and on the inputs.
-        iterations_per_step: Newton steps per control update
-            (1: real-time iteration).
-        hessian: the Hessian of those warm-started steps, ``"newton"``
-            (1.5 ms per step at T = 15 here) or ``"gauss-newton"`` (0.9 ms,
-            the real-time iteration's usual choice); the cold first solve is
-            always Newton.
+        iterations_per_step: steps per control update (1: real-time
+            iteration).
+        hessian: the Hessian of those warm-started steps:
+            ``"gauss-newton"`` (the real-time iteration's usual choice, made
+            in numpy, 4-6x faster than the torch solver's step) or ``"newton"`` (the batched torch solver's exact
+            Newton step); the cold first solve is always Newton. Both share
+            the MPC's optimum as their fixed point.
         first_solve_iterations: iteration cap of the cold first solve.
         tolerance: the first solve's convergence tolerance, input units.
     """
@@ -249,7 +250,7 @@ class MpcTrackerConfig:
     R: tuple[float, float] = (0.01, 0.01)
     Q_terminal: tuple[float, float, float] | None = None
     iterations_per_step: int = 1
-    hessian: str = "newton"
+    hessian: str = "gauss-newton"
     first_solve_iterations: int = 20
     tolerance: float = 1e-3
 
@@ -293,9 +294,9 @@ class MpcTracker(_Tracker):
 
     Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
     solution, shifted by the elapsed time (linear interpolation, last input
-    held), warm-starts ``iterations_per_step`` damped (Gauss-)Newton steps of
-    :class:`~ikap_drake.mpc.TrackingMPC` (each with its line search, so the
-    cost never rises). The iterates converge over consecutive updates while
+    held), warm-starts ``iterations_per_step`` Gauss-Newton steps (numpy,
+    one sample) or Newton steps (:class:`~ikap_drake.mpc.TrackingMPC`), each
+    with its line search, so the cost never rises. The iterates converge over consecutive updates while
     the reference moves slowly, and their fixed point is the MPC's optimum.
     The first update of an episode (and any whose inputs are not finite)
     solves cold, up to ``first_solve_iterations``.

@@ -58,6 +58,19 @@ def _arc_derivatives(phi: np.ndarray):
     return dS, dC
 
 
+def _solve_positive_definite(H: np.ndarray, g: np.ndarray) -> np.ndarray:
+    """H^-1 g for a symmetric positive definite H (n, n), by torch's Cholesky:
+    it runs on torch's (pinned) threads, where numpy's solve would wake a
+    multi-threaded BLAS for a 30 x 30 system (measured 3x slower on 2 cores,
+    more under load)."""
+    with torch.inference_mode():
+        H_t, g_t = torch.from_numpy(H), torch.from_numpy(g)
+        factor, info = torch.linalg.cholesky_ex(H_t)
+        if info.item() != 0:
+            return torch.linalg.solve(H_t, g_t).numpy()
+        return torch.cholesky_solve(g_t[:, None], factor)[:, 0].numpy()
+
+
 class GaussNewtonStep:
     """An undamped Gauss-Newton step with line search, from x_0 = 0.
 
@@ -141,7 +154,7 @@ class GaussNewtonStep:
         e = self._error(X, reference)
         H = S.reshape(3 * T, 2 * T).T @ QS + self._R_all
         g = e[1:].reshape(3 * T) @ QS + u.reshape(2 * T) @ self._R_all
-        du = -np.linalg.solve(H, g).reshape(T, 2)
+        du = -_solve_positive_definite(H, g).reshape(T, 2)
         if np.abs(du).max() <= self.tolerance:
             return u
         candidates = u + self._steps[:, None, None] * du
