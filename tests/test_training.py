@@ -124,6 +124,20 @@ def test_train_writes_the_run_directory(tiny_data, tmp_path):
     assert checkpoint["step"] == summary["steps"] and checkpoint["epoch"] == 1
     assert TrainConfig.from_dict(json.loads((run / "config.json").read_text())) == \
         tiny_config(tiny_data, run)
+    # Where the steps' time went: every phase took time, and together no
+    # more than the run.
+    split = summary["step_seconds"]
+    assert set(split) == {"data", "network", "mpc", "costs", "backward"}
+    assert all(seconds > 0 for seconds in split.values()), split
+    assert sum(split.values()) * summary["steps"] < summary["seconds"]
+    assert "Wall time per step: data" in (run / "summary.md").read_text()
+
+
+def test_iplanner_steps_spend_no_time_in_the_mpc(tiny_data, tmp_path):
+    summary = train(tiny_config(tiny_data, tmp_path / "run", planner="iplanner", max_steps=2),
+                    progress=False)
+    assert summary["step_seconds"]["mpc"] == 0.0
+    assert summary["step_seconds"]["network"] > 0
 
 
 def test_killed_run_resumes_to_the_same_weights(tiny_data, tmp_path, monkeypatch):

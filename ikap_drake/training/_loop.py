@@ -53,6 +53,10 @@ CHECKPOINT_FORMAT = "ikap_drake.training"
 CHECKPOINT_VERSION = 2
 _UNCHECKED_VERSIONS = (1,)  # written before checkpoints carried a digest
 # Config fields that may change when a run is resumed; all others must match.
+# Where a training step's wall time goes: loading the batch, the planner
+# network, the MPC solve (iKap only), the other cost terms, and the backward
+# pass with the optimiser step.
+STEP_PHASES = ("data", "network", "mpc", "costs", "backward")
 _RESUMABLE_CHANGES = {"epochs", "max_steps", "device", "workers", "threads",
                       "checkpoint_seconds", "out"}
 
@@ -140,6 +144,16 @@ class _Distributed:
     def close(self):
         if self.enabled and dist.is_initialized():
             dist.destroy_process_group()
+
+
+def _lap(phases: dict, name: str, tick: float, device: torch.device) -> float:
+    """Adds the wall time since ``tick`` to ``phases[name]`` (after the
+    device's queued work) and returns the new tick."""
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    now = time.perf_counter()
+    phases[name] += now - tick
+    return now
 
 
 def _lr_factor(step: int, warmup: int, total: int) -> float:
@@ -336,6 +350,7 @@ def _train(config, ddp, resume, progress, command):
 
     started = time.perf_counter()
     last_checkpoint = started
+    phases = dict.fromkeys(STEP_PHASES, 0.0)  # wall seconds of this process's steps
     bar = tqdm(total=total_steps, initial=step, desc=f"train {config.planner}",
                disable=not progress, dynamic_ncols=True)
     samples = 0
@@ -347,15 +362,22 @@ def _train(config, ddp, resume, progress, command):
                    for i in range(batch_in_epoch, batches_per_epoch)]
         loader = DataLoader(dataset, batch_sampler=batches, num_workers=config.workers)
         model.train()
+        tick = time.perf_counter()
         for batch in loader:
             batch = _to_device(batch, device)
+            tick = _lap(phases, "data", tick, device)
             plan = model(batch["depth"], batch["goal_B"])
+            tick = _lap(phases, "network", tick, device)
+            objective.mpc_seconds = 0.0
             if not _finite_plan(plan):
                 raise TrainingDiverged(
                     f"non-finite plan (NaN, inf or beyond {MAX_REFERENCE:g} m) at step "
                     f"{step}; the last good checkpoint is {checkpoint_path} (resume it with "
                     "--resume, e.g. with a lower --lr)")
             terms = objective(plan, batch)
+            tick = _lap(phases, "costs", tick, device)
+            phases["costs"] -= objective.mpc_seconds
+            phases["mpc"] += objective.mpc_seconds
             loss = terms["total"].mean()
             if not torch.isfinite(loss):  # .item() here waits for the device
                 values = ", ".join(f"{k} {v.mean().item():.4g}" for k, v in terms.items())
@@ -369,6 +391,7 @@ def _train(config, ddp, resume, progress, command):
                 torch.nn.utils.clip_grad_norm_(network.parameters(), config.grad_clip)
             optimizer.step()
             scheduler.step()
+            _lap(phases, "backward", tick, device)
             means = ddp.mean(torch.stack([terms[t].detach().mean() for t in TERMS]))
             for name, value in zip(TERMS, means.tolist()):
                 epoch_sums[name] += value
@@ -384,6 +407,7 @@ def _train(config, ddp, resume, progress, command):
                 last_checkpoint = time.perf_counter()
             if step >= total_steps:
                 break
+            tick = time.perf_counter()
         finished_epoch = batch_in_epoch == batches_per_epoch
         if finished_epoch or step >= total_steps:
             model.eval()
@@ -410,6 +434,8 @@ def _train(config, ddp, resume, progress, command):
     summary = {"config": config.to_dict(), "command": command, "steps": step,
                "epochs_completed": len(history), "seconds": seconds,
                "samples_per_second": samples / max(1e-9, time.perf_counter() - started),
+               "step_seconds": {name: seconds / max(1, samples // config.batch_size)
+                                for name, seconds in phases.items()},
                "train_items": int(len(train_items)), "val_items": int(len(val_items)),
                "val_worlds": sorted({int(w) for w in dataset.item_world_ids[val_items]}),
                "best_val_total": best_val, "final": history[-1] if history else None}
@@ -428,6 +454,9 @@ def _summary_markdown(summary: dict) -> str:
              f"{summary['seconds'] / 60:.1f} min, {summary['samples_per_second']:.1f} "
              f"samples/s; {summary['train_items']} training and {summary['val_items']} "
              f"validation items (validation worlds {summary['val_worlds']}).", "",
+             "Wall time per step: " + ", ".join(
+                 f"{name} {1e3 * seconds:.0f} ms"
+                 for name, seconds in summary["step_seconds"].items()) + ".", "",
              "| validation (last epoch) | value |", "| --- | --- |"]
     for name in VALIDATION_METRICS + tuple(f"{t}" for t in TERMS):
         lines.append(f"| {name} | {final[f'val_{name}']:.4f} |")

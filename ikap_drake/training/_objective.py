@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import torch
 
 from ikap_drake.costs import (collision_labels, environment_cost, fear_cost, goal_cost,
@@ -43,6 +45,8 @@ class UpperLevelObjective:
                                Q=config.mpc_state_weight, R=config.mpc_input_weight,
                                max_iterations=config.mpc_iterations,
                                tolerance=config.mpc_tolerance, hessian=config.mpc_hessian)
+        self.mpc_seconds = 0.0
+        """Wall time of the MPC solves in :meth:`__call__` (the caller resets it), s."""
 
     def to(self, device) -> "UpperLevelObjective":
         self.mpc.to(device)
@@ -66,7 +70,9 @@ class UpperLevelObjective:
         c = self.config
         keypoints, reference = plan.keypoints, plan.reference
         if c.planner == "ikap":
+            started = time.perf_counter()
             path = self.mpc(reference).states
+            self.mpc_seconds += time.perf_counter() - started
             tracking = tracking_cost(path, reference)
         else:
             path = reference
