@@ -7,7 +7,10 @@ default weights). Reference sets, all (B, T+1, 3) in the robot frame:
   frames rendered from fresh worlds (a small dataset made in a temporary
   directory), splined to T+1 poses: the references the MPC meets in training;
 * ``synthetic``: splines through random key points 1.5-5 m ahead whose
-  curvature exceeds the turning limit in ~80 % of the samples (a stress test).
+  curvature exceeds the turning limit in ~80 % of the samples (a stress test);
+* ``hostile``: :func:`ikap_drake.hostile.hostile_references` (seed 0), a
+  quarter each of feasible arcs, S-curves beyond the turning limit, random
+  key-point polylines and sharp 45-145 degree turns.
 
 For each set, B, T and thread count it times one solve plus the backward
 pass of a random linear loss for
@@ -19,10 +22,12 @@ pass of a random linear loss for
         looped over the batch, 10 iterations: timed on ``--stock-samples``
         samples per (set, T, threads) and scaled to B (the loop is linear in B).
 
-and reports the ratios and how far apart the solutions' inputs are (PyPose's
-full steps need not converge near the turning limit).
+and reports the ratios, how far apart the solutions' inputs are (PyPose's
+full steps need not converge near the turning limit), and for ours the
+fraction of samples converged within the cap and the mean and largest
+number of iterations.
 
-    python benchmarks/mpc.py [--sets ikap iplanner synthetic] [--batch 1 64 256]
+    python benchmarks/mpc.py [--sets ikap iplanner synthetic hostile] [--batch 1 64 256]
                              [--horizon 20 25 50] [--threads 1 2]
 """
 
@@ -40,6 +45,7 @@ from torch.utils.data import DataLoader
 import ikap_drake
 from ikap_drake.cli_types import positive_int
 from ikap_drake.data import NavigationDataset, generate
+from ikap_drake.hostile import hostile_references
 from ikap_drake.kinematics import DubinsCar
 from ikap_drake.mpc import TrackingMPC, stock_pypose_mpc
 from ikap_drake.planning import keypoints_to_reference, load_planner
@@ -95,9 +101,20 @@ def solution_tensors(mpc):
     return solve
 
 
-def run(name, keypoints, batch, horizon, threads, repeats, stock_samples, stock_cache):
+def spline_set(keypoints):
+    """The set's references (n, T+1, 3) for (n, T): splines through ``keypoints``."""
+    return lambda n, horizon: keypoints_to_reference(keypoints[:n], horizon + 1)
+
+
+def hostile_set(largest):
+    """The hostile set's first n of ``largest`` references for (n, T)."""
+    return lambda n, horizon: hostile_references(
+        largest, horizon, DT, DEFAULT_PROFILE.turning_radius)[0][:n]
+
+
+def run(name, references, batch, horizon, threads, repeats, stock_samples, stock_cache):
     torch.set_num_threads(threads)
-    reference = keypoints_to_reference(keypoints[:batch], horizon + 1)
+    reference = references(batch, horizon)
     generator = torch.Generator().manual_seed(1)
     w_states = torch.randn(reference.shape, generator=generator)
     w_inputs = torch.randn(batch, horizon, 2, generator=generator)
@@ -113,7 +130,7 @@ def run(name, keypoints, batch, horizon, threads, repeats, stock_samples, stock_
     key = (name, horizon, threads)
     if key not in stock_cache:  # per-sample cost of the looped stock MPC
         n = stock_samples
-        stock_reference = keypoints_to_reference(keypoints[:n], horizon + 1)
+        stock_reference = references(n, horizon)
 
         def solve_stock():
             return torch.cat([forward_backward(
@@ -133,6 +150,7 @@ def run(name, keypoints, batch, horizon, threads, repeats, stock_samples, stock_
         "max_input_gap_vs_stock_mpc": (u_ours[:n] - u_a[:n]).abs().max().item(),
         "converged": status.converged.float().mean().item(),
         "mean_iterations": status.iterations.float().mean().item(),
+        "max_iterations": status.iterations.max().item(),
     }
 
 
@@ -140,7 +158,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sets", nargs="+", default=["ikap", "iplanner", "synthetic"],
-                        choices=["ikap", "iplanner", "synthetic"])
+                        choices=["ikap", "iplanner", "synthetic", "hostile"])
     parser.add_argument("--batch", type=positive_int, nargs="+", default=[1, 64, 256])
     parser.add_argument("--horizon", type=positive_int, nargs="+", default=[20, 25, 50])
     parser.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
@@ -149,20 +167,22 @@ def main():
                         help="samples timed for the looped stock MPC, scaled to B")
     args = parser.parse_args()
     largest = max(args.batch)
-    keypoints = {"synthetic": synthetic_keypoints(largest)}
+    sets = {"synthetic": spline_set(synthetic_keypoints(largest)),
+            "hostile": hostile_set(largest)}
     if {"ikap", "iplanner"} & set(args.sets):
-        keypoints.update(planner_keypoints(largest))
+        sets.update({kind: spline_set(keypoints)
+                     for kind, keypoints in planner_keypoints(largest).items()})
     rows, stock_cache = [], {}
     header = (f"{'set':>9} {'B':>4} {'T':>3} {'thr':>3} | {'ours ms':>8} {'(b) ms':>8} "
               f"{'(a) ms':>9} | {'x(b)':>6} {'x(a)':>7} | {'du(b)':>7} {'du(a)':>7} | "
-              f"conv  iters")
+              f"conv  iters max")
     print(header)
     print("-" * len(header))
     for name in args.sets:
         for threads in args.threads:
             for horizon in args.horizon:
                 for batch in args.batch:
-                    r = run(name, keypoints[name], batch, horizon, threads, args.repeats,
+                    r = run(name, sets[name], batch, horizon, threads, args.repeats,
                             args.stock_samples, stock_cache)
                     rows.append(r)
                     print(f"{name:>9} {batch:>4} {horizon:>3} {threads:>3} | "
@@ -171,7 +191,7 @@ def main():
                           f"{r['speedup_vs_stock_mpc']:7.0f} | "
                           f"{r['max_input_gap_vs_pypose_lqr']:7.1e} "
                           f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
-                          f"{r['mean_iterations']:5.1f}", flush=True)
+                          f"{r['mean_iterations']:5.1f} {r['max_iterations']:3d}", flush=True)
     summary = {"rows": rows, "target_B64_T25_1thread": {}}
     for r in rows:
         if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1):
@@ -180,7 +200,8 @@ def main():
                 "speedup_vs_pypose_lqr": r["speedup_vs_pypose_lqr"],
                 "meets_10x": r["speedup_vs_pypose_lqr"] >= 10,
                 "speedup_vs_stock_mpc": r["speedup_vs_stock_mpc"],
-                "meets_100x": r["speedup_vs_stock_mpc"] >= 100}
+                "meets_100x": r["speedup_vs_stock_mpc"] >= 100,
+                **{key: r[key] for key in ("converged", "mean_iterations", "max_iterations")}}
     print(json.dumps(summary))
 
 

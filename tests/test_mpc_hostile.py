@@ -1,0 +1,72 @@
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from ikap_drake.hostile import HOSTILE_KINDS, hostile_references
+from ikap_drake.kinematics import DubinsCar, wrap_angle
+from ikap_drake.mpc import warm_start_inputs
+
+BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "mpc.py"
+DT, RADIUS = 0.1, 1.46
+
+
+def test_hostile_set_is_seeded_and_a_quarter_of_each_kind():
+    references, kinds = hostile_references(64, 25, DT, RADIUS, seed=3)
+    assert references.shape == (64, 26, 3) and references.dtype == torch.float32
+    assert torch.equal(kinds, torch.arange(64) % 4)
+    assert torch.bincount(kinds).tolist() == [16] * len(HOSTILE_KINDS)
+    again, _ = hostile_references(64, 25, DT, RADIUS, seed=3)
+    assert torch.equal(references, again)
+    assert not torch.equal(references, hostile_references(64, 25, DT, RADIUS, seed=4)[0])
+    assert torch.isfinite(references).all()
+    assert (references[:, 0, :2] == 0).all()  # every path starts at the robot
+    # the same parameters for another horizon: the arcs are prefixes
+    longer, _ = hostile_references(64, 40, DT, RADIUS, seed=3, dtype=torch.float64)
+    torch.testing.assert_close(longer[kinds == 0, :26], references[kinds == 0].double(),
+                               atol=1e-6, rtol=0)
+
+
+def test_each_hostile_kind_has_its_shape():
+    references, kinds = hostile_references(400, 25, DT, RADIUS, dtype=torch.float64)
+    step = references.diff(dim=1)
+    speed = step[..., :2].norm(dim=-1) / DT
+    turn = wrap_angle(step[..., 2])
+    arc, s_curve, polyline, sharp = (kinds == k for k in range(4))
+    # arcs: feasible, so the warm start reproduces them
+    model = DubinsCar(turning_radius=RADIUS)
+    warm = warm_start_inputs(model, references[arc], DT)
+    torch.testing.assert_close(model.rollout(torch.zeros(arc.sum(), 3, dtype=torch.float64),
+                                             warm, DT), references[arc])
+    assert (turn[arc].abs() <= 0.9 / RADIUS * speed[arc] * DT + 1e-9).all()
+    # S-curves: beyond the turning limit somewhere
+    curvature = turn[s_curve] / (speed[s_curve] * DT)
+    assert (curvature.abs().amax(-1) > 1.2 / RADIUS).all()
+    # polylines and sharp turns: constant speed between corners, 3 or 1 corners
+    for mask, corners in ((polyline, 3), (sharp, 1)):
+        assert ((turn[mask] != 0).sum(-1) <= corners).all()
+        assert (speed[mask] <= 2.0 + 1e-9).all()
+    total = turn[sharp].sum(-1).abs()
+    assert (total >= math.radians(45) - 1e-9).all() and (total <= math.radians(145) + 1e-9).all()
+
+
+def test_hostile_references_reject_bad_sizes():
+    with pytest.raises(ValueError, match="integers >= 1"):
+        hostile_references(0, 25)
+
+
+def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
+    result = subprocess.run([sys.executable, str(BENCHMARK), "--sets", "hostile", "--batch", "4",
+                             "--horizon", "5", "--threads", "1", "--repeats", "1",
+                             "--stock-samples", "1"], capture_output=True, text=True,
+                            timeout=300)
+    assert result.returncode == 0, result.stderr
+    lines = result.stdout.strip().splitlines()
+    assert lines[0].split()[-3:] == ["conv", "iters", "max"]
+    (row,) = json.loads(lines[-1])["rows"]
+    assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
+    assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
