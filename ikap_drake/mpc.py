@@ -37,7 +37,14 @@ Two solvers share that problem:
 
   a per-sample Levenberg-Marquardt damping :math:`\mu`, a batched line search
   and convergence test; a sample whose :math:`\mathbf{H}` is not positive
-  definite steps with the Gauss-Newton part for that iteration.
+  definite steps with the Gauss-Newton part for that iteration. The line
+  search (``line_search="closed-loop"``, default) tries step lengths
+  :math:`\alpha` as DDP's forward pass does: :math:`\mathbf{u}_t + \alpha
+  \delta\mathbf{u}_t + \mathbf{K}_t(\mathbf{x}'_t - \mathbf{x}_t - \alpha
+  \mathbf{S}_t\delta\mathbf{u})` rolled out in closed loop, with
+  :math:`\mathbf{K}_t` the Gauss-Newton LQR's feedback gains; the feedback
+  vanishes as the step does, so the fixed point is unchanged. A step whose
+  predicted decrease is below the cost's rounding is taken at full length.
   ``hessian="gauss-newton"`` drops the curvature term everywhere: that is the
   LQR subproblem PyPose's (and mpc.pytorch's) iLQR solves, with the states
   eliminated.
@@ -86,6 +93,10 @@ __all__ = [
 ]
 
 _LINE_SEARCH_STEPS = (1.0, 0.5, 0.25, 0.1, 0.03)
+# A step whose first-order decrease -g.du is below this many float roundings
+# of the cost cannot be judged by comparing costs: it is taken (full length)
+# unless its cost rises by more than that.
+_COST_ROUNDING = 100
 # Levenberg-Marquardt damping of the Hessian: a sample counts as
 # converged only with damping at most _DAMPING_CONVERGED, and as stalled once
 # a step fails with damping above _DAMPING_MAX.
@@ -237,6 +248,11 @@ class TrackingMPC(torch.nn.Module):
         solver: ``"batched"`` or ``"pypose"`` (stock ``pypose.module.LQR``).
         hessian: ``"newton"`` (exact) or ``"gauss-newton"`` (iLQR, as PyPose),
             for the batched solver's steps and gradient.
+        line_search: how the batched solver's line search applies a step:
+            ``"closed-loop"`` (with the Gauss-Newton LQR's feedback on the
+            deviation from the linearised trajectory, as DDP's forward pass)
+            or ``"open-loop"`` (the inputs scaled along the step; cheaper
+            per iteration, more iterations far from the optimum).
 
     Example:
         >>> import torch
@@ -254,7 +270,8 @@ class TrackingMPC(torch.nn.Module):
 
     def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
                  R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
-                 tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton"):
+                 tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton",
+                 line_search: str = "closed-loop"):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
@@ -267,6 +284,9 @@ class TrackingMPC(torch.nn.Module):
         if hessian not in ("newton", "gauss-newton"):
             raise ValueError(f"TrackingMPC: hessian must be 'newton' or 'gauss-newton', "
                              f"got {hessian!r}")
+        if line_search not in ("closed-loop", "open-loop"):
+            raise ValueError(f"TrackingMPC: line_search must be 'closed-loop' or 'open-loop', "
+                             f"got {line_search!r}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, numbers.Integral) \
                 or max_iterations < 1:
             raise ValueError(f"TrackingMPC: max_iterations must be an integer >= 1, "
@@ -275,6 +295,7 @@ class TrackingMPC(torch.nn.Module):
             raise ValueError(f"TrackingMPC: tolerance must be a non-negative number of input "
                              f"units, got {tolerance!r}")
         self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
+        self.line_search = line_search
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
         self.register_buffer("Q", _as_weight(Q, 3, "Q"))
         self.register_buffer("R", _as_weight(R, 2, "R"))
@@ -404,6 +425,44 @@ class TrackingMPC(torch.nn.Module):
         with _trusted():  # inputs checked in forward; overflow is handled here
             return self._newton(reference, x_init, u, need_gradient)
 
+    def _gains(self, x, u):
+        """Feedback gains K (B, T, 2, 3) of the Gauss-Newton LQR about the
+        rollout ``x`` (B, T+1, 3) of inputs ``u`` (B, T, 2): the Riccati
+        recursion, batched, with a loop over time."""
+        _, A, G = self.model.step_and_jacobians(x[:, :-1], u, self.dt)
+        Q, R = self.Q.to(u), self.R.to(u)
+        P = self.Q_terminal.to(u).expand(u.shape[0], 3, 3)
+        gains = []
+        for t in range(u.shape[1] - 1, -1, -1):
+            PG = P @ G[:, t]
+            H_uu = R + G[:, t].mT @ PG
+            H_ux = PG.mT @ A[:, t]
+            # the 2x2 inverse in closed form (H_uu is positive definite, as R is)
+            det = H_uu[:, 0, 0] * H_uu[:, 1, 1] - H_uu[:, 0, 1] * H_uu[:, 1, 0]
+            adjugate = torch.stack((torch.stack((H_uu[:, 1, 1], -H_uu[:, 0, 1]), -1),
+                                    torch.stack((-H_uu[:, 1, 0], H_uu[:, 0, 0]), -1)), -2)
+            K = -(adjugate @ H_ux) / det[:, None, None]
+            gains.append(K)
+            P = Q + A[:, t].mT @ P @ A[:, t] + H_ux.mT @ K
+        return torch.stack(gains[::-1], 1)
+
+    def _candidates(self, x_init, x, u, du, dx, gains, steps):
+        """Line-search candidates about the rollout ``x`` (b, T+1, 3) of ``u``
+        (b, T, 2): for each step length a in ``steps`` (L,), the inputs
+        ``u + a du + K (x' - x - a dx)`` applied in closed loop from
+        ``x_init`` (b, 3), with ``dx`` (b, T+1, 3) the linearised state change
+        of ``du``. Returns inputs (L, b, T, 2) and states (L, b, T+1, 3)."""
+        a = steps.view(-1, 1, 1)
+        state = x_init.expand(steps.shape[0], -1, -1)
+        states, inputs = [state], []
+        for t in range(u.shape[1]):
+            deviation = state - x[:, t] - a * dx[:, t]
+            inputs.append(u[:, t] + a * du[:, t]
+                          + (gains[:, t] @ deviation.unsqueeze(-1)).squeeze(-1))
+            state = self.model.step(state, inputs[-1], self.dt)
+            states.append(state)
+        return torch.stack(inputs, -2), torch.stack(states, -2)
+
     def _newton(self, reference, x_init, u, need_gradient):
         B, T = u.shape[:2]
         cost = self.tracking_cost(self.model.rollout(x_init, u, self.dt), u, reference)
@@ -430,6 +489,7 @@ class TrackingMPC(torch.nn.Module):
             x, S, g, H_gauss_newton, H = self._linearise(ref, x_init[index], u_i, R)
             factor = _factor(H, H_gauss_newton, mu[:, None, None] * identity)
             du = -torch.cholesky_solve(g.unsqueeze(-1), factor).view(-1, T, 2)
+            decrease = -(g * du.view(-1, 2 * T)).sum(-1)
             small = (du.abs().amax((-1, -2)) <= self.tolerance) & (mu <= _DAMPING_CONVERGED)
             done = small | stalled[index] | (iteration == self.max_iterations)
             if done.any():
@@ -441,13 +501,24 @@ class TrackingMPC(torch.nn.Module):
                 if damped.any():
                     factors[index[damped]] = _factor(H[damped], H_gauss_newton[damped], 0.0)
                 index, ref, u_i, du = index[~done], ref[~done], u_i[~done], du[~done]
+                x, S, decrease = x[~done], S[~done], decrease[~done]
                 if index.numel() == 0:
                     break
-            candidates = u_i + steps.view(-1, 1, 1, 1) * du  # (L, b, T, 2)
-            costs = self.tracking_cost(self.model.rollout(x_init[index], candidates, self.dt),
-                                       candidates, ref)
+            if self.line_search == "closed-loop":
+                dx = (S.view(-1, T + 1, 3, 2 * T) @ du.view(-1, 1, 2 * T, 1)).squeeze(-1)
+                candidates, rollouts = self._candidates(x_init[index], x, u_i, du, dx,
+                                                        self._gains(x, u_i), steps)
+            else:
+                candidates = u_i + steps.view(-1, 1, 1, 1) * du  # (L, b, T, 2)
+                rollouts = self.model.rollout(x_init[index], candidates, self.dt)
+            costs = self.tracking_cost(rollouts, candidates, ref)  # (L, b)
             best_cost, best = torch.where(torch.isfinite(costs), costs, torch.inf).min(0)
+            rounding = _COST_ROUNDING * torch.finfo(u.dtype).eps * cost[index].abs()
+            unresolved = (decrease <= rounding) & (costs[0] <= cost[index] + rounding)
             improved = best_cost < cost[index]
+            best = torch.where(unresolved & ~improved, 0, best)
+            best_cost = torch.where(unresolved & ~improved, costs[0], best_cost)
+            improved |= unresolved
             u[index] = torch.where(improved[:, None, None],
                                    candidates[best, torch.arange(index.numel())], u_i)
             cost[index] = torch.where(improved, best_cost, cost[index])

@@ -9,7 +9,7 @@ import torch
 
 from ikap_drake.hostile import HOSTILE_KINDS, hostile_references
 from ikap_drake.kinematics import DubinsCar, wrap_angle
-from ikap_drake.mpc import warm_start_inputs
+from ikap_drake.mpc import TrackingMPC, warm_start_inputs
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "mpc.py"
 DT, RADIUS = 0.1, 1.46
@@ -70,3 +70,31 @@ def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     (row,) = json.loads(lines[-1])["rows"]
     assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
+
+
+def test_solver_converges_on_the_hostile_set():
+    """float32, default settings (cap 20): measured 100 % converged, mean 7.4
+    accepted steps, on this set; the open-loop line search converges on 97 %."""
+    references, _ = hostile_references(64, 25, DT, RADIUS)
+    mpc = TrackingMPC(DubinsCar(turning_radius=RADIUS), DT)
+    with torch.no_grad():
+        solution = mpc(references)
+    assert solution.converged.float().mean() >= 0.99
+    assert solution.iterations.float().mean() <= 8
+
+
+def test_line_searches_reach_the_same_optimum():
+    """The closed-loop line search changes the path to the fixed point, not the
+    fixed point: on references with one optimum both give the same solution."""
+    model = DubinsCar(turning_radius=RADIUS)
+    references, _ = hostile_references(8, 20, DT, 3 * RADIUS, seed=5, dtype=torch.float64)
+    solutions = [TrackingMPC(model, DT, tolerance=1e-10, max_iterations=60,
+                             line_search=line_search)(references)
+                 for line_search in ("closed-loop", "open-loop")]
+    assert all(solution.converged.all() for solution in solutions)
+    torch.testing.assert_close(solutions[0].inputs, solutions[1].inputs, atol=1e-8, rtol=0)
+
+
+def test_bad_line_search_raises():
+    with pytest.raises(ValueError, match="line_search must be 'closed-loop' or 'open-loop'"):
+        TrackingMPC(DubinsCar(), DT, line_search="wolfe")
