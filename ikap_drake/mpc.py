@@ -38,12 +38,17 @@ Two solvers share that problem:
   a per-sample Levenberg-Marquardt damping :math:`\mu`, a batched line search
   and convergence test; a sample whose :math:`\mathbf{H}` is not positive
   definite steps with the Gauss-Newton part for that iteration. The line
-  search (``line_search="closed-loop"``, default) tries step lengths
-  :math:`\alpha` as DDP's forward pass does: :math:`\mathbf{u}_t + \alpha
+  search (default ``line_search="open-loop"``) scales the inputs along the
+  step; ``line_search="closed-loop"`` tries step lengths :math:`\alpha` as
+  DDP's forward pass does: :math:`\mathbf{u}_t + \alpha
   \delta\mathbf{u}_t + \mathbf{K}_t(\mathbf{x}'_t - \mathbf{x}_t - \alpha
   \mathbf{S}_t\delta\mathbf{u})` rolled out in closed loop, with
   :math:`\mathbf{K}_t` the Gauss-Newton LQR's feedback gains; the feedback
-  vanishes as the step does, so the fixed point is unchanged. A step whose
+  vanishes as the step does, so the fixed point is unchanged. On the
+  hostile references of :mod:`ikap_drake.hostile` it converges on more
+  samples in fewer iterations (B = 64, T = 25, float32: 98-100 % vs
+  97-100 %, mean 7.9-8.0 vs 8.6-9.3 iterations over two seeds) but costs
+  1.6-2.2x more per solve. A step whose
   predicted decrease is below the cost's rounding is taken at full length.
   ``hessian="gauss-newton"`` drops the curvature term everywhere: that is the
   LQR subproblem PyPose's (and mpc.pytorch's) iLQR solves, with the states
@@ -249,10 +254,10 @@ class TrackingMPC(torch.nn.Module):
         hessian: ``"newton"`` (exact) or ``"gauss-newton"`` (iLQR, as PyPose),
             for the batched solver's steps and gradient.
         line_search: how the batched solver's line search applies a step:
+            ``"open-loop"`` (the inputs scaled along the step) or
             ``"closed-loop"`` (with the Gauss-Newton LQR's feedback on the
-            deviation from the linearised trajectory, as DDP's forward pass)
-            or ``"open-loop"`` (the inputs scaled along the step; cheaper
-            per iteration, more iterations far from the optimum).
+            deviation from the linearised trajectory, as DDP's forward pass;
+            fewer iterations far from the optimum, each 2x dearer).
 
     Example:
         >>> import torch
@@ -271,7 +276,7 @@ class TrackingMPC(torch.nn.Module):
     def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
                  R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
                  tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton",
-                 line_search: str = "closed-loop"):
+                 line_search: str = "open-loop"):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")

@@ -72,15 +72,16 @@ def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
 
 
-def test_solver_converges_on_the_hostile_set():
-    """float32, default settings (cap 20): measured 100 % converged, mean 7.4
-    accepted steps, on this set; the open-loop line search converges on 97 %."""
+@pytest.mark.parametrize("line_search", ["open-loop", "closed-loop"])
+def test_solver_converges_on_the_hostile_set(line_search):
+    """float32, cap 20, this set: measured 100 % converged with a mean of 7.4
+    accepted steps (closed-loop), 96.9 % with 8.6 (open-loop, the default)."""
     references, _ = hostile_references(64, 25, DT, RADIUS)
-    mpc = TrackingMPC(DubinsCar(turning_radius=RADIUS), DT)
+    mpc = TrackingMPC(DubinsCar(turning_radius=RADIUS), DT, line_search=line_search)
     with torch.no_grad():
         solution = mpc(references)
-    assert solution.converged.float().mean() >= 0.99
-    assert solution.iterations.float().mean() <= 8
+    assert solution.converged.float().mean() >= {"open-loop": 0.95, "closed-loop": 0.99}[line_search]
+    assert solution.iterations.float().mean() <= {"open-loop": 9, "closed-loop": 8}[line_search]
 
 
 def test_line_searches_reach_the_same_optimum():
