@@ -3,6 +3,7 @@
 Sub-packages, one concern each:
 
 - :mod:`ikap_drake.kinematics` -- Dubins car and kinematic bicycle on SE(2).
+- :mod:`ikap_drake.poses` -- SE(2) pose operations in numpy (the kinematics' twins).
 - :mod:`ikap_drake.mpc` -- batched, differentiable tracking MPC on PyPose's LQR.
 """
 

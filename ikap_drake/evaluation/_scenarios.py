@@ -21,6 +21,7 @@ from scipy.sparse import csgraph
 
 from ikap_drake.data import ExplorationConfig, plan_frames, world_seed
 from ikap_drake.evaluation._config import NavigationConfig, QualitativeConfig, TrackingPairsConfig
+from ikap_drake.poses import transform_points
 from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, make_planning_grid,
                                make_world, sample_start_goal)
 
@@ -174,9 +175,7 @@ def tracking_pairs(config: TrackingPairsConfig, seed: int, split: str = "eval"
             for rank, frame in enumerate(order[:count]):
                 X_WB = frames.X_WB[frame]
                 goal_B = frames.goals_B[frame, columns[frame]].astype(np.float64)
-                cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
-                p_WG = (X_WB[0] + cos * goal_B[0] - sin * goal_B[1],
-                        X_WB[1] + sin * goal_B[0] + cos * goal_B[1])
+                p_WG = transform_points(X_WB, goal_B[None])[0]
                 chosen.append(TrackingPair(
                     f"{env}-{index}-{rank}", env, index, spec, tuple(map(float, X_WB)),
                     tuple(map(float, p_WG)), tuple(map(float, goal_B)),

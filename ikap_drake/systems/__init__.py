@@ -15,15 +15,20 @@
 - :class:`EpisodeMonitor` (:class:`MonitorConfig`, :class:`Outcome`) and
   :class:`ReferencePathLogger`: how an episode ends and what it planned;
   :class:`ReferencePathVisualizer` draws the current plan in Meshcat.
+
+``compose_poses`` and ``relative_poses`` are :func:`ikap_drake.poses.compose`
+and :func:`ikap_drake.poses.relative` under their former names.
 """
 
+from ikap_drake.poses import compose as compose_poses
+from ikap_drake.poses import relative as relative_poses
 from ikap_drake.systems._camera import (DepthCameraConfig, DepthCameraRig, DepthRenderer,
                                         add_world_and_depth_camera)
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
-                                             PidTrackerConfig, relative_poses)
+                                             PidTrackerConfig)
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
 from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, RecoveryConfig,
-                                                ScriptedPlanner, compose_poses, reverse_arc)
+                                                ScriptedPlanner, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
 from ikap_drake.systems._recording import ReferencePathLogger

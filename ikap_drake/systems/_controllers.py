@@ -29,25 +29,13 @@ from pydrake.systems.framework import LeafSystem
 
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
+from ikap_drake.poses import relative, wrap
 from ikap_drake.systems._realtime_iteration import GaussNewtonStep
 from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
                                                 project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
-__all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig",
-           "relative_poses"]
-
-
-def relative_poses(X_WB: np.ndarray, X_WP: np.ndarray) -> np.ndarray:
-    """Poses X_BP (..., 3) of P seen from B, given X_WB (3,) and X_WP (..., 3)
-    (numpy twin of :func:`ikap_drake.kinematics.relative`)."""
-    cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
-    dx, dy = X_WP[..., 0] - X_WB[0], X_WP[..., 1] - X_WB[1]
-    return np.stack((cos * dx + sin * dy, -sin * dx + cos * dy, X_WP[..., 2] - X_WB[2]), -1)
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
+__all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig"]
 
 
 def _check_positive(owner: str, **values) -> None:
@@ -203,10 +191,10 @@ class PidTracker(_Tracker):
         projection = project_onto_path(points, X_WB[:2], arc_lengths)
         aim = point_at_arc_length(points, arc_lengths,
                                   projection.arc_length + c.lookahead_distance)
-        alpha = _wrap(math.atan2(aim[1] - X_WB[1], aim[0] - X_WB[0]) - X_WB[2])
+        alpha = wrap(math.atan2(aim[1] - X_WB[1], aim[0] - X_WB[0]) - X_WB[2])
         has_previous, previous, integral = memory
         integral = min(max(integral + alpha * c.period, -c.integral_limit), c.integral_limit)
-        derivative = _wrap(alpha - previous) / c.period if has_previous else 0.0
+        derivative = wrap(alpha - previous) / c.period if has_previous else 0.0
         curvature = c.kp * alpha + c.ki * integral + c.kd * derivative
         # The schedule: where and how fast the reference is at this time.
         last = reference.num_poses - 1
@@ -333,7 +321,7 @@ class MpcTracker(_Tracker):
 
     def _control(self, time, X_WB, reference, memory):
         T = self.config.horizon
-        X_BP = relative_poses(X_WB, reference.sample(time + self._steps))
+        X_BP = relative(X_WB, reference.sample(time + self._steps))
         inputs = None
         if not math.isnan(memory[0]):
             previous = memory[1:].reshape(T, 2)

@@ -44,23 +44,15 @@ from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
 from ikap_drake.planning import Planner
+from ikap_drake.poses import compose, relative
 from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.worlds import PlanningGrid
 from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
                                                 project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
-__all__ = ["OraclePlanner", "PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "compose_poses",
-           "poses_along", "reverse_arc"]
-
-
-def compose_poses(X_WB: np.ndarray, X_BP: np.ndarray) -> np.ndarray:
-    """Poses X_WP (..., 3) from X_WB (3,) and X_BP (..., 3) (numpy twin of
-    :func:`ikap_drake.kinematics.compose`)."""
-    cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
-    x, y = X_BP[..., 0], X_BP[..., 1]
-    return np.stack((X_WB[0] + cos * x - sin * y, X_WB[1] + sin * x + cos * y,
-                     X_WB[2] + X_BP[..., 2]), -1)
+__all__ = ["OraclePlanner", "PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "poses_along",
+           "reverse_arc"]
 
 
 @dataclass(frozen=True)
@@ -191,7 +183,7 @@ class _PlannerBase(LeafSystem):
         else:
             above_since = time if math.isnan(above_since) else above_since
             if time - above_since >= r.trigger_duration - 1e-9:
-                X_WP = compose_poses(X_WB, reverse_arc(
+                X_WP = compose(X_WB, reverse_arc(
                     self._recovery_poses, dt, r.reverse_distance, r.reverse_speed,
                     self._turning_radius, self._free_side_is_left(context)))
                 above_since, manoeuvre_end = math.nan, time + r.reverse_distance / r.reverse_speed
@@ -276,14 +268,12 @@ class PlannerSystem(_PlannerBase):
     def _plan(self, context, X_WB, p_WG):
         with self.render_timer:
             depth = torch.tensor(self._depth(context))  # a copy: the cache is reused
-        cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
-        dx, dy = p_WG[0] - X_WB[0], p_WG[1] - X_WB[1]
-        p_BG = torch.tensor([[cos * dx + sin * dy, -sin * dx + cos * dy]])
+        p_BG = torch.tensor(relative(X_WB, np.append(p_WG, 0.0))[None, :2])  # the goal in B, m
         with self.network_timer:
             result = self.planner.plan(depth[None], p_BG)
             X_BP = result.reference[0].to("cpu", torch.float64).numpy()
             probability = float(result.collision_probability[0])
-        return compose_poses(X_WB, X_BP), probability
+        return compose(X_WB, X_BP), probability
 
     def _free_side_is_left(self, context) -> bool:
         depth = np.array(self._depth(context), dtype=np.float64)
