@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from ikap_drake.diagrams._closed_loop import ClosedLoop
-from ikap_drake.systems import Outcome, ReferencePath, project_onto_path
+from ikap_drake.paths import ReferencePath, project_onto_path
+from ikap_drake.systems import Outcome
 
 __all__ = ["EpisodeResult", "plan_deviation", "run_episode"]
 

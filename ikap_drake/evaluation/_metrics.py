@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from ikap_drake.systems import ReferencePath, project_onto_path
+from ikap_drake.paths import ReferencePath, project_onto_path
 
 __all__ = ["TrackingError", "paired_bootstrap_interval", "relative_change", "tracking_error",
            "wilson_interval"]

@@ -20,6 +20,7 @@
 and :func:`ikap_drake.poses.relative` under their former names.
 """
 
+from ikap_drake.paths import PathProjection, ReferencePath, point_at_arc_length, project_onto_path
 from ikap_drake.poses import compose as compose_poses
 from ikap_drake.poses import relative as relative_poses
 from ikap_drake.systems._camera import (DepthCameraConfig, DepthCameraRig, DepthRenderer,
@@ -32,8 +33,6 @@ from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, Re
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
 from ikap_drake.systems._recording import ReferencePathLogger
-from ikap_drake.systems._reference_path import (PathProjection, ReferencePath,
-                                                point_at_arc_length, project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 from ikap_drake.systems._visualization import ReferencePathVisualizer
 

@@ -29,10 +29,9 @@ from pydrake.systems.framework import LeafSystem
 
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
+from ikap_drake.paths import ReferencePath, point_at_arc_length, project_onto_path
 from ikap_drake.poses import relative, wrap
 from ikap_drake.systems._realtime_iteration import GaussNewtonStep
-from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
-                                                project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
 __all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig"]

@@ -44,7 +44,7 @@ from pydrake.common.value import Value
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
-from ikap_drake.systems._reference_path import ReferencePath
+from ikap_drake.paths import ReferencePath
 from ikap_drake.worlds import DEFAULT_ROBOT_RADIUS, Esdf
 
 __all__ = ["EpisodeMonitor", "MonitorConfig", "Outcome"]

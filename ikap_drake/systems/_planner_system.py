@@ -43,12 +43,11 @@ from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
+from ikap_drake.paths import ReferencePath, point_at_arc_length, project_onto_path
 from ikap_drake.planning import Planner
 from ikap_drake.poses import compose, relative
 from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.worlds import PlanningGrid
-from ikap_drake.systems._reference_path import (ReferencePath, point_at_arc_length,
-                                                project_onto_path)
 from ikap_drake.systems._timing import WallTimer
 
 __all__ = ["OraclePlanner", "PlannerSystem", "RecoveryConfig", "ScriptedPlanner", "poses_along",

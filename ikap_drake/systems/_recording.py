@@ -5,7 +5,7 @@ from __future__ import annotations
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 
-from ikap_drake.systems._reference_path import ReferencePath
+from ikap_drake.paths import ReferencePath
 
 __all__ = ["ReferencePathLogger"]
 

@@ -7,7 +7,7 @@ from pydrake.common.value import Value
 from pydrake.geometry import Meshcat, Rgba
 from pydrake.systems.framework import LeafSystem
 
-from ikap_drake.systems._reference_path import ReferencePath
+from ikap_drake.paths import ReferencePath
 
 __all__ = ["ReferencePathVisualizer"]
 

@@ -1,15 +1,21 @@
-r"""The value carried by ``reference_path`` ports: a planned path in the world.
+r"""Planned paths in the world: :class:`ReferencePath` and polyline helpers.
 
-A planner turns its robot-frame reference (pose i at time ``i * dt`` after the
-planning instant) into world poses :math:`X_{WP_i} = X_{WB}(t_0)\,X_{BP_i}`
-and publishes them with the planning instant :math:`t_0`, so every consumer
-(controllers, monitors, loggers) reads the same time-parameterised path:
+A :class:`ReferencePath` is the value carried by the ``reference_path`` ports
+of :mod:`ikap_drake.systems`. A planner turns its robot-frame reference (pose
+i at time ``i * dt`` after the planning instant) into world poses
+:math:`X_{WP_i} = X_{WB}(t_0)\,X_{BP_i}` and publishes them with the planning
+instant :math:`t_0`, so every consumer (controllers, monitors, loggers) reads
+the same time-parameterised path:
 
 .. math::
 
     X_{WP}(t) = \text{interp}\big(X_{WP_i},\ t_i = t_0 + i\,dt\big),
 
 linear in x, y and (unwrapped) yaw between poses and held at the ends.
+
+:func:`project_onto_path` finds the closest point of a polyline and
+:func:`point_at_arc_length` the point at a distance along it. Plain numpy,
+without Drake.
 """
 
 from __future__ import annotations
