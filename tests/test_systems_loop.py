@@ -404,6 +404,19 @@ def test_monitor_ports():
     assert port_names(monitor, "output") == ["outcome"]
 
 
+def test_monitor_outcome_port_holds_the_code_and_the_measure():
+    monitor = EpisodeMonitor(MonitorConfig(goal_tolerance=0.5))
+    context = monitor.CreateDefaultContext()
+    monitor.get_state_input_port().FixValue(context, [0.0, 0.0, 0.0])
+    monitor.get_reference_path_input_port().FixValue(context, line_reference())
+    monitor.get_goal_input_port().FixValue(context, [0.25, 0.0])
+    port = monitor.get_outcome_output_port()
+    np.testing.assert_array_equal(port.Eval(context), [0.0, 0.0])  # 0: running
+    Simulator(monitor, context).AdvanceTo(0.01)
+    np.testing.assert_array_equal(port.Eval(context), [1.0, 0.25])  # 1: reached_goal
+    assert monitor.outcome(context) == (Outcome.REACHED_GOAL, 0.25)
+
+
 def test_monitor_collision_by_esdf():
     world = World("wall", 0, (-5, -5, 5, 5), (Box((2.0, 0.0), 0.0, (0.2, 4.0, 1.0)),))
     config = MonitorConfig(robot_radius=0.3)

@@ -61,8 +61,21 @@ class Outcome(str, enum.Enum):
     TIMEOUT = "timeout"
 
 
-_CODES = (Outcome.RUNNING, Outcome.REACHED_GOAL, Outcome.COLLISION, Outcome.DEADLOCK,
-          Outcome.UNTRACKABLE)
+class _Code(enum.IntEnum):
+    """The number that stands for an :class:`Outcome` in the monitor's state
+    and on its ``outcome`` port (a timeout has none: the runner decides it)."""
+
+    RUNNING = 0
+    REACHED_GOAL = 1
+    COLLISION = 2
+    DEADLOCK = 3
+    UNTRACKABLE = 4
+
+    @property
+    def outcome(self) -> Outcome:
+        return Outcome[self.name]
+
+
 # The deadlock test samples the vehicle's position and goal distance this often, s.
 _DEADLOCK_SAMPLE_PERIOD = 0.5
 
@@ -142,13 +155,12 @@ class EpisodeMonitor(LeafSystem):
 
     ``state`` is X_WB, ``reference_path`` the planner's output, ``goal`` is
     p_WG (2) in meters and ``geometry_query`` SceneGraph's query object.
-    ``outcome`` (2) holds the outcome code (index into :class:`Outcome`'s
-    RUNNING, REACHED_GOAL, COLLISION, DEADLOCK, UNTRACKABLE) and the measure
-    that decided it, in meters: the distance to the nearest obstacle, to the
-    goal, the deadlock window's spread about its centroid, or the distance
-    from the lagged plan. Pass
-    :meth:`simulator_monitor` to ``Simulator.set_monitor`` to stop the
-    simulation when the outcome is decided.
+    ``outcome`` (2) holds the outcome code (0 running, 1 reached_goal,
+    2 collision, 3 deadlock, 4 untrackable) and the measure that decided it,
+    in meters: the distance to the nearest obstacle, to the goal, the
+    deadlock window's spread about its centroid, or the distance from the
+    lagged plan. Pass :meth:`simulator_monitor` to ``Simulator.set_monitor``
+    to stop the simulation when the outcome is decided.
 
     Args:
         config: the thresholds.
@@ -198,7 +210,7 @@ class EpisodeMonitor(LeafSystem):
     def outcome(self, context) -> tuple[Outcome, float]:
         """The outcome so far and its measure, from this system's ``context``."""
         code, measure = context.get_discrete_state(self._outcome_index).value()
-        return _CODES[int(code)], float(measure)
+        return _Code(int(code)).outcome, float(measure)
 
     def reason(self, context) -> str:
         """A sentence saying why the episode ended (or that it runs)."""
@@ -221,7 +233,7 @@ class EpisodeMonitor(LeafSystem):
     def simulator_monitor(self, root_context) -> EventStatus:
         """For ``Simulator.set_monitor``: terminates once the outcome is decided."""
         context = self.GetMyContextFromRoot(root_context)
-        if context.get_discrete_state(self._outcome_index).value()[0] == 0:
+        if context.get_discrete_state(self._outcome_index).value()[0] == _Code.RUNNING:
             return EventStatus.DidNothing()
         return EventStatus.ReachedTermination(self, self.reason(context))
 
@@ -237,7 +249,7 @@ class EpisodeMonitor(LeafSystem):
         return clearance
 
     def _update(self, context, state):
-        if context.get_discrete_state(self._outcome_index).value()[0] != 0:
+        if context.get_discrete_state(self._outcome_index).value()[0] != _Code.RUNNING:
             return
         c, t = self.config, context.get_time()
         p_WB = self._state_port.Eval(context)[:2]
@@ -257,16 +269,16 @@ class EpisodeMonitor(LeafSystem):
         state.get_mutable_discrete_state(self._off_track_index).SetFromVector([off_track_since])
         spread = self._sample_for_deadlock(context, state, t, p_WB, distance)
 
-        outcome = (0, 0.0)
+        outcome = (_Code.RUNNING, 0.0)
         clearance = self._clearance(context, p_WB)
         if clearance < 0:
-            outcome = (2, clearance + c.robot_radius)
+            outcome = (_Code.COLLISION, clearance + c.robot_radius)
         elif c.goal_tolerance is not None and distance <= c.goal_tolerance:
-            outcome = (1, distance)
+            outcome = (_Code.REACHED_GOAL, distance)
         elif c.untrackable_duration is not None and t - off_track_since >= c.untrackable_duration:
-            outcome = (4, deviation)
+            outcome = (_Code.UNTRACKABLE, deviation)
         elif spread is not None:
-            outcome = (3, spread)
+            outcome = (_Code.DEADLOCK, spread)
         state.get_mutable_discrete_state(self._outcome_index).SetFromVector(outcome)
 
     def _sample_for_deadlock(self, context, state, t, p_WB, distance) -> float | None:
