@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field
 
+from ikap_drake._validation import check_positive as _check_positive
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
@@ -62,13 +63,6 @@ def _check_envs(owner: str, envs) -> tuple[str, ...]:
 def _check_count(owner: str, name: str, value, minimum: int = 1) -> None:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         _fail(owner, f"{name} must be an integer >= {minimum}, got {value!r}")
-
-
-def _check_positive(owner: str, **values) -> None:
-    for name, value in values.items():
-        if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                or not (math.isfinite(value) and value > 0):
-            _fail(owner, f"{name} must be a positive number, got {value!r}")
 
 
 def _check_controllers(owner: str, controllers) -> tuple[str, ...]:

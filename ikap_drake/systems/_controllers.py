@@ -27,6 +27,8 @@ import torch
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 
+from ikap_drake._validation import check_non_negative as _check_non_negative
+from ikap_drake._validation import check_positive as _check_positive
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.paths import ReferencePath, point_at_arc_length, project_onto_path
@@ -35,18 +37,6 @@ from ikap_drake.systems._realtime_iteration import GaussNewtonStep
 from ikap_drake.systems._timing import WallTimer
 
 __all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig"]
-
-
-def _check_positive(owner: str, **values) -> None:
-    for name, value in values.items():
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-            raise ValueError(f"{owner}: {name} must be a positive number, got {value!r}")
-
-
-def _check_non_negative(owner: str, **values) -> None:
-    for name, value in values.items():
-        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-            raise ValueError(f"{owner}: {name} must be a non-negative number, got {value!r}")
 
 
 class _Tracker(LeafSystem):
