@@ -21,13 +21,13 @@ warm start to rounding (``tests/test_realtime_iteration.py``).
 
 from __future__ import annotations
 
-import math
 
 import numpy as np
 import torch
 
 from ikap_drake.kinematics import VehicleModel, _trusted
 from ikap_drake.mpc import _LINE_SEARCH_STEPS
+from ikap_drake.poses import wrap
 
 __all__ = ["GaussNewtonStep"]
 
@@ -113,7 +113,7 @@ class GaussNewtonStep:
 
     def _error(self, X: np.ndarray, reference: np.ndarray) -> np.ndarray:
         e = X - reference
-        e[..., 2] = (e[..., 2] + math.pi) % (2 * math.pi) - math.pi
+        e[..., 2] = wrap(e[..., 2])
         return e
 
     def cost(self, X: np.ndarray, u: np.ndarray, reference: np.ndarray) -> np.ndarray:
