@@ -21,7 +21,6 @@ warm start to rounding (``tests/test_realtime_iteration.py``).
 
 from __future__ import annotations
 
-
 import numpy as np
 import torch
 
