@@ -13,6 +13,7 @@ import torch
 from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Runner, TrackingConfig,
                                    WorldSpec, main, navigate_task, planner_spec, track_task)
 from ikap_drake.evaluation import _planners
+from ikap_drake.evaluation import _runner as runner_module
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
 from ikap_drake.worlds import Cylinder, World
 
@@ -72,6 +73,31 @@ def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_p
     error = together[0]["error"]
     assert error["closest"] <= error["time"] <= error["rms"] <= error["max"]
     assert len(together[0]["plan"]) == len(together[0]["executed"]) == 26
+
+
+def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatch):
+    """With one job per worker and pool, five jobs need three fresh pools of
+    two workers; every record comes back, equal to a single process's."""
+    monkeypatch.setattr(runner_module, "JOBS_PER_WORKER", 1)
+    monkeypatch.setitem(runner_module._CHUNK, "track", 1)  # one episode per job
+    spec = planner_spec("iPlanner", planner_files["iplanner"])
+    loop = TrackingConfig().loop("pid")
+    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, track_task((0.0, y, 0.0), (5.0, y)))
+                for y in (-2.0, -1.0, 0.0, 1.0, 2.0)]
+    pools = []
+    original = runner_module.ProcessPoolExecutor
+
+    def counting_pool(*args, **kwargs):
+        pools.append(original(*args, **kwargs))
+        return pools[-1]
+
+    monkeypatch.setattr(runner_module, "ProcessPoolExecutor", counting_pool)
+    with Runner(workers=2, progress=False) as runner:
+        records = runner.run(episodes)
+    assert len(pools) == 3
+    with Runner(workers=1, progress=False) as runner:
+        expected = runner.run(episodes)
+    assert [_without_wall_times(r) for r in records] == [_without_wall_times(r) for r in expected]
 
 
 def test_the_cache_resumes_and_survives_a_cut_line(planner_files, tmp_path):

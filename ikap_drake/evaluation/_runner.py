@@ -46,10 +46,13 @@ CACHE_VERSION = 2
 # Episodes per job, by task kind: jobs balance the workers; each builds a loop.
 _CHUNK = {"track": 10, "navigate": 2, "sequence": 1}
 JOBS_PER_WORKER = 20
-"""A worker process is replaced after this many jobs: every closed loop built
-in a process stays in memory (Python LeafSystems in pydrake diagrams are
-never freed; measured ~31 MB per loop with the forest world and the depth
-camera), so a worker's memory grows by at most ~0.6 GB."""
+"""The worker processes are replaced after this many jobs each on average:
+every closed loop built in a process stays in memory (Python LeafSystems in
+pydrake diagrams are never freed; measured ~31 MB per loop with the forest
+world and the depth camera), so a worker's memory grows by ~0.6 GB at most.
+The runner starts a fresh pool after ``JOBS_PER_WORKER * workers`` jobs
+rather than using ``max_tasks_per_child``, which deadlocks on Python 3.11-3.13
+once a worker exits with jobs still queued (CPython gh-115634)."""
 # Executed paths are kept every this many logged samples (20 ms each).
 _PATH_STRIDE = {"navigate": 10, "sequence": 5}
 _PLAN_STRIDE = 10  # sequences keep every tenth plan (1 Hz of the 10 Hz), every 2nd pose
@@ -258,7 +261,7 @@ class Runner:
         self.cache = None if cache is None else Path(cache)
         self.records: dict[str, dict] = {}
         self.stats = RunStats()
-        self._pool = None
+        self._pool, self._pool_jobs = None, 0
         if self.cache is not None and self.cache.exists():
             if not self.cache.is_file():
                 raise ValueError(f"the episode cache {self.cache} is not a file")
@@ -278,6 +281,7 @@ class Runner:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        self._pool_jobs = 0  # jobs given to the current pool
 
     def run(self, episodes: list[Episode], description: str = "episodes") -> list[dict]:
         """The record of each episode, in order (running the missing ones)."""
@@ -315,21 +319,26 @@ class Runner:
             for job in jobs:
                 yield job, _run_job(job)
             return
-        if self._pool is None:
-            self._pool = ProcessPoolExecutor(
-                max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                initializer=start_worker, initargs=(os.getpid(), f"{__name__}:_init_worker"),
-                max_tasks_per_child=JOBS_PER_WORKER)
-        pending = {self._pool.submit(_run_job, job): job for job in jobs}
-        try:
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    job = pending.pop(future)
-                    yield job, future.result()
-        finally:
-            for future in pending:
-                future.cancel()
+        quota = JOBS_PER_WORKER * self.workers
+        while jobs:
+            if self._pool is None or self._pool_jobs >= quota:
+                self.close()
+                self._pool = ProcessPoolExecutor(
+                    max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
+                    initializer=start_worker,
+                    initargs=(os.getpid(), f"{__name__}:_init_worker"))
+            batch, jobs = jobs[:quota - self._pool_jobs], jobs[quota - self._pool_jobs:]
+            self._pool_jobs += len(batch)
+            pending = {self._pool.submit(_run_job, job): job for job in batch}
+            try:
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for future in done:
+                        job = pending.pop(future)
+                        yield job, future.result()
+            finally:
+                for future in pending:
+                    future.cancel()
 
     def _store(self, job: _Job, records: list[tuple[str, dict]]) -> None:
         lines = []
