@@ -4,8 +4,7 @@ the merged perception meshes the project registers.
 For each world family, two ``DepthRenderer`` s see the same seeded world: one
 with the obstacles registered as they are for cameras (one prism mesh per
 obstacle tag, ``ikap_drake.worlds.perception_instances``), one with one Drake
-``Box`` / ``Cylinder`` per obstacle (what ``obstacle_instances`` registers
-for collisions, given the perception role here). Both render the same poses
+``Box`` / ``Cylinder`` per obstacle (``DepthRenderer(merge_obstacles=False)``). Both render the same poses
 along a diagonal through the world, interleaved in rounds so that load on
 the machine hits both alike; medians over rounds are reported with the
 ratio, the ground-only frame as the floor, and the depth agreement of the
@@ -26,11 +25,9 @@ import statistics
 import time
 
 import numpy as np
-from pydrake.geometry import PerceptionProperties, RenderLabel
-
 from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import WORLD_FAMILIES, World, make_world, obstacle_instances
+from ikap_drake.worlds import WORLD_FAMILIES, make_world
 
 
 def parse_args(argv=None):
@@ -50,20 +47,6 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def primitives_renderer(world: World, camera: DepthCameraConfig) -> DepthRenderer:
-    """A renderer that sees one Drake Box / Cylinder per obstacle."""
-    renderer = DepthRenderer(None, camera)
-    scene_graph = renderer._scene_graph
-    context = scene_graph.GetMyMutableContextFromRoot(renderer._context)
-    for instance in obstacle_instances(world):
-        properties = PerceptionProperties()
-        properties.AddProperty("label", "id", RenderLabel(1))
-        instance.set_perception_properties(properties)
-        scene_graph.RegisterGeometry(context, renderer._source_id,
-                                     scene_graph.world_frame_id(), instance)
-    return renderer
-
-
 def ms_per_frame(renderer: DepthRenderer, poses) -> tuple[float, np.ndarray]:
     start = time.perf_counter()
     images = [renderer.render(X_WB) for X_WB in poses]
@@ -73,7 +56,7 @@ def ms_per_frame(renderer: DepthRenderer, poses) -> tuple[float, np.ndarray]:
 def time_world(family: str, args, camera: DepthCameraConfig) -> dict:
     world = make_world(family, args.seed, size=args.world_size)
     renderers = {"meshes": DepthRenderer(world, camera),
-                 "primitives": primitives_renderer(world, camera),
+                 "primitives": DepthRenderer(world, camera, merge_obstacles=False),
                  "ground": DepthRenderer(None, camera)}
     half = 0.35 * args.world_size
     poses = [np.array([x, 0.3 * x, 0.7 * x]) for x in np.linspace(-half, half, args.frames)]

@@ -2,13 +2,13 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.geometry import FrameId, FramePoseVector, PerceptionProperties, RenderLabel, Role
+from pydrake.geometry import FrameId, FramePoseVector, Role
 from pydrake.math import RigidTransform, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 
 from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, VehiclePoseSource,
                                 add_world_and_depth_camera)
-from ikap_drake.worlds import Box, Cylinder, World, make_world, obstacle_instances
+from ikap_drake.worlds import Box, Cylinder, World, make_world
 
 BOUNDS = (-10.0, -10.0, 10.0, 10.0)
 
@@ -180,19 +180,13 @@ def test_merged_perception_meshes_render_as_the_primitives():
     world = make_world("forest", 0, size=30.0)
     camera = DepthCameraConfig()
     merged = DepthRenderer(world, camera)
-    primitives = DepthRenderer(None, camera)
-    scene_graph = primitives._scene_graph
-    context = scene_graph.GetMyMutableContextFromRoot(primitives._context)
-    for instance in obstacle_instances(world):
-        properties = PerceptionProperties()
-        properties.AddProperty("label", "id", RenderLabel(1))
-        instance.set_perception_properties(properties)
-        scene_graph.RegisterGeometry(context, primitives._source_id,
-                                     scene_graph.world_frame_id(), instance)
-    inspector = merged._scene_graph.get_query_output_port().Eval(
-        merged._scene_graph.GetMyContextFromRoot(merged._context)).inspector()
-    assert inspector.NumGeometriesWithRole(Role.kPerception) == 1 + len(
-        {obstacle.tag for obstacle in world.obstacles})
+    primitives = DepthRenderer(world, camera, merge_obstacles=False)
+    tags = {obstacle.tag for obstacle in world.obstacles}
+    for renderer, seen in ((merged, len(tags)), (primitives, len(world.obstacles))):
+        scene_graph = renderer._scene_graph
+        inspector = scene_graph.get_query_output_port().Eval(
+            scene_graph.GetMyContextFromRoot(renderer._context)).inspector()
+        assert inspector.NumGeometriesWithRole(Role.kPerception) == 1 + seen
     a, b = [], []
     for x in np.linspace(-10.0, 10.0, 12):
         X_WB = [x, 0.3 * x, 0.3 * x]

@@ -250,11 +250,15 @@ class DepthRenderer:
     Args:
         world: the first world (None: ground only).
         camera: the camera settings.
+        merge_obstacles: see the obstacles as one mesh per tag, as cameras
+            in a closed loop do (False: one Drake primitive per obstacle).
     """
 
     def __init__(self, world: World | None = None,
-                 camera: DepthCameraConfig = DepthCameraConfig()):
+                 camera: DepthCameraConfig = DepthCameraConfig(), *,
+                 merge_obstacles: bool = True):
         self.camera = camera
+        self.merge_obstacles = merge_obstacles
         builder = DiagramBuilder()
         rig = add_world_and_depth_camera(builder, world=World("ground", 0, (-1.0, -1.0, 1.0, 1.0)),
                                          camera=camera, robot_radius=None)
@@ -281,7 +285,7 @@ class DepthRenderer:
         frame_id = self._scene_graph.world_frame_id()
         self._obstacle_ids = [
             self._scene_graph.RegisterGeometry(context, self._source_id, frame_id, instance)
-            for instance in perception_instances(world)]
+            for instance in perception_instances(world, merge=self.merge_obstacles)]
 
     def render(self, X_WB) -> np.ndarray:
         """The depth image (height, width) float32 in meters (0 too close,

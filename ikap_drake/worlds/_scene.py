@@ -82,19 +82,24 @@ def obstacle_instances(world: World) -> list[GeometryInstance]:
     Cameras see :func:`perception_instances` instead."""
     instances = []
     for index, obstacle in enumerate(world.obstacles):
-        if isinstance(obstacle, Box):
-            shape = DrakeBox(*obstacle.size)
-            rotation = RotationMatrix.MakeZRotation(obstacle.yaw)
-        else:
-            shape = DrakeCylinder(obstacle.radius, obstacle.height)
-            rotation = RotationMatrix()
-        X_WG = RigidTransform(rotation, [*obstacle.center, obstacle.height / 2])
-        instance = GeometryInstance(X_WG, shape, f"{obstacle.tag}_{index}")
+        instance = _primitive_instance(obstacle, index)
         instance.set_proximity_properties(ProximityProperties())
         instance.set_illustration_properties(
             _illustration(_COLOURS.get(obstacle.tag, _DEFAULT_COLOUR)))
         instances.append(instance)
     return instances
+
+
+def _primitive_instance(obstacle: Primitive, index: int) -> GeometryInstance:
+    """The obstacle as a Drake Box / Cylinder at X_WG, named ``<tag>_<index>``."""
+    if isinstance(obstacle, Box):
+        shape = DrakeBox(*obstacle.size)
+        rotation = RotationMatrix.MakeZRotation(obstacle.yaw)
+    else:
+        shape = DrakeCylinder(obstacle.radius, obstacle.height)
+        rotation = RotationMatrix()
+    X_WG = RigidTransform(rotation, [*obstacle.center, obstacle.height / 2])
+    return GeometryInstance(X_WG, shape, f"{obstacle.tag}_{index}")
 
 
 def _footprint(obstacle: Primitive) -> np.ndarray:
@@ -136,10 +141,20 @@ def _prisms_obj(obstacles: list[Primitive]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def perception_instances(world: World) -> list[GeometryInstance]:
+def perception_instances(world: World, *, merge: bool = True) -> list[GeometryInstance]:
     """What cameras see of ``world``'s obstacles: one anchored mesh per
     obstacle tag (name ``<tag>_mesh``, perception role only, the tag's
-    colour, the obstacle render label); none for a world without obstacles."""
+    colour, the obstacle render label); none for a world without obstacles.
+    With ``merge=False``, one Drake ``Box`` / ``Cylinder`` per obstacle
+    instead (the shapes of :func:`obstacle_instances`), to compare against."""
+    if not merge:
+        instances = []
+        for index, obstacle in enumerate(world.obstacles):
+            instance = _primitive_instance(obstacle, index)
+            instance.set_perception_properties(
+                _perception(_COLOURS.get(obstacle.tag, _DEFAULT_COLOUR), _OBSTACLE_LABEL))
+            instances.append(instance)
+        return instances
     by_tag: dict[str, list[Primitive]] = {}
     for obstacle in world.obstacles:
         by_tag.setdefault(obstacle.tag, []).append(obstacle)
