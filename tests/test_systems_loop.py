@@ -485,10 +485,25 @@ def test_reference_logger_keeps_each_plan_once():
                     logger.get_reference_path_input_port())
     builder.Connect(planner.get_collision_probability_output_port(),
                     logger.get_collision_probability_input_port())
-    simulator = Simulator(builder.Build())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
     simulator.AdvanceTo(0.95)
     np.testing.assert_allclose([p.start_time for p in logger.plans], np.arange(10) * 0.1,
                                atol=1e-12)
     assert logger.collision_probabilities == [0.0] * 10
+    # The log lives in the Context: FindLog (root) and GetLog (own) read it,
+    # a clone copies it, a new Context starts empty.
+    context = simulator.get_context()
+    log = logger.FindLog(context)
+    assert log is logger.GetLog(logger.GetMyContextFromRoot(context))
+    assert log.plans is logger.plans and len(log.collision_probabilities) == 10
+    clone = context.Clone()
+    assert len(logger.FindLog(clone).plans) == 10 and logger.FindLog(clone) is not log
+    assert logger.FindLog(diagram.CreateDefaultContext()).plans == []
+    with pytest.raises(RuntimeError):
+        logger.GetLog(context)  # the root, not the logger's own Context
     logger.clear()
-    assert logger.plans == []
+    assert logger.plans == [] and log.plans == []
+    assert len(logger.FindLog(clone).plans) == 10
+    logger.FindMutableLog(clone).Clear()
+    assert logger.FindLog(clone).plans == logger.FindLog(clone).collision_probabilities == []

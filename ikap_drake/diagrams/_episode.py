@@ -232,8 +232,10 @@ def _reset(loop: ClosedLoop):
 
     One Simulator and Context serve every episode of a loop: a new Context
     clones SceneGraph's render engine, and the first render of a clone cost
-    50-70 ms here. Only the systems' states and the integrator are reset
-    (SceneGraph keeps its geometry, a parameter); the logs are cleared."""
+    50-70 ms here. Every other system's state is reset to its default
+    (SceneGraph keeps its geometry, a parameter), the integrator is reset
+    and the three logs, cache entries of the Context that
+    ``SetDefaultContext`` leaves, are cleared."""
     simulator = loop.simulator
     # A fresh integrator too: its step-size history would otherwise carry
     # over from the previous episode (differences of ~1e-9 m).
@@ -243,9 +245,8 @@ def _reset(loop: ClosedLoop):
     for system in loop.diagram.GetSystems():
         if system is not loop.rig.scene_graph:
             system.SetDefaultContext(system.GetMyMutableContextFromRoot(context))
-    for logger in (loop.state_logger, loop.actuation_logger):
+    for logger in (loop.state_logger, loop.actuation_logger, loop.reference_logger):
         logger.FindMutableLog(context).Clear()
-    loop.reference_logger.clear()
     return simulator, context
 
 
@@ -281,9 +282,9 @@ def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeRe
     render, network, controller = (t.seconds if t is not None else 0.0 for t in timers)
     timings = {"render": render, "network": network, "controller": controller,
                "other": wall_time - render - network - controller}
+    plan_log = loop.reference_logger.FindLog(context)
     return EpisodeResult(outcome, reason, context.get_time(), wall_time, X_WB_start, p_WG,
                          np.array(times), np.array(path),
                          input_log.sample_times().copy(), input_log.data().T.copy(),
-                         list(loop.reference_logger.plans),
-                         list(loop.reference_logger.collision_probabilities),
+                         list(plan_log.plans), list(plan_log.collision_probabilities),
                          timings, loop.config.to_dict(), recoveries)

@@ -13,7 +13,8 @@
 - :class:`PidTracker`, :class:`MpcTracker`: fixed-rate trackers with the
   same ports.
 - :class:`EpisodeMonitor` (:class:`MonitorConfig`, :class:`Outcome`) and
-  :class:`ReferencePathLogger`: how an episode ends and what it planned;
+  :class:`ReferencePathLogger` (its :class:`ReferencePathLog` lives in the
+  Context): how an episode ends and what it planned;
   :class:`ReferencePathVisualizer` draws the current plan in Meshcat.
 
 ``compose_poses`` and ``relative_poses`` are :func:`ikap_drake.poses.compose`
@@ -32,7 +33,7 @@ from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, Re
                                                 ScriptedPlanner, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
-from ikap_drake.systems._recording import ReferencePathLogger
+from ikap_drake.systems._recording import ReferencePathLog, ReferencePathLogger
 from ikap_drake.systems._timing import WallTimer
 from ikap_drake.systems._visualization import ReferencePathVisualizer
 
@@ -59,6 +60,7 @@ __all__ = [
     "PlannerSystem",
     "RecoveryConfig",
     "ReferencePath",
+    "ReferencePathLog",
     "ReferencePathLogger",
     "ReferencePathVisualizer",
     "ScriptedPlanner",
