@@ -136,6 +136,16 @@ def test_plant_contract_and_vector_field(plant):
         plant.set_pose(context, [0.0, math.inf, 0.0])
 
 
+def test_plant_twist_memo_is_keyed_on_the_exact_input():
+    plant = DubinsPlant(R_MIN)
+    assert plant.twist([0.0, 0.0]) == (0.0, 0.0)
+    v, omega = plant.twist([-0.0, -0.0])  # equal to the last input, yet other bits
+    assert math.copysign(1.0, v) == math.copysign(1.0, omega) == -1.0
+    fresh = DubinsPlant(R_MIN)
+    for u in ([0.3, -0.2], [0.0, 0.0], [0.3, -0.2]):
+        assert plant.twist(u) == fresh.twist(u) == DubinsPlant(R_MIN).twist(u)
+
+
 def test_plant_integrates_the_exact_arc():
     plant = BicyclePlant.from_turning_radius(R_MIN)
     builder = DiagramBuilder()

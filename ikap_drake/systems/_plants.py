@@ -89,11 +89,15 @@ class VehiclePlant(LeafSystem):
         context.SetContinuousState(X_WB)
 
     def twist(self, u) -> tuple[float, float]:
-        """(v, omega) in m/s and rad/s produced by the input ``u`` (2,)."""
-        key = (float(u[0]), float(u[1]))
-        if key != self._twist_input:  # a memo of the model's pure function
+        """(v, omega) in m/s and rad/s produced by the input ``u`` (2,).
+
+        A one-entry memo of the model's pure function, keyed on the exact
+        bits of ``u`` (so -0.0 and 0.0 differ): it holds no episode state."""
+        u = np.array(u, dtype=np.float64)
+        key = u.tobytes()
+        if key != self._twist_input:
             with torch.inference_mode():
-                v, omega = self.model.twist(torch.tensor(key, dtype=torch.float64))
+                v, omega = self.model.twist(torch.from_numpy(u))
             self._twist_input, self._twist = key, (float(v), float(omega))
         return self._twist
 
