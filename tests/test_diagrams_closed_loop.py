@@ -244,6 +244,24 @@ def test_meshcat_live_view_and_html_replay(tmp_path):
     assert len(html) > 100_000  # the viewer and the recorded scene are inlined
 
 
+def test_a_reused_loop_draws_each_episodes_plan():
+    """Plans made once, at t = 0: the second episode's plan shares the first's
+    start time, and must be drawn all the same."""
+    try:
+        from pydrake.geometry import StartMeshcat
+        meshcat = StartMeshcat()
+    except Exception as error:  # no free port or no network stack here
+        pytest.skip(f"Meshcat could not start: {error}")
+    config = ClosedLoopConfig(controller="pid", planner_period=None, camera=SMALL_CAMERA)
+    loop = build_closed_loop(world=EMPTY, planner=ScriptedPlanner(period=None), config=config,
+                             meshcat=meshcat)
+    run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[5.0, 0.0], max_time=0.3)
+    assert meshcat.HasPath("/reference_path")
+    meshcat.Delete("/reference_path")
+    run_episode(loop, X_WB_start=[0.0, 1.0, 0.0], p_WG=[5.0, 1.0], max_time=0.3)
+    assert meshcat.HasPath("/reference_path")
+
+
 def test_the_replay_camera_frames_the_driven_path():
     path = np.array([[0.0, 0.0], [6.0, 2.0], [10.0, -4.0]])
     p_WC, p_WT = replay_camera(path, margin=3.0)

@@ -22,7 +22,9 @@ class ReferencePathVisualizer(LeafSystem):
         - reference_path
 
     Every ``period`` seconds the path's positions are sent to ``meshcat`` at
-    ``path`` (a few centimetres above the ground), unless they did not change.
+    ``path`` (a few centimetres above the ground), unless they equal the
+    points sent last: a memo of what Meshcat shows, keyed on the points, so
+    a reused loop draws a new episode's plans however their times repeat.
 
     Args:
         meshcat: the Meshcat instance.
@@ -39,15 +41,17 @@ class ReferencePathVisualizer(LeafSystem):
         self._reference_path_port = self.DeclareAbstractInputPort(
             "reference_path", Value(ReferencePath.empty()))
         self.DeclarePeriodicPublishEvent(period, 0.0, self._draw)
-        self._drawn_start_time = None
+        self._drawn_points = None
 
     def get_reference_path_input_port(self):
         return self._reference_path_port
 
     def _draw(self, context):
         plan = self._reference_path_port.Eval(context)
-        if plan.is_empty or plan.start_time == self._drawn_start_time:
+        if plan.is_empty:
             return
         points = np.vstack((plan.X_WP[:, :2].T, np.full(plan.num_poses, self._height)))
+        if self._drawn_points is not None and np.array_equal(points, self._drawn_points):
+            return
         self._meshcat.SetLine(self._path, points, 3.0, self._rgba)
-        self._drawn_start_time = plan.start_time
+        self._drawn_points = points
