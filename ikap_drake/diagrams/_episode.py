@@ -27,7 +27,7 @@ import torch
 
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.paths import ReferencePath, project_onto_path
-from ikap_drake.systems import Outcome
+from ikap_drake.systems import MpcTracker, Outcome
 
 __all__ = ["EpisodeResult", "plan_deviation", "run_episode"]
 
@@ -170,12 +170,17 @@ class EpisodeResult:
         return json.dumps(self.to_dict())
 
 
-def _reset_timers(loop: ClosedLoop) -> list:
+def _reset_profiling(loop: ClosedLoop) -> list:
+    """Zeroes the wall timers of the planner and the controller and the MPC's
+    cold-solve count: profiling kept on the systems, not simulation state.
+    Returns the render, network and controller timers (None: none)."""
     timers = [getattr(loop.planner, "render_timer", None),
               getattr(loop.planner, "network_timer", None), loop.controller.timer]
     for timer in timers:
         if timer is not None:
             timer.reset()
+    if isinstance(loop.controller, MpcTracker):
+        loop.controller.cold_solves = 0
     return timers
 
 
@@ -184,9 +189,11 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
     """Simulates ``loop`` from ``X_WB_start`` toward ``p_WG`` until the
     monitor ends the episode or ``max_time`` passes (a timeout).
 
-    The loop can be reused: each call resets its context to t = 0, the
-    default state and a fresh integrator, and clears the logs, so the same
-    call gives the same episode bit for bit.
+    The loop can be reused: each call resets its Context to t = 0 and every
+    system's default state, resets the integrator, clears the logs and
+    zeroes the profiling (timers, cold solves), so the same call gives the
+    same episode bit for bit, whatever ran on the loop before (the result's
+    ``wall_time`` and ``timings`` aside).
 
     Args:
         loop: from :func:`~ikap_drake.diagrams.build_closed_loop`.
@@ -251,7 +258,7 @@ def _reset(loop: ClosedLoop):
 
 
 def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeResult:
-    timers = _reset_timers(loop)
+    timers = _reset_profiling(loop)
     simulator, context = _reset(loop)
     loop.plant.set_pose(loop.plant.GetMyMutableContextFromRoot(context), X_WB_start)
     loop.get_goal_input_port().FixValue(context, p_WG)

@@ -58,7 +58,8 @@ class _Tracker(LeafSystem):
         self._actuation_port = self.DeclareStateOutputPort("actuation", self._actuation_index)
         self.DeclarePeriodicDiscreteUpdateEvent(self.period, 0.0, self._update)
         self.timer = WallTimer()
-        """Wall time spent in the control updates."""
+        """Wall time spent in the control updates: profiling on the system,
+        not simulation state (cumulative; ``run_episode`` zeroes it)."""
 
     def get_state_input_port(self):
         return self._state_port
@@ -287,7 +288,8 @@ class MpcTracker(_Tracker):
         config: the settings.
 
     Attributes:
-        cold_solves: how many updates solved cold (for profiling).
+        cold_solves: how many updates solved cold: profiling on the system,
+            not simulation state (cumulative; ``run_episode`` zeroes it).
     """
 
     def __init__(self, model: VehicleModel, config: MpcTrackerConfig = MpcTrackerConfig()):

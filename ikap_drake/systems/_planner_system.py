@@ -236,7 +236,8 @@ class PlannerSystem(_PlannerBase):
 
     Attributes:
         render_timer, network_timer: wall time spent rendering the depth
-            image and running the network.
+            image and running the network: profiling on the system, not
+            simulation state (cumulative; ``run_episode`` zeroes them).
     """
 
     def __init__(self, planner: Planner, period: float | None = 0.1,
