@@ -49,19 +49,34 @@ def test_obstacle_free_loop_reaches_the_goal(controller, plant):
     assert json.loads(result.to_json())["config"]["controller"] == controller
 
 
-def test_a_loop_is_reset_between_episodes():
-    loop = build_closed_loop(world=WALL, config=ClosedLoopConfig(controller="mpc",
-                                                                 camera=SMALL_CAMERA))
-    first = run_episode(loop, X_WB_start=[0.0, 2.0, 0.0], p_WG=[2.0, 3.0], max_time=10.0)
-    crash = run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[8.0, 0.0], max_time=10.0)
-    again = run_episode(loop, X_WB_start=[0.0, 2.0, 0.0], p_WG=[2.0, 3.0], max_time=10.0)
-    assert first.outcome is again.outcome is Outcome.REACHED_GOAL
-    assert crash.outcome is Outcome.COLLISION
-    # Equal up to the integrator's step-size history (it starts from the
-    # last episode's step size).
-    np.testing.assert_allclose(first.path, again.path, atol=1e-9)
-    np.testing.assert_allclose(first.inputs, again.inputs, atol=1e-9)
-    assert [p.start_time for p in first.plans] == [p.start_time for p in again.plans]
+def _bits(result: EpisodeResult) -> tuple:
+    """What an episode computed and recorded, as exact bytes (wall times aside)."""
+    arrays = (result.times, result.path, result.input_times, result.inputs,
+              *(plan.X_WP for plan in result.plans))
+    return (result.outcome, result.reason, result.recoveries,
+            np.array([result.time, *(p.start_time for p in result.plans),
+                      *(p.dt for p in result.plans), *result.collision_probabilities]).tobytes(),
+            *(np.ascontiguousarray(a).tobytes() for a in arrays))
+
+
+@pytest.mark.parametrize("controller", ["pid", "mpc"])
+def test_a_reused_loop_repeats_an_episode_bit_for_bit(controller):
+    config = ClosedLoopConfig(controller=controller, camera=SMALL_CAMERA)
+    reach = dict(X_WB_start=[0.0, 2.0, 0.0], p_WG=[2.0, 3.0], max_time=10.0)
+    crash = dict(X_WB_start=[0.0, 0.0, 0.0], p_WG=[8.0, 0.0], max_time=10.0)
+    fresh = build_closed_loop(world=WALL, config=config)
+    alone = run_episode(fresh, **reach)
+    loop = build_closed_loop(world=WALL, config=config)
+    first, again = run_episode(loop, **reach), run_episode(loop, **reach)
+    other = run_episode(loop, **crash)
+    after_other = run_episode(loop, **reach)
+    assert alone.outcome is Outcome.REACHED_GOAL and other.outcome is Outcome.COLLISION
+    assert len(alone.plans) > 10
+    assert _bits(first) == _bits(alone) == _bits(again) == _bits(after_other)
+    # Profiling stays on the systems, zeroed by each episode.
+    assert loop.controller.timer.count == fresh.controller.timer.count > 0
+    if controller == "mpc":
+        assert loop.controller.cold_solves == fresh.controller.cold_solves == 1
 
 
 @pytest.mark.parametrize("collision_check", ["esdf", "scene_graph"])
