@@ -7,9 +7,10 @@ navigate to a goal, or visit a sequence of goals). Its key is the SHA-256 of
 all of that (the planner by its file's digest), so an episode asked for by
 two experiments runs once, and a rerun of an interrupted command skips what
 is done. Episodes of the same world, planner and loop are grouped into jobs;
-a job builds its loop once and reuses it, resetting the integrator so that
-each episode is bit-identical to one run on a fresh loop (the worker count
-and the grouping do not change any number).
+a job builds its loop once and runs each episode with
+:func:`~ikap_drake.diagrams.run_episode`, which resets the loop's Context and
+integrator, so each episode is bit-identical to one run on a fresh loop (the
+worker count and the grouping do not change any number).
 
 The cache is a JSON-lines file appended (and fsynced) after each job; a
 line cut short by a kill is ignored when it is read back.
