@@ -27,7 +27,7 @@ import torch
 
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.paths import ReferencePath, project_onto_path
-from ikap_drake.systems import Outcome
+from ikap_drake.systems import MpcTracker, Outcome
 
 __all__ = ["EpisodeResult", "plan_deviation", "run_episode"]
 
@@ -170,12 +170,17 @@ class EpisodeResult:
         return json.dumps(self.to_dict())
 
 
-def _reset_timers(loop: ClosedLoop) -> list:
+def _reset_profiling(loop: ClosedLoop) -> list:
+    """Zeroes the wall timers of the planner and the controller and the MPC's
+    cold-solve count: profiling kept on the systems, not simulation state.
+    Returns the render, network and controller timers (None: none)."""
     timers = [getattr(loop.planner, "render_timer", None),
               getattr(loop.planner, "network_timer", None), loop.controller.timer]
     for timer in timers:
         if timer is not None:
             timer.reset()
+    if isinstance(loop.controller, MpcTracker):
+        loop.controller.cold_solves = 0
     return timers
 
 
@@ -184,9 +189,11 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
     """Simulates ``loop`` from ``X_WB_start`` toward ``p_WG`` until the
     monitor ends the episode or ``max_time`` passes (a timeout).
 
-    The loop can be reused: each call resets its context to t = 0, the
-    default state and a fresh integrator, and clears the logs, so the same
-    call gives the same episode bit for bit.
+    The loop can be reused: each call resets its Context to t = 0 and every
+    system's default state, resets the integrator, clears the logs and
+    zeroes the profiling (timers, cold solves), so the same call gives the
+    same episode bit for bit, whatever ran on the loop before (the result's
+    ``wall_time`` and ``timings`` aside).
 
     Args:
         loop: from :func:`~ikap_drake.diagrams.build_closed_loop`.
@@ -232,8 +239,10 @@ def _reset(loop: ClosedLoop):
 
     One Simulator and Context serve every episode of a loop: a new Context
     clones SceneGraph's render engine, and the first render of a clone cost
-    50-70 ms here. Only the systems' states and the integrator are reset
-    (SceneGraph keeps its geometry, a parameter); the logs are cleared."""
+    50-70 ms here. Every other system's state is reset to its default
+    (SceneGraph keeps its geometry, a parameter), the integrator is reset
+    and the three logs, cache entries of the Context that
+    ``SetDefaultContext`` leaves, are cleared."""
     simulator = loop.simulator
     # A fresh integrator too: its step-size history would otherwise carry
     # over from the previous episode (differences of ~1e-9 m).
@@ -243,14 +252,13 @@ def _reset(loop: ClosedLoop):
     for system in loop.diagram.GetSystems():
         if system is not loop.rig.scene_graph:
             system.SetDefaultContext(system.GetMyMutableContextFromRoot(context))
-    for logger in (loop.state_logger, loop.actuation_logger):
+    for logger in (loop.state_logger, loop.actuation_logger, loop.reference_logger):
         logger.FindMutableLog(context).Clear()
-    loop.reference_logger.clear()
     return simulator, context
 
 
 def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeResult:
-    timers = _reset_timers(loop)
+    timers = _reset_profiling(loop)
     simulator, context = _reset(loop)
     loop.plant.set_pose(loop.plant.GetMyMutableContextFromRoot(context), X_WB_start)
     loop.get_goal_input_port().FixValue(context, p_WG)
@@ -281,9 +289,9 @@ def _simulate(loop: ClosedLoop, X_WB_start, p_WG, max_time, record) -> EpisodeRe
     render, network, controller = (t.seconds if t is not None else 0.0 for t in timers)
     timings = {"render": render, "network": network, "controller": controller,
                "other": wall_time - render - network - controller}
+    plan_log = loop.reference_logger.FindLog(context)
     return EpisodeResult(outcome, reason, context.get_time(), wall_time, X_WB_start, p_WG,
                          np.array(times), np.array(path),
                          input_log.sample_times().copy(), input_log.data().T.copy(),
-                         list(loop.reference_logger.plans),
-                         list(loop.reference_logger.collision_probabilities),
+                         list(plan_log.plans), list(plan_log.collision_probabilities),
                          timings, loop.config.to_dict(), recoveries)
