@@ -36,32 +36,45 @@ from ikap_drake.training._loop import TrainingDiverged, train
 
 __all__ = ["main"]
 
+# The fields with a dedicated flag, and the flags' argument types.
+_FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
+                "seed", "device", "workers", "threads")
+_FLAG_TYPES = {"epochs": positive_int, "max_steps": positive_int, "batch_size": int,
+               "lr": positive_float, "seed": non_negative_int, "device": torch_device,
+               "workers": non_negative_int, "threads": positive_int}
+
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m ikap_drake.training", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    defaults = TrainConfig()
+
+    def flag(name, text, none="none", **kwargs):
+        """``--NAME`` for the field NAME; the help ends with the field's default
+        (``none``: what None means)."""
+        default = getattr(defaults, name)
+        parser.add_argument("--" + name.replace("_", "-"), type=_FLAG_TYPES.get(name),
+                            help=f"{text} (default: {none if default is None else default})",
+                            **kwargs)
+
     add = parser.add_argument
-    add("--planner", choices=PLANNERS,
-        help="ikap: bi-level, through the Dubins-car MPC; iplanner: the baseline, no MPC "
-             "(default: ikap)")
-    add("--preset", choices=tuple(PRESETS), help="network preset (default: cpu)")
+    flag("planner", "ikap: bi-level, through the Dubins-car MPC; iplanner: the baseline, "
+         "no MPC", choices=PLANNERS)
+    flag("preset", "network preset", choices=tuple(PRESETS))
     add("--config", metavar="FILE", type=_config,
         help="JSON object of TrainConfig fields, a file or inline "
              "(see ikap_drake/training/_config.py); flags override it")
-    add("--data", metavar="DIR", help="dataset made by `python -m ikap_drake.data generate` "
-        "(default: the embedded default dataset, generated into the cache once)")
-    add("--out", metavar="DIR", help="run directory (default: runs/<planner>__<preset>__s<seed>)")
-    add("--epochs", type=positive_int, help="passes over the training items (default: 10)")
-    add("--max-steps", type=positive_int, help="stop after this many optimiser steps")
-    add("--batch-size", type=int,
-        help="items per step over all processes, >= 1 (default: 64)")
-    add("--lr", type=positive_float, help="peak AdamW learning rate (default: 2e-3)")
-    add("--seed", type=non_negative_int,
-        help="seed of the initialisation and item order, >= 0 (default: 0)")
-    add("--device", type=torch_device,
-        help="torch device, e.g. cpu, cuda, cuda:1 (default: cpu)")
-    add("--workers", type=non_negative_int, help="DataLoader worker processes (default: 0)")
-    add("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+    flag("data", "dataset made by `python -m ikap_drake.data generate`",
+         none="the embedded default dataset, generated into the cache once", metavar="DIR")
+    flag("out", "run directory", none="runs/<planner>__<preset>__s<seed>", metavar="DIR")
+    flag("epochs", "passes over the training items")
+    flag("max_steps", "stop after this many optimiser steps", none="no limit")
+    flag("batch_size", "items per step over all processes, >= 1")
+    flag("lr", "peak AdamW learning rate")
+    flag("seed", "seed of the initialisation and item order, >= 0")
+    flag("device", "torch device, e.g. cpu, cuda, cuda:1")
+    flag("workers", "DataLoader worker processes")
+    flag("threads", "torch CPU threads", none="torch's choice")
     add("--resume", action="store_true",
         help="continue the run in --out from its checkpoint.pt")
     add("--quiet", action="store_true", help="no progress bars")
@@ -90,10 +103,6 @@ def _config(text: str) -> TrainConfig:
         raise argparse.ArgumentTypeError(f"{error} (expected a JSON object of TrainConfig "
                                          f"fields, e.g. '{{\"network\": "
                                          f"{{\"num_keypoints\": 4}}}}')") from None
-
-
-_FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
-                "seed", "device", "workers", "threads")
 
 
 def main(argv: list[str] | None = None) -> None:
