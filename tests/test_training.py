@@ -262,10 +262,14 @@ def test_cli_smoke_run_and_resume_of_a_corrupted_checkpoint(tiny_data, tmp_path)
     config = tmp_path / "config.json"
     config.write_text(json.dumps({"val_items": 8, "warmup_steps": 1}))
     args = ("--data", str(tiny_data), "--out", str(tmp_path / "run"), "--batch-size", "8",
-            "--max-steps", "2", "--threads", "1", "--config", str(config), "--quiet")
+            "--max-steps", "2", "--threads", "1", "--config", str(config), "--quiet",
+            "--set", "mpc_iterations=3", "--set", "mpc_state_weight=1,1,0.5")
     result = run_cli(*args)
     assert result.returncode == 0, result.stderr
     assert "2 steps" in result.stdout
+    written = TrainConfig.from_json_file(tmp_path / "run" / "config.json")
+    assert (written.mpc_iterations, written.mpc_state_weight, written.val_items) == (
+        3, (1.0, 1.0, 0.5), 8)
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"garbage")
     result = run_cli(*args, "--resume")
     assert result.returncode == 1 and "truncated or corrupted" in result.stderr

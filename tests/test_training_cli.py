@@ -1,9 +1,103 @@
-"""`python -m ikap_drake.training`: the help."""
+"""`python -m ikap_drake.training`: --set, --config and the help."""
 
+import argparse
+import json
 import re
+import subprocess
+import sys
+
+import pytest
 
 from ikap_drake.training import TrainConfig
-from ikap_drake.training._cli import _FLAG_FIELDS, _parser
+from ikap_drake.training._cli import _FLAG_FIELDS, _parser, config_from_args, parse_value
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "ikap_drake.training", *args],
+                          capture_output=True, text=True, timeout=120)
+
+
+def test_set_reaches_the_resolved_config():
+    config = config_from_args([
+        "--threads", "2",
+        "--set", "mpc_iterations=3",             # int
+        "--set", "turning_radius=2",             # float
+        "--set", "max_speed=none",               # Optional
+        "--set", "threads=null",                 # Optional, over the flag
+        "--set", "mpc_state_weight=1,1,0.5",     # tuple
+        "--set", "network.normalize_depth=no",   # bool
+        "--set", "network.head_channels=64,32",  # tuple of ints, variable length
+        "--set", "goal_term=paper",              # str
+    ])
+    assert config.mpc_iterations == 3
+    assert config.turning_radius == 2.0 and isinstance(config.turning_radius, float)
+    assert config.max_speed is None and config.threads is None
+    assert config.mpc_state_weight == (1.0, 1.0, 0.5)
+    assert config.network == {"normalize_depth": False, "head_channels": [64, 32]}
+    assert config.planner_config.normalize_depth is False
+    assert config.planner_config.head_channels == (64, 32)
+    assert config.goal_term == "paper"
+    assert config == TrainConfig.from_dict(json.loads(json.dumps(config.to_dict())))
+    whole = config_from_args(["--set", 'network={"num_keypoints": 4}',
+                              "--set", "network.keypoint_prior=none"])
+    assert whole.network == {"num_keypoints": 4, "keypoint_prior": "none"}
+
+
+def test_parse_value_by_annotation():
+    for text, value in [("true", True), ("Yes", True), ("1", True), ("false", False),
+                        ("no", False), ("0", False)]:
+        assert parse_value(text, bool) is value
+    assert parse_value("none", bool | None) is None
+    assert parse_value("NULL", int | None) is None and parse_value("7", int | None) == 7
+    assert parse_value("2e-3", float) == 0.002
+    assert parse_value("1, 2,3", tuple[int, ...]) == (1, 2, 3)
+    assert parse_value("a,b", str) == "a,b"
+    for text, annotation in [("maybe", bool), ("2.5", int), ("x", float), ("1,2", tuple[float]),
+                             ("", tuple[int, ...]), ("[1]", dict)]:
+        with pytest.raises(argparse.ArgumentTypeError, match="expected"):
+            parse_value(text, annotation)
+
+
+def test_precedence_defaults_config_flags_set(tmp_path):
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps({"epochs": 2, "lr": 0.01, "seed": 5}))
+    config = config_from_args(["--config", str(path), "--epochs", "3", "--lr", "0.02",
+                               "--set", "epochs=4", "--set", "seed=6", "--set", "seed=7"])
+    assert (config.epochs, config.lr, config.seed) == (4, 0.02, 7)
+    assert config.batch_size == TrainConfig.batch_size
+    config = config_from_args(["--config", str(path), "--epochs", "3"])
+    assert (config.epochs, config.lr, config.seed) == (3, 0.01, 5)
+    assert config_from_args([]) == TrainConfig()
+
+
+def test_json_configs_load_unchanged(tmp_path):
+    config = TrainConfig(planner="iplanner", network={"num_keypoints": 4}, max_speed=None,
+                         mpc_state_weight=(2.0, 2.0, 0.5), goal_term="paper")
+    path = tmp_path / "config.json"
+    path.write_text(json.dumps(config.to_dict(), indent=2))
+    assert config_from_args(["--config", str(path)]) == config
+    assert config_from_args(["--config", json.dumps({"epochs": 2})]).epochs == 2
+
+
+BAD_ARGUMENTS = [
+    (["--set", "turning_radus=2"], "did you mean turning_radius"),
+    (["--set", "bogus=1"], "valid fields: planner, preset"),
+    (["--set", "mpc_iterations=2.5"], "mpc_iterations: expected an integer, got '2.5'"),
+    (["--set", "max_speed=fast"], "max_speed: expected a number"),
+    (["--set", "mpc_state_weight=1,1"], "mpc_state_weight: expected 3 comma-separated"),
+    (["--set", "network.normalize_depth=maybe"], "network.normalize_depth: expected true"),
+    (["--set", "seed=-1"], "seed: must be a non-negative integer"),
+    (["--set", "goal_term=sometimes"], "goal_term must be one of paper, blocked"),
+    (["--set", "epochs"], "expected FIELD=VALUE"),
+]
+
+
+@pytest.mark.parametrize("args, message", BAD_ARGUMENTS,
+                         ids=[" ".join(args) for args, _ in BAD_ARGUMENTS])
+def test_bad_fields_and_values_exit_2_with_a_one_line_message(args, message):
+    result = run_cli(*args)
+    assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
+    assert message in result.stderr.strip().splitlines()[-1], result.stderr
 
 
 def test_flag_help_shows_the_dataclass_defaults():
@@ -16,4 +110,4 @@ def test_flag_help_shows_the_dataclass_defaults():
             assert not re.search(r"\d", shown), (name, shown)  # what None means, no number
         else:
             assert shown == str(default), (name, shown, default)
-    assert "default" not in actions["config"].help
+    assert all("default" not in actions[name].help for name in ("config", "set"))

@@ -7,9 +7,10 @@ writes the run into ``runs/ikap__cpu__s0``: ``checkpoint.pt``, ``planner.pt``,
 ``metrics.csv``, ``loss_curves.png``, ``summary.md``/``summary.json`` and
 ``config.json``.
 
-Settings come from the defaults, then ``--config FILE`` (a JSON object of
-TrainConfig fields), then the flags. Interrupt at any time and continue with
-the same command plus ``--resume``. Multi-GPU / multi-node: launch with
+Settings come from the TrainConfig defaults, then ``--config FILE`` (a JSON
+object of TrainConfig fields), then the flags, then ``--set FIELD=VALUE`` (any
+field, e.g. ``--set turning_radius=2.0``). Interrupt at any time and continue
+with the same command plus ``--resume``. Multi-GPU / multi-node: launch with
 ``torchrun --nproc_per_node N -m ikap_drake.training ...`` (``--batch-size``
 is the global batch).
 
@@ -17,31 +18,38 @@ examples:
   python -m ikap_drake.training
   python -m ikap_drake.training --planner iplanner
   python -m ikap_drake.training --preset paper --device cuda --data DIR --epochs 50
+  python -m ikap_drake.training --set turning_radius=2.0 --set mpc_state_weight=1,1,0.5
+  python -m ikap_drake.training --config run.json --set max_speed=none
   python -m ikap_drake.training --out runs/mine --resume
 """
 
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import shlex
 import sys
+import typing
 from pathlib import Path
 
 from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
                                   torch_device)
-from ikap_drake.planning import PRESETS
+from ikap_drake.planning import PRESETS, PlannerConfig
 from ikap_drake.training._config import PLANNERS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
 
-__all__ = ["main"]
+__all__ = ["config_from_args", "main", "parse_value"]
 
-# The fields with a dedicated flag, and the flags' argument types.
+# The fields with a dedicated flag, and the flags' argument types (--set
+# checks its values with the same types).
 _FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
                 "seed", "device", "workers", "threads")
 _FLAG_TYPES = {"epochs": positive_int, "max_steps": positive_int, "batch_size": int,
                "lr": positive_float, "seed": non_negative_int, "device": torch_device,
                "workers": non_negative_int, "threads": positive_int}
+_NONE = ("none", "null")
+_BOOLS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -63,7 +71,7 @@ def _parser() -> argparse.ArgumentParser:
     flag("preset", "network preset", choices=tuple(PRESETS))
     add("--config", metavar="FILE", type=_config,
         help="JSON object of TrainConfig fields, a file or inline "
-             "(see ikap_drake/training/_config.py); flags override it")
+             "(see ikap_drake/training/_config.py); the flags and --set override it")
     flag("data", "dataset made by `python -m ikap_drake.data generate`",
          none="the embedded default dataset, generated into the cache once", metavar="DIR")
     flag("out", "run directory", none="runs/<planner>__<preset>__s<seed>", metavar="DIR")
@@ -75,10 +83,91 @@ def _parser() -> argparse.ArgumentParser:
     flag("device", "torch device, e.g. cpu, cuda, cuda:1")
     flag("workers", "DataLoader worker processes")
     flag("threads", "torch CPU threads", none="torch's choice")
+    add("--set", metavar="FIELD=VALUE", type=_assignment, action="append", default=[],
+        help="set any TrainConfig field, after the flags (repeatable): numbers, none for "
+             "None, true/false, tuples as 1,1,0.1, network as a JSON object or "
+             "network.FIELD=VALUE for one PlannerConfig field")
     add("--resume", action="store_true",
         help="continue the run in --out from its checkpoint.pt")
     add("--quiet", action="store_true", help="no progress bars")
     return parser
+
+
+def parse_value(text: str, annotation):
+    """One command-line string as a value of the type ``annotation`` (int, float,
+    str, bool, dict as JSON, tuples comma-separated, Optional with none/null);
+    raises ``argparse.ArgumentTypeError`` saying what is valid."""
+    members = typing.get_args(annotation)
+    if type(None) in members:
+        if text.strip().lower() in _NONE:
+            return None
+        (annotation,) = (member for member in members if member is not type(None))
+        members = typing.get_args(annotation)
+    if typing.get_origin(annotation) is tuple:
+        items = text.split(",") if text.strip() else []
+        kinds = [members[0]] * len(items) if members[-1] is Ellipsis else members
+        if not items or len(items) != len(kinds):
+            count = "one or more" if members[-1] is Ellipsis else len(kinds)
+            raise argparse.ArgumentTypeError(
+                f"expected {count} comma-separated {_what(members[0], plural=True)}, "
+                f"got {text!r}")
+        return tuple(parse_value(item, kind) for item, kind in zip(items, kinds))
+    if annotation is bool:
+        if text.strip().lower() not in _BOOLS:
+            raise argparse.ArgumentTypeError(f"expected true/false, yes/no or 1/0, "
+                                             f"got {text!r}")
+        return _BOOLS[text.strip().lower()]
+    if annotation is dict:
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = None
+        if not isinstance(value, dict):
+            raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+        return value
+    if annotation in (int, float):
+        try:
+            return annotation(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {_what(annotation)}, "
+                                             f"got {text!r}") from None
+    return text
+
+
+def _what(kind, plural=False) -> str:
+    if kind is int:
+        return "integers" if plural else "an integer"
+    return "numbers" if plural else "a number"
+
+
+def _fields() -> dict:
+    """``--set`` name -> type: TrainConfig's fields and ``network.<PlannerConfig field>``."""
+    return {**typing.get_type_hints(TrainConfig),
+            **{f"network.{name}": hint
+               for name, hint in typing.get_type_hints(PlannerConfig).items()}}
+
+
+def _assignment(text: str) -> tuple[str, object]:
+    """``--set FIELD=VALUE`` -> (FIELD, value)."""
+    name, equals, value_text = text.partition("=")
+    if not equals:
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, e.g. turning_radius=2.0, "
+                                         f"got {text!r}")
+    name, fields = name.strip(), _fields()
+    if name not in fields:
+        close = difflib.get_close_matches(name, fields, n=3, cutoff=0.6)
+        valid = (f"did you mean {' or '.join(close)}?" if close else
+                 f"valid fields: {', '.join(typing.get_type_hints(TrainConfig))}, "
+                 f"network.<PlannerConfig field>")
+        raise argparse.ArgumentTypeError(f"unknown field {name!r}; {valid}")
+    try:
+        value = parse_value(value_text, fields[name])
+        if value is not None and name in _FLAG_TYPES:
+            value = _FLAG_TYPES[name](value_text)
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"{name}: {error}") from None
+    # The network overrides are JSON data, as in a config file.
+    return name, list(value) if isinstance(value, tuple) and "." in name else value
 
 
 def _config(text: str) -> TrainConfig:
@@ -105,16 +194,34 @@ def _config(text: str) -> TrainConfig:
                                          f"{{\"num_keypoints\": 4}}}}')") from None
 
 
+def _resolve(parser: argparse.ArgumentParser, args: argparse.Namespace) -> TrainConfig:
+    """The config of parsed arguments: defaults < --config < flags < --set."""
+    config = args.config or TrainConfig()
+    changes = {name: getattr(args, name) for name in _FLAG_FIELDS
+               if getattr(args, name) is not None}
+    for name, value in args.set:
+        field, _, key = name.partition(".")
+        if key:
+            changes["network"] = {**changes.get("network", config.network), key: value}
+        else:
+            changes[field] = value
+    try:
+        return config.replace(**changes)
+    except (TypeError, ValueError) as error:
+        parser.error(str(error))
+
+
+def config_from_args(argv: list[str]) -> TrainConfig:
+    """The TrainConfig that ``python -m ikap_drake.training ARGV`` trains with;
+    bad arguments exit with status 2 and a message."""
+    parser = _parser()
+    return _resolve(parser, parser.parse_args(argv))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = _parser()
     args = parser.parse_args(argv)
-    try:
-        config = args.config or TrainConfig()
-        changes = {name: getattr(args, name) for name in _FLAG_FIELDS
-                   if getattr(args, name) is not None}
-        config = config.replace(**changes)
-    except (TypeError, ValueError) as error:
-        parser.error(str(error))
+    config = _resolve(parser, args)
     command = shlex.join(["python", "-m", "ikap_drake.training",
                           *(sys.argv[1:] if argv is None else argv)])
     try:
