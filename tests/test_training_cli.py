@@ -1,10 +1,12 @@
-"""`python -m ikap_drake.training`: --set, --config and the help."""
+"""`python -m ikap_drake.training`: --set, --config, --list-fields and the help."""
 
 import argparse
+import dataclasses
 import json
 import re
 import subprocess
 import sys
+import typing
 
 import pytest
 
@@ -52,8 +54,8 @@ def test_parse_value_by_annotation():
     assert parse_value("2e-3", float) == 0.002
     assert parse_value("1, 2,3", tuple[int, ...]) == (1, 2, 3)
     assert parse_value("a,b", str) == "a,b"
-    for text, annotation in [("maybe", bool), ("2.5", int), ("x", float), ("1,2", tuple[float]),
-                             ("", tuple[int, ...]), ("[1]", dict)]:
+    for text, annotation in [("maybe", bool), ("2.5", int), ("x", float),
+                             ("1,2", tuple[float]), ("", tuple[int, ...]), ("[1]", dict)]:
         with pytest.raises(argparse.ArgumentTypeError, match="expected"):
             parse_value(text, annotation)
 
@@ -98,6 +100,23 @@ def test_bad_fields_and_values_exit_2_with_a_one_line_message(args, message):
     result = run_cli(*args)
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
     assert message in result.stderr.strip().splitlines()[-1], result.stderr
+
+
+def test_list_fields_lists_every_field_with_its_default():
+    """Each default as --set takes it: parsing it gives the default back."""
+    result = run_cli("--list-fields")
+    assert result.returncode == 0, result.stderr
+    listed = {name: (kind, shown) for name, kind, shown
+              in re.findall(r"^  ([\w.]+): (.+?) = (.*)$", result.stdout, re.M)}
+    defaults, hints = TrainConfig(), typing.get_type_hints(TrainConfig)
+    for field in dataclasses.fields(TrainConfig):
+        kind, shown = listed[field.name]
+        assert kind == field.type
+        assert parse_value(shown, hints[field.name]) == getattr(defaults, field.name), shown
+    assert listed["turning_radius"][1] == str(TrainConfig.turning_radius)
+    assert "Minimum turning radius of the Dubins car" in result.stdout
+    assert listed["network.num_keypoints"] == ("int",
+                                               str(defaults.planner_config.num_keypoints))
 
 
 def test_flag_help_shows_the_dataclass_defaults():

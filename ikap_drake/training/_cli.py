@@ -9,8 +9,9 @@ writes the run into ``runs/ikap__cpu__s0``: ``checkpoint.pt``, ``planner.pt``,
 
 Settings come from the TrainConfig defaults, then ``--config FILE`` (a JSON
 object of TrainConfig fields), then the flags, then ``--set FIELD=VALUE`` (any
-field, e.g. ``--set turning_radius=2.0``). Interrupt at any time and continue
-with the same command plus ``--resume``. Multi-GPU / multi-node: launch with
+field, e.g. ``--set turning_radius=2.0``; ``--list-fields`` lists them all
+with their defaults). Interrupt at any time and continue with the same
+command plus ``--resume``. Multi-GPU / multi-node: launch with
 ``torchrun --nproc_per_node N -m ikap_drake.training ...`` (``--batch-size``
 is the global batch).
 
@@ -21,15 +22,21 @@ examples:
   python -m ikap_drake.training --set turning_radius=2.0 --set mpc_state_weight=1,1,0.5
   python -m ikap_drake.training --config run.json --set max_speed=none
   python -m ikap_drake.training --out runs/mine --resume
+  python -m ikap_drake.training --list-fields
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
 import difflib
+import inspect
 import json
+import re
 import shlex
 import sys
+import textwrap
 import typing
 from pathlib import Path
 
@@ -71,7 +78,7 @@ def _parser() -> argparse.ArgumentParser:
     flag("preset", "network preset", choices=tuple(PRESETS))
     add("--config", metavar="FILE", type=_config,
         help="JSON object of TrainConfig fields, a file or inline "
-             "(see ikap_drake/training/_config.py); the flags and --set override it")
+             "(see --list-fields); the flags and --set override it")
     flag("data", "dataset made by `python -m ikap_drake.data generate`",
          none="the embedded default dataset, generated into the cache once", metavar="DIR")
     flag("out", "run directory", none="runs/<planner>__<preset>__s<seed>", metavar="DIR")
@@ -87,10 +94,25 @@ def _parser() -> argparse.ArgumentParser:
         help="set any TrainConfig field, after the flags (repeatable): numbers, none for "
              "None, true/false, tuples as 1,1,0.1, network as a JSON object or "
              "network.FIELD=VALUE for one PlannerConfig field")
+    add("--list-fields", action="store_true",
+        help="list every field with its type, default and description, and exit")
     add("--resume", action="store_true",
         help="continue the run in --out from its checkpoint.pt")
     add("--quiet", action="store_true", help="no progress bars")
     return parser
+
+
+def _show(value) -> str:
+    """A value as ``--set`` takes it."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (tuple, list)):
+        return ",".join(map(_show, value))
+    if isinstance(value, dict):
+        return json.dumps(value)
+    return str(value)
 
 
 def parse_value(text: str, annotation):
@@ -159,7 +181,8 @@ def _assignment(text: str) -> tuple[str, object]:
         valid = (f"did you mean {' or '.join(close)}?" if close else
                  f"valid fields: {', '.join(typing.get_type_hints(TrainConfig))}, "
                  f"network.<PlannerConfig field>")
-        raise argparse.ArgumentTypeError(f"unknown field {name!r}; {valid}")
+        raise argparse.ArgumentTypeError(f"unknown field {name!r}; {valid} (--list-fields "
+                                         f"lists them)")
     try:
         value = parse_value(value_text, fields[name])
         if value is not None and name in _FLAG_TYPES:
@@ -218,9 +241,45 @@ def config_from_args(argv: list[str]) -> TrainConfig:
     return _resolve(parser, parser.parse_args(argv))
 
 
+def _field_docs(cls) -> dict[str, str]:
+    """Field -> the first paragraph of its attribute docstring (the string under
+    it in the class body), on one line, without reStructuredText markup."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(after, ast.Expr)
+                and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            paragraph = inspect.cleandoc(after.value.value).split("\n\n")[0]
+            docs[node.target.id] = " ".join(re.sub(r":\w+:`~?|`", "", paragraph).split())
+    return docs
+
+
+def _field_list() -> str:
+    """``--list-fields``: every field with its type, default and description."""
+    defaults = TrainConfig()
+    sections = (("TrainConfig fields (--set FIELD=VALUE):", TrainConfig, "", defaults),
+                (f"PlannerConfig fields over the {defaults.preset} preset (--set "
+                 f"network.FIELD=VALUE; num_poses is horizon + 1):", PlannerConfig,
+                 "network.", defaults.planner_config))
+    blocks = []
+    for title, cls, prefix, values in sections:
+        docs, lines = _field_docs(cls), [title]
+        for field in dataclasses.fields(cls):
+            lines.append(f"  {prefix}{field.name}: {field.type} = "
+                         f"{_show(getattr(values, field.name))}")
+            lines += textwrap.wrap(docs.get(field.name, ""), 79, initial_indent=" " * 6,
+                                   subsequent_indent=" " * 6)
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = _parser()
     args = parser.parse_args(argv)
+    if args.list_fields:
+        print(_field_list())
+        return
     config = _resolve(parser, args)
     command = shlex.join(["python", "-m", "ikap_drake.training",
                           *(sys.argv[1:] if argv is None else argv)])
