@@ -72,13 +72,17 @@ def test_precedence_defaults_config_flags_set(tmp_path):
     assert config_from_args([]) == TrainConfig()
 
 
-def test_json_configs_load_unchanged(tmp_path):
+def test_json_configs_load_unchanged_and_yaml_configs_load(tmp_path):
     config = TrainConfig(planner="iplanner", network={"num_keypoints": 4}, max_speed=None,
                          mpc_state_weight=(2.0, 2.0, 0.5), goal_term="paper")
     path = tmp_path / "config.json"
     path.write_text(json.dumps(config.to_dict(), indent=2))
     assert config_from_args(["--config", str(path)]) == config
     assert config_from_args(["--config", json.dumps({"epochs": 2})]).epochs == 2
+    path = tmp_path / "config.yaml"  # lr 2e-3: a string to PyYAML's own rules
+    path.write_text("planner: iplanner\nnetwork:\n  num_keypoints: 4\nmax_speed: null\n"
+                    "mpc_state_weight: [2.0, 2.0, 0.5]\ngoal_term: paper\nlr: 2e-3\n")
+    assert config_from_args(["--config", str(path)]) == config
 
 
 BAD_ARGUMENTS = [
@@ -91,13 +95,15 @@ BAD_ARGUMENTS = [
     (["--set", "seed=-1"], "seed: must be a non-negative integer"),
     (["--set", "goal_term=sometimes"], "goal_term must be one of paper, blocked"),
     (["--set", "epochs"], "expected FIELD=VALUE"),
+    (["--config", "{tmp}/bad.yaml"], "not valid YAML"),
 ]
 
 
 @pytest.mark.parametrize("args, message", BAD_ARGUMENTS,
                          ids=[" ".join(args) for args, _ in BAD_ARGUMENTS])
-def test_bad_fields_and_values_exit_2_with_a_one_line_message(args, message):
-    result = run_cli(*args)
+def test_bad_fields_and_values_exit_2_with_a_one_line_message(tmp_path, args, message):
+    (tmp_path / "bad.yaml").write_text("lr: [\n")
+    result = run_cli(*(arg.replace("{tmp}", str(tmp_path)) for arg in args))
     assert result.returncode == 2 and "Traceback" not in result.stderr, result.stderr
     assert message in result.stderr.strip().splitlines()[-1], result.stderr
 

@@ -7,10 +7,10 @@ writes the run into ``runs/ikap__cpu__s0``: ``checkpoint.pt``, ``planner.pt``,
 ``metrics.csv``, ``loss_curves.png``, ``summary.md``/``summary.json`` and
 ``config.json``.
 
-Settings come from the TrainConfig defaults, then ``--config FILE`` (a JSON
-object of TrainConfig fields), then the flags, then ``--set FIELD=VALUE`` (any
-field, e.g. ``--set turning_radius=2.0``; ``--list-fields`` lists them all
-with their defaults). Interrupt at any time and continue with the same
+Settings come from the TrainConfig defaults, then ``--config FILE`` (a JSON or
+YAML object of TrainConfig fields), then the flags, then ``--set FIELD=VALUE``
+(any field, e.g. ``--set turning_radius=2.0``; ``--list-fields`` lists them
+all with their defaults). Interrupt at any time and continue with the same
 command plus ``--resume``. Multi-GPU / multi-node: launch with
 ``torchrun --nproc_per_node N -m ikap_drake.training ...`` (``--batch-size``
 is the global batch).
@@ -20,7 +20,7 @@ examples:
   python -m ikap_drake.training --planner iplanner
   python -m ikap_drake.training --preset paper --device cuda --data DIR --epochs 50
   python -m ikap_drake.training --set turning_radius=2.0 --set mpc_state_weight=1,1,0.5
-  python -m ikap_drake.training --config run.json --set max_speed=none
+  python -m ikap_drake.training --config run.yaml --set max_speed=none
   python -m ikap_drake.training --out runs/mine --resume
   python -m ikap_drake.training --list-fields
 """
@@ -39,6 +39,8 @@ import sys
 import textwrap
 import typing
 from pathlib import Path
+
+import yaml
 
 from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
                                   torch_device)
@@ -77,7 +79,7 @@ def _parser() -> argparse.ArgumentParser:
          "no MPC", choices=PLANNERS)
     flag("preset", "network preset", choices=tuple(PRESETS))
     add("--config", metavar="FILE", type=_config,
-        help="JSON object of TrainConfig fields, a file or inline "
+        help="JSON object of TrainConfig fields, a file or inline, or a .yaml/.yml file "
              "(see --list-fields); the flags and --set override it")
     flag("data", "dataset made by `python -m ikap_drake.data generate`",
          none="the embedded default dataset, generated into the cache once", metavar="DIR")
@@ -193,9 +195,20 @@ def _assignment(text: str) -> tuple[str, object]:
     return name, list(value) if isinstance(value, tuple) and "." in name else value
 
 
+class _YamlLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that reads ``3e-4`` as a number, as JSON does (PyYAML's
+    YAML 1.1 rules read a float without a dot as a string)."""
+
+
+_YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+    list("-+.0123456789"))
+
+
 def _config(text: str) -> TrainConfig:
-    """``--config``: a JSON file, or a JSON object given inline."""
+    """``--config``: a JSON or YAML (.yaml/.yml) file, or a JSON object given inline."""
     inline = text.lstrip().startswith("{")
+    is_yaml = not inline and Path(text).suffix.lower() in (".yaml", ".yml")
     source = "the inline config" if inline else f"config file {text}"
     try:
         try:
@@ -204,16 +217,19 @@ def _config(text: str) -> TrainConfig:
             raise ValueError(f"cannot read {source}: "
                              f"{getattr(error, 'strerror', None) or error}") from None
         try:
-            data = json.loads(raw)
+            data = yaml.load(raw, Loader=_YamlLoader) if is_yaml else json.loads(raw)
         except json.JSONDecodeError as error:
             raise ValueError(f"{source} is not valid JSON: {error}") from None
+        except yaml.YAMLError as error:
+            message = " ".join(str(error).split())
+            raise ValueError(f"{source} is not valid YAML: {message}") from None
         if isinstance(data, dict) and not isinstance(data.get("network", {}), dict):
             raise ValueError(f"network must be an object of PlannerConfig fields, got "
                              f"{data['network']!r}")
         return TrainConfig.from_dict(data)
     except (TypeError, ValueError) as error:  # a field of the wrong type: TypeError
-        raise argparse.ArgumentTypeError(f"{error} (expected a JSON object of TrainConfig "
-                                         f"fields, e.g. '{{\"network\": "
+        raise argparse.ArgumentTypeError(f"{error} (expected a JSON or YAML object of "
+                                         f"TrainConfig fields, e.g. '{{\"network\": "
                                          f"{{\"num_keypoints\": 4}}}}')") from None
 
 
