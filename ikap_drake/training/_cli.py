@@ -7,9 +7,11 @@ writes the run into ``runs/ikap__cpu__s0``: ``checkpoint.pt``, ``planner.pt``,
 ``metrics.csv``, ``loss_curves.png``, ``summary.md``/``summary.json`` and
 ``config.json``.
 
-Settings come from the defaults, then ``--config FILE`` (a JSON object of
-TrainConfig fields), then the flags. Interrupt at any time and continue with
-the same command plus ``--resume``. Multi-GPU / multi-node: launch with
+Settings come from the TrainConfig defaults, then ``--config FILE`` (a JSON or
+YAML object of TrainConfig fields), then the flags, then ``--set FIELD=VALUE``
+(any field, e.g. ``--set turning_radius=2.0``; ``--list-fields`` lists them
+all with their defaults). Interrupt at any time and continue with the same
+command plus ``--resume``. Multi-GPU / multi-node: launch with
 ``torchrun --nproc_per_node N -m ikap_drake.training ...`` (``--batch-size``
 is the global batch).
 
@@ -17,60 +19,196 @@ examples:
   python -m ikap_drake.training
   python -m ikap_drake.training --planner iplanner
   python -m ikap_drake.training --preset paper --device cuda --data DIR --epochs 50
+  python -m ikap_drake.training --set turning_radius=2.0 --set mpc_state_weight=1,1,0.5
+  python -m ikap_drake.training --config run.yaml --set max_speed=none
   python -m ikap_drake.training --out runs/mine --resume
+  python -m ikap_drake.training --list-fields
 """
 
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import difflib
+import inspect
 import json
+import re
 import shlex
 import sys
+import textwrap
+import typing
 from pathlib import Path
+
+import yaml
 
 from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
                                   torch_device)
-from ikap_drake.planning import PRESETS
+from ikap_drake.planning import PRESETS, PlannerConfig
 from ikap_drake.training._config import PLANNERS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
 
-__all__ = ["main"]
+__all__ = ["config_from_args", "main", "parse_value"]
+
+# The fields with a dedicated flag, and the flags' argument types (--set
+# checks its values with the same types).
+_FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
+                "seed", "device", "workers", "threads")
+_FLAG_TYPES = {"epochs": positive_int, "max_steps": positive_int, "batch_size": int,
+               "lr": positive_float, "seed": non_negative_int, "device": torch_device,
+               "workers": non_negative_int, "threads": positive_int}
+_NONE = ("none", "null")
+_BOOLS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m ikap_drake.training", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    defaults = TrainConfig()
+
+    def flag(name, text, none="none", **kwargs):
+        """``--NAME`` for the field NAME; the help ends with the field's default
+        (``none``: what None means)."""
+        default = getattr(defaults, name)
+        parser.add_argument("--" + name.replace("_", "-"), type=_FLAG_TYPES.get(name),
+                            help=f"{text} (default: {none if default is None else default})",
+                            **kwargs)
+
     add = parser.add_argument
-    add("--planner", choices=PLANNERS,
-        help="ikap: bi-level, through the Dubins-car MPC; iplanner: the baseline, no MPC "
-             "(default: ikap)")
-    add("--preset", choices=tuple(PRESETS), help="network preset (default: cpu)")
+    flag("planner", "ikap: bi-level, through the Dubins-car MPC; iplanner: the baseline, "
+         "no MPC", choices=PLANNERS)
+    flag("preset", "network preset", choices=tuple(PRESETS))
     add("--config", metavar="FILE", type=_config,
-        help="JSON object of TrainConfig fields, a file or inline "
-             "(see ikap_drake/training/_config.py); flags override it")
-    add("--data", metavar="DIR", help="dataset made by `python -m ikap_drake.data generate` "
-        "(default: the embedded default dataset, generated into the cache once)")
-    add("--out", metavar="DIR", help="run directory (default: runs/<planner>__<preset>__s<seed>)")
-    add("--epochs", type=positive_int, help="passes over the training items (default: 10)")
-    add("--max-steps", type=positive_int, help="stop after this many optimiser steps")
-    add("--batch-size", type=int,
-        help="items per step over all processes, >= 1 (default: 64)")
-    add("--lr", type=positive_float, help="peak AdamW learning rate (default: 2e-3)")
-    add("--seed", type=non_negative_int,
-        help="seed of the initialisation and item order, >= 0 (default: 0)")
-    add("--device", type=torch_device,
-        help="torch device, e.g. cpu, cuda, cuda:1 (default: cpu)")
-    add("--workers", type=non_negative_int, help="DataLoader worker processes (default: 0)")
-    add("--threads", type=positive_int, help="torch CPU threads (default: torch's choice)")
+        help="JSON object of TrainConfig fields, a file or inline, or a .yaml/.yml file "
+             "(see --list-fields); the flags and --set override it")
+    flag("data", "dataset made by `python -m ikap_drake.data generate`",
+         none="the embedded default dataset, generated into the cache once", metavar="DIR")
+    flag("out", "run directory", none="runs/<planner>__<preset>__s<seed>", metavar="DIR")
+    flag("epochs", "passes over the training items")
+    flag("max_steps", "stop after this many optimiser steps", none="no limit")
+    flag("batch_size", "items per step over all processes, >= 1")
+    flag("lr", "peak AdamW learning rate")
+    flag("seed", "seed of the initialisation and item order, >= 0")
+    flag("device", "torch device, e.g. cpu, cuda, cuda:1")
+    flag("workers", "DataLoader worker processes")
+    flag("threads", "torch CPU threads", none="torch's choice")
+    add("--set", metavar="FIELD=VALUE", type=_assignment, action="append", default=[],
+        help="set any TrainConfig field, after the flags (repeatable): numbers, none for "
+             "None, true/false, tuples as 1,1,0.1, network as a JSON object or "
+             "network.FIELD=VALUE for one PlannerConfig field")
+    add("--list-fields", action="store_true",
+        help="list every field with its type, default and description, and exit")
     add("--resume", action="store_true",
         help="continue the run in --out from its checkpoint.pt")
     add("--quiet", action="store_true", help="no progress bars")
     return parser
 
 
+def _show(value) -> str:
+    """A value as ``--set`` takes it."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return str(value).lower()
+    if isinstance(value, (tuple, list)):
+        return ",".join(map(_show, value))
+    if isinstance(value, dict):
+        return json.dumps(value)
+    return str(value)
+
+
+def parse_value(text: str, annotation):
+    """One command-line string as a value of the type ``annotation`` (int, float,
+    str, bool, dict as JSON, tuples comma-separated, Optional with none/null);
+    raises ``argparse.ArgumentTypeError`` saying what is valid."""
+    members = typing.get_args(annotation)
+    if type(None) in members:
+        if text.strip().lower() in _NONE:
+            return None
+        (annotation,) = (member for member in members if member is not type(None))
+        members = typing.get_args(annotation)
+    if typing.get_origin(annotation) is tuple:
+        items = text.split(",") if text.strip() else []
+        kinds = [members[0]] * len(items) if members[-1] is Ellipsis else members
+        if not items or len(items) != len(kinds):
+            count = "one or more" if members[-1] is Ellipsis else len(kinds)
+            raise argparse.ArgumentTypeError(
+                f"expected {count} comma-separated {_what(members[0], plural=True)}, "
+                f"got {text!r}")
+        return tuple(parse_value(item, kind) for item, kind in zip(items, kinds))
+    if annotation is bool:
+        if text.strip().lower() not in _BOOLS:
+            raise argparse.ArgumentTypeError(f"expected true/false, yes/no or 1/0, "
+                                             f"got {text!r}")
+        return _BOOLS[text.strip().lower()]
+    if annotation is dict:
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = None
+        if not isinstance(value, dict):
+            raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+        return value
+    if annotation in (int, float):
+        try:
+            return annotation(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {_what(annotation)}, "
+                                             f"got {text!r}") from None
+    return text
+
+
+def _what(kind, plural=False) -> str:
+    if kind is int:
+        return "integers" if plural else "an integer"
+    return "numbers" if plural else "a number"
+
+
+def _fields() -> dict:
+    """``--set`` name -> type: TrainConfig's fields and ``network.<PlannerConfig field>``."""
+    return {**typing.get_type_hints(TrainConfig),
+            **{f"network.{name}": hint
+               for name, hint in typing.get_type_hints(PlannerConfig).items()}}
+
+
+def _assignment(text: str) -> tuple[str, object]:
+    """``--set FIELD=VALUE`` -> (FIELD, value)."""
+    name, equals, value_text = text.partition("=")
+    if not equals:
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, e.g. turning_radius=2.0, "
+                                         f"got {text!r}")
+    name, fields = name.strip(), _fields()
+    if name not in fields:
+        close = difflib.get_close_matches(name, fields, n=3, cutoff=0.6)
+        valid = (f"did you mean {' or '.join(close)}?" if close else
+                 f"valid fields: {', '.join(typing.get_type_hints(TrainConfig))}, "
+                 f"network.<PlannerConfig field>")
+        raise argparse.ArgumentTypeError(f"unknown field {name!r}; {valid} (--list-fields "
+                                         f"lists them)")
+    try:
+        value = parse_value(value_text, fields[name])
+        if value is not None and name in _FLAG_TYPES:
+            value = _FLAG_TYPES[name](value_text)
+    except argparse.ArgumentTypeError as error:
+        raise argparse.ArgumentTypeError(f"{name}: {error}") from None
+    # The network overrides are JSON data, as in a config file.
+    return name, list(value) if isinstance(value, tuple) and "." in name else value
+
+
+class _YamlLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that reads ``3e-4`` as a number, as JSON does (PyYAML's
+    YAML 1.1 rules read a float without a dot as a string)."""
+
+
+_YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
+    list("-+.0123456789"))
+
+
 def _config(text: str) -> TrainConfig:
-    """``--config``: a JSON file, or a JSON object given inline."""
+    """``--config``: a JSON or YAML (.yaml/.yml) file, or a JSON object given inline."""
     inline = text.lstrip().startswith("{")
+    is_yaml = not inline and Path(text).suffix.lower() in (".yaml", ".yml")
     source = "the inline config" if inline else f"config file {text}"
     try:
         try:
@@ -79,33 +217,86 @@ def _config(text: str) -> TrainConfig:
             raise ValueError(f"cannot read {source}: "
                              f"{getattr(error, 'strerror', None) or error}") from None
         try:
-            data = json.loads(raw)
+            data = yaml.load(raw, Loader=_YamlLoader) if is_yaml else json.loads(raw)
         except json.JSONDecodeError as error:
             raise ValueError(f"{source} is not valid JSON: {error}") from None
+        except yaml.YAMLError as error:
+            message = " ".join(str(error).split())
+            raise ValueError(f"{source} is not valid YAML: {message}") from None
         if isinstance(data, dict) and not isinstance(data.get("network", {}), dict):
             raise ValueError(f"network must be an object of PlannerConfig fields, got "
                              f"{data['network']!r}")
         return TrainConfig.from_dict(data)
     except (TypeError, ValueError) as error:  # a field of the wrong type: TypeError
-        raise argparse.ArgumentTypeError(f"{error} (expected a JSON object of TrainConfig "
-                                         f"fields, e.g. '{{\"network\": "
+        raise argparse.ArgumentTypeError(f"{error} (expected a JSON or YAML object of "
+                                         f"TrainConfig fields, e.g. '{{\"network\": "
                                          f"{{\"num_keypoints\": 4}}}}')") from None
 
 
-_FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batch_size", "lr",
-                "seed", "device", "workers", "threads")
+def _resolve(parser: argparse.ArgumentParser, args: argparse.Namespace) -> TrainConfig:
+    """The config of parsed arguments: defaults < --config < flags < --set."""
+    config = args.config or TrainConfig()
+    changes = {name: getattr(args, name) for name in _FLAG_FIELDS
+               if getattr(args, name) is not None}
+    for name, value in args.set:
+        field, _, key = name.partition(".")
+        if key:
+            changes["network"] = {**changes.get("network", config.network), key: value}
+        else:
+            changes[field] = value
+    try:
+        return config.replace(**changes)
+    except (TypeError, ValueError) as error:
+        parser.error(str(error))
+
+
+def config_from_args(argv: list[str]) -> TrainConfig:
+    """The TrainConfig that ``python -m ikap_drake.training ARGV`` trains with;
+    bad arguments exit with status 2 and a message."""
+    parser = _parser()
+    return _resolve(parser, parser.parse_args(argv))
+
+
+def _field_docs(cls) -> dict[str, str]:
+    """Field -> the first paragraph of its attribute docstring (the string under
+    it in the class body), on one line, without reStructuredText markup."""
+    body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(after, ast.Expr)
+                and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            paragraph = inspect.cleandoc(after.value.value).split("\n\n")[0]
+            docs[node.target.id] = " ".join(re.sub(r":\w+:`~?|`", "", paragraph).split())
+    return docs
+
+
+def _field_list() -> str:
+    """``--list-fields``: every field with its type, default and description."""
+    defaults = TrainConfig()
+    sections = (("TrainConfig fields (--set FIELD=VALUE):", TrainConfig, "", defaults),
+                (f"PlannerConfig fields over the {defaults.preset} preset (--set "
+                 f"network.FIELD=VALUE; num_poses is horizon + 1):", PlannerConfig,
+                 "network.", defaults.planner_config))
+    blocks = []
+    for title, cls, prefix, values in sections:
+        docs, lines = _field_docs(cls), [title]
+        for field in dataclasses.fields(cls):
+            lines.append(f"  {prefix}{field.name}: {field.type} = "
+                         f"{_show(getattr(values, field.name))}")
+            lines += textwrap.wrap(docs.get(field.name, ""), 79, initial_indent=" " * 6,
+                                   subsequent_indent=" " * 6)
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
 
 
 def main(argv: list[str] | None = None) -> None:
     parser = _parser()
     args = parser.parse_args(argv)
-    try:
-        config = args.config or TrainConfig()
-        changes = {name: getattr(args, name) for name in _FLAG_FIELDS
-                   if getattr(args, name) is not None}
-        config = config.replace(**changes)
-    except (TypeError, ValueError) as error:
-        parser.error(str(error))
+    if args.list_fields:
+        print(_field_list())
+        return
+    config = _resolve(parser, args)
     command = shlex.join(["python", "-m", "ikap_drake.training",
                           *(sys.argv[1:] if argv is None else argv)])
     try:
