@@ -5,6 +5,8 @@ import pytest
 import torch
 
 from ikap_drake.planning import keypoints_to_reference
+from ikap_drake.planning._reference import (_MIN_TANGENT_SQUARED, _spline_matrices,
+                                            _spline_operator)
 
 F64 = torch.float64
 
@@ -126,3 +128,59 @@ def test_shapes_dtypes_and_errors():
             keypoints_to_reference(bad, 10)
     with pytest.raises(ValueError, match="num_poses"):
         keypoints_to_reference(torch.randn(1, 3, 2), 1)
+
+
+def oracle_reference(keypoints, num_poses):
+    """(B, T+1, 3) float64 poses, one pose at a time: positions from the
+    float64 spline matrices, headings held over vanishing tangents (the first
+    valid one before it, 0 without any) and unwrapped."""
+    position, derivative = _spline_matrices(keypoints.shape[1], num_poses)
+    out = []
+    for points in keypoints.double():
+        xy, velocity = position @ points, derivative @ points
+        valid = [(v * v).sum() > _MIN_TANGENT_SQUARED for v in velocity]
+        raw = [math.atan2(v[1], v[0]) for v in velocity.tolist()]
+        first = next((j for j, ok in enumerate(valid) if ok), None)
+        yaw, held = [], 0.0 if first is None else raw[first]
+        for j in range(num_poses):
+            held = raw[j] if valid[j] else held
+            yaw.append(held)
+        for j in range(1, num_poses):
+            step = (yaw[j] - yaw[j - 1] + math.pi) % (2 * math.pi) - math.pi
+            yaw[j] = yaw[j - 1] + step
+        out.append(torch.cat((xy, torch.tensor(yaw, dtype=F64)[:, None]), 1))
+    return torch.stack(out)
+
+
+def assert_same_poses(actual, expected):
+    """Positions to 1e-5 m; headings to 1e-5 rad modulo 2 pi (a reversal of
+    exactly pi, as behind repeated key points, unwraps to either side)."""
+    torch.testing.assert_close(actual[..., :2], expected[..., :2], rtol=0, atol=1e-5)
+    step = torch.remainder(actual[..., 2] - expected[..., 2] + math.pi, 2 * math.pi) - math.pi
+    assert step.abs().max() < 1e-5
+
+
+@pytest.mark.parametrize("num_poses", [2, 11, 26])
+def test_reference_matches_a_per_pose_oracle(num_poses):
+    torch.manual_seed(0)
+    keypoints = torch.cat((
+        torch.randn(4, 5, 2) * 3,
+        torch.zeros(1, 5, 2),
+        torch.tensor([[[0.0, 0.0], [0.0, 0.0], [1.0, 1.0], [1.0, 1.0], [1.0, 1.0]]]),
+        torch.tensor([[[1.0, 0.0], [1.0, 0.0], [-1.0, 0.5], [2.0, 0.0], [2.0, 0.0]]])))
+    expected = oracle_reference(keypoints, num_poses)
+    for dtype in (torch.float32, F64):
+        assert_same_poses(keypoints_to_reference(keypoints.to(dtype), num_poses),
+                          expected.to(dtype))
+        with torch.inference_mode():
+            assert_same_poses(keypoints_to_reference(keypoints.to(dtype), num_poses),
+                              expected.to(dtype))
+
+
+def test_cached_matrix_first_built_in_inference_mode_allows_backward():
+    _spline_operator.cache_clear()
+    with torch.inference_mode():
+        keypoints_to_reference(torch.randn(1, 3, 2), 7)
+    keypoints = torch.randn(2, 3, 2, requires_grad=True)
+    keypoints_to_reference(keypoints, 7).sum().backward()
+    assert torch.isfinite(keypoints.grad).all()

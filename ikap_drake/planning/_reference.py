@@ -29,11 +29,12 @@ sets the speed profile through the key point spacing. The heading is the
 tangent direction :math:`\operatorname{atan2}(p'_y, p'_x)`, unwrapped along
 the path (continuous, ``yaw[0]`` in :math:`(-\pi, \pi]`).
 
-Positions and derivatives are linear in the key points, so both are one
-matrix product with a cached (T + 1, n) matrix. Where the tangent vanishes
-(all key points at the origin, repeated key points) the heading is held from
-the previous pose (the next valid one at the start, 0 if there is none) and
-``atan2`` only sees safe arguments, so values and gradients stay finite.
+Positions and derivatives are linear in the key points, so both come from
+one matrix product with a cached (2 (T + 1), n) matrix, kept per dtype and
+device. Where the tangent vanishes (all key points at the origin, repeated
+key points) the heading is held from the previous pose (the next valid one
+at the start, 0 if there is none) and ``atan2`` only sees safe arguments, so
+values and gradients stay finite.
 """
 
 from __future__ import annotations
@@ -73,6 +74,18 @@ def _spline_matrices(num_keypoints: int, num_poses: int):
     return position[:, 1:], derivative[:, 1:]  # P_0 = 0 drops its column
 
 
+@functools.lru_cache(maxsize=64)
+def _spline_operator(num_keypoints: int, num_poses: int, dtype: torch.dtype,
+                     device: torch.device) -> tuple[torch.Tensor, torch.Tensor]:
+    """The (2 (T+1), n) position-then-derivative matrix in ``dtype`` on
+    ``device``, and the pose indices 0..T, built once outside inference mode
+    (so autograd may save them)."""
+    with torch.inference_mode(False):
+        position, derivative = _spline_matrices(num_keypoints, num_poses)
+        matrix = torch.cat((position, derivative)).to(dtype=dtype, device=device)
+        return matrix, torch.arange(num_poses, device=device)
+
+
 def keypoints_to_reference(keypoints: torch.Tensor, num_poses: int) -> torch.Tensor:
     """Dense reference poses through the origin and the key points.
 
@@ -102,20 +115,19 @@ def keypoints_to_reference(keypoints: torch.Tensor, num_poses: int) -> torch.Ten
                          f"n >= 1, got {described}")
     if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
         raise ValueError(f"num_poses must be an int >= 2, got {num_poses!r}")
-    position, derivative = (m.to(keypoints) for m in
-                            _spline_matrices(keypoints.shape[1], num_poses))
-    xy = position @ keypoints  # (B, T+1, 2)
-    velocity = derivative @ keypoints
+    matrix, index = _spline_operator(keypoints.shape[1], num_poses, keypoints.dtype,
+                                     keypoints.device)
+    xy, velocity = (matrix @ keypoints).split(num_poses, dim=1)  # (B, T+1, 2) each
     valid = (velocity * velocity).sum(-1) > _MIN_TANGENT_SQUARED  # (B, T+1)
     safe_x = torch.where(valid, velocity[..., 0], 1.0)
     safe_y = torch.where(valid, velocity[..., 1], 0.0)
-    yaw = torch.atan2(safe_y, safe_x)
-    # Hold the last valid heading; before the first valid one take that one.
-    index = torch.arange(num_poses, device=keypoints.device).expand_as(valid)
+    yaw = torch.atan2(safe_y, safe_x)  # 0 where not valid
+    # Hold the last valid heading; before the first valid one take that one
+    # (the first valid index is <= every later valid index, -1 marks none yet).
+    # Without any valid pose all yaws are 0, which index 0 gives.
     last_valid = torch.cummax(torch.where(valid, index, -1), dim=1).values
     first_valid = torch.argmax(valid.to(torch.uint8), dim=1, keepdim=True)
-    source = torch.where(last_valid < 0, first_valid, last_valid)
-    yaw = torch.where(valid.any(1, keepdim=True), torch.gather(yaw, 1, source), 0.0)
+    yaw = torch.gather(yaw, 1, torch.maximum(last_valid, first_valid))
     yaw = torch.cat((yaw[:, :1], yaw[:, :1]
                      + torch.cumsum(wrap_angle(torch.diff(yaw, dim=1)), dim=1)), dim=1)
     return torch.cat((xy, yaw.unsqueeze(-1)), dim=-1)
