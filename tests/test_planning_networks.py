@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from ikap_drake.planning import Planner, PlannerNetwork, PlanResult, preset
+from ikap_drake.planning._networks import _line_fractions
 
 # iPlanner's network (leggedrobotics/iPlanner, planner_net.py + percept_net.py
 # with a 16-channel goal encoder) has 53,326,864 parameters.
@@ -187,3 +188,14 @@ def test_goal_line_prior_puts_an_untrained_plan_on_the_segment_to_the_goal():
     torch.testing.assert_close(keypoints[0], expected)
     with pytest.raises(ValueError, match="keypoint_prior must be one of"):
         preset("cpu", keypoint_prior="spiral")
+
+
+def test_goal_line_fractions_first_built_in_inference_mode_allow_backward():
+    _line_fractions.cache_clear()
+    with torch.inference_mode():
+        Planner(PlannerNetwork(preset("cpu", num_keypoints=3))).plan(
+            random_depth(1, 90, 160), torch.tensor([[4.0, 1.0]]))
+    planner = Planner(PlannerNetwork(preset("cpu", num_keypoints=3)))
+    goal = torch.tensor([[4.0, 1.0]], requires_grad=True)
+    planner(random_depth(1, 90, 160), goal).keypoints.sum().backward()
+    assert torch.isfinite(goal.grad).all()

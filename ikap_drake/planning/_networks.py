@@ -14,6 +14,7 @@ the first fully connected layer, a collision logit (the fear head).
 
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import torch
@@ -64,8 +65,8 @@ def check_goal(goal, batch: int) -> torch.Tensor:
             goal, torch.Tensor) else type(goal).__name__)
         raise ValueError(f"goal must be a float tensor of shape ({batch}, 2) "
                          f"(batch of depth, x/y in meters), got {described}")
-    bad = ~torch.isfinite(goal) | (goal.abs() > MAX_GOAL_DISTANCE)
-    if bad.any():
+    if not goal.abs().amax() <= MAX_GOAL_DISTANCE:  # False for NaN and inf too
+        bad = ~torch.isfinite(goal) | (goal.abs() > MAX_GOAL_DISTANCE)
         raise ValueError(f"goal must be finite and within {MAX_GOAL_DISTANCE:g} m of the "
                          f"robot in x and y, got {goal[bad][0].item():g}")
     return goal
@@ -95,6 +96,16 @@ class PerceptionNetwork(nn.Module):
 
     def forward(self, image):
         return self.stages(self.pool(torch.relu(self.stem(image))))
+
+
+@functools.lru_cache(maxsize=16)
+def _line_fractions(num_keypoints: int, dtype: torch.dtype,
+                    device: torch.device) -> torch.Tensor:
+    """(n, 1) fractions i / n, i = 1..n, built once outside inference mode (so
+    autograd may save them)."""
+    with torch.inference_mode(False):
+        fractions = torch.arange(1, num_keypoints + 1, dtype=dtype, device=device)
+        return (fractions / num_keypoints)[:, None]
 
 
 class PlanningHead(nn.Module):
@@ -131,9 +142,8 @@ class PlanningHead(nn.Module):
         shared = self.trunk(torch.flatten(x, 1))
         keypoints = self.keypoint_mlp(shared).view(-1, self.num_keypoints, 2)
         if self.keypoint_prior == "goal_line":
-            fractions = torch.arange(1, self.num_keypoints + 1, dtype=goal.dtype,
-                                     device=goal.device) / self.num_keypoints
-            keypoints = keypoints + fractions[:, None] * goal[:, None, :]
+            fractions = _line_fractions(self.num_keypoints, goal.dtype, goal.device)
+            keypoints = keypoints + fractions * goal[:, None, :]
         return NetworkOutput(keypoints, self.fear_mlp(shared).squeeze(-1))
 
 
