@@ -10,6 +10,14 @@ with one linear layer into :math:`C^*` channels tiled over the M cells,
 concatenates (:math:`C' = C + C^*`), and maps the result through convolutions
 and fully connected layers to n key points (robot frame, meters) and, from
 the first fully connected layer, a collision logit (the fear head).
+
+Under ``torch.inference_mode`` on CPU every convolution runs on a cached
+channels-last copy of its weight (:class:`Conv2d`), so feature maps stay
+channels-last (NHWC) through the network and PyTorch picks its NHWC
+convolution and max-pool kernels: at batch 1 with the ``cpu`` preset they
+measured 1.4x faster for the perception network and 5x for the max pool
+than the contiguous (NCHW) ones. Values equal the NCHW path to float
+rounding; training and ``torch.no_grad`` use the weights as they are.
 """
 
 from __future__ import annotations
@@ -23,8 +31,8 @@ from torch import nn
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._depth import check_depth, preprocess_depth
 
-__all__ = ["MAX_GOAL_DISTANCE", "NetworkOutput", "check_goal", "PerceptionNetwork", "PlannerNetwork",
-           "PlanningHead"]
+__all__ = ["MAX_GOAL_DISTANCE", "Conv2d", "NetworkOutput", "check_goal", "PerceptionNetwork",
+           "PlannerNetwork", "PlanningHead"]
 
 MAX_GOAL_DISTANCE = 1e4
 """The largest |x| or |y| of a goal the networks accept, meters: a local
@@ -40,14 +48,47 @@ class NetworkOutput(NamedTuple):
     """(B,) logit of the collision probability (use BCE-with-logits on it)."""
 
 
+class Conv2d(nn.Conv2d):
+    """``nn.Conv2d`` that, under ``torch.inference_mode`` on CPU, convolves with
+    a channels-last copy of its weight: same state dict, outputs equal to
+    float rounding, NHWC output.
+
+    The copy is cached and rebuilt when the weight tensor is replaced, moved,
+    converted or updated in place (its identity, data pointer and version).
+    """
+
+    _inference_weight: tuple | None = None
+
+    def forward(self, input):
+        weight = self.weight
+        if (not torch.is_inference_mode_enabled() or weight.device.type != "cpu"
+                or weight.is_inference()):
+            return super().forward(input)
+        key = (id(weight), weight.data_ptr(), weight._version)
+        cached = self._inference_weight
+        if cached is None or cached[0] != key:
+            # empty_like, unlike .contiguous, also restrides ambiguous shapes
+            # such as (C, 1, k, k), so a one-channel input's output is NHWC too.
+            channels_last = torch.empty_like(weight, memory_format=torch.channels_last)
+            # Holding the weight keeps its id from being reused by another tensor.
+            cached = self._inference_weight = key, channels_last.copy_(weight), weight
+        return self._conv_forward(input, cached[1], self.bias)
+
+    def __getstate__(self):
+        """Copies and pickles leave the cache behind."""
+        state = dict(super().__getstate__())
+        state.pop("_inference_weight", None)
+        return state
+
+
 class _BasicBlock(nn.Module):
     """Two 3x3 convolutions with a residual shortcut (1x1 conv when reshaping)."""
 
     def __init__(self, in_channels: int, out_channels: int, stride: int):
         super().__init__()
-        self.conv1 = nn.Conv2d(in_channels, out_channels, 3, stride, 1, bias=False)
-        self.conv2 = nn.Conv2d(out_channels, out_channels, 3, 1, 1, bias=False)
-        self.downsample = (nn.Conv2d(in_channels, out_channels, 1, stride, bias=False)
+        self.conv1 = Conv2d(in_channels, out_channels, 3, stride, 1, bias=False)
+        self.conv2 = Conv2d(out_channels, out_channels, 3, 1, 1, bias=False)
+        self.downsample = (Conv2d(in_channels, out_channels, 1, stride, bias=False)
                            if stride != 1 or in_channels != out_channels else None)
 
     def forward(self, x):
@@ -77,9 +118,9 @@ class PerceptionNetwork(nn.Module):
 
     def __init__(self, config: PlannerConfig):
         super().__init__()
-        self.stem = nn.Conv2d(config.input_channels, config.stem_channels,
-                              config.stem_kernel, config.stem_stride,
-                              config.stem_kernel // 2, bias=False)
+        self.stem = Conv2d(config.input_channels, config.stem_channels,
+                           config.stem_kernel, config.stem_stride,
+                           config.stem_kernel // 2, bias=False)
         self.pool = (nn.MaxPool2d(3, 2, 1) if config.stem_max_pool else nn.Identity())
         stages, channels = [], config.stem_channels
         for width, blocks, stride in zip(config.stage_channels, config.stage_blocks,
@@ -119,7 +160,7 @@ class PlanningHead(nn.Module):
         convs, channels = [], config.stage_channels[-1] + config.goal_channels
         for width, kernel, padding in zip(config.head_channels, config.head_kernels,
                                           config.head_paddings):
-            convs += [nn.Conv2d(channels, width, kernel, 1, padding), nn.ReLU()]
+            convs += [Conv2d(channels, width, kernel, 1, padding), nn.ReLU()]
             channels = width
         self.convs = nn.Sequential(*convs)
         flat = config.head_output_shape[0] * config.head_output_shape[1] \

@@ -82,7 +82,9 @@ class Planner(nn.Module):
             ``num_poses - 1``.
 
     :meth:`forward` keeps gradients (training); :meth:`plan` is the deployment
-    path under ``torch.inference_mode``.
+    path under ``torch.inference_mode``, where the network's convolutions run
+    channels-last on CPU (see :class:`~ikap_drake.planning._networks.Conv2d`);
+    its outputs equal :meth:`forward`'s to float rounding.
     """
 
     def __init__(self, network: PlannerNetwork, num_poses: int | None = None,
