@@ -3,8 +3,8 @@
 Times ``Planner.plan`` (depth preprocessing and resize, network, key points to
 reference spline) for each preset and thread count on random raw depth with
 invalid pixels (0, inf), after a warm-up, and prints a table and a final JSON
-line with the paper/cpu ratios and the issue's targets: ``cpu`` <= 10 ms
-median on one thread, and never above 33 ms (one 30 Hz depth frame).
+line with the paper/cpu ratios and, for ``cpu`` on one thread, whether the
+median is under 10 ms and no call took over 33 ms (one 30 Hz depth frame).
 
 Example:
     python benchmarks/planner.py
@@ -26,7 +26,7 @@ from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int
                                   torch_device)
 from ikap_drake.planning import PRESETS, Planner, PlannerNetwork, preset
 
-TARGET_MS = 10.0  # the target for the cpu preset on one thread
+MEDIAN_LIMIT_MS = 10.0
 DEADLINE_MS = 1000.0 / 30.0  # a 30 Hz depth camera's frame period
 
 
@@ -143,7 +143,7 @@ def main(argv=None):
         cpu = by_case["cpu", 1]
         summary["cpu_1_thread"] = {
             "median_ms": cpu["median_ms"], "max_ms": cpu["max_ms"],
-            "target_10ms_met": cpu["median_ms"] <= TARGET_MS,
+            "median_under_10ms": cpu["median_ms"] < MEDIAN_LIMIT_MS,
             "never_over_33ms": cpu["max_ms"] <= DEADLINE_MS}
     print(json.dumps(summary))
 
