@@ -193,22 +193,30 @@ def navigation_pairs(config: NavigationConfig, seed: int, split: str = "eval"
     if config.protocol == "v2":
         return _navigation_pairs_v2(config, seed, split)
     low, high = config.distance
+
+    def draw(env, index, spec, world, count):
+        rng = np.random.default_rng([spec.seed, _NAVIGATION])
+        drawn = sample_start_goal(world, rng, num_pairs=count, min_distance=low,
+                                  max_distance=high)
+        return [NavigationPair(f"{env}-{index}-{rank}", env, index, spec,
+                               tuple(map(float, pair.X_WS)), tuple(map(float, pair.p_WG)),
+                               float(pair.length))
+                for rank, pair in enumerate(drawn)]
+
+    return _pairs_by_world(config, seed, split, draw)
+
+
+def _pairs_by_world(config: NavigationConfig, seed: int, split: str, draw
+                    ) -> list[NavigationPair]:
+    """Each env's pairs dealt over its worlds, ``draw(env, index, spec,
+    world, count)`` giving world ``index``'s, then ordered env-major and
+    round-robin over the worlds."""
     pairs = []
     for env, total in config.pairs_per_env:
         by_world = []
         for index, count in enumerate(_deal(total, config.worlds_per_env)):
             spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
-            if count == 0:
-                by_world.append([])
-                continue
-            world = spec.build()
-            rng = np.random.default_rng([spec.seed, _NAVIGATION])
-            drawn = sample_start_goal(world, rng, num_pairs=count, min_distance=low,
-                                      max_distance=high)
-            by_world.append([NavigationPair(f"{env}-{index}-{rank}", env, index, spec,
-                                            tuple(map(float, pair.X_WS)),
-                                            tuple(map(float, pair.p_WG)), float(pair.length))
-                             for rank, pair in enumerate(drawn)])
+            by_world.append(draw(env, index, spec, spec.build(), count) if count else [])
         pairs += _order(by_world, total)
     return pairs
 
@@ -256,29 +264,22 @@ def _navigation_pairs_v2(config: NavigationConfig, seed: int, split: str
     ``j % W`` and distance bin ``(j + j // B) % B``; each world's pairs are
     drawn in order from the world's own generator."""
     bins = config.distance_bins
-    pairs = []
-    for env, total in config.pairs_per_env:
-        by_world = []
-        for index, count in enumerate(_deal(total, config.worlds_per_env)):
-            spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
-            if count == 0:
-                by_world.append([])
-                continue
-            world = spec.build()
-            esdf = compute_esdf(world)
-            grid = make_planning_grid(world, esdf, margin=_START_MARGIN)
-            rng = np.random.default_rng([spec.seed, _NAVIGATION_V2])
-            chosen = []
-            for rank in range(count):
-                bin_range = bins[_pair_bin(rank * config.worlds_per_env + index, len(bins))]
-                pair = _draw_v2(world, esdf, grid, rng, bin_range, config.max_detour)
-                chosen.append(NavigationPair(
-                    f"{env}-{index}-{rank}", env, index, spec, tuple(map(float, pair.X_WS)),
-                    tuple(map(float, pair.p_WG)), float(pair.length),
-                    float(esdf.distance(pair.X_WS[None, :2])[0]), bin_range))
-            by_world.append(chosen)
-        pairs += _order(by_world, total)
-    return pairs
+
+    def draw(env, index, spec, world, count):
+        esdf = compute_esdf(world)
+        grid = make_planning_grid(world, esdf, margin=_START_MARGIN)
+        rng = np.random.default_rng([spec.seed, _NAVIGATION_V2])
+        chosen = []
+        for rank in range(count):
+            bin_range = bins[_pair_bin(rank * config.worlds_per_env + index, len(bins))]
+            pair = _draw_v2(world, esdf, grid, rng, bin_range, config.max_detour)
+            chosen.append(NavigationPair(
+                f"{env}-{index}-{rank}", env, index, spec, tuple(map(float, pair.X_WS)),
+                tuple(map(float, pair.p_WG)), float(pair.length),
+                float(esdf.distance(pair.X_WS[None, :2])[0]), bin_range))
+        return chosen
+
+    return _pairs_by_world(config, seed, split, draw)
 
 
 @dataclass(frozen=True)

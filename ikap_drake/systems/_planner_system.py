@@ -283,6 +283,16 @@ class PlannerSystem(_PlannerBase):
         return bool(depth[:, :half].mean() >= depth[:, half:].mean())
 
 
+def _check_speed_and_poses(owner: str, speed, num_poses) -> None:
+    """Raises ValueError unless ``speed`` is a finite number > 0 (m/s) and
+    ``num_poses`` an int >= 2."""
+    if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
+            or not (math.isfinite(speed) and speed > 0):
+        raise ValueError(f"{owner}: speed must be a finite number > 0 m/s, got {speed!r}")
+    if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
+        raise ValueError(f"{owner}: num_poses must be an int >= 2, got {num_poses!r}")
+
+
 class ScriptedPlanner(_PlannerBase):
     """A network-free planner: a straight line to the goal, or a given path.
 
@@ -326,11 +336,7 @@ class ScriptedPlanner(_PlannerBase):
                     or not np.isfinite(path_W).all():
                 raise ValueError(f"ScriptedPlanner: path_W must be a finite (K, 2) array "
                                  f"with K >= 2, got shape {path_W.shape}")
-        if not (math.isfinite(speed) and speed > 0):
-            raise ValueError(f"ScriptedPlanner: speed must be positive m/s, got {speed!r}")
-        if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
-            raise ValueError(f"ScriptedPlanner: num_poses must be an int >= 2, got "
-                             f"{num_poses!r}")
+        _check_speed_and_poses("ScriptedPlanner", speed, num_poses)
         self.path_W, self.speed, self.num_poses = path_W, float(speed), num_poses
         if path_W is not None:
             steps = np.linalg.norm(np.diff(path_W, axis=0), axis=1)
@@ -408,14 +414,11 @@ class OraclePlanner(_PlannerBase):
                              f"(make_planning_grid), got {type(grid).__name__}")
         if not grid.free.any():
             raise ValueError("OraclePlanner: the planning grid has no free cell")
-        for name, value in (("speed", speed), ("smoothing", smoothing)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not math.isfinite(value) or value < 0 or (name == "speed" and value == 0):
-                raise ValueError(f"OraclePlanner: {name} must be a finite number "
-                                 f"{'> 0 m/s' if name == 'speed' else '>= 0 meters'}, "
-                                 f"got {value!r}")
-        if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
-            raise ValueError(f"OraclePlanner: num_poses must be an int >= 2, got {num_poses!r}")
+        _check_speed_and_poses("OraclePlanner", speed, num_poses)
+        if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)) \
+                or not math.isfinite(smoothing) or smoothing < 0:
+            raise ValueError(f"OraclePlanner: smoothing must be a finite number >= 0 meters, "
+                             f"got {smoothing!r}")
         self.grid, self.speed, self.num_poses = grid, float(speed), num_poses
         self._window = 1 + 2 * int(round(smoothing / grid.resolution / 2))
         self._fields: dict = {}  # goal cell -> (next cell, nearest reaching cell): a memo
