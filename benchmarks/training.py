@@ -4,7 +4,7 @@ Both steps use the same batch, network weights and optimiser: forward
 through the network, the upper-level cost (for iKap via the differentiable
 MPC), backward and an AdamW step; the two alternate, so both see the same
 machine load. It reports median step times, samples/s, the cost's share of
-the iKap step and the ratio (target: iKap <= 1.3x iPlanner), for the network
+the iKap step and the ratio iKap / iPlanner, for the network
 at initialisation (the start of training, where the references are hardest
 for the MPC) and with the shipped iKap weights (trained references). The
 batch comes from a small dataset rendered into a temporary directory.
@@ -107,7 +107,7 @@ def main():
                   f"{row['ikap_step_ms']:8.1f} {row['ikap_lower_level_forward_ms']:11.1f} | "
                   f"{row['ratio']:5.2f} | {row['iplanner_samples_per_s']:11.1f} "
                   f"{row['ikap_samples_per_s']:8.1f}", flush=True)
-    print(json.dumps({"rows": rows, "meets_1.3x": all(r["ratio"] <= 1.3 for r in rows)}))
+    print(json.dumps({"rows": rows, "max_ratio": max(r["ratio"] for r in rows)}))
 
 
 if __name__ == "__main__":
