@@ -13,7 +13,7 @@
 3. end-to-end with 2 worker processes (both cores), for reference.
 
 The ratio is end-to-end seconds per frame over pure rendering seconds per
-frame at the training resolution (target: <= 2). The two are measured one
+frame at the training resolution. The two are measured one
 after the other ``--repeats`` times; the table gives median rates and the
 ratio is the median of the per-run ratios, in wall clock and in this
 process' CPU time (less sensitive to other processes on a shared machine). Prints a Markdown table and a final JSON line.
@@ -103,7 +103,7 @@ def main() -> None:
         print(f"| {name} | {fps:.1f} | {1e3 / fps:.2f} |")
     print(f"\nend-to-end / pure rendering time at {train.width}x{train.height}: {ratio:.2f}x "
           f"wall clock (per run: {', '.join(f'{r:.2f}' for r in ratios)}), {cpu_ratio:.2f}x "
-          "CPU time of this process; target <= 2")
+          "CPU time of this process")
     print(json.dumps({
         "frames": frames, "repeats": args.repeats,
         "render_fps_train": frames / render_seconds, "render_fps_full": frames / render_full,

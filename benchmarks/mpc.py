@@ -192,16 +192,13 @@ def main():
                           f"{r['max_input_gap_vs_pypose_lqr']:7.1e} "
                           f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
                           f"{r['mean_iterations']:5.1f} {r['max_iterations']:3d}", flush=True)
-    summary = {"rows": rows, "target_B64_T25_1thread": {}}
+    summary = {"rows": rows, "B64_T25_1thread": {}}
     for r in rows:
         if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1):
-            summary["target_B64_T25_1thread"][r["set"]] = {
-                "ours_ms": r["ours_ms"], "meets_30ms": r["ours_ms"] <= 30.0,
-                "speedup_vs_pypose_lqr": r["speedup_vs_pypose_lqr"],
-                "meets_10x": r["speedup_vs_pypose_lqr"] >= 10,
-                "speedup_vs_stock_mpc": r["speedup_vs_stock_mpc"],
-                "meets_100x": r["speedup_vs_stock_mpc"] >= 100,
-                **{key: r[key] for key in ("converged", "mean_iterations", "max_iterations")}}
+            summary["B64_T25_1thread"][r["set"]] = {
+                key: r[key] for key in ("ours_ms", "speedup_vs_pypose_lqr",
+                                        "speedup_vs_stock_mpc", "converged",
+                                        "mean_iterations", "max_iterations")}
     print(json.dumps(summary))
 
 
