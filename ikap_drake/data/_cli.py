@@ -8,7 +8,7 @@
 `generate` builds --worlds-per-env seeded worlds of each env, drives a Dubins
 car (turning radius 1 m, 1 m/s) through each, renders a depth frame every
 0.5 m with a Drake RgbdSensor and stores frames, poses, goals, world files and
-ESDF maps (format: README "Dataset"). --frames counts frames PER ENV. An
+ESDF maps (format: docs/worlds-and-data.md, "On disk"). --frames counts frames PER ENV. An
 interrupted run resumes when the same command is run again; finished shards
 are kept.
 """
