@@ -119,26 +119,35 @@ def _prisms_obj(obstacles: list[Primitive]) -> str:
     their height: the sides and the top (the bottom lies on the ground and
     is never seen), with outward face normals."""
     vertices, normals, faces = [], [], []
-    first = 1  # OBJ indices start at 1
+    first, first_normal = 1, 1  # OBJ indices start at 1
     for obstacle in obstacles:
         ring = _footprint(obstacle)
         n = len(ring)
-        vertices += [(x, y, 0.0) for x, y in ring] + [(x, y, obstacle.height) for x, y in ring]
+        vertices += [np.column_stack((ring, np.zeros(n))),
+                     np.column_stack((ring, np.full(n, float(obstacle.height))))]
         edges = np.roll(ring, -1, axis=0) - ring
         outward = np.stack((edges[:, 1], -edges[:, 0]), -1)
         outward /= np.linalg.norm(outward, axis=1, keepdims=True)
-        side_normal = len(normals) + 1
-        normals += [(x, y, 0.0) for x, y in outward] + [(0.0, 0.0, 1.0)]
-        for k in range(n):
-            a, b, m = first + k, first + (k + 1) % n, side_normal + k
-            faces += [(a, b, b + n, m), (a, b + n, a + n, m)]
-        top = side_normal + n
-        faces += [(first + n, first + n + k, first + n + k + 1, top) for k in range(1, n - 1)]
-        first += 2 * n
-    lines = [f"v {x:.6f} {y:.6f} {z:.6f}" for x, y, z in vertices]
-    lines += [f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals]
-    lines += [f"f {a}//{m} {b}//{m} {c}//{m}" for a, b, c, m in faces]
-    return "\n".join(lines) + "\n"
+        normals += [np.column_stack((outward, np.zeros(n))), np.array([[0.0, 0.0, 1.0]])]
+        k = np.arange(n)
+        a, b, m = first + k, first + (k + 1) % n, first_normal + k
+        sides = np.stack((np.column_stack((a, b, b + n, m)),
+                          np.column_stack((a, b + n, a + n, m))), 1).reshape(-1, 4)
+        k = np.arange(1, n - 1)
+        top = np.column_stack((np.full(n - 2, first + n), first + n + k, first + n + k + 1,
+                               np.full(n - 2, first_normal + n)))
+        faces += [sides, top]
+        first, first_normal = first + 2 * n, first_normal + n + 1
+    a, b, c, m = np.concatenate(faces).T
+    return "".join(_format_rows(line, rows) for line, rows in (
+        ("v %.6f %.6f %.6f\n", np.concatenate(vertices)),
+        ("vn %.6f %.6f %.6f\n", np.concatenate(normals)),
+        ("f %d//%d %d//%d %d//%d\n", np.column_stack((a, m, b, m, c, m)))))
+
+
+def _format_rows(line: str, rows: np.ndarray) -> str:
+    """``line`` %-formatted with each row of ``rows`` (one format call)."""
+    return (line * len(rows)) % tuple(rows.ravel().tolist())
 
 
 def perception_instances(world: World, *, merge: bool = True) -> list[GeometryInstance]:
