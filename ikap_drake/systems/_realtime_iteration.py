@@ -24,16 +24,11 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ikap_drake.kinematics import VehicleModel, _trusted
+from ikap_drake.kinematics import _SERIES_THRESHOLD, VehicleModel, _trusted
 from ikap_drake.mpc import _LINE_SEARCH_STEPS
 from ikap_drake.poses import wrap
 
 __all__ = ["GaussNewtonStep"]
-
-# Below this |phi| the arc coefficients' derivatives use their Taylor series
-# (as in ikap_drake.kinematics).
-_SERIES_THRESHOLD = 0.1
-
 
 def _arc_coefficients(phi: np.ndarray):
     """S = sin(phi)/phi and C = (1 - cos(phi))/phi, free of cancellation at 0:
