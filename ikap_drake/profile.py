@@ -17,11 +17,13 @@ then reaches at most ``max_speed * T * dt`` = 3.75 m ahead.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from ikap_drake._validation import check_choice, check_count, check_positive
+from ikap_drake.configs import Config
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
 
 __all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MODELS", "RobotProfile"]
@@ -30,7 +32,7 @@ MODELS = ("dubins", "bicycle")
 
 
 @dataclass(frozen=True)
-class RobotProfile:
+class RobotProfile(Config):
     """What defines the robot for planning, control and simulation.
 
     Args:
@@ -55,22 +57,15 @@ class RobotProfile:
     dt: float = 0.1
 
     def __post_init__(self):
-        if self.model not in MODELS:
-            raise ValueError(f"RobotProfile: model must be one of {', '.join(MODELS)}, "
-                             f"got {self.model!r}")
+        owner = "RobotProfile"
+        check_choice(owner, "model", self.model, MODELS)
+        check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase,
+                       radius=self.radius, dt=self.dt)
+        check_positive(owner, optional=True, max_speed=self.max_speed)
+        check_count(owner, horizon=self.horizon)
         for name in ("turning_radius", "wheelbase", "max_speed", "radius", "dt"):
-            value = getattr(self, name)
-            if value is None and name == "max_speed":
-                continue
-            if isinstance(value, bool) or not isinstance(value, (int, float)) \
-                    or not (math.isfinite(value) and value > 0):
-                raise ValueError(f"RobotProfile: {name} must be a positive finite number"
-                                 f"{' or None' if name == 'max_speed' else ''}, got {value!r}")
-            object.__setattr__(self, name, float(value))
-        if isinstance(self.horizon, bool) or not isinstance(self.horizon, int) \
-                or self.horizon < 1:
-            raise ValueError(f"RobotProfile: horizon must be an integer >= 1, "
-                             f"got {self.horizon!r}")
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, float(getattr(self, name)))
 
     @property
     def reach(self) -> float:
@@ -112,24 +107,6 @@ class RobotProfile:
         return (f"{self.model}, R_min {self.turning_radius:g} m, wheelbase "
                 f"{self.wheelbase:g} m, v_max {speed}, radius {self.radius:g} m, "
                 f"T {self.horizon} x {self.dt:g} s")
-
-    def replace(self, **changes) -> "RobotProfile":
-        return replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "RobotProfile":
-        """Inverse of :meth:`to_dict`; unknown keys are an error."""
-        if not isinstance(data, dict):
-            raise ValueError(f"RobotProfile: expected a dict, got {type(data).__name__}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"RobotProfile: unknown field(s) {', '.join(unknown)}; valid: "
-                             f"{', '.join(sorted(names))}")
-        return cls(**data)
 
 
 DEFAULT_PROFILE = RobotProfile()

@@ -62,7 +62,7 @@ def test_camera_config_validates_and_round_trips():
         DepthCameraConfig(width=0)
     with pytest.raises(ValueError, match="depth_min < depth_max"):
         DepthCameraConfig(depth_min=5.0, depth_max=1.0)
-    with pytest.raises(ValueError, match="unknown fields"):
+    with pytest.raises(ValueError, match=r"unknown field\(s\) colour"):
         DepthCameraConfig.from_dict({"colour": True})
 
 

@@ -210,7 +210,7 @@ def test_config_round_trip_and_bad_arguments():
         PlantConfig("tank")
     with pytest.raises(ValueError, match="turning_radius"):
         PlantConfig("bicycle", None)
-    with pytest.raises(ValueError, match="unknown fields"):
+    with pytest.raises(ValueError, match=r"unknown field\(s\) controler"):
         ClosedLoopConfig.from_dict({"controler": "pid"})
     with pytest.raises(ValueError, match="mpc"):
         ClosedLoopConfig.from_dict({"mpc": {"horizont": 3}})

@@ -7,12 +7,13 @@ from ikap_drake.planning import PRESETS, PlannerConfig, preset
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
-def test_json_round_trip(name):
+def test_json_and_yaml_round_trip(name, tmp_path):
     config = preset(name)
     text = json.dumps(config.to_dict())
     again = PlannerConfig.from_dict(json.loads(text))
     assert again == config
-    assert PlannerConfig.from_json(config.to_json()) == config
+    for file_name in ("config.json", "config.yaml"):
+        assert PlannerConfig.load(config.save(tmp_path / file_name)) == config
     assert isinstance(again.stage_channels, tuple)
 
 
@@ -32,7 +33,7 @@ def test_preset_overrides_and_errors():
     assert preset("cpu").num_keypoints == 5  # the preset itself is untouched
     with pytest.raises(ValueError, match="valid presets: paper, cpu"):
         preset("tiny")
-    with pytest.raises(ValueError, match=r"unknown PlannerConfig field\(s\) \['keypoints'\]"
+    with pytest.raises(ValueError, match=r"PlannerConfig: unknown field\(s\) keypoints"
                                          r".*valid fields: input_height"):
         preset("cpu", keypoints=3)
 
@@ -62,8 +63,12 @@ def test_invalid_values_raise(overrides, message):
         preset("cpu", **overrides)
 
 
-def test_from_json_rejects_bad_json():
-    with pytest.raises(ValueError, match="not valid JSON"):
-        PlannerConfig.from_json("{input_height: 3")
-    with pytest.raises(ValueError, match="needs a dict"):
-        PlannerConfig.from_json("[1, 2]")
+def test_load_rejects_bad_files(tmp_path):
+    (tmp_path / "bad.json").write_text("{input_height: 3")
+    with pytest.raises(ValueError, match="bad.json is not valid JSON"):
+        PlannerConfig.load(tmp_path / "bad.json")
+    (tmp_path / "list.yaml").write_text("[1, 2]")
+    with pytest.raises(ValueError, match="expected a mapping of fields, got list"):
+        PlannerConfig.load(tmp_path / "list.yaml")
+    with pytest.raises(ValueError, match="cannot read config file"):
+        PlannerConfig.load(tmp_path / "missing.yaml")

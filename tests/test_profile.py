@@ -27,8 +27,8 @@ def test_defaults_and_reach():
 
 @pytest.mark.parametrize("changes, message", [
     ({"model": "tank"}, "model must be one of dubins, bicycle"),
-    ({"turning_radius": 0.0}, "turning_radius must be a positive finite number"),
-    ({"max_speed": float("nan")}, "max_speed must be a positive finite number or None"),
+    ({"turning_radius": 0.0}, "turning_radius must be a positive number"),
+    ({"max_speed": float("nan")}, "max_speed must be a positive number or None"),
     ({"radius": "0.3"}, "radius must be a positive"),
     ({"horizon": 2.5}, "horizon must be an integer >= 1"),
     ({"dt": -0.1}, "dt must be a positive"),

@@ -238,7 +238,7 @@ def test_config_json_round_trip_and_errors(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text("{not json")
     with pytest.raises(ValueError, match="not valid JSON"):
-        TrainConfig.from_json_file(bad)
+        TrainConfig.load(bad)
 
 
 def run_cli(*args, env=None):
@@ -267,7 +267,7 @@ def test_cli_smoke_run_and_resume_of_a_corrupted_checkpoint(tiny_data, tmp_path)
     result = run_cli(*args)
     assert result.returncode == 0, result.stderr
     assert "2 steps" in result.stdout
-    written = TrainConfig.from_json_file(tmp_path / "run" / "config.json")
+    written = TrainConfig.load(tmp_path / "run" / "config.json")
     assert (written.mpc_iterations, written.mpc_state_weight, written.val_items) == (
         3, (1.0, 1.0, 0.5), 8)
     (tmp_path / "run" / "checkpoint.pt").write_bytes(b"garbage")

@@ -20,11 +20,12 @@ planning_margin``). Goals are stored in the robot frame B of the frame.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
+from ikap_drake.configs import Config
 from ikap_drake.kinematics import DubinsCar, relative, transform_points
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, Esdf, PlanningGrid, World,
                                make_planning_grid, sample_start_goal)
@@ -39,7 +40,7 @@ _WINDOW, _PROGRESS_SEARCH = 40, 20
 
 
 @dataclass(frozen=True)
-class ExplorationConfig:
+class ExplorationConfig(Config):
     """How the car explores a world and where frames and goals are taken.
 
     Args:
@@ -102,12 +103,6 @@ class ExplorationConfig:
 
     def car(self) -> DubinsCar:
         return DubinsCar(turning_radius=self.turning_radius)
-
-    def to_dict(self) -> dict:
-        data = asdict(self)
-        data["goal_distance"], data["path_distance"] = (list(self.goal_distance),
-                                                        list(self.path_distance))
-        return data
 
 
 def drive_paths(paths: list[np.ndarray], X_WS: np.ndarray, esdf: Esdf,

@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from ikap_drake._files import remove_stale_temporaries
 from ikap_drake._workers import exit_if_orphaned, start_worker
+from ikap_drake.configs import Config
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEPTH_NO_RETURN,
                                      DEPTH_TOO_CLOSE, DEPTH_UNIT, MANIFEST, DatasetError,
@@ -45,7 +46,7 @@ manifest lists every shard, so a count far beyond it would exhaust memory."""
 
 
 @dataclass(frozen=True)
-class GenerationSettings:
+class GenerationSettings(Config):
     """Everything that determines a dataset's bytes (stored in the manifest).
 
     Args:
@@ -105,13 +106,10 @@ class GenerationSettings:
                 self.exploration.path_distance[0] + 1.0:
             raise ValueError(f"world size {self.world_size} m is too small for paths of "
                              f"{self.exploration.path_distance[0]} m")
-
-    def to_dict(self) -> dict:
-        return {"envs": list(self.envs), "frames_per_env": int(self.frames_per_env),
-                "seed": int(self.seed), "worlds_per_env": int(self.worlds_per_env),
-                "world_size": float(self.world_size), "shard_size": int(self.shard_size),
-                "esdf_resolution": float(self.esdf_resolution),
-                "camera": self.camera.to_dict(), "exploration": self.exploration.to_dict()}
+        for name, kind in (("frames_per_env", int), ("seed", int), ("worlds_per_env", int),
+                           ("world_size", float), ("shard_size", int),
+                           ("esdf_resolution", float)):
+            object.__setattr__(self, name, kind(getattr(self, name)))
 
 
 @dataclass(frozen=True)

@@ -1,10 +1,11 @@
-"""The one configuration object of a closed loop, JSON round-trippable."""
+"""The one configuration object of a closed loop (a :class:`~ikap_drake.configs.Config`)."""
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import dataclass, field, replace
 
+from ikap_drake._validation import check_choice, check_positive
+from ikap_drake.configs import Config
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import (DepthCameraConfig, MonitorConfig, MpcTracker, MpcTrackerConfig,
@@ -18,7 +19,7 @@ COLLISION_CHECKS = ("esdf", "scene_graph", "both", "none")
 
 
 @dataclass(frozen=True)
-class PlantConfig:
+class PlantConfig(Config):
     """Which vehicle the loop drives.
 
     Args:
@@ -61,8 +62,7 @@ class PlantConfig:
         return {k: (mine[k], theirs[k]) for k in mine if mine[k] != theirs[k]}
 
     def __post_init__(self):
-        if self.kind not in PLANTS:
-            raise ValueError(f"PlantConfig: kind must be one of {PLANTS}, got {self.kind!r}")
+        check_choice("PlantConfig", "kind", self.kind, PLANTS)
         if self.kind == "bicycle" and self.turning_radius is None:
             raise ValueError("PlantConfig: the bicycle needs a turning_radius (meters)")
         self.make_model()  # the models validate the numbers
@@ -76,12 +76,9 @@ class PlantConfig:
     def make_plant(self) -> VehiclePlant:
         return VehiclePlant(self.make_model())
 
-    def to_dict(self) -> dict:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
 
 @dataclass(frozen=True)
-class ClosedLoopConfig:
+class ClosedLoopConfig(Config):
     """Everything that fixes a closed loop except the world and the planner.
 
     Args:
@@ -116,19 +113,12 @@ class ClosedLoopConfig:
     log_period: float = 0.02
 
     def __post_init__(self):
-        if self.controller not in CONTROLLERS:
-            raise ValueError(f"ClosedLoopConfig: controller must be one of {CONTROLLERS}, "
-                             f"got {self.controller!r}")
-        if self.collision_check not in COLLISION_CHECKS:
-            raise ValueError(f"ClosedLoopConfig: collision_check must be one of "
-                             f"{COLLISION_CHECKS}, got {self.collision_check!r}")
-        for name in ("reference_dt", "log_period", "planner_period"):
-            value = getattr(self, name)
-            if value is None and name != "log_period":
-                continue
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                raise ValueError(f"ClosedLoopConfig: {name} must be positive seconds, "
-                                 f"got {value!r}")
+        owner = "ClosedLoopConfig"
+        check_choice(owner, "controller", self.controller, CONTROLLERS)
+        check_choice(owner, "collision_check", self.collision_check, COLLISION_CHECKS)
+        check_positive(owner, log_period=self.log_period)
+        check_positive(owner, optional=True, reference_dt=self.reference_dt,
+                       planner_period=self.planner_period)
 
     def make_controller(self, model: VehicleModel):
         """The configured tracker for the plant ``model``."""
@@ -147,36 +137,3 @@ class ClosedLoopConfig:
     def plant_for(self, profile: RobotProfile) -> PlantConfig:
         """The plant this loop drives for a planner of ``profile``."""
         return PlantConfig.from_profile(profile) if self.plant is None else self.plant
-
-    def to_dict(self) -> dict:
-        return {"controller": self.controller,
-                "plant": None if self.plant is None else self.plant.to_dict(),
-                "pid": self.pid.to_dict(), "mpc": self.mpc.to_dict(),
-                "planner_period": self.planner_period, "reference_dt": self.reference_dt,
-                "recovery": None if self.recovery is None else self.recovery.to_dict(),
-                "camera": self.camera.to_dict(), "monitor": self.monitor.to_dict(),
-                "collision_check": self.collision_check, "log_period": self.log_period}
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "ClosedLoopConfig":
-        """Inverse of :meth:`to_dict`; missing fields take their defaults."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"ClosedLoopConfig: unknown fields {unknown}; valid: "
-                             f"{sorted(known)}")
-        nested = {"plant": PlantConfig, "pid": PidTrackerConfig, "mpc": MpcTrackerConfig,
-                  "monitor": MonitorConfig, "recovery": RecoveryConfig}
-        values = {}
-        for name, value in data.items():
-            if name in ("plant", "recovery") and value is None:
-                pass
-            elif name in nested:
-                try:
-                    value = nested[name](**value)
-                except TypeError as error:
-                    raise ValueError(f"ClosedLoopConfig.{name}: {error}") from None
-            elif name == "camera":
-                value = DepthCameraConfig.from_dict(value)
-            values[name] = value
-        return cls(**values)

@@ -9,9 +9,10 @@ limits) was fixed beforehand and checked on ``split="dev"`` worlds only.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
-from ikap_drake._validation import check_positive as _check_positive
+from ikap_drake._validation import check_choice, check_count, check_positive, fail
+from ikap_drake.configs import Config
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
@@ -47,35 +48,26 @@ cannot know the way around walls), 25 pairs per env over 5 worlds, and a
 time limit of 10 s + twice the grid path at the speed limit (at most 60 s)."""
 
 
-def _fail(owner: str, message: str):
-    raise ValueError(f"{owner}: {message}")
-
-
 def _check_envs(owner: str, envs) -> tuple[str, ...]:
     envs = tuple(envs)
     unknown = [env for env in envs if env not in WORLD_FAMILIES]
     if not envs or unknown or len(set(envs)) != len(envs):
-        _fail(owner, f"envs must be distinct names among {sorted(WORLD_FAMILIES)}, got "
-                     f"{list(envs)}")
+        fail(owner, f"envs must be distinct names among {sorted(WORLD_FAMILIES)}, got "
+                    f"{list(envs)}")
     return envs
-
-
-def _check_count(owner: str, name: str, value, minimum: int = 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        _fail(owner, f"{name} must be an integer >= {minimum}, got {value!r}")
 
 
 def _check_controllers(owner: str, controllers) -> tuple[str, ...]:
     controllers = tuple(controllers)
     if not controllers or any(c not in CONTROLLERS for c in controllers) \
             or len(set(controllers)) != len(controllers):
-        _fail(owner, f"controllers must be distinct names among {list(CONTROLLERS)}, got "
-                     f"{list(controllers)}")
+        fail(owner, f"controllers must be distinct names among {list(CONTROLLERS)}, got "
+                    f"{list(controllers)}")
     return controllers
 
 
 @dataclass(frozen=True)
-class TrackingPairsConfig:
+class TrackingPairsConfig(Config):
     """Where the open-loop depth/goal pairs come from (Table I, radius,
     transfer): poses and goals taken as in the training data.
 
@@ -108,23 +100,20 @@ class TrackingPairsConfig:
         owner = type(self).__name__
         object.__setattr__(self, "envs", _check_envs(owner, self.envs))
         object.__setattr__(self, "goal_distance", tuple(map(float, self.goal_distance)))
-        for name in ("pairs_per_env", "worlds_per_env", "frames_per_world"):
-            _check_count(owner, name, getattr(self, name))
-        _check_positive(owner, goal_fov_deg=self.goal_fov_deg, world_size=self.world_size)
+        check_count(owner, pairs_per_env=self.pairs_per_env,
+                    worlds_per_env=self.worlds_per_env, frames_per_world=self.frames_per_world)
+        check_positive(owner, goal_fov_deg=self.goal_fov_deg, world_size=self.world_size)
         if math.ceil(self.pairs_per_env / self.worlds_per_env) > self.frames_per_world:
-            _fail(owner, f"frames_per_world ({self.frames_per_world}) must be at least the "
-                         f"pairs per world ({math.ceil(self.pairs_per_env / self.worlds_per_env)})")
+            fail(owner, f"frames_per_world ({self.frames_per_world}) must be at least the "
+                        f"pairs per world ({math.ceil(self.pairs_per_env / self.worlds_per_env)})")
         low, high = self.goal_distance
         if not 0 < low <= high:
-            _fail(owner, f"goal_distance must be (min, max) with 0 < min <= max, got "
-                         f"{self.goal_distance}")
+            fail(owner, f"goal_distance must be (min, max) with 0 < min <= max, got "
+                        f"{self.goal_distance}")
 
     @property
     def num_pairs(self) -> int:
         return self.pairs_per_env * len(self.envs)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def _tracking_loop(controller: str, plant: PlantConfig, pid: PidTrackerConfig,
@@ -135,13 +124,8 @@ def _tracking_loop(controller: str, plant: PlantConfig, pid: PidTrackerConfig,
                             collision_check="none", recovery=None)
 
 
-def _check_speed(owner: str, max_speed) -> None:
-    if max_speed is not None:
-        _check_positive(owner, max_speed=max_speed)
-
-
 @dataclass(frozen=True)
-class TrackingConfig:
+class TrackingConfig(Config):
     """Table I: plan once from each pair's pose, track it open loop.
 
     Args:
@@ -166,8 +150,8 @@ class TrackingConfig:
 
     def __post_init__(self):
         owner = type(self).__name__
-        _check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase)
-        _check_speed(owner, self.max_speed)
+        check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase)
+        check_positive(owner, optional=True, max_speed=self.max_speed)
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
 
     def plant(self, kind: str = "bicycle", turning_radius: float | None = None) -> PlantConfig:
@@ -178,15 +162,9 @@ class TrackingConfig:
              turning_radius: float | None = None) -> ClosedLoopConfig:
         return _tracking_loop(controller, self.plant(plant, turning_radius), self.pid, self.mpc)
 
-    def to_dict(self) -> dict:
-        return {"pairs": self.pairs.to_dict(), "turning_radius": self.turning_radius,
-                "wheelbase": self.wheelbase, "max_speed": self.max_speed,
-                "controllers": list(self.controllers),
-                "pid": self.pid.to_dict(), "mpc": self.mpc.to_dict()}
-
 
 @dataclass(frozen=True)
-class RadiusConfig:
+class RadiusConfig(Config):
     """Tracking error against the bicycle's minimum turning radius: the
     max steering angle ``atan(wheelbase / R_min)`` is swept.
 
@@ -205,25 +183,21 @@ class RadiusConfig:
 
     def __post_init__(self):
         if self.pairs_per_env is not None:
-            _check_count(type(self).__name__, "pairs_per_env", self.pairs_per_env)
+            check_count(type(self).__name__, pairs_per_env=self.pairs_per_env)
             if self.pairs_per_env > self.tracking.pairs.pairs_per_env:
-                _fail(type(self).__name__, f"pairs_per_env ({self.pairs_per_env}) exceeds the "
-                                           f"tracking pairs per env "
-                                           f"({self.tracking.pairs.pairs_per_env})")
+                fail(type(self).__name__, f"pairs_per_env ({self.pairs_per_env}) exceeds the "
+                                          f"tracking pairs per env "
+                                          f"({self.tracking.pairs.pairs_per_env})")
         radii = tuple(map(float, self.turning_radii))
         if not radii or len(set(radii)) != len(radii) \
                 or not all(math.isfinite(r) and r > 0 for r in radii):
-            _fail(type(self).__name__, f"turning_radii must be distinct positive meters, "
-                                       f"got {list(self.turning_radii)}")
+            fail(type(self).__name__, f"turning_radii must be distinct positive meters, "
+                                      f"got {list(self.turning_radii)}")
         object.__setattr__(self, "turning_radii", tuple(sorted(radii)))
-
-    def to_dict(self) -> dict:
-        return {"tracking": self.tracking.to_dict(), "turning_radii": list(self.turning_radii),
-                "pairs_per_env": self.pairs_per_env}
 
 
 @dataclass(frozen=True)
-class NavigationConfig:
+class NavigationConfig(Config):
     """Table II: closed-loop navigation with rendered depth.
 
     Start/goal pairs are drawn with ``ikap_drake.worlds.sample_start_goal``
@@ -277,33 +251,32 @@ class NavigationConfig:
 
     def __post_init__(self):
         owner = type(self).__name__
-        if self.protocol not in PROTOCOLS:
-            _fail(owner, f"protocol must be one of {list(PROTOCOLS)}, got {self.protocol!r}")
-        _check_positive(owner, bin_width=self.bin_width, time_base=self.time_base,
-                        time_factor=self.time_factor)
+        check_choice(owner, "protocol", self.protocol, PROTOCOLS)
+        check_positive(owner, bin_width=self.bin_width, time_base=self.time_base,
+                       time_factor=self.time_factor)
         if self.max_detour is not None:
-            _check_positive(owner, max_detour=self.max_detour)
+            check_positive(owner, max_detour=self.max_detour)
             if self.max_detour < 1:
-                _fail(owner, f"max_detour must be >= 1 (a path is never shorter than the "
-                             f"straight line), got {self.max_detour!r}")
+                fail(owner, f"max_detour must be >= 1 (a path is never shorter than the "
+                            f"straight line), got {self.max_detour!r}")
         if self.protocol == "v2" and self.max_speed is None:
-            _fail(owner, "protocol v2 scales the time limit by max_speed, which is None")
+            fail(owner, "protocol v2 scales the time limit by max_speed, which is None")
         pairs = tuple((str(env), count) for env, count in dict(self.pairs_per_env).items())
         _check_envs(owner, [env for env, _ in pairs])
         for env, count in pairs:
-            _check_count(owner, f"pairs for {env}", count)
+            check_count(owner, **{f"pairs for {env}": count})
         object.__setattr__(self, "pairs_per_env", pairs)
         object.__setattr__(self, "distance", tuple(map(float, self.distance)))
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
-        _check_count(owner, "worlds_per_env", self.worlds_per_env)
-        _check_positive(owner, max_time=self.max_time, turning_radius=self.turning_radius,
-                        wheelbase=self.wheelbase, planner_period=self.planner_period,
-                        world_size=self.world_size)
-        _check_speed(owner, self.max_speed)
+        check_count(owner, worlds_per_env=self.worlds_per_env)
+        check_positive(owner, max_time=self.max_time, turning_radius=self.turning_radius,
+                       wheelbase=self.wheelbase, planner_period=self.planner_period,
+                       world_size=self.world_size)
+        check_positive(owner, optional=True, max_speed=self.max_speed)
         low, high = self.distance
         if not 0 < low <= high:
-            _fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
-                         f"{self.distance}")
+            fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
+                        f"{self.distance}")
 
     @property
     def envs(self) -> tuple[str, ...]:
@@ -333,22 +306,12 @@ class NavigationConfig:
                                 recovery=self.recovery)
 
     def to_dict(self) -> dict:
-        return {"pairs_per_env": dict(self.pairs_per_env),
-                "worlds_per_env": self.worlds_per_env, "distance": list(self.distance),
-                "max_time": self.max_time, "controllers": list(self.controllers),
-                "turning_radius": self.turning_radius, "wheelbase": self.wheelbase,
-                "max_speed": self.max_speed,
-                "planner_period": self.planner_period, "pid": self.pid.to_dict(),
-                "mpc": self.mpc.to_dict(), "world_size": self.world_size,
-                "recovery": None if self.recovery is None else self.recovery.to_dict(),
-                **({} if self.protocol == "v1" else
-                   {"protocol": self.protocol, "bin_width": self.bin_width,
-                    "max_detour": self.max_detour, "time_base": self.time_base,
-                    "time_factor": self.time_factor})}
+        """Plain data, with ``pairs_per_env`` as a mapping {env: pairs}."""
+        return {**super().to_dict(), "pairs_per_env": dict(self.pairs_per_env)}
 
 
 @dataclass(frozen=True)
-class TransferConfig:
+class TransferConfig(Config):
     """Zero-shot transfer: the (Dubins-trained) planners on the Dubins plant
     and on the bicycle, equal R_min, both controllers.
 
@@ -372,37 +335,31 @@ class TransferConfig:
 
     def __post_init__(self):
         owner = type(self).__name__
-        _check_count(owner, "tracking_pairs_per_env", self.tracking_pairs_per_env)
-        _check_count(owner, "navigation_pairs_per_env", self.navigation_pairs_per_env)
+        check_count(owner, tracking_pairs_per_env=self.tracking_pairs_per_env)
+        check_count(owner, navigation_pairs_per_env=self.navigation_pairs_per_env)
         if self.tracking_pairs_per_env > self.tracking.pairs.pairs_per_env:
-            _fail(owner, f"tracking_pairs_per_env ({self.tracking_pairs_per_env}) exceeds "
-                         f"the tracking pairs per env ({self.tracking.pairs.pairs_per_env})")
+            fail(owner, f"tracking_pairs_per_env ({self.tracking_pairs_per_env}) exceeds "
+                        f"the tracking pairs per env ({self.tracking.pairs.pairs_per_env})")
         fewest = min(count for _, count in self.navigation.pairs_per_env)
         if self.navigation_pairs_per_env > fewest:
-            _fail(owner, f"navigation_pairs_per_env ({self.navigation_pairs_per_env}) exceeds "
-                         f"the fewest navigation pairs of an env ({fewest})")
+            fail(owner, f"navigation_pairs_per_env ({self.navigation_pairs_per_env}) exceeds "
+                        f"the fewest navigation pairs of an env ({fewest})")
         if (self.tracking.turning_radius, self.tracking.max_speed) != \
                 (self.navigation.turning_radius, self.navigation.max_speed):
-            _fail(owner, "the tracking and navigation turning radii and speed limits must "
-                         "be equal")
+            fail(owner, "the tracking and navigation turning radii and speed limits must "
+                        "be equal")
         plants = tuple(self.plants)
         if not plants or any(p not in ("dubins", "bicycle") for p in plants):
-            _fail(owner, f"plants must be among ['dubins', 'bicycle'], got {list(plants)}")
+            fail(owner, f"plants must be among ['dubins', 'bicycle'], got {list(plants)}")
         object.__setattr__(self, "plants", plants)
 
     @property
     def controllers(self) -> tuple[str, ...]:
         return CONTROLLERS
 
-    def to_dict(self) -> dict:
-        return {"tracking": self.tracking.to_dict(), "navigation": self.navigation.to_dict(),
-                "tracking_pairs_per_env": self.tracking_pairs_per_env,
-                "navigation_pairs_per_env": self.navigation_pairs_per_env,
-                "plants": list(self.plants)}
-
 
 @dataclass(frozen=True)
-class QualitativeConfig:
+class QualitativeConfig(Config):
     """The paper's Fig. 5 cases, in hand-made worlds.
 
     - ``star``: an open field; the goals are the vertices of a regular
@@ -441,15 +398,15 @@ class QualitativeConfig:
 
     def __post_init__(self):
         owner = type(self).__name__
-        _check_positive(owner, star_radius=self.star_radius,
-                        uturn_distance=self.uturn_distance, max_time=self.max_time,
-                        turning_radius=self.turning_radius, wheelbase=self.wheelbase,
-                        planner_period=self.planner_period)
-        _check_speed(owner, self.max_speed)
-        _check_count(owner, "star_points", self.star_points, 5)
+        check_positive(owner, star_radius=self.star_radius,
+                       uturn_distance=self.uturn_distance, max_time=self.max_time,
+                       turning_radius=self.turning_radius, wheelbase=self.wheelbase,
+                       planner_period=self.planner_period)
+        check_positive(owner, optional=True, max_speed=self.max_speed)
+        check_count(owner, minimum=5, star_points=self.star_points)
         if self.star_points % 2 == 0:
-            _fail(owner, f"star_points must be odd (a star drawn in one stroke), got "
-                         f"{self.star_points}")
+            fail(owner, f"star_points must be odd (a star drawn in one stroke), got "
+                        f"{self.star_points}")
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
 
     def plant(self) -> PlantConfig:
@@ -459,14 +416,6 @@ class QualitativeConfig:
         return ClosedLoopConfig(controller=controller, plant=self.plant(), pid=self.pid,
                                 mpc=self.mpc, planner_period=self.planner_period,
                                 recovery=self.recovery)
-
-    def to_dict(self) -> dict:
-        data = {name: getattr(self, name) for name in
-                ("star_radius", "star_points", "uturn_distance", "max_time", "turning_radius",
-                 "wheelbase", "max_speed", "planner_period")}
-        return {**data, "controllers": list(self.controllers), "pid": self.pid.to_dict(),
-                "mpc": self.mpc.to_dict(),
-                "recovery": None if self.recovery is None else self.recovery.to_dict()}
 
 
 def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | None = None,
@@ -503,10 +452,10 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
     envs = _check_envs("default_configs", envs)
     if tracking_pairs is None:
         tracking_pairs = (1 if quick else 50) * len(envs)
-    _check_count("default_configs", "tracking_pairs", tracking_pairs, len(envs))
+    check_count("default_configs", minimum=len(envs), tracking_pairs=tracking_pairs)
     if tracking_pairs % len(envs):
-        _fail("default_configs", f"tracking_pairs ({tracking_pairs}) must be a multiple of "
-                                 f"the number of envs ({len(envs)})")
+        fail("default_configs", f"tracking_pairs ({tracking_pairs}) must be a multiple of "
+                                f"the number of envs ({len(envs)})")
     per_env = tracking_pairs // len(envs)
     pairs = TrackingPairsConfig(envs=envs, pairs_per_env=per_env,
                                 worlds_per_env=1 if quick else min(5, per_env),

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import typing
 from dataclasses import dataclass
+
+from ikap_drake.configs import Config
 
 __all__ = ["PRESETS", "PlannerConfig", "preset"]
 
@@ -15,13 +16,13 @@ KEYPOINT_PRIORS = ("none", "goal_line")
 
 
 @dataclass(frozen=True)
-class PlannerConfig:
+class PlannerConfig(Config):
     """Everything that fixes a planner network's layout and its depth input.
 
     The defaults are the ``paper`` preset: the iPlanner/iKap network (a
     ResNet-18 layout without BatchNorm, 3x360x640 input, a 512 x 12 x 20
     feature map, i.e. the paper's C = 512, M = 240). Sequences are tuples;
-    JSON lists are converted back by :meth:`from_dict`.
+    lists are converted back by ``from_dict``.
     """
 
     # Depth input and preprocessing (see ikap_drake.planning._depth).
@@ -149,37 +150,6 @@ class PlannerConfig:
         for kernel, padding in zip(self.head_kernels, self.head_paddings):
             h, w = _conv_size(h, kernel, 1, padding), _conv_size(w, kernel, 1, padding)
         return self.head_channels[-1], h, w
-
-    def to_dict(self) -> dict:
-        """A JSON-ready dict (tuples become lists)."""
-        return {name: list(value) if isinstance(value, tuple) else value
-                for name, value in dataclasses.asdict(self).items()}
-
-    @classmethod
-    def from_dict(cls, values: dict) -> "PlannerConfig":
-        """Builds a config from :meth:`to_dict` output; missing fields take the
-        defaults, unknown fields raise ValueError."""
-        if not isinstance(values, dict):
-            raise ValueError(f"a PlannerConfig needs a dict, got {type(values).__name__}")
-        valid = [field.name for field in dataclasses.fields(cls)]
-        unknown = sorted(set(values) - set(valid))
-        if unknown:
-            raise ValueError(f"unknown PlannerConfig field(s) {unknown}; valid fields: "
-                             f"{', '.join(valid)}")
-        return cls(**values)
-
-    def to_json(self) -> str:
-        """The config as a JSON object string."""
-        return json.dumps(self.to_dict(), indent=2)
-
-    @classmethod
-    def from_json(cls, text: str) -> "PlannerConfig":
-        """Inverse of :meth:`to_json`."""
-        try:
-            values = json.loads(text)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"PlannerConfig JSON is not valid JSON: {error}") from None
-        return cls.from_dict(values)
 
 
 def _conv_size(size: int, kernel: int, stride: int, padding: int) -> int:

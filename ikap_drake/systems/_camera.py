@@ -27,7 +27,7 @@ so a positive pitch tilts the optical axis down.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.geometry import (ClippingRange, Cylinder, DepthRange, DepthRenderCamera, FrameId,
@@ -38,6 +38,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
+from ikap_drake.configs import Config
 from ikap_drake.systems._pose_source import VehiclePoseSource
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, World, WorldGeometry,
                                perception_instances, register_world)
@@ -49,7 +50,7 @@ _NEAR_CLIP = 0.01
 
 
 @dataclass(frozen=True)
-class DepthCameraConfig:
+class DepthCameraConfig(Config):
     """A pinhole depth camera, D435i-like by default (87 deg HFOV, 16:9,
     0.1-10 m), at the training resolution 160x90 (``width=640, height=360``
     is the paper's).
@@ -133,9 +134,6 @@ class DepthCameraConfig:
                                 ClippingRange(near, 1.5 * self.depth_max), RigidTransform())
         return DepthRenderCamera(core, DepthRange(self.depth_min, self.depth_max))
 
-    def to_dict(self) -> dict:
-        return asdict(self)
-
     def describe(self) -> dict:
         """The settings plus the derived model: intrinsics and X_BC (4x4)."""
         cx, cy = self.principal_point
@@ -143,13 +141,12 @@ class DepthCameraConfig:
                 "cx": cx, "cy": cy, "X_BC": self.X_BC().GetAsMatrix4().tolist()}
 
     @classmethod
-    def from_dict(cls, data: dict) -> "DepthCameraConfig":
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - names - {"fx", "fy", "cx", "cy", "X_BC"})
-        if unknown:
-            raise ValueError(f"DepthCameraConfig: unknown fields {unknown}; valid: "
-                             f"{sorted(names)}")
-        return cls(**{k: v for k, v in data.items() if k in names})
+    def from_dict(cls, data: dict, *, where: str | None = None) -> "DepthCameraConfig":
+        """The config of :meth:`to_dict` or :meth:`describe` output (the
+        derived intrinsics and X_BC are dropped)."""
+        if isinstance(data, dict):
+            data = {k: v for k, v in data.items() if k not in ("fx", "fy", "cx", "cy", "X_BC")}
+        return super().from_dict(data, where=where)
 
 
 @dataclass(frozen=True)

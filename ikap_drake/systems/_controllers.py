@@ -20,15 +20,15 @@ With an empty reference (no plan yet) both output zero actuation.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 
-from ikap_drake._validation import check_non_negative as _check_non_negative
-from ikap_drake._validation import check_positive as _check_positive
+from ikap_drake._validation import check_choice, check_count, check_non_negative, check_positive
+from ikap_drake.configs import Config
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.paths import ReferencePath, point_at_arc_length, project_onto_path
@@ -89,7 +89,7 @@ class _Tracker(LeafSystem):
 
 
 @dataclass(frozen=True)
-class PidTrackerConfig:
+class PidTrackerConfig(Config):
     """Gains of :class:`PidTracker`.
 
     Args:
@@ -117,15 +117,11 @@ class PidTrackerConfig:
     max_speed: float | None = None
 
     def __post_init__(self):
-        _check_positive("PidTrackerConfig", period=self.period,
-                        lookahead_distance=self.lookahead_distance)
-        if self.max_speed is not None:
-            _check_positive("PidTrackerConfig", max_speed=self.max_speed)
-        _check_non_negative("PidTrackerConfig", kp=self.kp, ki=self.ki, kd=self.kd,
-                            integral_limit=self.integral_limit, speed_gain=self.speed_gain)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+        owner = "PidTrackerConfig"
+        check_positive(owner, period=self.period, lookahead_distance=self.lookahead_distance)
+        check_positive(owner, optional=True, max_speed=self.max_speed)
+        check_non_negative(owner, kp=self.kp, ki=self.ki, kd=self.kd,
+                           integral_limit=self.integral_limit, speed_gain=self.speed_gain)
 
 
 class PidTracker(_Tracker):
@@ -201,7 +197,7 @@ class PidTracker(_Tracker):
 
 
 @dataclass(frozen=True)
-class MpcTrackerConfig:
+class MpcTrackerConfig(Config):
     """Settings of :class:`MpcTracker`.
 
     Args:
@@ -233,23 +229,15 @@ class MpcTrackerConfig:
     tolerance: float = 1e-3
 
     def __post_init__(self):
-        _check_positive("MpcTrackerConfig", period=self.period, dt=self.dt,
-                        tolerance=self.tolerance)
-        if self.hessian not in ("newton", "gauss-newton"):
-            raise ValueError(f"MpcTrackerConfig: hessian must be 'newton' or 'gauss-newton', "
-                             f"got {self.hessian!r}")
-        for name in ("horizon", "iterations_per_step", "first_solve_iterations"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"MpcTrackerConfig: {name} must be an integer >= 1, "
-                                 f"got {value!r}")
+        owner = "MpcTrackerConfig"
+        check_positive(owner, period=self.period, dt=self.dt, tolerance=self.tolerance)
+        check_choice(owner, "hessian", self.hessian, ("newton", "gauss-newton"))
+        check_count(owner, horizon=self.horizon, iterations_per_step=self.iterations_per_step,
+                    first_solve_iterations=self.first_solve_iterations)
         for name in ("Q", "R", "Q_terminal"):
             value = getattr(self, name)
             if value is not None:
                 object.__setattr__(self, name, tuple(float(x) for x in value))
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class MpcTracker(_Tracker):

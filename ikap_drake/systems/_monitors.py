@@ -37,13 +37,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 from pydrake.common.value import Value
 from pydrake.geometry import QueryObject
 from pydrake.systems.framework import EventStatus, LeafSystem
 
+from ikap_drake.configs import Config
 from ikap_drake.paths import ReferencePath
 from ikap_drake.worlds import DEFAULT_ROBOT_RADIUS, Esdf
 
@@ -81,7 +82,7 @@ _DEADLOCK_SAMPLE_PERIOD = 0.5
 
 
 @dataclass(frozen=True)
-class MonitorConfig:
+class MonitorConfig(Config):
     """Thresholds of :class:`EpisodeMonitor` (see the module docstring).
 
     Args:
@@ -124,9 +125,6 @@ class MonitorConfig:
                     or not (math.isfinite(value) and value > 0):
                 raise ValueError(f"MonitorConfig: {name} must be a positive number"
                                  f"{' or None' if optional else ''}, got {value!r}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 class _Plans(tuple):

@@ -33,7 +33,7 @@ monitor's deadlock window decides when it counts as a deadlock.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -43,6 +43,7 @@ from pydrake.common.value import Value
 from pydrake.systems.framework import LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
+from ikap_drake.configs import Config
 from ikap_drake.paths import ReferencePath, point_at_arc_length, project_onto_path
 from ikap_drake.planning import Planner
 from ikap_drake.poses import compose, relative
@@ -55,7 +56,7 @@ __all__ = ["OraclePlanner", "PlannerSystem", "RecoveryConfig", "ScriptedPlanner"
 
 
 @dataclass(frozen=True)
-class RecoveryConfig:
+class RecoveryConfig(Config):
     """What a planner does while it predicts a collision (module docstring).
 
     The threshold was chosen on dev worlds (Table II pairs, 5 per env): with
@@ -91,9 +92,6 @@ class RecoveryConfig:
                     or not math.isfinite(value) or not ok:
                 raise ValueError(f"{owner}: {name} must be a number {valid[name]}, "
                                  f"got {value!r}")
-
-    def to_dict(self) -> dict:
-        return asdict(self)
 
 
 def reverse_arc(num_poses: int, dt: float, distance: float, speed: float,

@@ -38,12 +38,10 @@ import shlex
 import sys
 import textwrap
 import typing
-from pathlib import Path
-
-import yaml
 
 from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
                                   torch_device)
+from ikap_drake.configs import read_data
 from ikap_drake.planning import PRESETS, PlannerConfig
 from ikap_drake.training._config import PLANNERS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
@@ -79,7 +77,7 @@ def _parser() -> argparse.ArgumentParser:
          "no MPC", choices=PLANNERS)
     flag("preset", "network preset", choices=tuple(PRESETS))
     add("--config", metavar="FILE", type=_config,
-        help="JSON object of TrainConfig fields, a file or inline, or a .yaml/.yml file "
+        help="TrainConfig fields: a .json file, a YAML file or a JSON object inline "
              "(see --list-fields); the flags and --set override it")
     flag("data", "dataset made by `python -m ikap_drake.data generate`",
          none="the embedded default dataset, generated into the cache once", metavar="DIR")
@@ -195,39 +193,22 @@ def _assignment(text: str) -> tuple[str, object]:
     return name, list(value) if isinstance(value, tuple) and "." in name else value
 
 
-class _YamlLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that reads ``3e-4`` as a number, as JSON does (PyYAML's
-    YAML 1.1 rules read a float without a dot as a string)."""
-
-
-_YamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"[-+]?(\d+\.?\d*|\.\d+)[eE][-+]?\d+$"),
-    list("-+.0123456789"))
-
-
 def _config(text: str) -> TrainConfig:
-    """``--config``: a JSON or YAML (.yaml/.yml) file, or a JSON object given inline."""
+    """``--config``: a JSON or YAML file, or a JSON object given inline."""
     inline = text.lstrip().startswith("{")
-    is_yaml = not inline and Path(text).suffix.lower() in (".yaml", ".yml")
-    source = "the inline config" if inline else f"config file {text}"
     try:
-        try:
-            raw = text if inline else Path(text).read_text()
-        except (OSError, UnicodeDecodeError) as error:
-            raise ValueError(f"cannot read {source}: "
-                             f"{getattr(error, 'strerror', None) or error}") from None
-        try:
-            data = yaml.load(raw, Loader=_YamlLoader) if is_yaml else json.loads(raw)
-        except json.JSONDecodeError as error:
-            raise ValueError(f"{source} is not valid JSON: {error}") from None
-        except yaml.YAMLError as error:
-            message = " ".join(str(error).split())
-            raise ValueError(f"{source} is not valid YAML: {message}") from None
+        if inline:
+            try:
+                data = json.loads(text)
+            except json.JSONDecodeError as error:
+                raise ValueError(f"the inline config is not valid JSON: {error}") from None
+        else:
+            data = read_data(text)
         if isinstance(data, dict) and not isinstance(data.get("network", {}), dict):
             raise ValueError(f"network must be an object of PlannerConfig fields, got "
                              f"{data['network']!r}")
         return TrainConfig.from_dict(data)
-    except (TypeError, ValueError) as error:  # a field of the wrong type: TypeError
+    except ValueError as error:
         raise argparse.ArgumentTypeError(f"{error} (expected a JSON or YAML object of "
                                          f"TrainConfig fields, e.g. '{{\"network\": "
                                          f"{{\"num_keypoints\": 4}}}}')") from None

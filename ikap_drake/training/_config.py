@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-import dataclasses
-import json
-import math
 import os
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ikap_drake._validation import (check_choice, check_count, check_non_negative,
+                                    check_positive, fail)
+from ikap_drake.configs import Config
 from ikap_drake.planning import PRESETS, PlannerConfig, preset
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 
@@ -20,7 +19,7 @@ GOAL_TERMS = ("paper", "blocked")
 
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(Config):
     """Everything that determines a training run (serialised with its results).
 
     ``planner="ikap"`` trains through the differentiable MPC (the paper's
@@ -125,46 +124,35 @@ class TrainConfig:
     """A path point closer than this to an obstacle is a collision, meters."""
 
     def __post_init__(self):
-        def fail(message):
-            raise ValueError(f"TrainConfig: {message}")
-
-        if self.planner not in PLANNERS:
-            fail(f"planner must be one of {', '.join(PLANNERS)}, got {self.planner!r}")
-        if self.preset not in PRESETS:
-            fail(f"preset must be one of {', '.join(PRESETS)}, got {self.preset!r}")
+        owner = "TrainConfig"
+        check_choice(owner, "planner", self.planner, PLANNERS)
+        check_choice(owner, "preset", self.preset, tuple(PRESETS))
         preset(self.preset, **self.network)  # validates the overrides
-        for name in ("epochs", "batch_size", "horizon", "mpc_iterations", "val_items",
-                     "data_frames_per_env", "data_worlds_per_env"):
-            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
-                fail(f"{name} must be an integer >= 1, got {getattr(self, name)!r}")
-        if self.max_steps is not None and not (isinstance(self.max_steps, int)
-                                               and self.max_steps >= 1):
-            fail(f"max_steps must be an integer >= 1 or None, got {self.max_steps!r}")
-        for name in ("lr", "dt", "turning_radius", "safety_distance", "robot_radius",
-                     "checkpoint_seconds", "data_free_goal_fov_deg"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-                fail(f"{name} must be a positive number, got {value!r}")
-        for name in ("weight_decay", "grad_clip", "alpha", "beta", "gamma", "gamma_goal",
-                     "gamma_straight", "gamma_tracking", "warmup_steps", "workers"):
-            value = getattr(self, name)
-            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
-                fail(f"{name} must be a non-negative number, got {value!r}")
+        check_count(owner, epochs=self.epochs, batch_size=self.batch_size, horizon=self.horizon,
+                    mpc_iterations=self.mpc_iterations, val_items=self.val_items,
+                    data_frames_per_env=self.data_frames_per_env,
+                    data_worlds_per_env=self.data_worlds_per_env)
+        check_count(owner, optional=True, max_steps=self.max_steps, threads=self.threads)
+        check_positive(owner, lr=self.lr, dt=self.dt, turning_radius=self.turning_radius,
+                       safety_distance=self.safety_distance, robot_radius=self.robot_radius,
+                       checkpoint_seconds=self.checkpoint_seconds,
+                       data_free_goal_fov_deg=self.data_free_goal_fov_deg)
+        check_non_negative(owner, weight_decay=self.weight_decay, grad_clip=self.grad_clip,
+                           alpha=self.alpha, beta=self.beta, gamma=self.gamma,
+                           gamma_goal=self.gamma_goal, gamma_straight=self.gamma_straight,
+                           gamma_tracking=self.gamma_tracking, warmup_steps=self.warmup_steps,
+                           workers=self.workers)
         if not 0 < self.val_fraction < 1:
-            fail(f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
-        if self.goal_term not in GOAL_TERMS:
-            fail(f"goal_term must be one of {', '.join(GOAL_TERMS)}, got {self.goal_term!r}")
+            fail(owner, f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
+        check_choice(owner, "goal_term", self.goal_term, GOAL_TERMS)
         if not (isinstance(self.blocked_goal_scale, (int, float))
                 and 0 <= self.blocked_goal_scale <= 1):
-            fail(f"blocked_goal_scale must lie in [0, 1], got {self.blocked_goal_scale!r}")
+            fail(owner, f"blocked_goal_scale must lie in [0, 1], got {self.blocked_goal_scale!r}")
         try:
             self.profile
         except ValueError as error:
-            fail(str(error))
-        if self.mpc_hessian not in ("newton", "gauss-newton"):
-            fail(f"mpc_hessian must be 'newton' or 'gauss-newton', got {self.mpc_hessian!r}")
-        if self.threads is not None and not (isinstance(self.threads, int) and self.threads >= 1):
-            fail(f"threads must be an integer >= 1 or None, got {self.threads!r}")
+            fail(owner, str(error))
+        check_choice(owner, "mpc_hessian", self.mpc_hessian, ("newton", "gauss-newton"))
 
     @property
     def profile(self) -> RobotProfile:
@@ -183,38 +171,6 @@ class TrainConfig:
     def run_dir(self) -> Path:
         return Path(self.out if self.out is not None
                     else Path("runs") / f"{self.planner}__{self.preset}__s{self.seed}")
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict) -> "TrainConfig":
-        """Builds a config from plain data (e.g. JSON); unknown keys are an error."""
-        if not isinstance(data, dict):
-            raise ValueError(f"TrainConfig: expected a JSON object, got {type(data).__name__}")
-        names = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - names)
-        if unknown:
-            raise ValueError(f"TrainConfig: unknown field(s) {', '.join(unknown)}; valid "
-                             f"fields: {', '.join(sorted(names))}")
-        hints = typing.get_type_hints(cls)
-        values = {k: tuple(v) if isinstance(v, list) and "tuple" in str(hints[k]) else v
-                  for k, v in data.items()}
-        return cls(**values)
-
-    @classmethod
-    def from_json_file(cls, path: str | os.PathLike) -> "TrainConfig":
-        try:
-            text = Path(path).read_text()
-        except OSError as error:
-            raise ValueError(f"cannot read config file {path}: {error.strerror}") from None
-        try:
-            return cls.from_dict(json.loads(text))
-        except json.JSONDecodeError as error:
-            raise ValueError(f"config file {path} is not valid JSON: {error}") from None
-
-    def replace(self, **changes) -> "TrainConfig":
-        return dataclasses.replace(self, **changes)
 
 
 def default_data_dir(config: TrainConfig) -> Path:
