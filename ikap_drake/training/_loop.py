@@ -3,7 +3,8 @@
 Run directory layout (all files written atomically, temp + rename)::
 
     <run>/config.json        the TrainConfig of the run
-    <run>/checkpoint.pt      latest training state (see below): after steps
+    <run>/checkpoint.pt      latest training state (a RunState, see
+                             ikap_drake.training._state): after steps
                              1, 2, 4, 8, ... (powers of two), then every
                              ``checkpoint_seconds`` and after every epoch
     <run>/planner.pt         the best planner so far (lowest validation U), a
@@ -12,16 +13,6 @@ Run directory layout (all files written atomically, temp + rename)::
                              and the validation metrics
     <run>/loss_curves.png    the same, plotted
     <run>/summary.md, summary.json   the final figures and the command
-
-``checkpoint.pt`` is a dict of plain data and tensors, loaded with
-``torch.load(weights_only=True)``: ``format``, ``version``, ``config`` (the
-TrainConfig as a dict), ``model_args`` (the PlannerConfig as a dict),
-``state_dict``, ``optimizer``, ``scheduler``, ``step``, ``epoch``,
-``batch_in_epoch``, ``epoch_sums``, ``best_val``, ``history``, ``elapsed``
-and ``sha256``, the :func:`~ikap_drake._files.tensor_digest` of all the rest,
-checked on load (version 1 files, from before the digest, load unchecked).
-Resuming rebuilds the network from ``model_args``, loads the weights and
-continues with the same item order.
 """
 
 from __future__ import annotations
@@ -29,40 +20,28 @@ from __future__ import annotations
 import csv
 import io
 import json
-import math
 import os
 import time
-from pathlib import Path
 
 import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ikap_drake._files import (load_weights_only, remove_stale_temporaries, tensor_digest,
-                               write_atomic)
+from ikap_drake._files import remove_stale_temporaries, write_atomic
 from ikap_drake.mpc import MAX_REFERENCE
 from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
-from ikap_drake.planning import Planner, PlannerConfig, PlannerNetwork, save_planner
+from ikap_drake.planning import Planner, save_planner
 from ikap_drake.training._config import TrainConfig, default_data_dir
 from ikap_drake.training._objective import TERMS, VALIDATION_METRICS, UpperLevelObjective
+from ikap_drake.training._state import CheckpointError, RunState, check_resume, load_checkpoint
 
 __all__ = ["CheckpointError", "TrainingDiverged", "load_checkpoint", "train"]
 
-CHECKPOINT_FORMAT = "ikap_drake.training"
-CHECKPOINT_VERSION = 2
-_UNCHECKED_VERSIONS = (1,)  # written before checkpoints carried a digest
-# Config fields that may change when a run is resumed; all others must match.
 # Where a training step's wall time goes: loading the batch, the planner
 # network, the MPC solve (iKap only), the other cost terms, and the backward
 # pass with the optimiser step.
 STEP_PHASES = ("data", "network", "mpc", "costs", "backward")
-_RESUMABLE_CHANGES = {"epochs", "max_steps", "device", "workers", "threads",
-                      "checkpoint_seconds", "out"}
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be read or does not fit the run."""
 
 
 class TrainingDiverged(RuntimeError):
@@ -76,48 +55,10 @@ def _finite_plan(plan) -> bool:
         and bool(plan.reference.abs().max() <= MAX_REFERENCE)
 
 
-def _save_torch(path: Path, obj) -> None:
-    buffer = io.BytesIO()
-    torch.save(obj, buffer)
-    write_atomic(path, buffer.getvalue())
-
-
-def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Reads a training checkpoint (``weights_only=True``) and checks its format.
-
-    Raises:
-        CheckpointError: missing, truncated, corrupted or foreign files.
-    """
-    path = Path(path)
-    try:
-        checkpoint = load_weights_only(path)
-    except FileNotFoundError:
-        raise CheckpointError(f"no checkpoint at {path}") from None
-    except OSError as error:
-        raise CheckpointError(f"cannot read the checkpoint {path}: "
-                              f"{error.strerror or error}") from None
-    except ValueError as error:
-        raise CheckpointError(f"{path} is not a readable training checkpoint (truncated or "
-                              f"corrupted?): {error}") from None
-    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise CheckpointError(f"{path} is not an ikap_drake training checkpoint")
-    version = checkpoint.get("version")
-    if version not in (CHECKPOINT_VERSION, *_UNCHECKED_VERSIONS):
-        raise CheckpointError(f"{path} has checkpoint version {version!r}; this ikap_drake "
-                              f"reads versions {CHECKPOINT_VERSION} and "
-                              f"{', '.join(map(str, _UNCHECKED_VERSIONS))}")
-    if version == CHECKPOINT_VERSION:
-        stored = checkpoint.pop("sha256", None)
-        if stored != tensor_digest(checkpoint):
-            raise CheckpointError(f"{path} is damaged: its contents do not match the "
-                                  f"SHA-256 digest stored in it (resume from a backup or "
-                                  f"start afresh with another --out)")
-    missing = {"config", "model_args", "state_dict", "optimizer", "scheduler", "step",
-               "epoch", "batch_in_epoch", "epoch_sums", "best_val", "history",
-               "elapsed"} - set(checkpoint)
-    if missing:
-        raise CheckpointError(f"{path} lacks {', '.join(sorted(missing))}")
-    return checkpoint
+def _diverged(what: str, config: TrainConfig) -> TrainingDiverged:
+    return TrainingDiverged(f"{what}; the last good checkpoint is "
+                            f"{config.run_dir / 'checkpoint.pt'} (resume it with --resume, "
+                            "e.g. with a lower --lr)")
 
 
 class _Distributed:
@@ -146,22 +87,46 @@ class _Distributed:
             dist.destroy_process_group()
 
 
-def _lap(phases: dict, name: str, tick: float, device: torch.device) -> float:
-    """Adds the wall time since ``tick`` to ``phases[name]`` (after the
-    device's queued work) and returns the new tick."""
-    if device.type == "cuda":
-        torch.cuda.synchronize(device)
-    now = time.perf_counter()
-    phases[name] += now - tick
-    return now
+class _PhaseTimer:
+    """Wall seconds of this process's steps per :data:`STEP_PHASES` entry,
+    each lap timed after the device's queued work."""
+
+    def __init__(self, device: torch.device):
+        self.device = device
+        self.seconds = dict.fromkeys(STEP_PHASES, 0.0)
+        self.tick = time.perf_counter()
+
+    def start(self) -> None:
+        self.tick = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        """Adds the time since the last lap or start to ``seconds[name]``."""
+        if self.device.type == "cuda":
+            torch.cuda.synchronize(self.device)
+        now = time.perf_counter()
+        self.seconds[name] += now - self.tick
+        self.tick = now
 
 
-def _lr_factor(step: int, warmup: int, total: int) -> float:
-    """Linear warm-up, then cosine decay to 5 % of the peak."""
-    if step < warmup:
-        return (step + 1) / warmup
-    progress = min(1.0, (step - warmup) / max(1, total - warmup))
-    return 0.05 + 0.95 * 0.5 * (1 + math.cos(math.pi * progress))
+class _Checkpoints:
+    """Writes ``<run>/checkpoint.pt`` (on the master) when asked and after
+    steps 1, 2, 4, 8, ... or ``checkpoint_seconds`` after the last one."""
+
+    def __init__(self, config: TrainConfig, ddp: _Distributed):
+        self.path, self.config, self.master = config.run_dir / "checkpoint.pt", config, ddp.master
+        self.last = time.perf_counter()
+
+    def save(self, state: RunState) -> None:
+        if self.master:
+            state.save(self.path, self.config)
+        self.last = time.perf_counter()
+
+    def after_step(self, state: RunState) -> None:
+        # Early steps are cheap to lose but a run killed before its first
+        # timed checkpoint would lose everything: steps 1, 2, 4, ... too.
+        if state.step & (state.step - 1) == 0 or \
+                time.perf_counter() - self.last > self.config.checkpoint_seconds:
+            self.save(state)
 
 
 def _to_device(batch: dict, device: torch.device) -> dict:
@@ -184,16 +149,64 @@ def _dataset(config: TrainConfig, ddp: _Distributed, progress: bool) -> Navigati
     return NavigationDataset(root)
 
 
-def _check_resume(saved: dict, config: TrainConfig) -> None:
-    current = config.to_dict()
-    stored = TrainConfig.from_dict(saved).to_dict()
-    different = sorted(k for k in current if k not in _RESUMABLE_CHANGES
-                       and current[k] != stored[k])
-    if different:
-        raise CheckpointError("the checkpoint was made with a different configuration (" +
-                              ", ".join(f"{k}: {stored[k]!r} there, {current[k]!r} now"
-                                        for k in different) +
-                              "); resume with the same settings or pick another --out")
+def _open_run(config: TrainConfig, ddp: _Distributed, resume: bool) -> dict | None:
+    """Checks the run directory, writes its config.json (on the master) and
+    returns the checkpoint to resume, ``None`` for a fresh run."""
+    run_dir = config.run_dir
+    checkpoint = None
+    if resume:
+        checkpoint = load_checkpoint(run_dir / "checkpoint.pt")
+        check_resume(checkpoint, config)
+    elif (run_dir / "checkpoint.pt").exists():
+        raise ValueError(f"{run_dir} already holds a run; pass --resume to continue it or "
+                         "choose another --out")
+    if ddp.master:
+        try:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            remove_stale_temporaries(run_dir)  # of writes cut short by a kill -9
+            write_atomic(run_dir / "config.json",
+                          json.dumps(config.to_dict(), indent=2).encode())
+        except OSError as error:
+            raise ValueError(f"cannot write the run directory {run_dir}: "
+                             f"{error.strerror}") from None
+    return checkpoint
+
+
+def _split(dataset: NavigationDataset, config: TrainConfig):
+    """Training and validation item indices, (N,) each: split by world, the
+    validation items a seeded draw of at most ``val_items``."""
+    train_items, val_items = split_by_world(dataset, val_fraction=config.val_fraction,
+                                            seed=config.data_seed)
+    val_items = val_items[torch.randperm(len(val_items), generator=torch.Generator()
+                                         .manual_seed(config.data_seed))[:config.val_items]
+                          .numpy()]
+    return train_items, val_items
+
+
+def _schedule(config: TrainConfig, ddp: _Distributed, train_count: int) -> tuple[int, int]:
+    """(batches per epoch, total steps) for ``train_count`` training items."""
+    if config.batch_size % ddp.world_size:
+        raise ValueError(f"batch_size {config.batch_size} must be a multiple of the "
+                         f"{ddp.world_size} processes")
+    batches_per_epoch = train_count // config.batch_size
+    if batches_per_epoch < 1:
+        raise ValueError(f"only {train_count} training items for batch_size "
+                         f"{config.batch_size}; generate more data or lower --batch-size")
+    total_steps = config.epochs * batches_per_epoch
+    if config.max_steps is not None:
+        total_steps = min(total_steps, config.max_steps)
+    return batches_per_epoch, total_steps
+
+
+def _epoch_batches(train_items, state: RunState, batches_per_epoch: int, config: TrainConfig,
+                   ddp: _Distributed) -> list[list[int]]:
+    """This process's share of the batches of ``state.epoch`` from
+    ``state.batch_in_epoch`` on, in the epoch's seeded order."""
+    order = torch.randperm(len(train_items), generator=torch.Generator().manual_seed(
+        config.seed * 100_003 + state.epoch))
+    return [train_items[order[i * config.batch_size:(i + 1) * config.batch_size]]
+            [ddp.rank::ddp.world_size].tolist()
+            for i in range(state.batch_in_epoch, batches_per_epoch)]
 
 
 def _write_logs(run_dir: Path, history: list[dict]) -> None:
@@ -248,6 +261,76 @@ def _validate(planner, objective, dataset, indices, config, device) -> dict[str,
     return {name: total / len(indices) for name, total in sums.items()}
 
 
+def _record_epoch(state: RunState, planner, objective, dataset, val_items, config: TrainConfig,
+                  device: torch.device) -> None:
+    """Validates, appends the epoch's metrics row to ``state.history``,
+    rewrites the logs and saves planner.pt on a new best validation U."""
+    row = {"epoch": state.epoch, "step": state.step, "lr": state.scheduler.get_last_lr()[0],
+           "seconds": state.seconds()}
+    row.update({f"train_{t}": state.epoch_sums[t] / max(1, state.batch_in_epoch)
+                for t in TERMS})
+    row.update(_validate(planner, objective, dataset, val_items, config, device))
+    state.history.append(row)
+    _write_logs(config.run_dir, state.history)
+    if row["val_total"] < state.best_val:
+        state.best_val = row["val_total"]
+        save_planner(config.run_dir / "planner.pt", planner, kind=config.planner,
+                     metadata={"config": config.to_dict(), "epoch": state.epoch,
+                               "step": state.step, "validation": row})
+
+
+def _train_step(state: RunState, model, objective, batch: dict, config: TrainConfig,
+                timer: _PhaseTimer) -> torch.Tensor:
+    """One optimisation step on ``batch`` (on the device); returns this
+    process's batch mean of each of :data:`TERMS`, shape (len(TERMS),)."""
+    plan = model(batch["depth"], batch["goal_B"])
+    timer.lap("network")
+    objective.mpc_seconds = 0.0
+    if not _finite_plan(plan):
+        raise _diverged(f"non-finite plan (NaN, inf or beyond {MAX_REFERENCE:g} m) at step "
+                        f"{state.step}", config)
+    terms = objective(plan, batch)
+    timer.lap("costs")
+    timer.seconds["costs"] -= objective.mpc_seconds
+    timer.seconds["mpc"] += objective.mpc_seconds
+    loss = terms["total"].mean()
+    if not torch.isfinite(loss):  # .item() here waits for the device
+        values = ", ".join(f"{k} {v.mean().item():.4g}" for k, v in terms.items())
+        raise _diverged(f"non-finite loss at step {state.step} ({values})", config)
+    state.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    if config.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(state.network.parameters(), config.grad_clip)
+    state.optimizer.step()
+    state.scheduler.step()
+    timer.lap("backward")
+    return torch.stack([terms[t].detach().mean() for t in TERMS])
+
+
+def train_one_epoch(state: RunState, model, objective, loader: DataLoader, *,
+                    config: TrainConfig, ddp: _Distributed, total_steps: int,
+                    checkpoints: _Checkpoints, timer: _PhaseTimer, bar: tqdm) -> None:
+    """A step per batch of ``loader`` (the rest of ``state.epoch``) until
+    ``total_steps``, adding the term means over the processes to
+    ``state.epoch_sums`` and checkpointing by :class:`_Checkpoints`' rule."""
+    device = torch.device(config.device)
+    model.train()
+    timer.start()
+    for batch in loader:
+        batch = _to_device(batch, device)
+        timer.lap("data")
+        means = ddp.mean(_train_step(state, model, objective, batch, config, timer))
+        for name, value in zip(TERMS, means.tolist()):
+            state.epoch_sums[name] += value
+        state.step, state.batch_in_epoch = state.step + 1, state.batch_in_epoch + 1
+        bar.update()
+        bar.set_postfix(loss=f"{means[0].item():.3f}", epoch=state.epoch)
+        checkpoints.after_step(state)
+        if state.step >= total_steps:
+            break
+        timer.start()
+
+
 def train(config: TrainConfig, *, resume: bool = False, progress: bool = True,
           command: str | None = None) -> dict:
     """Trains a planner as ``config`` says and returns the summary (a dict).
@@ -274,175 +357,62 @@ def _train(config, ddp, resume, progress, command):
     device = torch.device(config.device)
     if config.threads is not None:
         torch.set_num_threads(config.threads)
-    run_dir = config.run_dir
-    checkpoint_path = run_dir / "checkpoint.pt"
-    checkpoint = None
-    if resume:
-        checkpoint = load_checkpoint(checkpoint_path)
-        _check_resume(checkpoint["config"], config)
-    elif checkpoint_path.exists():
-        raise ValueError(f"{run_dir} already holds a run; pass --resume to continue it or "
-                         "choose another --out")
-    if ddp.master:
-        try:
-            run_dir.mkdir(parents=True, exist_ok=True)
-            remove_stale_temporaries(run_dir)  # of writes cut short by a kill -9
-            write_atomic(run_dir / "config.json",
-                          json.dumps(config.to_dict(), indent=2).encode())
-        except OSError as error:
-            raise ValueError(f"cannot write the run directory {run_dir}: "
-                             f"{error.strerror}") from None
-
+    checkpoint = _open_run(config, ddp, resume)
     dataset = _dataset(config, ddp, progress)
-    train_items, val_items = split_by_world(dataset, val_fraction=config.val_fraction,
-                                            seed=config.data_seed)
-    val_items = val_items[torch.randperm(len(val_items), generator=torch.Generator()
-                                         .manual_seed(config.data_seed))[:config.val_items]
-                          .numpy()]
-    if config.batch_size % ddp.world_size:
-        raise ValueError(f"batch_size {config.batch_size} must be a multiple of the "
-                         f"{ddp.world_size} processes")
-    batches_per_epoch = len(train_items) // config.batch_size
-    if batches_per_epoch < 1:
-        raise ValueError(f"only {len(train_items)} training items for batch_size "
-                         f"{config.batch_size}; generate more data or lower --batch-size")
-    total_steps = config.epochs * batches_per_epoch
-    if config.max_steps is not None:
-        total_steps = min(total_steps, config.max_steps)
+    train_items, val_items = _split(dataset, config)
+    batches_per_epoch, total_steps = _schedule(config, ddp, len(train_items))
 
     torch.manual_seed(config.seed)
-    model_args = config.planner_config
-    if checkpoint is not None:
-        model_args = PlannerConfig.from_dict(checkpoint["model_args"])
-    network = PlannerNetwork(model_args).to(device)
-    planner = Planner(network, kind=config.planner, profile=config.profile)
+    if checkpoint is None:
+        state = RunState.new(config, config.planner_config, total_steps, device)
+    else:
+        state = RunState.from_checkpoint(checkpoint, config, total_steps, device)
+    planner = Planner(state.network, kind=config.planner, profile=config.profile)
     model = planner
     if ddp.enabled:
         model = torch.nn.parallel.DistributedDataParallel(
             planner, device_ids=[device.index] if device.type == "cuda" else None)
     objective = UpperLevelObjective(config).to(device)
-    optimizer = torch.optim.AdamW(network.parameters(), lr=config.lr,
-                                  weight_decay=config.weight_decay)
-    scheduler = torch.optim.lr_scheduler.LambdaLR(
-        optimizer, lambda s: _lr_factor(s, config.warmup_steps, total_steps))
-    step, epoch, batch_in_epoch, best_val, history, elapsed = 0, 0, 0, math.inf, [], 0.0
-    epoch_sums = dict.fromkeys(TERMS, 0.0)
-    if checkpoint is not None:
-        network.load_state_dict(checkpoint["state_dict"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        scheduler.load_state_dict(checkpoint["scheduler"])
-        step, epoch = checkpoint["step"], checkpoint["epoch"]
-        batch_in_epoch, epoch_sums = checkpoint["batch_in_epoch"], checkpoint["epoch_sums"]
-        best_val, history = checkpoint["best_val"], checkpoint["history"]
-        elapsed = checkpoint["elapsed"]
 
-    def save_checkpoint():
-        if ddp.master:
-            state = {
-                "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION,
-                "config": config.to_dict(), "model_args": model_args.to_dict(),
-                "state_dict": network.state_dict(), "optimizer": optimizer.state_dict(),
-                "scheduler": scheduler.state_dict(), "step": step, "epoch": epoch,
-                "batch_in_epoch": batch_in_epoch, "epoch_sums": dict(epoch_sums),
-                "best_val": best_val, "history": history,
-                "elapsed": elapsed + time.perf_counter() - started}
-            _save_torch(checkpoint_path, {**state, "sha256": tensor_digest(state)})
-
-    started = time.perf_counter()
-    last_checkpoint = started
-    phases = dict.fromkeys(STEP_PHASES, 0.0)  # wall seconds of this process's steps
-    bar = tqdm(total=total_steps, initial=step, desc=f"train {config.planner}",
+    checkpoints, timer, first_step = _Checkpoints(config, ddp), _PhaseTimer(device), state.step
+    bar = tqdm(total=total_steps, initial=state.step, desc=f"train {config.planner}",
                disable=not progress, dynamic_ncols=True)
-    samples = 0
-    while epoch < config.epochs and step < total_steps:
-        order = torch.randperm(len(train_items), generator=torch.Generator().manual_seed(
-            config.seed * 100_003 + epoch))
-        batches = [train_items[order[i * config.batch_size:(i + 1) * config.batch_size]]
-                   [ddp.rank::ddp.world_size].tolist()
-                   for i in range(batch_in_epoch, batches_per_epoch)]
-        loader = DataLoader(dataset, batch_sampler=batches, num_workers=config.workers)
-        model.train()
-        tick = time.perf_counter()
-        for batch in loader:
-            batch = _to_device(batch, device)
-            tick = _lap(phases, "data", tick, device)
-            plan = model(batch["depth"], batch["goal_B"])
-            tick = _lap(phases, "network", tick, device)
-            objective.mpc_seconds = 0.0
-            if not _finite_plan(plan):
-                raise TrainingDiverged(
-                    f"non-finite plan (NaN, inf or beyond {MAX_REFERENCE:g} m) at step "
-                    f"{step}; the last good checkpoint is {checkpoint_path} (resume it with "
-                    "--resume, e.g. with a lower --lr)")
-            terms = objective(plan, batch)
-            tick = _lap(phases, "costs", tick, device)
-            phases["costs"] -= objective.mpc_seconds
-            phases["mpc"] += objective.mpc_seconds
-            loss = terms["total"].mean()
-            if not torch.isfinite(loss):  # .item() here waits for the device
-                values = ", ".join(f"{k} {v.mean().item():.4g}" for k, v in terms.items())
-                raise TrainingDiverged(
-                    f"non-finite loss at step {step} ({values}); the last good checkpoint "
-                    f"is {checkpoint_path} (resume it with --resume, e.g. with a lower "
-                    "--lr)")
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            if config.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(network.parameters(), config.grad_clip)
-            optimizer.step()
-            scheduler.step()
-            _lap(phases, "backward", tick, device)
-            means = ddp.mean(torch.stack([terms[t].detach().mean() for t in TERMS]))
-            for name, value in zip(TERMS, means.tolist()):
-                epoch_sums[name] += value
-            step, batch_in_epoch = step + 1, batch_in_epoch + 1
-            samples += config.batch_size
-            bar.update()
-            bar.set_postfix(loss=f"{means[0].item():.3f}", epoch=epoch)
-            # Early steps are cheap to lose but a run killed before its first
-            # timed checkpoint would lose everything: steps 1, 2, 4, ... too.
-            if step & (step - 1) == 0 or \
-                    time.perf_counter() - last_checkpoint > config.checkpoint_seconds:
-                save_checkpoint()
-                last_checkpoint = time.perf_counter()
-            if step >= total_steps:
-                break
-            tick = time.perf_counter()
-        finished_epoch = batch_in_epoch == batches_per_epoch
-        if finished_epoch or step >= total_steps:
+    while state.epoch < config.epochs and state.step < total_steps:
+        loader = DataLoader(dataset, num_workers=config.workers, batch_sampler=_epoch_batches(
+            train_items, state, batches_per_epoch, config, ddp))
+        train_one_epoch(state, model, objective, loader, config=config, ddp=ddp,
+                        total_steps=total_steps, checkpoints=checkpoints, timer=timer, bar=bar)
+        finished_epoch = state.batch_in_epoch == batches_per_epoch
+        if finished_epoch or state.step >= total_steps:
             model.eval()
-            row = {"epoch": epoch, "step": step, "lr": scheduler.get_last_lr()[0],
-                   "seconds": elapsed + time.perf_counter() - started}
-            row.update({f"train_{t}": epoch_sums[t] / max(1, batch_in_epoch) for t in TERMS})
             if ddp.master:
-                row.update(_validate(planner, objective, dataset, val_items, config, device))
-                history.append(row)
-                _write_logs(run_dir, history)
-                if row["val_total"] < best_val:
-                    best_val = row["val_total"]
-                    save_planner(run_dir / "planner.pt", planner, kind=config.planner,
-                                 metadata={"config": config.to_dict(), "epoch": epoch,
-                                           "step": step, "validation": row})
+                _record_epoch(state, planner, objective, dataset, val_items, config, device)
         if finished_epoch:
-            epoch, batch_in_epoch = epoch + 1, 0
-            epoch_sums = dict.fromkeys(TERMS, 0.0)
-        save_checkpoint()
-        last_checkpoint = time.perf_counter()
+            state.next_epoch()
+        checkpoints.save(state)
         ddp.barrier()
     bar.close()
-    seconds = elapsed + time.perf_counter() - started
-    summary = {"config": config.to_dict(), "command": command, "steps": step,
-               "epochs_completed": len(history), "seconds": seconds,
-               "samples_per_second": samples / max(1e-9, time.perf_counter() - started),
-               "step_seconds": {name: seconds / max(1, samples // config.batch_size)
-                                for name, seconds in phases.items()},
-               "train_items": int(len(train_items)), "val_items": int(len(val_items)),
-               "val_worlds": sorted({int(w) for w in dataset.item_world_ids[val_items]}),
-               "best_val_total": best_val, "final": history[-1] if history else None}
-    if ddp.master and history:
-        write_atomic(run_dir / "summary.json", json.dumps(summary, indent=2).encode())
-        write_atomic(run_dir / "summary.md", _summary_markdown(summary).encode())
+
+    summary = _summary(config, command, state, state.step - first_step, timer.seconds,
+                       dataset, train_items, val_items)
+    if ddp.master and state.history:
+        write_atomic(config.run_dir / "summary.json", json.dumps(summary, indent=2).encode())
+        write_atomic(config.run_dir / "summary.md", _summary_markdown(summary).encode())
     return summary
+
+
+def _summary(config: TrainConfig, command, state: RunState, steps: int, phases: dict,
+             dataset, train_items, val_items) -> dict:
+    """The run's figures; ``steps`` and ``phases`` (wall seconds) are this session's."""
+    return {"config": config.to_dict(), "command": command, "steps": state.step,
+            "epochs_completed": len(state.history), "seconds": state.seconds(),
+            "samples_per_second": steps * config.batch_size
+            / max(1e-9, time.perf_counter() - state.started),
+            "step_seconds": {name: seconds / max(1, steps) for name, seconds in phases.items()},
+            "train_items": int(len(train_items)), "val_items": int(len(val_items)),
+            "val_worlds": sorted({int(w) for w in dataset.item_world_ids[val_items]}),
+            "best_val_total": state.best_val,
+            "final": state.history[-1] if state.history else None}
 
 
 def _summary_markdown(summary: dict) -> str:
