@@ -9,11 +9,13 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
+from ikap_drake._files import tensor_digest
 from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.planning import Planner, PlannerNetwork, load_planner
 from ikap_drake.training import (CheckpointError, TrainConfig, TrainingDiverged,
                                  UpperLevelObjective, load_checkpoint, train)
 from ikap_drake.training import _loop
+from ikap_drake.training._state import CHECKPOINT_KEYS, RunState
 
 
 @pytest.fixture(scope="module")
@@ -181,6 +183,34 @@ def test_a_resume_removes_the_temporary_files_of_killed_writes(tiny_data, tmp_pa
     train(tiny_config(tiny_data, run, max_steps=2), resume=True, progress=False)
     assert not stale.exists() and load_checkpoint(run / "checkpoint.pt")["step"] == 2
     assert not list(run.glob(".*.tmp"))
+
+
+def test_run_state_round_trips_through_its_checkpoint_file(tiny_data, tmp_path):
+    config = tiny_config(tiny_data, tmp_path / "run")
+    cpu = torch.device("cpu")
+    torch.manual_seed(0)
+    state = RunState.new(config, config.planner_config, total_steps=10, device=cpu)
+    sum(p.square().sum() for p in state.network.parameters()).backward()
+    state.optimizer.step()  # so that AdamW and the schedule have state
+    state.scheduler.step()
+    state.step, state.epoch, state.batch_in_epoch, state.best_val = 7, 1, 3, 1.25
+    state.epoch_sums["fear"] = 0.5
+    state.history.append({"epoch": 0, "val_total": 1.25})
+    state.save(tmp_path / "checkpoint.pt", config)
+    checkpoint = load_checkpoint(tmp_path / "checkpoint.pt")
+    assert list(checkpoint) == ["format", "version", *CHECKPOINT_KEYS]  # the file format
+
+    restored = RunState.from_checkpoint(checkpoint, config, total_steps=10, device=cpu)
+    assert restored.elapsed == checkpoint["elapsed"] > 0
+
+    def contents(run_state):
+        saved = run_state.to_checkpoint(config)
+        del saved["elapsed"], saved["sha256"]
+        return tensor_digest(saved)
+
+    assert contents(restored) == contents(state)
+    restored.next_epoch()
+    assert (restored.epoch, restored.batch_in_epoch, restored.epoch_sums["fear"]) == (2, 0, 0)
 
 
 def test_resume_refuses_a_different_configuration(tiny_data, tmp_path):
