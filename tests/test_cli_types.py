@@ -26,6 +26,12 @@ def test_valid_values_parse(parse, text, value):
     (env_names, "forest,moon", "among forest, garage, indoor, campus"),
     (env_names, "forest,forest", "distinct"),
     (env_names, " , ", "distinct"),
+    (int_in(1, 10), "11", r"must be a positive integer in \[1, 10\], got '11'"),
+    (int_in(0, 3), "x", r"expected an integer in \[0, 3\]"),
+    (float_in(8, 200), "1e6", r"must be a number in \[8, 200\], got '1e6'"),
+    (float_in(8, 200), "inf", r"must be a number in \[8, 200\]"),
+    (torch_device, "foo", "device must be one this machine has: cpu"),
+    (output_dir, "/proc/x", "cannot write into '/proc/x'"),
 ])
 def test_invalid_values_name_what_is_valid(parse, text, message):
     with pytest.raises(argparse.ArgumentTypeError, match=message):
@@ -39,19 +45,6 @@ def test_argparse_reports_a_usage_error(capsys):
         parser.parse_args(["--camera", "big"])
     assert exit_info.value.code == 2
     assert "argument --camera: resolution must be WIDTHxHEIGHT" in capsys.readouterr().err
-
-
-@pytest.mark.parametrize("parse, text, message", [
-    (int_in(1, 10), "11", r"must be a positive integer in \[1, 10\], got '11'"),
-    (int_in(0, 3), "x", r"expected an integer in \[0, 3\]"),
-    (float_in(8, 200), "1e6", r"must be a number in \[8, 200\], got '1e6'"),
-    (float_in(8, 200), "inf", r"must be a number in \[8, 200\]"),
-    (torch_device, "foo", "device must be one this machine has: cpu"),
-    (output_dir, "/proc/x", "cannot write into '/proc/x'"),
-])
-def test_bounded_types_name_the_valid_range(parse, text, message):
-    with pytest.raises(argparse.ArgumentTypeError, match=message):
-        parse(text)
 
 
 def test_output_dir_creates_a_writable_folder_and_refuses_files(tmp_path):

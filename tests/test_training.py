@@ -220,19 +220,22 @@ def test_resume_refuses_a_different_configuration(tiny_data, tmp_path):
               progress=False)
 
 
+def spoil_call(monkeypatch, cls, name: str, call: int, spoil) -> None:
+    """Makes the ``call``-th call of ``cls.name`` return ``spoil(result)``."""
+    original, calls = getattr(cls, name), {"n": 0}
+
+    def spoiled(self, *args):
+        result = original(self, *args)
+        calls["n"] += 1
+        return spoil(result) if calls["n"] == call else result
+
+    monkeypatch.setattr(cls, name, spoiled)
+
+
 def test_non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint(
         tiny_data, tmp_path, monkeypatch):
-    original = UpperLevelObjective.__call__
-    calls = {"n": 0}
-
-    def diverging(self, plan, batch):
-        terms = original(self, plan, batch)
-        calls["n"] += 1
-        if calls["n"] == 2:
-            terms["total"] = terms["total"] * math.nan
-        return terms
-
-    monkeypatch.setattr(UpperLevelObjective, "__call__", diverging)
+    spoil_call(monkeypatch, UpperLevelObjective, "__call__", 2,
+               lambda terms: {**terms, "total": terms["total"] * math.nan})
     with pytest.raises(TrainingDiverged, match="non-finite loss at step 1"):
         train(tiny_config(tiny_data, tmp_path / "run", checkpoint_seconds=1e-9),
               progress=False)
@@ -387,15 +390,8 @@ def test_damaged_checkpoints_are_refused_naming_the_file(tiny_data, tmp_path):
 
 def test_non_finite_plan_is_reported_as_divergence_with_the_step(
         tiny_data, tmp_path, monkeypatch):
-    original = Planner.forward
-    calls = {"n": 0}
-
-    def diverging(self, depth, goal):
-        plan = original(self, depth, goal)
-        calls["n"] += 1
-        return plan._replace(reference=plan.reference * math.inf) if calls["n"] == 3 else plan
-
-    monkeypatch.setattr(Planner, "forward", diverging)
+    spoil_call(monkeypatch, Planner, "forward", 3,
+               lambda plan: plan._replace(reference=plan.reference * math.inf))
     with pytest.raises(TrainingDiverged, match="non-finite plan .* at step 2"):
         train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
     assert load_checkpoint(tmp_path / "run" / "checkpoint.pt")["step"] == 2

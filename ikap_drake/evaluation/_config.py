@@ -197,7 +197,34 @@ class RadiusConfig(Config):
 
 
 @dataclass(frozen=True)
-class NavigationConfig(Config):
+class _ClosedLoopExperiment(Config):
+    """What the closed-loop experiments share: the bicycle, the replanning
+    rate, the trackers and the planners' recovery.
+
+    Args:
+        turning_radius, wheelbase: the bicycle, meters.
+        max_speed: the plant's speed limit, m/s.
+        planner_period: replanning period, seconds (10 Hz).
+        pid, mpc: the trackers' settings.
+        recovery: the planners' collision-aware recovery (None: off).
+    """
+
+    turning_radius: float = DEFAULT_PROFILE.turning_radius
+    wheelbase: float = DEFAULT_PROFILE.wheelbase
+    max_speed: float | None = DEFAULT_PROFILE.max_speed
+    planner_period: float = 0.1
+    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
+    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+    recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
+
+    def _check_loop(self, owner: str) -> None:
+        check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase,
+                       planner_period=self.planner_period)
+        check_positive(owner, optional=True, max_speed=self.max_speed)
+
+
+@dataclass(frozen=True)
+class NavigationConfig(_ClosedLoopExperiment):
     """Table II: closed-loop navigation with rendered depth.
 
     Start/goal pairs are drawn with ``ikap_drake.worlds.sample_start_goal``
@@ -214,12 +241,11 @@ class NavigationConfig(Config):
         distance: (min, max) straight-line start-goal distance, meters.
         max_time: time limit per episode, simulated seconds.
         controllers: trackers (the paper's Table II: MPC).
-        turning_radius, wheelbase: the bicycle, meters.
-        max_speed: the plant's speed limit, m/s.
-        planner_period: replanning period, seconds (10 Hz).
-        pid, mpc: the trackers' settings.
         world_size: side of each world, meters.
-        recovery: the planners' collision-aware recovery (None: off).
+        turning_radius, wheelbase, max_speed, planner_period, pid, mpc,
+            recovery: the bicycle (meters, m/s), the replanning period
+            (seconds, 10 Hz), the trackers and the planners' collision-aware
+            recovery (None: off), as in :class:`QualitativeConfig`.
         protocol: how pairs are drawn: ``"v1"`` (above) or ``"v2"``
             (:data:`PROTOCOL_V2`): the straight-line distance stratified
             in ``bin_width`` bins over ``distance``, the detour (grid path
@@ -235,14 +261,7 @@ class NavigationConfig(Config):
     distance: tuple[float, float] = (6.0, 12.0)
     max_time: float = 40.0
     controllers: tuple[str, ...] = ("mpc",)
-    turning_radius: float = DEFAULT_PROFILE.turning_radius
-    wheelbase: float = DEFAULT_PROFILE.wheelbase
-    max_speed: float | None = DEFAULT_PROFILE.max_speed
-    planner_period: float = 0.1
-    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
-    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
     world_size: float = DEFAULT_WORLD_SIZE
-    recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
     protocol: str = "v1"
     bin_width: float = 1.0
     max_detour: float | None = None
@@ -269,10 +288,8 @@ class NavigationConfig(Config):
         object.__setattr__(self, "distance", tuple(map(float, self.distance)))
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
         check_count(owner, worlds_per_env=self.worlds_per_env)
-        check_positive(owner, max_time=self.max_time, turning_radius=self.turning_radius,
-                       wheelbase=self.wheelbase, planner_period=self.planner_period,
-                       world_size=self.world_size)
-        check_positive(owner, optional=True, max_speed=self.max_speed)
+        check_positive(owner, max_time=self.max_time, world_size=self.world_size)
+        self._check_loop(owner)
         low, high = self.distance
         if not 0 < low <= high:
             fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
@@ -359,7 +376,7 @@ class TransferConfig(Config):
 
 
 @dataclass(frozen=True)
-class QualitativeConfig(Config):
+class QualitativeConfig(_ClosedLoopExperiment):
     """The paper's Fig. 5 cases, in hand-made worlds.
 
     - ``star``: an open field; the goals are the vertices of a regular
@@ -376,11 +393,9 @@ class QualitativeConfig(Config):
         uturn_distance: meters behind the start.
         max_time: time limit of each leg, simulated seconds.
         controllers: both by default.
-        turning_radius, wheelbase: the bicycle, meters.
-        max_speed: the plant's speed limit, m/s.
-        planner_period: replanning period, seconds.
-        pid, mpc: the trackers' settings.
-        recovery: the planners' collision-aware recovery (None: off).
+
+    ``turning_radius``, ``wheelbase``, ``max_speed``, ``planner_period``,
+    ``pid``, ``mpc`` and ``recovery`` are those of :class:`NavigationConfig`.
     """
 
     star_radius: float = 6.0
@@ -388,34 +403,17 @@ class QualitativeConfig(Config):
     uturn_distance: float = 4.0
     max_time: float = 30.0
     controllers: tuple[str, ...] = CONTROLLERS
-    turning_radius: float = DEFAULT_PROFILE.turning_radius
-    wheelbase: float = DEFAULT_PROFILE.wheelbase
-    max_speed: float | None = DEFAULT_PROFILE.max_speed
-    planner_period: float = 0.1
-    pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
-    mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
-    recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
 
     def __post_init__(self):
         owner = type(self).__name__
         check_positive(owner, star_radius=self.star_radius,
-                       uturn_distance=self.uturn_distance, max_time=self.max_time,
-                       turning_radius=self.turning_radius, wheelbase=self.wheelbase,
-                       planner_period=self.planner_period)
-        check_positive(owner, optional=True, max_speed=self.max_speed)
+                       uturn_distance=self.uturn_distance, max_time=self.max_time)
+        self._check_loop(owner)
         check_count(owner, minimum=5, star_points=self.star_points)
         if self.star_points % 2 == 0:
             fail(owner, f"star_points must be odd (a star drawn in one stroke), got "
                         f"{self.star_points}")
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
-
-    def plant(self) -> PlantConfig:
-        return PlantConfig("bicycle", self.turning_radius, self.wheelbase, self.max_speed)
-
-    def loop(self, controller: str) -> ClosedLoopConfig:
-        return ClosedLoopConfig(controller=controller, plant=self.plant(), pid=self.pid,
-                                mpc=self.mpc, planner_period=self.planner_period,
-                                recovery=self.recovery)
 
 
 def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | None = None,

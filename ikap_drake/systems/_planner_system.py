@@ -281,34 +281,34 @@ class PlannerSystem(_PlannerBase):
         return bool(depth[:, :half].mean() >= depth[:, half:].mean())
 
 
-def _check_speed_and_poses(owner: str, speed, num_poses) -> None:
-    """Raises ValueError unless ``speed`` is a finite number > 0 (m/s) and
-    ``num_poses`` an int >= 2."""
-    if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
-            or not (math.isfinite(speed) and speed > 0):
-        raise ValueError(f"{owner}: speed must be a finite number > 0 m/s, got {speed!r}")
-    if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
-        raise ValueError(f"{owner}: num_poses must be an int >= 2, got {num_poses!r}")
+class _PathPlanner(_PlannerBase):
+    """A network-free planner that lays ``num_poses`` poses ``speed *
+    reference_dt`` meters apart along a polyline of its choice."""
+
+    def __init__(self, speed: float, num_poses: int, period: float | None,
+                 reference_dt: float):
+        super().__init__(period, reference_dt)
+        owner = type(self).__name__
+        if isinstance(speed, bool) or not isinstance(speed, (int, float)) \
+                or not (math.isfinite(speed) and speed > 0):
+            raise ValueError(f"{owner}: speed must be a finite number > 0 m/s, got {speed!r}")
+        if isinstance(num_poses, bool) or not isinstance(num_poses, int) or num_poses < 2:
+            raise ValueError(f"{owner}: num_poses must be an int >= 2, got {num_poses!r}")
+        self.speed, self.num_poses = float(speed), num_poses
+
+    def _poses_along(self, points, arc_lengths, start: float, X_WB) -> np.ndarray:
+        return poses_along(points, arc_lengths, start, self.speed * self.reference_dt,
+                           self.num_poses, X_WB[2])
 
 
-class ScriptedPlanner(_PlannerBase):
+class ScriptedPlanner(_PathPlanner):
     """A network-free planner: a straight line to the goal, or a given path.
 
-    .. pydrake_system::
-
-        name: ScriptedPlanner
-        input_ports:
-        - depth_image
-        - state
-        - goal
-        output_ports:
-        - reference_path
-        - collision_probability
-
-    The ports are those of :class:`PlannerSystem`; ``depth_image`` is never
-    evaluated (it may stay unconnected) and ``collision_probability`` is 0.
-    Each update lays ``num_poses`` poses ``speed * reference_dt`` meters
-    apart (stopping at the end) along
+    Its ports are those of :class:`PlannerSystem` (``depth_image``,
+    ``state``, ``goal`` in; ``reference_path``, ``collision_probability``
+    out); ``depth_image`` is never evaluated (it may stay unconnected) and
+    ``collision_probability`` is 0. Each update lays ``num_poses`` poses
+    ``speed * reference_dt`` meters apart (stopping at the end) along
 
     - without ``path_W``: the segment from the vehicle's position to the goal;
     - with ``path_W``: the polyline, starting from the vehicle's closest point
@@ -327,15 +327,14 @@ class ScriptedPlanner(_PlannerBase):
     def __init__(self, path_W=None, speed: float = 1.0,
                  num_poses: int = DEFAULT_PROFILE.num_poses, period: float | None = 0.1,
                  reference_dt: float = DEFAULT_PROFILE.dt):
-        super().__init__(period, reference_dt)
+        super().__init__(speed, num_poses, period, reference_dt)
         if path_W is not None:
             path_W = np.asarray(path_W, dtype=np.float64)
             if path_W.ndim != 2 or path_W.shape[1] != 2 or len(path_W) < 2 \
                     or not np.isfinite(path_W).all():
                 raise ValueError(f"ScriptedPlanner: path_W must be a finite (K, 2) array "
                                  f"with K >= 2, got shape {path_W.shape}")
-        _check_speed_and_poses("ScriptedPlanner", speed, num_poses)
-        self.path_W, self.speed, self.num_poses = path_W, float(speed), num_poses
+        self.path_W = path_W
         if path_W is not None:
             steps = np.linalg.norm(np.diff(path_W, axis=0), axis=1)
             self._arc_lengths = np.concatenate(([0.0], np.cumsum(steps)))
@@ -348,8 +347,7 @@ class ScriptedPlanner(_PlannerBase):
         else:
             points, arc_lengths = self.path_W, self._arc_lengths
             start = project_onto_path(points, X_WB[:2], arc_lengths).arc_length
-        return poses_along(points, arc_lengths, start, self.speed * self.reference_dt,
-                           self.num_poses, X_WB[2]), 0.0
+        return self._poses_along(points, arc_lengths, start, X_WB), 0.0
 
 
 def poses_along(points: np.ndarray, arc_lengths: np.ndarray, start: float, spacing: float,
@@ -367,24 +365,13 @@ def poses_along(points: np.ndarray, arc_lengths: np.ndarray, start: float, spaci
     return np.column_stack((positions, yaw))
 
 
-class OraclePlanner(_PlannerBase):
+class OraclePlanner(_PathPlanner):
     """A planner that knows the map: it follows the cheapest collision-free
     grid path to the goal, at a fixed speed (the oracle control of the
     navigation experiments).
 
-    .. pydrake_system::
-
-        name: OraclePlanner
-        input_ports:
-        - depth_image
-        - state
-        - goal
-        output_ports:
-        - reference_path
-        - collision_probability
-
-    The ports are those of :class:`PlannerSystem`; ``depth_image`` is never
-    evaluated and ``collision_probability`` is 0. For each goal it computes
+    Its ports are those of :class:`PlannerSystem`; ``depth_image`` is never evaluated and
+    ``collision_probability`` is 0. For each goal it computes
     once the cost to go of every cell of ``grid`` (scipy's Dijkstra on
     :attr:`~ikap_drake.worlds.PlanningGrid.graph`, reversed); each update
     walks the cheapest path from the vehicle's cell (the nearest cell that
@@ -406,18 +393,17 @@ class OraclePlanner(_PlannerBase):
     def __init__(self, grid: PlanningGrid, speed: float = 1.0,
                  num_poses: int = DEFAULT_PROFILE.num_poses, period: float | None = 0.1,
                  reference_dt: float = DEFAULT_PROFILE.dt, smoothing: float = 0.6):
-        super().__init__(period, reference_dt)
+        super().__init__(speed, num_poses, period, reference_dt)
         if not isinstance(grid, PlanningGrid):
             raise ValueError(f"OraclePlanner: grid must be a PlanningGrid "
                              f"(make_planning_grid), got {type(grid).__name__}")
         if not grid.free.any():
             raise ValueError("OraclePlanner: the planning grid has no free cell")
-        _check_speed_and_poses("OraclePlanner", speed, num_poses)
         if isinstance(smoothing, bool) or not isinstance(smoothing, (int, float)) \
                 or not math.isfinite(smoothing) or smoothing < 0:
             raise ValueError(f"OraclePlanner: smoothing must be a finite number >= 0 meters, "
                              f"got {smoothing!r}")
-        self.grid, self.speed, self.num_poses = grid, float(speed), num_poses
+        self.grid = grid
         self._window = 1 + 2 * int(round(smoothing / grid.resolution / 2))
         self._fields: dict = {}  # goal cell -> (next cell, nearest reaching cell): a memo
         self._reverse_graph = None
@@ -485,5 +471,4 @@ class OraclePlanner(_PlannerBase):
         points = self.path(X_WB[:2], p_WG)
         steps = np.linalg.norm(np.diff(points, axis=0), axis=1)
         arc_lengths = np.concatenate(([0.0], np.cumsum(steps)))
-        return poses_along(points, arc_lengths, 0.0, self.speed * self.reference_dt,
-                           self.num_poses, X_WB[2]), 0.0
+        return self._poses_along(points, arc_lengths, 0.0, X_WB), 0.0
