@@ -2,6 +2,7 @@
 each command's --quick run, valid JSON, reproducibility, clear errors."""
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,8 +11,9 @@ import numpy as np
 import pytest
 import torch
 
-from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Runner, TrackingConfig,
-                                   WorldSpec, main, navigate_task, planner_spec, track_task)
+from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, NavigateTask, Runner,
+                                   SequenceTask, TrackingConfig, TrackTask, WorldSpec, main,
+                                   planner_spec)
 from ikap_drake.evaluation import _planners
 from ikap_drake.evaluation import _runner as runner_module
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
@@ -54,14 +56,31 @@ def _without_wall_times(record: dict) -> dict:
     return {k: v for k, v in record.items() if k not in ("wall_time", "timings")}
 
 
+def test_tasks_are_validated_floats_and_give_their_key_dicts():
+    assert TrackTask(np.array([1, 2, 0.5]), (3, 4)).to_dict() == \
+        {"kind": "track", "X_WB": [1.0, 2.0, 0.5], "p_WG": [3.0, 4.0]}
+    assert NavigateTask((0, 0, 0), (1, 1), 5).to_dict() == \
+        {"kind": "navigate", "X_WB": [0.0, 0.0, 0.0], "p_WG": [1.0, 1.0], "max_time": 5.0}
+    assert SequenceTask((0, 0, 0), [(1, 1), (2, 0)], 3).to_dict() == \
+        {"kind": "sequence", "X_WB": [0.0, 0.0, 0.0], "goals": [[1.0, 1.0], [2.0, 0.0]],
+         "max_time": 3.0}
+    for make, message in ((lambda: TrackTask((0, 0), (1, 1)), "X_WB must be 3 finite"),
+                          (lambda: TrackTask((0, 0, 0), (1, math.nan)), "p_WG must be 2"),
+                          (lambda: NavigateTask((0, 0, 0), (1, 1), 0), "max_time must be"),
+                          (lambda: SequenceTask((0, 0, 0), (), 1), "at least one"),
+                          (lambda: SequenceTask((0, 0, 0), [(1, "x")], 1), "a goal must be")):
+        with pytest.raises(ValueError, match=message):
+            make()
+
+
 def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_path):
     spec = planner_spec("iKap", planner_files["ikap"])
     world = WorldSpec.of(OPEN)
     loop = TrackingConfig().loop("mpc")
-    episodes = [Episode(world, spec, loop, track_task((x, 0.0, 0.3 * x), (x + 4.0, 1.0)))
+    episodes = [Episode(world, spec, loop, TrackTask((x, 0.0, 0.3 * x), (x + 4.0, 1.0)))
                 for x in (-2.0, 1.0)]
     episodes.append(Episode(world, spec, TrackingConfig().loop("pid", plant="dubins"),
-                            navigate_task((0.0, -3.0, 0.0), (4.0, -3.0), max_time=1.0)))
+                            NavigateTask((0.0, -3.0, 0.0), (4.0, -3.0), max_time=1.0)))
     with Runner(workers=1, progress=False) as runner:
         together = runner.run(episodes)
     with Runner(workers=1, progress=False) as runner:
@@ -82,7 +101,7 @@ def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatc
     monkeypatch.setitem(runner_module._CHUNK, "track", 1)  # one episode per job
     spec = planner_spec("iPlanner", planner_files["iplanner"])
     loop = TrackingConfig().loop("pid")
-    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, track_task((0.0, y, 0.0), (5.0, y)))
+    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, TrackTask((0.0, y, 0.0), (5.0, y)))
                 for y in (-2.0, -1.0, 0.0, 1.0, 2.0)]
     pools = []
     original = runner_module.ProcessPoolExecutor
@@ -103,7 +122,7 @@ def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatc
 def test_the_cache_resumes_and_survives_a_cut_line(planner_files, tmp_path):
     spec = planner_spec("iPlanner", planner_files["iplanner"])
     loop = TrackingConfig().loop("pid")
-    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, track_task((0.0, y, 0.0), (5.0, y)))
+    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, TrackTask((0.0, y, 0.0), (5.0, y)))
                 for y in (-1.0, 1.0)]
     cache = tmp_path / "episodes.jsonl"
     with Runner(cache=cache, progress=False) as runner:

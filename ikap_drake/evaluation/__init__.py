@@ -9,8 +9,9 @@
   :data:`CHECKPOINT_DIR`).
 - What runs: :func:`tracking_pairs`, :func:`navigation_pairs`,
   :func:`qualitative_scenes` on evaluation worlds (:class:`WorldSpec`);
-  :class:`Runner` runs :class:`Episode` lists over worker processes with a
-  resumable cache.
+  :class:`Runner` runs :class:`Episode` lists (a world, a planner, a loop and
+  a :class:`TrackTask`, :class:`NavigateTask` or :class:`SequenceTask`) over
+  worker processes with a resumable cache.
 - The experiments: :func:`run_tracking`, :func:`run_radius`,
   :func:`run_navigation`, :func:`run_transfer`, :func:`run_qualitative`, each
   returning a JSON-able result.
@@ -33,20 +34,19 @@ from ikap_drake.evaluation._metrics import (TrackingError, paired_bootstrap_inte
 from ikap_drake.evaluation._planners import (CHECKPOINT_DIR, PlannerSpec,
                                              default_planner_specs, parse_planner_specs,
                                              planner_spec)
-from ikap_drake.evaluation._runner import (Episode, Runner, navigate_task, sequence_task,
-                                           track_task)
+from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, Scene, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
                                               tracking_pairs)
+from ikap_drake.evaluation._tasks import NavigateTask, SequenceTask, TrackTask
 
 __all__ = [
-    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "NavigationConfig",
+    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "NavigateTask", "NavigationConfig",
     "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig", "RadiusConfig", "Runner",
-    "Scene", "TrackingConfig", "TrackingError", "TrackingPair", "TrackingPairsConfig",
-    "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
-    "default_planner_specs", "main", "navigate_task", "navigation_pairs",
-    "paired_bootstrap_interval", "parse_planner_specs", "planner_spec", "qualitative_scenes",
-    "relative_change", "run_navigation", "run_qualitative", "run_radius", "run_tracking",
-    "run_transfer", "sequence_task", "track_task", "tracking_error", "tracking_pairs",
-    "wilson_interval",
+    "Scene", "SequenceTask", "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
+    "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
+    "default_planner_specs", "main", "navigation_pairs", "paired_bootstrap_interval",
+    "parse_planner_specs", "planner_spec", "qualitative_scenes", "relative_change",
+    "run_navigation", "run_qualitative", "run_radius", "run_tracking", "run_transfer",
+    "tracking_error", "tracking_pairs", "wilson_interval",
 ]

@@ -18,11 +18,11 @@ from ikap_drake.evaluation._config import (NavigationConfig, QualitativeConfig, 
 from ikap_drake.evaluation._metrics import (paired_bootstrap_interval, relative_change,
                                             wilson_interval)
 from ikap_drake.evaluation._planners import PlannerSpec
-from ikap_drake.evaluation._runner import (Episode, Runner, navigate_task, sequence_task,
-                                           track_task)
+from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
                                               tracking_pairs)
+from ikap_drake.evaluation._tasks import NavigateTask, SequenceTask, TrackTask
 
 __all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
            "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
@@ -80,7 +80,7 @@ def _worlds(pairs) -> list[dict]:
 
 def _tracking_episodes(pairs: list[TrackingPair], planners, loops: dict) -> dict:
     """{(planner, label): [Episode per pair]} for loops {label: config}."""
-    return {(spec.name, label): [Episode(pair.world, spec, loop, track_task(pair.X_WB, pair.p_WG))
+    return {(spec.name, label): [Episode(pair.world, spec, loop, TrackTask(pair.X_WB, pair.p_WG))
                                  for pair in pairs]
             for spec in planners for label, loop in loops.items()}
 
@@ -226,7 +226,7 @@ def run_radius(runner: Runner, planners: list[PlannerSpec], config: RadiusConfig
 
 def _navigation_episodes(pairs: list[NavigationPair], planners, loops: dict,
                          config: NavigationConfig) -> dict:
-    return {(spec.name, label): [Episode(pair.world, spec, loop, navigate_task(
+    return {(spec.name, label): [Episode(pair.world, spec, loop, NavigateTask(
         pair.X_WS, pair.p_WG, config.time_limit(pair.path_length))) for pair in pairs]
             for spec in planners for label, loop in loops.items()}
 
@@ -413,7 +413,7 @@ def run_qualitative(runner: Runner, planners: list[PlannerSpec], config: Qualita
     scenes = qualitative_scenes(config)
     grouped = {(scene.name, spec.name, controller): [Episode(
         WorldSpec.of(scene.world), spec, config.loop(controller),
-        sequence_task(scene.X_WB_start, scene.goals, config.max_time))]
+        SequenceTask(scene.X_WB_start, scene.goals, config.max_time))]
         for scene in scenes for spec in planners for controller in config.controllers}
     records = _run_grouped(runner, grouped, "qualitative")
     results = []

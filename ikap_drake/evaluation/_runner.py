@@ -32,17 +32,18 @@ import torch
 from tqdm import tqdm
 
 from ikap_drake._workers import start_worker
-from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
-from ikap_drake.evaluation._metrics import tracking_error
+from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop
 from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
+from ikap_drake.evaluation._tasks import NavigateTask, SequenceTask, TrackTask
 from ikap_drake.worlds import compute_esdf
 
-__all__ = ["CACHE_VERSION", "Episode", "JOBS_PER_WORKER", "Runner", "navigate_task",
-           "sequence_task", "track_task"]
+__all__ = ["CACHE_VERSION", "Episode", "JOBS_PER_WORKER", "Runner"]
 
 CACHE_VERSION = 2
 """Bumped whenever a change of code changes what an episode returns."""
+
+Task = TrackTask | NavigateTask | SequenceTask
 
 # Episodes per job, by task kind: jobs balance the workers; each builds a loop.
 _CHUNK = {"track": 10, "navigate": 2, "sequence": 1}
@@ -54,28 +55,6 @@ world and the depth camera), so a worker's memory grows by ~0.6 GB at most.
 The runner starts a fresh pool after ``JOBS_PER_WORKER * workers`` jobs
 rather than using ``max_tasks_per_child``, which deadlocks on Python 3.11-3.13
 once a worker exits with jobs still queued (CPython gh-115634)."""
-# Executed paths are kept every this many logged samples (20 ms each).
-_PATH_STRIDE = {"navigate": 10, "sequence": 5}
-_PLAN_STRIDE = 10  # sequences keep every tenth plan (1 Hz of the 10 Hz), every 2nd pose
-
-
-def track_task(X_WB, p_WG) -> dict:
-    """Plan once at ``X_WB`` toward ``p_WG`` and track the plan to its end."""
-    return {"kind": "track", "X_WB": [float(v) for v in X_WB],
-            "p_WG": [float(v) for v in p_WG]}
-
-
-def navigate_task(X_WB, p_WG, max_time: float) -> dict:
-    """A closed-loop episode from ``X_WB`` to ``p_WG``."""
-    return {"kind": "navigate", "X_WB": [float(v) for v in X_WB],
-            "p_WG": [float(v) for v in p_WG], "max_time": float(max_time)}
-
-
-def sequence_task(X_WB, goals, max_time: float) -> dict:
-    """Closed-loop legs to each goal in turn, each from the last one's end."""
-    return {"kind": "sequence", "X_WB": [float(v) for v in X_WB],
-            "goals": [[float(v) for v in goal] for goal in goals],
-            "max_time": float(max_time)}
 
 
 @dataclass(frozen=True)
@@ -86,13 +65,13 @@ class Episode:
         world: where.
         planner: which planner file.
         loop: the closed loop's config.
-        task: from :func:`track_task`, :func:`navigate_task` or :func:`sequence_task`.
+        task: what to do.
     """
 
     world: WorldSpec
     planner: PlannerSpec
     loop: ClosedLoopConfig
-    task: dict
+    task: Task
 
     def _identity(self) -> dict:
         return {"version": CACHE_VERSION, "world": self.world.to_dict(),
@@ -104,7 +83,7 @@ class Episode:
         return _digest(self._identity())
 
     def key(self) -> str:
-        return _digest({**self._identity(), "task": self.task})
+        return _digest({**self._identity(), "task": self.task.to_dict()})
 
 
 def _digest(data: dict) -> str:
@@ -116,7 +95,7 @@ class _Job:
     world: WorldSpec
     planner: PlannerSpec
     loop: ClosedLoopConfig
-    tasks: tuple[tuple[str, dict], ...]  # (key, task)
+    tasks: tuple[tuple[str, Task], ...]  # (key, task)
 
 
 # Per-process caches of the worker side.
@@ -128,10 +107,6 @@ def _init_worker() -> None:
     # Run by start_worker once the worker dies with its parent: no orphan keeps
     # running episodes after a kill -9, not even one still importing this module.
     torch.set_num_threads(1)
-
-
-def _rounded(array, decimals: int = 3) -> list:
-    return np.round(np.asarray(array, dtype=np.float64), decimals).tolist()
 
 
 def _world_and_esdf(spec: WorldSpec):
@@ -154,56 +129,6 @@ def _planner(spec: PlannerSpec):
     return _PLANNERS[key]
 
 
-def _episode(loop, X_WB, p_WG, max_time):
-    return run_episode(loop, X_WB_start=X_WB, p_WG=p_WG, max_time=max_time)
-
-
-def _track(loop, planner, task) -> dict:
-    duration = loop.planner.reference_dt * (planner.num_poses - 1)
-    result = _episode(loop, task["X_WB"], task["p_WG"], duration)
-    plan = result.plans[0]
-    error = tracking_error(plan, result.times, result.path)
-    t = plan.times()
-    executed = np.stack([np.interp(t, result.times, result.path[:, k]) for k in range(2)], -1)
-    return {"error": error.to_dict(), "plan": _rounded(plan.X_WP, 4),
-            "executed": _rounded(executed, 4),
-            "plan_length": float(plan.arc_lengths()[-1]),
-            "plan_clearance": float(loop.esdf.distance(plan.X_WP[:, :2]).min()),
-            "executed_clearance": float(loop.esdf.distance(executed).min()),
-            "collision_probability": float(result.collision_probabilities[0]),
-            "peak_speed": result.peak_speed(), "wall_time": result.wall_time}
-
-
-def _navigate(loop, task) -> dict:
-    result = _episode(loop, task["X_WB"], task["p_WG"], task["max_time"])
-    stride = _PATH_STRIDE["navigate"]
-    path = np.vstack((result.path[::stride, :2], result.path[-1:, :2]))
-    return {"outcome": result.outcome.value, "reason": result.reason, "time": result.time,
-            "wall_time": result.wall_time, "path_length": result.path_length(),
-            "goal_distance": result.goal_distance(), "num_plans": len(result.plans),
-            "peak_speed": result.peak_speed(), "mean_speed": result.mean_speed(),
-            "recoveries": result.recoveries, "timings": result.timings,
-            "path": _rounded(path)}
-
-
-def _sequence(loop, task) -> dict:
-    X_WB = np.asarray(task["X_WB"], dtype=np.float64)
-    legs, paths, plans, wall_time = [], [], [], 0.0
-    for goal in task["goals"]:
-        result = _episode(loop, X_WB, goal, task["max_time"])
-        legs.append({"goal": goal, "outcome": result.outcome.value, "reason": result.reason,
-                     "time": result.time, "path_length": result.path_length(),
-                     "peak_speed": result.peak_speed(), "recoveries": result.recoveries})
-        paths.append(result.path[::_PATH_STRIDE["sequence"], :2])
-        plans += [plan.X_WP[::2, :2] for plan in result.plans[::_PLAN_STRIDE]]
-        wall_time += result.wall_time
-        X_WB = result.path[-1]
-    paths.append(X_WB[None, :2])
-    return {"legs": legs, "path": _rounded(np.vstack(paths)),
-            "plans": [_rounded(plan, 2) for plan in plans], "wall_time": wall_time,
-            "reached": sum(leg["outcome"] == "reached_goal" for leg in legs)}
-
-
 def _run_job(job: _Job) -> list[tuple[str, dict]]:
     """Builds the job's loop once and runs its tasks (in a worker or here)."""
     world, esdf = _world_and_esdf(job.world)
@@ -211,16 +136,7 @@ def _run_job(job: _Job) -> list[tuple[str, dict]]:
     loop = build_closed_loop(world=world, planner=planner_block(job.planner, planner, world, esdf,
                                                                 job.loop),
                              config=job.loop, esdf=esdf)
-    records = []
-    for key, task in job.tasks:
-        if task["kind"] == "track":
-            record = _track(loop, planner, task)
-        elif task["kind"] == "navigate":
-            record = _navigate(loop, task)
-        else:
-            record = _sequence(loop, task)
-        records.append((key, record))
-    return records
+    return [(key, task.run(loop, planner)) for key, task in job.tasks]
 
 
 @dataclass
@@ -308,7 +224,7 @@ class Runner:
         jobs = []
         for members in groups.values():
             first = members[0][1]
-            size = _CHUNK[first.task["kind"]]
+            size = _CHUNK[first.task.kind]
             for start in range(0, len(members), size):
                 chunk = members[start:start + size]
                 jobs.append(_Job(first.world, first.planner, first.loop,
@@ -347,7 +263,7 @@ class Runner:
             self.records[key] = record
             self.stats.run += 1
             self.stats.episode_wall_time += record["wall_time"]
-            self.stats.by_kind[task["kind"]].append(record["wall_time"])
+            self.stats.by_kind[task.kind].append(record["wall_time"])
             lines.append(json.dumps({"key": key, "record": record}) + "\n")
         if self.cache is not None:
             self.cache.parent.mkdir(parents=True, exist_ok=True)
