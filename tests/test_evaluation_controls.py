@@ -16,6 +16,7 @@ from ikap_drake.evaluation._experiments import navigation_summary, spl
 from ikap_drake.evaluation._planners import (CONTROLS, control_spec, empty_world_depth,
                                              parse_planner_specs, planner_block, planner_spec)
 from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin
+from ikap_drake.evaluation._tasks import NavigateRecord
 from ikap_drake.planning import PlannerNetwork, preset, save_planner
 from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, OraclePlanner, Outcome,
@@ -125,15 +126,14 @@ def test_spl_on_known_cases():
     spec = WorldSpec("forest", 1)
     pairs = [NavigationPair(f"p{k}", "forest", 0, spec, (0.0, 0.0, 0.0), (6.0, 0.0), 8.0)
              for k in range(4)]
-    rows = [{"outcome": "reached_goal", "path_length": 8.0},   # as long as the grid path: 1
-            {"outcome": "reached_goal", "path_length": 16.0},  # twice: 0.5
-            {"outcome": "reached_goal", "path_length": 7.0},   # shorter (cut corners): 1
-            {"outcome": "collision", "path_length": 3.0}]      # failed: 0
+    rows = [NavigateRecord(outcome, "", 10.0, 1.0, path_length, 0.0, 1, 1.5, 1.0, 0, {}, ())
+            for outcome, path_length in (("reached_goal", 8.0),   # as the grid path: 1
+                                         ("reached_goal", 16.0),  # twice: 0.5
+                                         ("reached_goal", 7.0),   # shorter (cut corners): 1
+                                         ("collision", 3.0))]     # failed: 0
     assert spl(pairs, rows) == pytest.approx((1 + 0.5 + 1 + 0) / 4)
     assert math.isnan(spl([], []))
-    full = [{**row, "time": 10.0, "peak_speed": 1.5, "mean_speed": 1.0, "recoveries": 0}
-            for row in rows]
-    cell = navigation_summary(pairs, {("net", "mpc"): full})["mpc"]["net"]["overall"]
+    cell = navigation_summary(pairs, {("net", "mpc"): rows})["mpc"]["net"]["overall"]
     assert cell["spl"] == pytest.approx(0.625) and cell["collision_rate"] == 0.25
     assert cell["driven_over_grid"] == pytest.approx((8 + 16 + 7) / 8 / 3)
 

@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 import torch
 
-from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, NavigateTask, Runner,
-                                   SequenceTask, TrackingConfig, TrackTask, WorldSpec, main,
-                                   planner_spec)
+from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Leg, NavigateRecord,
+                                   NavigateTask, Runner, SequenceRecord, SequenceTask,
+                                   TrackingConfig, TrackingError, TrackRecord, TrackTask,
+                                   WorldSpec, main, planner_spec)
 from ikap_drake.evaluation import _planners
 from ikap_drake.evaluation import _runner as runner_module
+from ikap_drake.evaluation._tasks import record_from_dict
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
 from ikap_drake.worlds import Cylinder, World
 
@@ -52,8 +54,8 @@ def quick_run(planner_files, tmp_path_factory):
     return out, argv
 
 
-def _without_wall_times(record: dict) -> dict:
-    return {k: v for k, v in record.items() if k not in ("wall_time", "timings")}
+def _without_wall_times(record) -> dict:
+    return {k: v for k, v in record.to_dict().items() if k not in ("wall_time", "timings")}
 
 
 def test_tasks_are_validated_floats_and_give_their_key_dicts():
@@ -73,6 +75,31 @@ def test_tasks_are_validated_floats_and_give_their_key_dicts():
             make()
 
 
+def test_records_round_trip_their_cache_lines():
+    legs = (Leg((1.0, 2.0), "reached_goal", "reached_goal: 0.4 m", 3.5, 4.25, 1.5, 1),
+            Leg((3.0, -1.0), "collision", "collision: 0.2 m", 0.75, 1.0, 1.25, 0))
+    records = [
+        TrackRecord(TrackingError(0.1, 0.2, 0.05, 0.3), ((0.0, 0.0, 0.0), (1.0, 0.5, 0.1)),
+                    ((0.0, 0.0), (1.0, 0.5)), 1.2, 0.4, 0.35, 0.01, 1.4, 0.2),
+        NavigateRecord("timeout", "timeout: 6.0 s passed", 6.0, 1.5, 2.0, 3.0, 60, 1.4, 0.3, 0,
+                       {"render": 0.5}, ((0.0, 0.0), (0.5, 0.1))),
+        SequenceRecord(legs, ((0.0, 0.0), (4.0, 2.0)), (((0.0, 0.0), (1.0, 1.0)),), 2.5)]
+    for record in records:
+        line = json.loads(json.dumps(record.to_dict()))
+        assert record_from_dict(line) == record
+        assert json.dumps(type(record).from_dict(line).to_dict()) == json.dumps(line)
+    assert records[2].to_dict()["reached"] == records[2].reached == 1
+    assert list(records[0].to_dict()) == ["error", "plan", "executed", "plan_length",
+                                          "plan_clearance", "executed_clearance",
+                                          "collision_probability", "peak_speed", "wall_time"]
+    with pytest.raises(ValueError, match="needs the fields"):
+        TrackRecord.from_dict({**records[0].to_dict(), "extra": 1})
+    with pytest.raises(ValueError, match="legs reached"):
+        SequenceRecord.from_dict({**records[2].to_dict(), "reached": 2})
+    with pytest.raises(ValueError, match="not an episode record"):
+        record_from_dict({"wall_time": 1.0})
+
+
 def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_path):
     spec = planner_spec("iKap", planner_files["ikap"])
     world = WorldSpec.of(OPEN)
@@ -89,9 +116,9 @@ def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_p
     with Runner(workers=2, progress=False) as runner:  # spawned workers
         spread = runner.run(episodes)
     assert [_without_wall_times(r) for r in spread] == [_without_wall_times(r) for r in together]
-    error = together[0]["error"]
-    assert error["closest"] <= error["time"] <= error["rms"] <= error["max"]
-    assert len(together[0]["plan"]) == len(together[0]["executed"]) == 26
+    error = together[0].error
+    assert error.closest <= error.time <= error.rms <= error.max
+    assert len(together[0].plan) == len(together[0].executed) == 26
 
 
 def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatch):

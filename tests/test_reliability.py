@@ -13,6 +13,7 @@ import pytest
 import torch
 
 from ikap_drake.evaluation._runner import _read_cache
+from ikap_drake.evaluation._tasks import NavigateRecord
 
 ROOT = Path(__file__).resolve().parents[1]
 # The checkout's package, also for the scripts run by path.
@@ -83,12 +84,16 @@ def test_bad_values_exit_2_with_a_message_naming_what_is_valid(tmp_path, args, a
 
 def test_a_damaged_episode_cache_skips_the_damaged_lines(tmp_path):
     cache = tmp_path / "episodes.jsonl"
-    good = {"key": "a", "record": {"wall_time": 0.5, "outcome": "reached_goal"}}
+    good = {"key": "a", "record": NavigateRecord(
+        "reached_goal", "reached_goal: 0.4 m", 3.0, 0.5, 3.2, 0.4, 30, 1.5, 1.1, 0, {},
+        ((0.0, 0.0), (3.0, 1.0))).to_dict()}
     cache.write_bytes(b"\n".join([
         json.dumps(good).encode(), b"\xff\xfe garbage", b'{"key": "b", "record": 5}',
         b'{"key": "c"}', b"[1, 2]", b'{"key": "d", "record": {"wall_time": "x"}}',
+        json.dumps({"key": "f", "record": {**good["record"], "path": 5}}).encode(),
+        json.dumps({"key": "g", "record": {"wall_time": 0.5, "outcome": "x"}}).encode(),
         json.dumps({**good, "key": "e"}).encode()[:20]]))
-    assert _read_cache(cache) == {"a": good["record"]}
+    assert _read_cache(cache) == {"a": NavigateRecord.from_dict(good["record"])}
 
 
 def _children(pid: int) -> set[int]:

@@ -11,7 +11,8 @@
   :func:`qualitative_scenes` on evaluation worlds (:class:`WorldSpec`);
   :class:`Runner` runs :class:`Episode` lists (a world, a planner, a loop and
   a :class:`TrackTask`, :class:`NavigateTask` or :class:`SequenceTask`) over
-  worker processes with a resumable cache.
+  worker processes with a resumable cache, giving a :class:`TrackRecord`,
+  :class:`NavigateRecord` or :class:`SequenceRecord` (of :class:`Leg`) each.
 - The experiments: :func:`run_tracking`, :func:`run_radius`,
   :func:`run_navigation`, :func:`run_transfer`, :func:`run_qualitative`, each
   returning a JSON-able result.
@@ -38,12 +39,14 @@ from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, Scene, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
                                               tracking_pairs)
-from ikap_drake.evaluation._tasks import NavigateTask, SequenceTask, TrackTask
+from ikap_drake.evaluation._tasks import (Leg, NavigateRecord, NavigateTask, SequenceRecord,
+                                          SequenceTask, TrackRecord, TrackTask)
 
 __all__ = [
-    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "NavigateTask", "NavigationConfig",
-    "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig", "RadiusConfig", "Runner",
-    "Scene", "SequenceTask", "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
+    "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "Leg", "NavigateRecord", "NavigateTask",
+    "NavigationConfig", "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig",
+    "RadiusConfig", "Runner", "Scene", "SequenceRecord", "SequenceTask", "TrackRecord",
+    "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
     "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
     "default_planner_specs", "main", "navigation_pairs", "paired_bootstrap_interval",
     "parse_planner_specs", "planner_spec", "qualitative_scenes", "relative_change",

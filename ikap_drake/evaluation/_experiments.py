@@ -22,11 +22,15 @@ from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
                                               tracking_pairs)
-from ikap_drake.evaluation._tasks import NavigateTask, SequenceTask, TrackTask
+from ikap_drake.evaluation._tasks import (NavigateRecord, NavigateTask, SequenceTask,
+                                          TrackRecord, TrackTask, _lists)
 
 __all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
            "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
            "success_by_distance"]
+
+TrackRecords = dict[tuple, list[TrackRecord]]  # {(planner, loop label): [record per pair]}
+NavigateRecords = dict[tuple, list[NavigateRecord]]
 
 OUTCOMES = ("reached_goal", "collision", "deadlock", "untrackable", "timeout")
 ERROR_MEASURES = ("time", "closest", "rms")
@@ -99,7 +103,7 @@ def _mean_by_env(values: np.ndarray, envs: np.ndarray, order) -> dict:
     return means
 
 
-def tracking_summary(pairs: list[TrackingPair], records: dict, planners: list[str],
+def tracking_summary(pairs: list[TrackingPair], records: TrackRecords, planners: list[str],
                      labels: list[str], baseline: str | None, seed: int) -> dict:
     """Aggregates of open-loop records {(planner, label): [record per pair]}.
 
@@ -112,7 +116,7 @@ def tracking_summary(pairs: list[TrackingPair], records: dict, planners: list[st
     """
     envs = np.array([pair.env for pair in pairs])
     order = list(dict.fromkeys(envs.tolist()))
-    errors = {(planner, label): {measure: np.array([r["error"][measure] for r in rows])
+    errors = {(planner, label): {measure: np.array([getattr(r.error, measure) for r in rows])
                                  for measure in ERROR_MEASURES}
               for (planner, label), rows in records.items()}
     mean_error = {measure: {label: {planner: _mean_by_env(errors[planner, label][measure],
@@ -138,39 +142,42 @@ def tracking_summary(pairs: list[TrackingPair], records: dict, planners: list[st
                 row["pairs_lower"] = float(np.mean(candidate < base))
                 reduction[label][planner] = row
     clearance = {label: {planner: {
-        "plan_collides": float(np.mean([r["plan_clearance"] < 0.3
+        "plan_collides": float(np.mean([r.plan_clearance < 0.3
                                         for r in records[planner, label]])),
-        "executed_collides": float(np.mean([r["executed_clearance"] < 0.3
+        "executed_collides": float(np.mean([r.executed_clearance < 0.3
                                             for r in records[planner, label]])),
-        "plan_length": float(np.mean([r["plan_length"] for r in records[planner, label]])),
-        "peak_speed": float(np.max([r["peak_speed"] for r in records[planner, label]]))}
+        "plan_length": float(np.mean([r.plan_length for r in records[planner, label]])),
+        "peak_speed": float(np.max([r.peak_speed for r in records[planner, label]]))}
         for planner in planners} for label in labels}
     return {"envs": order, "mean_error": mean_error, "reduction": reduction,
             "paths": clearance}
 
 
-def _per_pair(pairs, records: dict) -> list[dict]:
+def _per_pair(pairs, records: TrackRecords) -> list[dict]:
     rows = []
     for (planner, label), items in records.items():
         for pair, record in zip(pairs, items):
             rows.append({"pair": pair.id, "env": pair.env, "planner": planner, "loop": label,
-                         **{f"error_{m}": round(record["error"][m], 5) for m in ERROR_MEASURES},
-                         "plan_length": round(record["plan_length"], 4),
-                         "plan_clearance": round(record["plan_clearance"], 4)})
+                         **{f"error_{m}": round(getattr(record.error, m), 5)
+                            for m in ERROR_MEASURES},
+                         "plan_length": round(record.plan_length, 4),
+                         "plan_clearance": round(record.plan_clearance, 4)})
     return rows
 
 
-def _examples(pairs: list[TrackingPair], records: dict, planners, labels) -> list[dict]:
+def _examples(pairs: list[TrackingPair], records: TrackRecords, planners,
+              labels) -> list[dict]:
     """The first pair of each env: its plans and executed paths, for a figure."""
     examples = []
     for env in dict.fromkeys(pair.env for pair in pairs):
         index = next(i for i, pair in enumerate(pairs) if pair.env == env)
         pair = pairs[index]
+        runs = [(planner, label, records[planner, label][index])
+                for planner in planners for label in labels]
         examples.append({"pair": pair.to_dict(), "world": pair.world.to_dict(), "runs": [
-            {"planner": planner, "loop": label, "plan": records[planner, label][index]["plan"],
-             "executed": records[planner, label][index]["executed"],
-             "error": records[planner, label][index]["error"]["time"]}
-            for planner in planners for label in labels]})
+            {"planner": planner, "loop": label, "plan": _lists(record.plan),
+             "executed": _lists(record.executed), "error": record.error.time}
+            for planner, label, record in runs]})
     return examples
 
 
@@ -231,7 +238,7 @@ def _navigation_episodes(pairs: list[NavigationPair], planners, loops: dict,
             for spec in planners for label, loop in loops.items()}
 
 
-def spl(pairs: list[NavigationPair], rows: list[dict]) -> float:
+def spl(pairs: list[NavigationPair], rows: list[NavigateRecord]) -> float:
     """Success weighted by path length: the mean over episodes of
     ``S * l / max(p, l)``, with S the success (0/1), l the pair's grid path
     length and p the driven length (1: every goal reached along paths no
@@ -241,12 +248,12 @@ def spl(pairs: list[NavigationPair], rows: list[dict]) -> float:
     ``driven_over_grid`` in :func:`navigation_summary` gives p / l."""
     if not rows:
         return math.nan
-    return float(np.mean([(r["outcome"] == "reached_goal") * pair.path_length
-                          / max(r["path_length"], pair.path_length)
+    return float(np.mean([(r.outcome == "reached_goal") * pair.path_length
+                          / max(r.path_length, pair.path_length)
                           for pair, r in zip(pairs, rows)]))
 
 
-def success_by_distance(pairs: list[NavigationPair], records: dict) -> dict:
+def success_by_distance(pairs: list[NavigationPair], records: NavigateRecords) -> dict:
     """v2: successes per straight-line distance bin, per (planner, loop)."""
     names = sorted({pair.distance_bin for pair in pairs})
     summary = {}
@@ -255,7 +262,7 @@ def success_by_distance(pairs: list[NavigationPair], records: dict) -> dict:
             f"{low:g}-{high:g}": {
                 "episodes": sum(pair.distance_bin == (low, high) for pair in pairs),
                 "successes": sum(pair.distance_bin == (low, high)
-                                 and r["outcome"] == "reached_goal"
+                                 and r.outcome == "reached_goal"
                                  for pair, r in zip(pairs, rows))}
             for low, high in names}
     return summary
@@ -267,21 +274,21 @@ goal in plain view vs one around walls, which a mapless local planner
 cannot know the way to."""
 
 
-def success_by_detour(pairs: list[NavigationPair], records: dict) -> dict:
+def success_by_detour(pairs: list[NavigationPair], records: NavigateRecords) -> dict:
     """Successes per detour bin (:data:`DETOUR_BINS`), per (planner, loop)."""
     detours = np.array([pair.path_length / pair.distance for pair in pairs])
     bins = np.digitize(detours, DETOUR_BINS[1:-1])
     labels = [f"{low:g}-{high:g}" for low, high in zip(DETOUR_BINS[:-1], DETOUR_BINS[1:])]
     summary = {}
     for (planner, label), rows in records.items():
-        success = np.array([r["outcome"] == "reached_goal" for r in rows])
+        success = np.array([r.outcome == "reached_goal" for r in rows])
         summary.setdefault(label, {})[planner] = {
             name: {"episodes": int((bins == k).sum()), "successes": int(success[bins == k].sum())}
             for k, name in enumerate(labels)}
     return summary
 
 
-def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
+def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords) -> dict:
     """Success counts and failure classes per env and overall, per (planner,
     loop), with SPL, the collision rate and ``driven_over_grid`` (the mean
     driven length / grid path length of the successes)."""
@@ -292,41 +299,41 @@ def navigation_summary(pairs: list[NavigationPair], records: dict) -> dict:
         for env in [*order, "overall"]:
             members = [(pair, r) for pair, r in zip(pairs, rows) if env in ("overall", pair.env)]
             chosen = [r for _, r in members]
-            counts = Counter(r["outcome"] for r in chosen)
+            counts = Counter(r.outcome for r in chosen)
             successes = counts["reached_goal"]
             table[env] = {"episodes": len(chosen), "successes": successes,
                           "success_rate": successes / len(chosen) if chosen else math.nan,
                           "success_ci95": list(wilson_interval(successes, len(chosen))),
                           "spl": spl([pair for pair, _ in members], chosen),
                           "driven_over_grid": float(np.mean(
-                              [r["path_length"] / pair.path_length for pair, r in members
-                               if r["outcome"] == "reached_goal"])) if successes else math.nan,
+                              [r.path_length / pair.path_length for pair, r in members
+                               if r.outcome == "reached_goal"])) if successes else math.nan,
                           "collision_rate": counts["collision"] / len(chosen) if chosen
                           else math.nan,
                           "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
                           "mean_time_success": float(np.mean(
-                              [r["time"] for r in chosen if r["outcome"] == "reached_goal"]))
+                              [r.time for r in chosen if r.outcome == "reached_goal"]))
                           if successes else math.nan,
-                          "peak_speed_max": max((r["peak_speed"] for r in chosen),
+                          "peak_speed_max": max((r.peak_speed for r in chosen),
                                                 default=math.nan),
                           "peak_speed_median": float(np.median(
-                              [r["peak_speed"] for r in chosen])) if chosen else math.nan,
-                          "mean_speed": float(np.mean([r["mean_speed"] for r in chosen]))
+                              [r.peak_speed for r in chosen])) if chosen else math.nan,
+                          "mean_speed": float(np.mean([r.mean_speed for r in chosen]))
                           if chosen else math.nan,
-                          "recoveries": int(sum(r["recoveries"] for r in chosen))}
+                          "recoveries": int(sum(r.recoveries for r in chosen))}
         summary.setdefault(label, {})[planner] = table
     return summary
 
 
-def _episode_rows(pairs, records: dict) -> list[dict]:
+def _episode_rows(pairs, records: NavigateRecords) -> list[dict]:
     rows = []
     for (planner, label), items in records.items():
         for pair, record in zip(pairs, items):
             rows.append({"pair": pair.id, "env": pair.env, "planner": planner, "loop": label,
-                         **{key: record[key] for key in
+                         **{key: getattr(record, key) for key in
                             ("outcome", "reason", "time", "wall_time", "path_length",
                              "goal_distance", "num_plans", "peak_speed", "mean_speed",
-                             "recoveries", "path")}})
+                             "recoveries")}, "path": _lists(record.path)})
     return rows
 
 
@@ -337,8 +344,8 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
     loops = {controller: config.loop(controller) for controller in config.controllers}
     records = _run_grouped(runner, _navigation_episodes(pairs, planners, loops, config),
                            f"navigation {config.protocol}")
-    walls = [r["wall_time"] for rows in records.values() for r in rows]
-    times = [r["time"] for rows in records.values() for r in rows]
+    walls = [r.wall_time for rows in records.values() for r in rows]
+    times = [r.time for rows in records.values() for r in rows]
     return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": config.envs, "controllers": list(config.controllers),
@@ -417,17 +424,16 @@ def run_qualitative(runner: Runner, planners: list[PlannerSpec], config: Qualita
         for scene in scenes for spec in planners for controller in config.controllers}
     records = _run_grouped(runner, grouped, "qualitative")
     results = []
-    for scene in scenes:
-        runs = [{"planner": planner, "controller": controller,
-                 **records[scene.name, planner, controller][0]}
-                for (name, planner, controller) in records if name == scene.name]
-        results.append({"scene": scene.to_dict(), "runs": runs})
     legs = defaultdict(lambda: [0, 0])
-    for scene in results:
-        for run in scene["runs"]:
-            tally = legs[f"{run['planner']}/{run['controller']}"]
-            tally[0] += run["reached"]
-            tally[1] += len(run["legs"])
+    for scene in scenes:
+        runs = []
+        for (name, planner, controller), (record,) in records.items():
+            if name == scene.name:
+                runs.append({"planner": planner, "controller": controller, **record.to_dict()})
+                tally = legs[f"{planner}/{controller}"]
+                tally[0] += record.reached
+                tally[1] += len(record.legs)
+        results.append({"scene": scene.to_dict(), "runs": runs})
     loops = {controller: config.loop(controller) for controller in config.controllers}
     return {**_header(planners, seed, split, config, baseline, loops), "scenes": results,
             "legs_reached": {key: {"reached": a, "legs": b} for key, (a, b) in legs.items()}}

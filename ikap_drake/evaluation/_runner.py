@@ -35,7 +35,8 @@ from ikap_drake._workers import start_worker
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop
 from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
-from ikap_drake.evaluation._tasks import NavigateTask, SequenceTask, TrackTask
+from ikap_drake.evaluation._tasks import (NavigateTask, Record, SequenceTask, TrackTask,
+                                          record_from_dict)
 from ikap_drake.worlds import compute_esdf
 
 __all__ = ["CACHE_VERSION", "Episode", "JOBS_PER_WORKER", "Runner"]
@@ -129,7 +130,7 @@ def _planner(spec: PlannerSpec):
     return _PLANNERS[key]
 
 
-def _run_job(job: _Job) -> list[tuple[str, dict]]:
+def _run_job(job: _Job) -> list[tuple[str, Record]]:
     """Builds the job's loop once and runs its tasks (in a worker or here)."""
     world, esdf = _world_and_esdf(job.world)
     planner = _planner(job.planner)
@@ -176,7 +177,7 @@ class Runner:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers, self.progress = workers, progress
         self.cache = None if cache is None else Path(cache)
-        self.records: dict[str, dict] = {}
+        self.records: dict[str, Record] = {}
         self.stats = RunStats()
         self._pool, self._pool_jobs = None, 0
         if self.cache is not None and self.cache.exists():
@@ -200,7 +201,7 @@ class Runner:
             self._pool = None
         self._pool_jobs = 0  # jobs given to the current pool
 
-    def run(self, episodes: list[Episode], description: str = "episodes") -> list[dict]:
+    def run(self, episodes: list[Episode], description: str = "episodes") -> list[Record]:
         """The record of each episode, in order (running the missing ones)."""
         keys = [episode.key() for episode in episodes]
         jobs = self._jobs(episodes, keys)
@@ -257,14 +258,14 @@ class Runner:
                 for future in pending:
                     future.cancel()
 
-    def _store(self, job: _Job, records: list[tuple[str, dict]]) -> None:
+    def _store(self, job: _Job, records: list[tuple[str, Record]]) -> None:
         lines = []
         for (key, task), (_, record) in zip(job.tasks, records):
             self.records[key] = record
             self.stats.run += 1
-            self.stats.episode_wall_time += record["wall_time"]
-            self.stats.by_kind[task.kind].append(record["wall_time"])
-            lines.append(json.dumps({"key": key, "record": record}) + "\n")
+            self.stats.episode_wall_time += record.wall_time
+            self.stats.by_kind[task.kind].append(record.wall_time)
+            lines.append(json.dumps({"key": key, "record": record.to_dict()}) + "\n")
         if self.cache is not None:
             self.cache.parent.mkdir(parents=True, exist_ok=True)
             with self.cache.open("a") as file:
@@ -284,7 +285,7 @@ def _end_with_newline(path: Path) -> None:
             file.write(b"\n")
 
 
-def _read_cache(path: Path) -> dict[str, dict]:
+def _read_cache(path: Path) -> dict[str, Record]:
     """The records of the cache's intact lines; a line cut short by a kill,
     or damaged (not UTF-8, not JSON, not a key and a record), is skipped and
     its episode runs again."""
@@ -293,11 +294,10 @@ def _read_cache(path: Path) -> dict[str, dict]:
         for line in file:
             try:
                 entry = json.loads(line.decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError):
+                if isinstance(entry, dict) and isinstance(entry.get("key"), str) \
+                        and isinstance(entry.get("record"), dict) \
+                        and isinstance(entry["record"].get("wall_time"), (int, float)):
+                    records[entry["key"]] = record_from_dict(entry["record"])
+            except (UnicodeDecodeError, ValueError, TypeError):
                 continue
-            if isinstance(entry, dict) and isinstance(entry.get("key"), str) \
-                    and isinstance(entry.get("record"), dict) \
-                    and isinstance(entry["record"].get("wall_time"), (int, float)) \
-                    and any(field in entry["record"] for field in ("error", "outcome", "legs")):
-                records[entry["key"]] = entry["record"]
     return records

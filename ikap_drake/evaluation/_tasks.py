@@ -2,22 +2,27 @@
 
 A task is plain data: track one plan (:class:`TrackTask`), navigate to a
 goal (:class:`NavigateTask`) or visit goals in turn (:class:`SequenceTask`).
-Its :meth:`run` drives a built closed loop and returns its record. A task's
-``to_dict()`` (with ``"kind"``) is part of the episode's cache key.
+Its ``run(loop, planner)`` drives a built closed loop and returns its
+record (:class:`TrackRecord`, :class:`NavigateRecord`,
+:class:`SequenceRecord`). A task's ``to_dict()`` (with ``"kind"``) is part
+of the episode's cache key; a record's ``to_dict()`` is its line of the
+episode cache, read back by ``from_dict()`` (or :func:`record_from_dict`).
+Paths are nested tuples of rounded floats, meters (and radians for yaw).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from typing import ClassVar
 
 import numpy as np
 
 from ikap_drake.diagrams import run_episode
-from ikap_drake.evaluation._metrics import tracking_error
+from ikap_drake.evaluation._metrics import TrackingError, tracking_error
 
-__all__ = ["NavigateTask", "SequenceTask", "TrackTask"]
+__all__ = ["Leg", "NavigateRecord", "NavigateTask", "SequenceRecord", "SequenceTask",
+           "TrackRecord", "TrackTask", "record_from_dict"]
 
 # Executed paths are kept every this many logged samples (20 ms each).
 _PATH_STRIDE = {"navigate": 10, "sequence": 5}
@@ -45,8 +50,186 @@ def _time(owner: str, max_time) -> float:
     return seconds
 
 
-def _rounded(array, decimals: int = 3) -> list:
-    return np.round(np.asarray(array, dtype=np.float64), decimals).tolist()
+Rows = tuple[tuple[float, ...], ...]
+
+
+def _rows(array, decimals: int = 3) -> Rows:
+    """(N, K) rounded to ``decimals``, as nested tuples of floats."""
+    return _tuples(np.round(np.asarray(array, dtype=np.float64), decimals).tolist())
+
+
+def _tuples(rows) -> Rows:
+    return tuple(tuple(row) for row in rows)
+
+
+def _lists(rows: Rows) -> list[list[float]]:
+    return [list(row) for row in rows]
+
+
+def _checked(cls, data: dict, derived: tuple[str, ...] = ()) -> dict:
+    """``data`` if it holds exactly the fields of ``cls``'s ``to_dict()``."""
+    names = [f.name for f in fields(cls)] + list(derived)
+    if not isinstance(data, dict) or set(data) != set(names):
+        found = sorted(data) if isinstance(data, dict) else type(data).__name__
+        raise ValueError(f"{cls.__name__}: a record needs the fields {names}, got {found}")
+    return data
+
+
+@dataclass(frozen=True)
+class TrackRecord:
+    """One plan tracked to its end (:class:`TrackTask`).
+
+    Args:
+        error: the plan's tracking error, meters.
+        plan: (T+1, 3) planned poses (x, y, yaw), 4 decimals.
+        executed: (T+1, 2) executed positions at the plan's instants, 4 decimals.
+        plan_length: arc length of the plan, m.
+        plan_clearance, executed_clearance: least ESDF distance along each, m.
+        collision_probability: the planner's, of this plan.
+        peak_speed: m/s; wall_time: of the simulation, s.
+    """
+
+    error: TrackingError
+    plan: Rows
+    executed: Rows
+    plan_length: float
+    plan_clearance: float
+    executed_clearance: float
+    collision_probability: float
+    peak_speed: float
+    wall_time: float
+
+    def to_dict(self) -> dict:
+        return {"error": self.error.to_dict(), "plan": _lists(self.plan),
+                "executed": _lists(self.executed), "plan_length": self.plan_length,
+                "plan_clearance": self.plan_clearance,
+                "executed_clearance": self.executed_clearance,
+                "collision_probability": self.collision_probability,
+                "peak_speed": self.peak_speed, "wall_time": self.wall_time}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "TrackRecord":
+        data = _checked(cls, data)
+        return cls(**{**data, "error": TrackingError(**data["error"]),
+                      "plan": _tuples(data["plan"]), "executed": _tuples(data["executed"])})
+
+
+@dataclass(frozen=True)
+class NavigateRecord:
+    """One closed-loop episode (:class:`NavigateTask`).
+
+    Args:
+        outcome: an :class:`~ikap_drake.systems.Outcome` value; reason: why.
+        time: simulated, s; wall_time: of the simulation, s.
+        path_length: driven, m; goal_distance: at the end, m.
+        num_plans: plans made; recoveries: times the planner backed away.
+        peak_speed, mean_speed: m/s.
+        timings: wall seconds by part (render, network, controller, other).
+        path: (N, 2) executed positions every 0.2 s and the last, 3 decimals.
+    """
+
+    outcome: str
+    reason: str
+    time: float
+    wall_time: float
+    path_length: float
+    goal_distance: float
+    num_plans: int
+    peak_speed: float
+    mean_speed: float
+    recoveries: int
+    timings: dict
+    path: Rows
+
+    def to_dict(self) -> dict:
+        return {**{f.name: getattr(self, f.name) for f in fields(self)},
+                "timings": dict(self.timings), "path": _lists(self.path)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "NavigateRecord":
+        data = _checked(cls, data)
+        return cls(**{**data, "timings": dict(data["timings"]), "path": _tuples(data["path"])})
+
+
+@dataclass(frozen=True)
+class Leg:
+    """One leg of a :class:`SequenceRecord`: toward ``goal`` (x, y), m.
+
+    Args:
+        outcome, reason, time (s), path_length (m), peak_speed (m/s),
+        recoveries: as in :class:`NavigateRecord`.
+    """
+
+    goal: tuple[float, float]
+    outcome: str
+    reason: str
+    time: float
+    path_length: float
+    peak_speed: float
+    recoveries: int
+
+    def to_dict(self) -> dict:
+        return {**{f.name: getattr(self, f.name) for f in fields(self)},
+                "goal": list(self.goal)}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "Leg":
+        data = _checked(cls, data)
+        return cls(**{**data, "goal": tuple(data["goal"])})
+
+
+@dataclass(frozen=True)
+class SequenceRecord:
+    """Legs to each goal in turn (:class:`SequenceTask`).
+
+    Args:
+        legs: one per goal.
+        path: (N, 2) executed positions every 0.1 s and the last, 3 decimals.
+        plans: every tenth plan's every second position, (M, 2), 2 decimals.
+        wall_time: of all legs' simulations, s.
+    """
+
+    legs: tuple[Leg, ...]
+    path: Rows
+    plans: tuple[Rows, ...]
+    wall_time: float
+
+    @property
+    def reached(self) -> int:
+        """Legs that reached their goal."""
+        return sum(leg.outcome == "reached_goal" for leg in self.legs)
+
+    def to_dict(self) -> dict:
+        return {"legs": [leg.to_dict() for leg in self.legs], "path": _lists(self.path),
+                "plans": [_lists(plan) for plan in self.plans], "wall_time": self.wall_time,
+                "reached": self.reached}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "SequenceRecord":
+        data = _checked(cls, data, ("reached",))
+        record = cls(tuple(Leg.from_dict(leg) for leg in data["legs"]), _tuples(data["path"]),
+                     tuple(_tuples(plan) for plan in data["plans"]), data["wall_time"])
+        if record.reached != data["reached"]:
+            raise ValueError(f"SequenceRecord: reached is {data['reached']!r}, but "
+                             f"{record.reached} legs reached their goal")
+        return record
+
+
+Record = TrackRecord | NavigateRecord | SequenceRecord
+
+
+def record_from_dict(data: dict) -> Record:
+    """The record of a ``to_dict()``, told apart by its ``error``, ``outcome``
+    or ``legs`` field.
+
+    Raises:
+        ValueError: for a dict that is none of them.
+    """
+    for name, cls in (("error", TrackRecord), ("outcome", NavigateRecord),
+                      ("legs", SequenceRecord)):
+        if isinstance(data, dict) and name in data:
+            return cls.from_dict(data)
+    raise ValueError(f"not an episode record: {str(data)[:80]}")
 
 
 def _episode(loop, X_WB, p_WG, max_time):
@@ -69,7 +252,7 @@ class TrackTask:
     def to_dict(self) -> dict:
         return {"kind": self.kind, "X_WB": list(self.X_WB), "p_WG": list(self.p_WG)}
 
-    def run(self, loop, planner) -> dict:
+    def run(self, loop, planner) -> TrackRecord:
         duration = loop.planner.reference_dt * (planner.num_poses - 1)
         result = _episode(loop, self.X_WB, self.p_WG, duration)
         plan = result.plans[0]
@@ -77,13 +260,12 @@ class TrackTask:
         t = plan.times()
         executed = np.stack([np.interp(t, result.times, result.path[:, k]) for k in range(2)],
                             -1)
-        return {"error": error.to_dict(), "plan": _rounded(plan.X_WP, 4),
-                "executed": _rounded(executed, 4),
-                "plan_length": float(plan.arc_lengths()[-1]),
-                "plan_clearance": float(loop.esdf.distance(plan.X_WP[:, :2]).min()),
-                "executed_clearance": float(loop.esdf.distance(executed).min()),
-                "collision_probability": float(result.collision_probabilities[0]),
-                "peak_speed": result.peak_speed(), "wall_time": result.wall_time}
+        return TrackRecord(error, _rows(plan.X_WP, 4), _rows(executed, 4),
+                           float(plan.arc_lengths()[-1]),
+                           float(loop.esdf.distance(plan.X_WP[:, :2]).min()),
+                           float(loop.esdf.distance(executed).min()),
+                           float(result.collision_probabilities[0]), result.peak_speed(),
+                           result.wall_time)
 
 
 @dataclass(frozen=True)
@@ -105,16 +287,14 @@ class NavigateTask:
         return {"kind": self.kind, "X_WB": list(self.X_WB), "p_WG": list(self.p_WG),
                 "max_time": self.max_time}
 
-    def run(self, loop, planner) -> dict:
+    def run(self, loop, planner) -> NavigateRecord:
         result = _episode(loop, self.X_WB, self.p_WG, self.max_time)
         stride = _PATH_STRIDE["navigate"]
         path = np.vstack((result.path[::stride, :2], result.path[-1:, :2]))
-        return {"outcome": result.outcome.value, "reason": result.reason, "time": result.time,
-                "wall_time": result.wall_time, "path_length": result.path_length(),
-                "goal_distance": result.goal_distance(), "num_plans": len(result.plans),
-                "peak_speed": result.peak_speed(), "mean_speed": result.mean_speed(),
-                "recoveries": result.recoveries, "timings": result.timings,
-                "path": _rounded(path)}
+        return NavigateRecord(result.outcome.value, result.reason, result.time,
+                              result.wall_time, result.path_length(), result.goal_distance(),
+                              len(result.plans), result.peak_speed(), result.mean_speed(),
+                              result.recoveries, result.timings, _rows(path))
 
 
 @dataclass(frozen=True)
@@ -140,20 +320,17 @@ class SequenceTask:
         return {"kind": self.kind, "X_WB": list(self.X_WB),
                 "goals": [list(goal) for goal in self.goals], "max_time": self.max_time}
 
-    def run(self, loop, planner) -> dict:
+    def run(self, loop, planner) -> SequenceRecord:
         X_WB = np.asarray(self.X_WB, dtype=np.float64)
         legs, paths, plans, wall_time = [], [], [], 0.0
         for goal in self.goals:
             result = _episode(loop, X_WB, goal, self.max_time)
-            legs.append({"goal": list(goal), "outcome": result.outcome.value,
-                         "reason": result.reason, "time": result.time,
-                         "path_length": result.path_length(),
-                         "peak_speed": result.peak_speed(), "recoveries": result.recoveries})
+            legs.append(Leg(goal, result.outcome.value, result.reason, result.time,
+                            result.path_length(), result.peak_speed(), result.recoveries))
             paths.append(result.path[::_PATH_STRIDE["sequence"], :2])
             plans += [plan.X_WP[::2, :2] for plan in result.plans[::_PLAN_STRIDE]]
             wall_time += result.wall_time
             X_WB = result.path[-1]
         paths.append(X_WB[None, :2])
-        return {"legs": legs, "path": _rounded(np.vstack(paths)),
-                "plans": [_rounded(plan, 2) for plan in plans], "wall_time": wall_time,
-                "reached": sum(leg["outcome"] == "reached_goal" for leg in legs)}
+        return SequenceRecord(tuple(legs), _rows(np.vstack(paths)),
+                              tuple(_rows(plan, 2) for plan in plans), wall_time)
