@@ -100,6 +100,22 @@ def test_records_round_trip_their_cache_lines():
         record_from_dict({"wall_time": 1.0})
 
 
+def test_keys_hold_a_code_fingerprint_blind_to_docstrings_and_comments(planner_files,
+                                                                      monkeypatch):
+    plain = "LIMIT = 2\n\n\ndef f(x):\n    return x + LIMIT\n"
+    documented = ('"""Module."""\nLIMIT = 2\n"""The limit."""\n\n\ndef f(x):  # adds it\n'
+                  '    """x + LIMIT."""\n    return (x\n            + LIMIT)\n')
+    assert runner_module._code(plain) == runner_module._code(documented)
+    assert runner_module._code(plain) != runner_module._code(plain.replace("+", "-"))
+    fingerprint = runner_module.code_fingerprint()
+    assert len(fingerprint) == 64 and runner_module.code_fingerprint() is fingerprint
+    episode = Episode(WorldSpec.of(OPEN), planner_spec("iKap", planner_files["ikap"]),
+                      TrackingConfig().loop("pid"), TrackTask((0.0, 0.0, 0.0), (5.0, 0.0)))
+    key = episode.key()
+    monkeypatch.setattr(runner_module, "code_fingerprint", lambda: "0" * 64)
+    assert episode.key() != key
+
+
 def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_path):
     spec = planner_spec("iKap", planner_files["ikap"])
     world = WorldSpec.of(OPEN)

@@ -14,11 +14,31 @@ worker count and the grouping do not change any number).
 
 The cache is a JSON-lines file appended (and fsynced) after each job; a
 line cut short by a kill is ignored when it is read back.
+
+An episode's key also holds :func:`code_fingerprint`, so a change of code
+that could change what an episode returns runs it again. The fingerprint is
+the SHA-256 of
+
+- every ``ikap_drake/**/*.py`` module (path and code) except the
+  presentation and command-line ones (:data:`NOT_FINGERPRINTED`: the
+  evaluation's report, plots, command line and experiments, which only
+  build episodes and summarise their records, and the data and training
+  command lines), each parsed with :mod:`ast` and dumped without its
+  docstrings and other bare string statements (so comments, docstrings and
+  formatting do not count; the dump is this Python's),
+- the versions of drake, torch and numpy.
+
+Not fingerprinted: the other libraries (scipy, ...), the Python version,
+the planner files (the key holds each file's SHA-256 instead) and the
+configs (the key holds the world spec, the loop config and the task).
 """
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
+import importlib.metadata
 import json
 import multiprocessing
 import os
@@ -39,10 +59,14 @@ from ikap_drake.evaluation._tasks import (NavigateTask, Record, SequenceTask, Tr
                                           record_from_dict)
 from ikap_drake.worlds import compute_esdf
 
-__all__ = ["CACHE_VERSION", "Episode", "JOBS_PER_WORKER", "Runner"]
+__all__ = ["Episode", "JOBS_PER_WORKER", "NOT_FINGERPRINTED", "Runner", "code_fingerprint"]
 
-CACHE_VERSION = 2
-"""Bumped whenever a change of code changes what an episode returns."""
+_PACKAGE = Path(__file__).resolve().parents[1]
+NOT_FINGERPRINTED = frozenset({
+    "cli_types.py", "data/__main__.py", "data/_cli.py", "evaluation/__main__.py",
+    "evaluation/_cli.py", "evaluation/_experiments.py", "evaluation/_plots.py",
+    "evaluation/_report.py", "training/__main__.py", "training/_cli.py"})
+"""The package modules (paths in ``ikap_drake/``) that no episode executes."""
 
 Task = TrackTask | NavigateTask | SequenceTask
 
@@ -75,7 +99,7 @@ class Episode:
     task: Task
 
     def _identity(self) -> dict:
-        return {"version": CACHE_VERSION, "world": self.world.to_dict(),
+        return {"code": code_fingerprint(), "world": self.world.to_dict(),
                 "planner": self.planner.identity(),
                 "loop": self.loop.to_dict()}
 
@@ -89,6 +113,34 @@ class Episode:
 
 def _digest(data: dict) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+class _WithoutDocstrings(ast.NodeTransformer):
+    def visit_Expr(self, node: ast.Expr):
+        if isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
+            return None
+        return node
+
+
+def _code(source: str) -> str:
+    """``source``'s :mod:`ast` dump without bare string statements."""
+    return ast.dump(_WithoutDocstrings().visit(ast.parse(source)))
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """SHA-256 hex of the code an episode runs (the module docstring says
+    what counts), computed once per process."""
+    digest = hashlib.sha256()
+    modules = sorted((path.relative_to(_PACKAGE).as_posix(), path)
+                     for path in _PACKAGE.rglob("*.py"))
+    for name, path in modules:
+        if name not in NOT_FINGERPRINTED:
+            digest.update(f"{name}\n{_code(path.read_text(encoding='utf-8'))}\n".encode())
+    versions = {"drake": importlib.metadata.version("drake"), "torch": torch.__version__,
+                "numpy": np.__version__}
+    digest.update(json.dumps(versions, sort_keys=True).encode())
+    return digest.hexdigest()
 
 
 @dataclass(frozen=True)
