@@ -15,6 +15,7 @@ from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Leg, NavigateRec
                                    NavigateTask, Runner, SequenceRecord, SequenceTask,
                                    TrackingConfig, TrackingError, TrackRecord, TrackTask,
                                    WorldSpec, main, planner_spec)
+from ikap_drake import _workers
 from ikap_drake.evaluation import _planners
 from ikap_drake.evaluation import _runner as runner_module
 from ikap_drake.evaluation._tasks import record_from_dict
@@ -147,13 +148,13 @@ def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatc
     episodes = [Episode(WorldSpec.of(OPEN), spec, loop, TrackTask((0.0, y, 0.0), (5.0, y)))
                 for y in (-2.0, -1.0, 0.0, 1.0, 2.0)]
     pools = []
-    original = runner_module.ProcessPoolExecutor
+    original = _workers.ProcessPoolExecutor
 
     def counting_pool(*args, **kwargs):
         pools.append(original(*args, **kwargs))
         return pools[-1]
 
-    monkeypatch.setattr(runner_module, "ProcessPoolExecutor", counting_pool)
+    monkeypatch.setattr(_workers, "ProcessPoolExecutor", counting_pool)
     with Runner(workers=2, progress=False) as runner:
         records = runner.run(episodes)
     assert len(pools) == 3

@@ -11,11 +11,11 @@ single byte. The parent process owns the manifest and rewrites it
 
 from __future__ import annotations
 
+import functools
 import multiprocessing
 import os
 import queue
 import tempfile
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -25,7 +25,7 @@ import torch
 from tqdm import tqdm
 
 from ikap_drake._files import remove_stale_temporaries
-from ikap_drake._workers import exit_if_orphaned, start_worker
+from ikap_drake._workers import WorkerPool, exit_if_orphaned
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (DATASET_FORMAT, DATASET_FORMAT_VERSION, DEPTH_NO_RETURN,
                                      DEPTH_TOO_CLOSE, DEPTH_UNIT, MANIFEST, DatasetError,
@@ -361,28 +361,25 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
 
 def _run_pool(tasks: list[_WorldTask], root: Path, workers: int,
               handle: Callable[[tuple], None]) -> None:
-    """Runs the tasks in spawned processes; the parent handles their reports.
-    A worker's exception (or its death) is re-raised here."""
-    context = multiprocessing.get_context("spawn")
-    report_queue = context.Queue()
-    # start_worker: the worker dies with this process even while it imports
-    # this module (torch, Drake), which the named initializer needs.
-    pool = ProcessPoolExecutor(workers, mp_context=context, initializer=start_worker,
-                               initargs=(os.getpid(), f"{__name__}:_init_worker", report_queue))
-    try:
-        futures = [pool.submit(_worker, task, str(root)) for task in tasks]
-        remaining = len(tasks)
-        while remaining:
-            try:
-                message = report_queue.get(timeout=0.2)
-            except queue.Empty:
-                for future in futures:
-                    if future.done() and future.exception() is not None:
-                        raise future.exception()
-                continue
-            if message[0] == "done":
-                remaining -= 1
-            else:
-                handle(message)
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    """Runs the tasks in spawned processes; the parent handles their reports
+    as they come, and each world's up to its last before going on. A
+    worker's exception (or its death) is re-raised here."""
+    report_queue = multiprocessing.get_context("spawn").Queue()
+    finished = set()  # world ids whose last report is handled
+
+    def handle_report() -> None:
+        """Handles the next report, waiting 0.2 s at most for one."""
+        try:
+            message = report_queue.get(timeout=0.2)
+        except queue.Empty:
+            return
+        if message[0] == "done":
+            finished.add(message[1])
+        else:
+            handle(message)
+
+    with WorkerPool(workers, f"{__name__}:_init_worker", (report_queue,)) as pool:
+        for task, _ in pool.map_unordered(functools.partial(_worker, root=str(root)), tasks,
+                                          idle=handle_report):
+            while task.world_id not in finished:
+                handle_report()

@@ -40,10 +40,8 @@ import functools
 import hashlib
 import importlib.metadata
 import json
-import multiprocessing
 import os
 from collections import defaultdict
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -51,7 +49,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake._workers import start_worker
+from ikap_drake._workers import WorkerPool
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop
 from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
@@ -73,13 +71,12 @@ Task = TrackTask | NavigateTask | SequenceTask
 # Episodes per job, by task kind: jobs balance the workers; each builds a loop.
 _CHUNK = {"track": 10, "navigate": 2, "sequence": 1}
 JOBS_PER_WORKER = 20
-"""The worker processes are replaced after this many jobs each on average:
-every closed loop built in a process stays in memory (Python LeafSystems in
-pydrake diagrams are never freed; measured ~31 MB per loop with the forest
-world and the depth camera), so a worker's memory grows by ~0.6 GB at most.
-The runner starts a fresh pool after ``JOBS_PER_WORKER * workers`` jobs
-rather than using ``max_tasks_per_child``, which deadlocks on Python 3.11-3.13
-once a worker exits with jobs still queued (CPython gh-115634)."""
+"""The worker processes are replaced after this many jobs each on average
+(a fresh :class:`~ikap_drake._workers.WorkerPool` after
+``JOBS_PER_WORKER * workers`` jobs): every closed loop built in a process
+stays in memory (Python LeafSystems in pydrake diagrams are never freed;
+measured ~31 MB per loop with the forest world and the depth camera), so a
+worker's memory grows by ~0.6 GB at most."""
 
 
 @dataclass(frozen=True)
@@ -231,7 +228,8 @@ class Runner:
         self.cache = None if cache is None else Path(cache)
         self.records: dict[str, Record] = {}
         self.stats = RunStats()
-        self._pool, self._pool_jobs = None, 0
+        self._pool = WorkerPool(workers, f"{__name__}:_init_worker",
+                                jobs_per_worker=JOBS_PER_WORKER)
         if self.cache is not None and self.cache.exists():
             if not self.cache.is_file():
                 raise ValueError(f"the episode cache {self.cache} is not a file")
@@ -248,10 +246,7 @@ class Runner:
         self.close()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-        self._pool_jobs = 0  # jobs given to the current pool
+        self._pool.close()
 
     def run(self, episodes: list[Episode], description: str = "episodes") -> list[Record]:
         """The record of each episode, in order (running the missing ones)."""
@@ -289,26 +284,7 @@ class Runner:
             for job in jobs:
                 yield job, _run_job(job)
             return
-        quota = JOBS_PER_WORKER * self.workers
-        while jobs:
-            if self._pool is None or self._pool_jobs >= quota:
-                self.close()
-                self._pool = ProcessPoolExecutor(
-                    max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=start_worker,
-                    initargs=(os.getpid(), f"{__name__}:_init_worker"))
-            batch, jobs = jobs[:quota - self._pool_jobs], jobs[quota - self._pool_jobs:]
-            self._pool_jobs += len(batch)
-            pending = {self._pool.submit(_run_job, job): job for job in batch}
-            try:
-                while pending:
-                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in done:
-                        job = pending.pop(future)
-                        yield job, future.result()
-            finally:
-                for future in pending:
-                    future.cancel()
+        yield from self._pool.map_unordered(_run_job, jobs)
 
     def _store(self, job: _Job, records: list[tuple[str, Record]]) -> None:
         lines = []
