@@ -19,18 +19,19 @@ An episode's key also holds :func:`code_fingerprint`, so a change of code
 that could change what an episode returns runs it again. The fingerprint is
 the SHA-256 of
 
-- every ``ikap_drake/**/*.py`` module (path and code) except the
-  presentation and command-line ones (:data:`NOT_FINGERPRINTED`: the
-  evaluation's report, plots, command line and experiments, which only
-  build episodes and summarise their records, and the data and training
-  command lines), each parsed with :mod:`ast` and dumped without its
-  docstrings and other bare string statements (so comments, docstrings and
-  formatting do not count; the dump is this Python's),
-- the versions of drake, torch and numpy.
+- every ``ikap_drake/**/*.py`` module (its path and code) except those of
+  :data:`NOT_FINGERPRINTED`: the command lines (``cli_types`` and the data,
+  training and evaluation ``_cli`` and ``__main__``), the evaluation's
+  report and plots, and its experiments (they build episodes, whose data
+  are all in the key, and summarise records). Each module is parsed with
+  :mod:`ast` and dumped without its docstrings and other bare string
+  statements, so comments, docstrings and formatting do not count;
+- the versions of drake (its distribution's), torch and numpy.
 
-Not fingerprinted: the other libraries (scipy, ...), the Python version,
-the planner files (the key holds each file's SHA-256 instead) and the
-configs (the key holds the world spec, the loop config and the task).
+Not fingerprinted: the other libraries (scipy, ...), the Python version
+(beyond its ast dump, which may differ from one Python to the next), files
+other than ``*.py``, the planner files (the key holds each file's SHA-256)
+and the configs (the key holds the world spec, the loop config and the task).
 """
 
 from __future__ import annotations
