@@ -2,6 +2,7 @@
 each command's --quick run, valid JSON, reproducibility, clear errors."""
 
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -10,10 +11,14 @@ import numpy as np
 import pytest
 import torch
 
-from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Runner, TrackingConfig,
-                                   WorldSpec, main, navigate_task, planner_spec, track_task)
+from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Leg, NavigateRecord,
+                                   NavigateTask, Runner, SequenceRecord, SequenceTask,
+                                   TrackingConfig, TrackingError, TrackRecord, TrackTask,
+                                   WorldSpec, main, planner_spec)
+from ikap_drake import _workers
 from ikap_drake.evaluation import _planners
 from ikap_drake.evaluation import _runner as runner_module
+from ikap_drake.evaluation._tasks import record_from_dict
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
 from ikap_drake.worlds import Cylinder, World
 
@@ -50,18 +55,76 @@ def quick_run(planner_files, tmp_path_factory):
     return out, argv
 
 
-def _without_wall_times(record: dict) -> dict:
-    return {k: v for k, v in record.items() if k not in ("wall_time", "timings")}
+def _without_wall_times(record) -> dict:
+    return {k: v for k, v in record.to_dict().items() if k not in ("wall_time", "timings")}
+
+
+def test_tasks_are_validated_floats_and_give_their_key_dicts():
+    assert TrackTask(np.array([1, 2, 0.5]), (3, 4)).to_dict() == \
+        {"kind": "track", "X_WB": [1.0, 2.0, 0.5], "p_WG": [3.0, 4.0]}
+    assert NavigateTask((0, 0, 0), (1, 1), 5).to_dict() == \
+        {"kind": "navigate", "X_WB": [0.0, 0.0, 0.0], "p_WG": [1.0, 1.0], "max_time": 5.0}
+    assert SequenceTask((0, 0, 0), [(1, 1), (2, 0)], 3).to_dict() == \
+        {"kind": "sequence", "X_WB": [0.0, 0.0, 0.0], "goals": [[1.0, 1.0], [2.0, 0.0]],
+         "max_time": 3.0}
+    for make, message in ((lambda: TrackTask((0, 0), (1, 1)), "X_WB must be 3 finite"),
+                          (lambda: TrackTask((0, 0, 0), (1, math.nan)), "p_WG must be 2"),
+                          (lambda: NavigateTask((0, 0, 0), (1, 1), 0), "max_time must be"),
+                          (lambda: SequenceTask((0, 0, 0), (), 1), "at least one"),
+                          (lambda: SequenceTask((0, 0, 0), [(1, "x")], 1), "a goal must be")):
+        with pytest.raises(ValueError, match=message):
+            make()
+
+
+def test_records_round_trip_their_cache_lines():
+    legs = (Leg((1.0, 2.0), "reached_goal", "reached_goal: 0.4 m", 3.5, 4.25, 1.5, 1),
+            Leg((3.0, -1.0), "collision", "collision: 0.2 m", 0.75, 1.0, 1.25, 0))
+    records = [
+        TrackRecord(TrackingError(0.1, 0.2, 0.05, 0.3), ((0.0, 0.0, 0.0), (1.0, 0.5, 0.1)),
+                    ((0.0, 0.0), (1.0, 0.5)), 1.2, 0.4, 0.35, 0.01, 1.4, 0.2),
+        NavigateRecord("timeout", "timeout: 6.0 s passed", 6.0, 1.5, 2.0, 3.0, 60, 1.4, 0.3, 0,
+                       {"render": 0.5}, ((0.0, 0.0), (0.5, 0.1))),
+        SequenceRecord(legs, ((0.0, 0.0), (4.0, 2.0)), (((0.0, 0.0), (1.0, 1.0)),), 2.5)]
+    for record in records:
+        line = json.loads(json.dumps(record.to_dict()))
+        assert record_from_dict(line) == record
+        assert json.dumps(type(record).from_dict(line).to_dict()) == json.dumps(line)
+    assert records[2].to_dict()["reached"] == records[2].reached == 1
+    assert list(records[0].to_dict()) == ["error", "plan", "executed", "plan_length",
+                                          "plan_clearance", "executed_clearance",
+                                          "collision_probability", "peak_speed", "wall_time"]
+    with pytest.raises(ValueError, match="needs the fields"):
+        TrackRecord.from_dict({**records[0].to_dict(), "extra": 1})
+    with pytest.raises(ValueError, match="legs reached"):
+        SequenceRecord.from_dict({**records[2].to_dict(), "reached": 2})
+    with pytest.raises(ValueError, match="not an episode record"):
+        record_from_dict({"wall_time": 1.0})
+
+
+def test_keys_hold_a_code_fingerprint_blind_to_docstrings_and_comments(planner_files,
+                                                                      monkeypatch):
+    plain = "LIMIT = 2\n\n\ndef f(x):\n    return x + LIMIT\n"
+    documented = ('"""Module."""\nLIMIT = 2\n"""The limit."""\n\n\ndef f(x):  # adds it\n'
+                  '    """x + LIMIT."""\n    return (x\n            + LIMIT)\n')
+    assert runner_module._code(plain) == runner_module._code(documented)
+    assert runner_module._code(plain) != runner_module._code(plain.replace("+", "-"))
+    fingerprint = runner_module.code_fingerprint()
+    assert len(fingerprint) == 64 and runner_module.code_fingerprint() is fingerprint
+    episode = Episode(WorldSpec.of(OPEN), planner_spec("iKap", planner_files["ikap"]),
+                      TrackingConfig().loop("pid"), TrackTask((0.0, 0.0, 0.0), (5.0, 0.0)))
+    key = episode.key()
+    monkeypatch.setattr(runner_module, "code_fingerprint", lambda: "0" * 64)
+    assert episode.key() != key
 
 
 def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_path):
     spec = planner_spec("iKap", planner_files["ikap"])
     world = WorldSpec.of(OPEN)
     loop = TrackingConfig().loop("mpc")
-    episodes = [Episode(world, spec, loop, track_task((x, 0.0, 0.3 * x), (x + 4.0, 1.0)))
+    episodes = [Episode(world, spec, loop, TrackTask((x, 0.0, 0.3 * x), (x + 4.0, 1.0)))
                 for x in (-2.0, 1.0)]
     episodes.append(Episode(world, spec, TrackingConfig().loop("pid", plant="dubins"),
-                            navigate_task((0.0, -3.0, 0.0), (4.0, -3.0), max_time=1.0)))
+                            NavigateTask((0.0, -3.0, 0.0), (4.0, -3.0), max_time=1.0)))
     with Runner(workers=1, progress=False) as runner:
         together = runner.run(episodes)
     with Runner(workers=1, progress=False) as runner:
@@ -70,9 +133,9 @@ def test_episodes_do_not_depend_on_their_job_or_the_workers(planner_files, tmp_p
     with Runner(workers=2, progress=False) as runner:  # spawned workers
         spread = runner.run(episodes)
     assert [_without_wall_times(r) for r in spread] == [_without_wall_times(r) for r in together]
-    error = together[0]["error"]
-    assert error["closest"] <= error["time"] <= error["rms"] <= error["max"]
-    assert len(together[0]["plan"]) == len(together[0]["executed"]) == 26
+    error = together[0].error
+    assert error.closest <= error.time <= error.rms <= error.max
+    assert len(together[0].plan) == len(together[0].executed) == 26
 
 
 def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatch):
@@ -82,16 +145,16 @@ def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatc
     monkeypatch.setitem(runner_module._CHUNK, "track", 1)  # one episode per job
     spec = planner_spec("iPlanner", planner_files["iplanner"])
     loop = TrackingConfig().loop("pid")
-    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, track_task((0.0, y, 0.0), (5.0, y)))
+    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, TrackTask((0.0, y, 0.0), (5.0, y)))
                 for y in (-2.0, -1.0, 0.0, 1.0, 2.0)]
     pools = []
-    original = runner_module.ProcessPoolExecutor
+    original = _workers.ProcessPoolExecutor
 
     def counting_pool(*args, **kwargs):
         pools.append(original(*args, **kwargs))
         return pools[-1]
 
-    monkeypatch.setattr(runner_module, "ProcessPoolExecutor", counting_pool)
+    monkeypatch.setattr(_workers, "ProcessPoolExecutor", counting_pool)
     with Runner(workers=2, progress=False) as runner:
         records = runner.run(episodes)
     assert len(pools) == 3
@@ -103,7 +166,7 @@ def test_worker_pools_are_replaced_without_losing_jobs(planner_files, monkeypatc
 def test_the_cache_resumes_and_survives_a_cut_line(planner_files, tmp_path):
     spec = planner_spec("iPlanner", planner_files["iplanner"])
     loop = TrackingConfig().loop("pid")
-    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, track_task((0.0, y, 0.0), (5.0, y)))
+    episodes = [Episode(WorldSpec.of(OPEN), spec, loop, TrackTask((0.0, y, 0.0), (5.0, y)))
                 for y in (-1.0, 1.0)]
     cache = tmp_path / "episodes.jsonl"
     with Runner(cache=cache, progress=False) as runner:

@@ -14,16 +14,35 @@ worker count and the grouping do not change any number).
 
 The cache is a JSON-lines file appended (and fsynced) after each job; a
 line cut short by a kill is ignored when it is read back.
+
+An episode's key also holds :func:`code_fingerprint`, so a change of code
+that could change what an episode returns runs it again. The fingerprint is
+the SHA-256 of
+
+- every ``ikap_drake/**/*.py`` module (its path and code) except those of
+  :data:`NOT_FINGERPRINTED`: the command lines (``cli_types`` and the data,
+  training and evaluation ``_cli`` and ``__main__``), the evaluation's
+  report and plots, and its experiments (they build episodes, whose data
+  are all in the key, and summarise records). Each module is parsed with
+  :mod:`ast` and dumped without its docstrings and other bare string
+  statements, so comments, docstrings and formatting do not count;
+- the versions of drake (its distribution's), torch and numpy.
+
+Not fingerprinted: the other libraries (scipy, ...), the Python version
+(beyond its ast dump, which may differ from one Python to the next), files
+other than ``*.py``, the planner files (the key holds each file's SHA-256)
+and the configs (the key holds the world spec, the loop config and the task).
 """
 
 from __future__ import annotations
 
+import ast
+import functools
 import hashlib
+import importlib.metadata
 import json
-import multiprocessing
 import os
 from collections import defaultdict
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,51 +50,34 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake._workers import start_worker
-from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
-from ikap_drake.evaluation._metrics import tracking_error
+from ikap_drake._workers import WorkerPool
+from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop
 from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
+from ikap_drake.evaluation._tasks import (NavigateTask, Record, SequenceTask, TrackTask,
+                                          record_from_dict)
 from ikap_drake.worlds import compute_esdf
 
-__all__ = ["CACHE_VERSION", "Episode", "JOBS_PER_WORKER", "Runner", "navigate_task",
-           "sequence_task", "track_task"]
+__all__ = ["Episode", "JOBS_PER_WORKER", "NOT_FINGERPRINTED", "Runner", "code_fingerprint"]
 
-CACHE_VERSION = 2
-"""Bumped whenever a change of code changes what an episode returns."""
+_PACKAGE = Path(__file__).resolve().parents[1]
+NOT_FINGERPRINTED = frozenset({
+    "cli_types.py", "data/__main__.py", "data/_cli.py", "evaluation/__main__.py",
+    "evaluation/_cli.py", "evaluation/_experiments.py", "evaluation/_plots.py",
+    "evaluation/_report.py", "training/__main__.py", "training/_cli.py"})
+"""The package modules (paths in ``ikap_drake/``) that no episode executes."""
+
+Task = TrackTask | NavigateTask | SequenceTask
 
 # Episodes per job, by task kind: jobs balance the workers; each builds a loop.
 _CHUNK = {"track": 10, "navigate": 2, "sequence": 1}
 JOBS_PER_WORKER = 20
-"""The worker processes are replaced after this many jobs each on average:
-every closed loop built in a process stays in memory (Python LeafSystems in
-pydrake diagrams are never freed; measured ~31 MB per loop with the forest
-world and the depth camera), so a worker's memory grows by ~0.6 GB at most.
-The runner starts a fresh pool after ``JOBS_PER_WORKER * workers`` jobs
-rather than using ``max_tasks_per_child``, which deadlocks on Python 3.11-3.13
-once a worker exits with jobs still queued (CPython gh-115634)."""
-# Executed paths are kept every this many logged samples (20 ms each).
-_PATH_STRIDE = {"navigate": 10, "sequence": 5}
-_PLAN_STRIDE = 10  # sequences keep every tenth plan (1 Hz of the 10 Hz), every 2nd pose
-
-
-def track_task(X_WB, p_WG) -> dict:
-    """Plan once at ``X_WB`` toward ``p_WG`` and track the plan to its end."""
-    return {"kind": "track", "X_WB": [float(v) for v in X_WB],
-            "p_WG": [float(v) for v in p_WG]}
-
-
-def navigate_task(X_WB, p_WG, max_time: float) -> dict:
-    """A closed-loop episode from ``X_WB`` to ``p_WG``."""
-    return {"kind": "navigate", "X_WB": [float(v) for v in X_WB],
-            "p_WG": [float(v) for v in p_WG], "max_time": float(max_time)}
-
-
-def sequence_task(X_WB, goals, max_time: float) -> dict:
-    """Closed-loop legs to each goal in turn, each from the last one's end."""
-    return {"kind": "sequence", "X_WB": [float(v) for v in X_WB],
-            "goals": [[float(v) for v in goal] for goal in goals],
-            "max_time": float(max_time)}
+"""The worker processes are replaced after this many jobs each on average
+(a fresh :class:`~ikap_drake._workers.WorkerPool` after
+``JOBS_PER_WORKER * workers`` jobs): every closed loop built in a process
+stays in memory (Python LeafSystems in pydrake diagrams are never freed;
+measured ~31 MB per loop with the forest world and the depth camera), so a
+worker's memory grows by ~0.6 GB at most."""
 
 
 @dataclass(frozen=True)
@@ -86,16 +88,16 @@ class Episode:
         world: where.
         planner: which planner file.
         loop: the closed loop's config.
-        task: from :func:`track_task`, :func:`navigate_task` or :func:`sequence_task`.
+        task: what to do.
     """
 
     world: WorldSpec
     planner: PlannerSpec
     loop: ClosedLoopConfig
-    task: dict
+    task: Task
 
     def _identity(self) -> dict:
-        return {"version": CACHE_VERSION, "world": self.world.to_dict(),
+        return {"code": code_fingerprint(), "world": self.world.to_dict(),
                 "planner": self.planner.identity(),
                 "loop": self.loop.to_dict()}
 
@@ -104,11 +106,39 @@ class Episode:
         return _digest(self._identity())
 
     def key(self) -> str:
-        return _digest({**self._identity(), "task": self.task})
+        return _digest({**self._identity(), "task": self.task.to_dict()})
 
 
 def _digest(data: dict) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+class _WithoutDocstrings(ast.NodeTransformer):
+    def visit_Expr(self, node: ast.Expr):
+        if isinstance(node.value, ast.Constant) and isinstance(node.value.value, str):
+            return None
+        return node
+
+
+def _code(source: str) -> str:
+    """``source``'s :mod:`ast` dump without bare string statements."""
+    return ast.dump(_WithoutDocstrings().visit(ast.parse(source)))
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """SHA-256 hex of the code an episode runs (the module docstring says
+    what counts), computed once per process."""
+    digest = hashlib.sha256()
+    modules = sorted((path.relative_to(_PACKAGE).as_posix(), path)
+                     for path in _PACKAGE.rglob("*.py"))
+    for name, path in modules:
+        if name not in NOT_FINGERPRINTED:
+            digest.update(f"{name}\n{_code(path.read_text(encoding='utf-8'))}\n".encode())
+    versions = {"drake": importlib.metadata.version("drake"), "torch": torch.__version__,
+                "numpy": np.__version__}
+    digest.update(json.dumps(versions, sort_keys=True).encode())
+    return digest.hexdigest()
 
 
 @dataclass(frozen=True)
@@ -116,7 +146,7 @@ class _Job:
     world: WorldSpec
     planner: PlannerSpec
     loop: ClosedLoopConfig
-    tasks: tuple[tuple[str, dict], ...]  # (key, task)
+    tasks: tuple[tuple[str, Task], ...]  # (key, task)
 
 
 # Per-process caches of the worker side.
@@ -128,10 +158,6 @@ def _init_worker() -> None:
     # Run by start_worker once the worker dies with its parent: no orphan keeps
     # running episodes after a kill -9, not even one still importing this module.
     torch.set_num_threads(1)
-
-
-def _rounded(array, decimals: int = 3) -> list:
-    return np.round(np.asarray(array, dtype=np.float64), decimals).tolist()
 
 
 def _world_and_esdf(spec: WorldSpec):
@@ -154,73 +180,14 @@ def _planner(spec: PlannerSpec):
     return _PLANNERS[key]
 
 
-def _episode(loop, X_WB, p_WG, max_time):
-    return run_episode(loop, X_WB_start=X_WB, p_WG=p_WG, max_time=max_time)
-
-
-def _track(loop, planner, task) -> dict:
-    duration = loop.planner.reference_dt * (planner.num_poses - 1)
-    result = _episode(loop, task["X_WB"], task["p_WG"], duration)
-    plan = result.plans[0]
-    error = tracking_error(plan, result.times, result.path)
-    t = plan.times()
-    executed = np.stack([np.interp(t, result.times, result.path[:, k]) for k in range(2)], -1)
-    return {"error": error.to_dict(), "plan": _rounded(plan.X_WP, 4),
-            "executed": _rounded(executed, 4),
-            "plan_length": float(plan.arc_lengths()[-1]),
-            "plan_clearance": float(loop.esdf.distance(plan.X_WP[:, :2]).min()),
-            "executed_clearance": float(loop.esdf.distance(executed).min()),
-            "collision_probability": float(result.collision_probabilities[0]),
-            "peak_speed": result.peak_speed(), "wall_time": result.wall_time}
-
-
-def _navigate(loop, task) -> dict:
-    result = _episode(loop, task["X_WB"], task["p_WG"], task["max_time"])
-    stride = _PATH_STRIDE["navigate"]
-    path = np.vstack((result.path[::stride, :2], result.path[-1:, :2]))
-    return {"outcome": result.outcome.value, "reason": result.reason, "time": result.time,
-            "wall_time": result.wall_time, "path_length": result.path_length(),
-            "goal_distance": result.goal_distance(), "num_plans": len(result.plans),
-            "peak_speed": result.peak_speed(), "mean_speed": result.mean_speed(),
-            "recoveries": result.recoveries, "timings": result.timings,
-            "path": _rounded(path)}
-
-
-def _sequence(loop, task) -> dict:
-    X_WB = np.asarray(task["X_WB"], dtype=np.float64)
-    legs, paths, plans, wall_time = [], [], [], 0.0
-    for goal in task["goals"]:
-        result = _episode(loop, X_WB, goal, task["max_time"])
-        legs.append({"goal": goal, "outcome": result.outcome.value, "reason": result.reason,
-                     "time": result.time, "path_length": result.path_length(),
-                     "peak_speed": result.peak_speed(), "recoveries": result.recoveries})
-        paths.append(result.path[::_PATH_STRIDE["sequence"], :2])
-        plans += [plan.X_WP[::2, :2] for plan in result.plans[::_PLAN_STRIDE]]
-        wall_time += result.wall_time
-        X_WB = result.path[-1]
-    paths.append(X_WB[None, :2])
-    return {"legs": legs, "path": _rounded(np.vstack(paths)),
-            "plans": [_rounded(plan, 2) for plan in plans], "wall_time": wall_time,
-            "reached": sum(leg["outcome"] == "reached_goal" for leg in legs)}
-
-
-def _run_job(job: _Job) -> list[tuple[str, dict]]:
+def _run_job(job: _Job) -> list[tuple[str, Record]]:
     """Builds the job's loop once and runs its tasks (in a worker or here)."""
     world, esdf = _world_and_esdf(job.world)
     planner = _planner(job.planner)
     loop = build_closed_loop(world=world, planner=planner_block(job.planner, planner, world, esdf,
                                                                 job.loop),
                              config=job.loop, esdf=esdf)
-    records = []
-    for key, task in job.tasks:
-        if task["kind"] == "track":
-            record = _track(loop, planner, task)
-        elif task["kind"] == "navigate":
-            record = _navigate(loop, task)
-        else:
-            record = _sequence(loop, task)
-        records.append((key, record))
-    return records
+    return [(key, task.run(loop, planner)) for key, task in job.tasks]
 
 
 @dataclass
@@ -260,9 +227,10 @@ class Runner:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
         self.workers, self.progress = workers, progress
         self.cache = None if cache is None else Path(cache)
-        self.records: dict[str, dict] = {}
+        self.records: dict[str, Record] = {}
         self.stats = RunStats()
-        self._pool, self._pool_jobs = None, 0
+        self._pool = WorkerPool(workers, f"{__name__}:_init_worker",
+                                jobs_per_worker=JOBS_PER_WORKER)
         if self.cache is not None and self.cache.exists():
             if not self.cache.is_file():
                 raise ValueError(f"the episode cache {self.cache} is not a file")
@@ -279,12 +247,9 @@ class Runner:
         self.close()
 
     def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-            self._pool = None
-        self._pool_jobs = 0  # jobs given to the current pool
+        self._pool.close()
 
-    def run(self, episodes: list[Episode], description: str = "episodes") -> list[dict]:
+    def run(self, episodes: list[Episode], description: str = "episodes") -> list[Record]:
         """The record of each episode, in order (running the missing ones)."""
         keys = [episode.key() for episode in episodes]
         jobs = self._jobs(episodes, keys)
@@ -308,7 +273,7 @@ class Runner:
         jobs = []
         for members in groups.values():
             first = members[0][1]
-            size = _CHUNK[first.task["kind"]]
+            size = _CHUNK[first.task.kind]
             for start in range(0, len(members), size):
                 chunk = members[start:start + size]
                 jobs.append(_Job(first.world, first.planner, first.loop,
@@ -320,35 +285,16 @@ class Runner:
             for job in jobs:
                 yield job, _run_job(job)
             return
-        quota = JOBS_PER_WORKER * self.workers
-        while jobs:
-            if self._pool is None or self._pool_jobs >= quota:
-                self.close()
-                self._pool = ProcessPoolExecutor(
-                    max_workers=self.workers, mp_context=multiprocessing.get_context("spawn"),
-                    initializer=start_worker,
-                    initargs=(os.getpid(), f"{__name__}:_init_worker"))
-            batch, jobs = jobs[:quota - self._pool_jobs], jobs[quota - self._pool_jobs:]
-            self._pool_jobs += len(batch)
-            pending = {self._pool.submit(_run_job, job): job for job in batch}
-            try:
-                while pending:
-                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                    for future in done:
-                        job = pending.pop(future)
-                        yield job, future.result()
-            finally:
-                for future in pending:
-                    future.cancel()
+        yield from self._pool.map_unordered(_run_job, jobs)
 
-    def _store(self, job: _Job, records: list[tuple[str, dict]]) -> None:
+    def _store(self, job: _Job, records: list[tuple[str, Record]]) -> None:
         lines = []
         for (key, task), (_, record) in zip(job.tasks, records):
             self.records[key] = record
             self.stats.run += 1
-            self.stats.episode_wall_time += record["wall_time"]
-            self.stats.by_kind[task["kind"]].append(record["wall_time"])
-            lines.append(json.dumps({"key": key, "record": record}) + "\n")
+            self.stats.episode_wall_time += record.wall_time
+            self.stats.by_kind[task.kind].append(record.wall_time)
+            lines.append(json.dumps({"key": key, "record": record.to_dict()}) + "\n")
         if self.cache is not None:
             self.cache.parent.mkdir(parents=True, exist_ok=True)
             with self.cache.open("a") as file:
@@ -368,7 +314,7 @@ def _end_with_newline(path: Path) -> None:
             file.write(b"\n")
 
 
-def _read_cache(path: Path) -> dict[str, dict]:
+def _read_cache(path: Path) -> dict[str, Record]:
     """The records of the cache's intact lines; a line cut short by a kill,
     or damaged (not UTF-8, not JSON, not a key and a record), is skipped and
     its episode runs again."""
@@ -377,11 +323,10 @@ def _read_cache(path: Path) -> dict[str, dict]:
         for line in file:
             try:
                 entry = json.loads(line.decode("utf-8"))
-            except (UnicodeDecodeError, json.JSONDecodeError):
+                if isinstance(entry, dict) and isinstance(entry.get("key"), str) \
+                        and isinstance(entry.get("record"), dict) \
+                        and isinstance(entry["record"].get("wall_time"), (int, float)):
+                    records[entry["key"]] = record_from_dict(entry["record"])
+            except (UnicodeDecodeError, ValueError, TypeError):
                 continue
-            if isinstance(entry, dict) and isinstance(entry.get("key"), str) \
-                    and isinstance(entry.get("record"), dict) \
-                    and isinstance(entry["record"].get("wall_time"), (int, float)) \
-                    and any(field in entry["record"] for field in ("error", "outcome", "legs")):
-                records[entry["key"]] = entry["record"]
     return records
