@@ -66,40 +66,47 @@ class WorldSpec:
 
 
 @dataclass(frozen=True)
-class TrackingPair:
-    """A pose, a goal ahead and the world they are in (open-loop tracking).
-
-    Args:
-        id: ``<env>-<world index>-<rank>``.
-        env: environment; world_index: its evaluation world; world: the spec.
-        X_WB: (x, y, yaw) where the depth is rendered and the plan made.
-        p_WG: goal in W; goal_B: the same in the robot frame, meters.
-        goal_kind: 0 on the explored trajectory, 1 in free space.
-    """
+class _Pair:
+    """Where a pair is: ``id`` (``<env>-<world index>-<rank>``), ``env``,
+    ``world_index`` (its evaluation world) and ``world`` (the spec)."""
 
     id: str
     env: str
     world_index: int
     world: WorldSpec
+
+    def _where(self) -> dict:
+        return {"id": self.id, "env": self.env, "world_index": self.world_index,
+                "world_seed": self.world.seed}
+
+
+@dataclass(frozen=True)
+class TrackingPair(_Pair):
+    """A pose, a goal ahead and the world they are in (open-loop tracking).
+
+    Args:
+        id, env, world_index, world: where (:class:`_Pair`).
+        X_WB: (x, y, yaw) where the depth is rendered and the plan made.
+        p_WG: goal in W; goal_B: the same in the robot frame, meters.
+        goal_kind: 0 on the explored trajectory, 1 in free space.
+    """
+
     X_WB: tuple[float, float, float]
     p_WG: tuple[float, float]
     goal_B: tuple[float, float]
     goal_kind: int
 
     def to_dict(self) -> dict:
-        return {"id": self.id, "env": self.env, "world_index": self.world_index,
-                "world_seed": self.world.seed, "X_WB": list(self.X_WB),
-                "p_WG": list(self.p_WG), "goal_B": list(self.goal_B),
-                "goal_kind": self.goal_kind}
+        return {**self._where(), "X_WB": list(self.X_WB), "p_WG": list(self.p_WG),
+                "goal_B": list(self.goal_B), "goal_kind": self.goal_kind}
 
 
 @dataclass(frozen=True)
-class NavigationPair:
+class NavigationPair(_Pair):
     """A start pose and a goal for a closed-loop episode.
 
     Args:
-        id: ``<env>-<world index>-<rank>``.
-        env, world_index, world: where.
+        id, env, world_index, world: where (:class:`_Pair`).
         X_WS: start (x, y, yaw), heading along the grid path's first meter.
         p_WG: goal, meters.
         path_length: length of the collision-free grid path between them, m.
@@ -107,10 +114,6 @@ class NavigationPair:
         distance_bin: v2: the [low, high) straight-line distance bin, m.
     """
 
-    id: str
-    env: str
-    world_index: int
-    world: WorldSpec
     X_WS: tuple[float, float, float]
     p_WG: tuple[float, float]
     path_length: float
@@ -127,10 +130,8 @@ class NavigationPair:
         return self.path_length / self.distance
 
     def to_dict(self) -> dict:
-        data = {"id": self.id, "env": self.env, "world_index": self.world_index,
-                "world_seed": self.world.seed, "X_WS": list(self.X_WS),
-                "p_WG": list(self.p_WG), "distance": self.distance,
-                "path_length": self.path_length}
+        data = {**self._where(), "X_WS": list(self.X_WS), "p_WG": list(self.p_WG),
+                "distance": self.distance, "path_length": self.path_length}
         if self.start_clearance is not None:
             data.update(start_clearance=self.start_clearance,
                         distance_bin=list(self.distance_bin))

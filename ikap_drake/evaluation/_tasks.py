@@ -66,6 +66,11 @@ def _lists(rows: Rows) -> list[list[float]]:
     return [list(row) for row in rows]
 
 
+def _as_dict(record, **changes) -> dict:
+    """The fields of ``record`` in order, with ``changes`` (plain data)."""
+    return {**{f.name: getattr(record, f.name) for f in fields(record)}, **changes}
+
+
 def _checked(cls, data: dict, derived: tuple[str, ...] = ()) -> dict:
     """``data`` if it holds exactly the fields of ``cls``'s ``to_dict()``."""
     names = [f.name for f in fields(cls)] + list(derived)
@@ -142,13 +147,12 @@ class NavigateRecord:
     path: Rows
 
     def to_dict(self) -> dict:
-        return {**{f.name: getattr(self, f.name) for f in fields(self)},
-                "timings": dict(self.timings), "path": _lists(self.path)}
+        return _as_dict(self, timings=dict(self.timings), path=_lists(self.path))
 
     @classmethod
     def from_dict(cls, data: dict) -> "NavigateRecord":
-        data = _checked(cls, data)
-        return cls(**{**data, "timings": dict(data["timings"]), "path": _tuples(data["path"])})
+        return cls(**{**_checked(cls, data), "timings": dict(data["timings"]),
+                      "path": _tuples(data["path"])})
 
 
 @dataclass(frozen=True)
@@ -169,13 +173,11 @@ class Leg:
     recoveries: int
 
     def to_dict(self) -> dict:
-        return {**{f.name: getattr(self, f.name) for f in fields(self)},
-                "goal": list(self.goal)}
+        return _as_dict(self, goal=list(self.goal))
 
     @classmethod
     def from_dict(cls, data: dict) -> "Leg":
-        data = _checked(cls, data)
-        return cls(**{**data, "goal": tuple(data["goal"])})
+        return cls(**{**_checked(cls, data), "goal": tuple(data["goal"])})
 
 
 @dataclass(frozen=True)
