@@ -118,3 +118,12 @@ def test_navigation_pairs_save_as_a_mapping():
     data = config.to_dict()
     assert data["pairs_per_env"] == {"forest": 1, "garage": 1, "indoor": 1, "campus": 1}
     assert NavigationConfig.from_dict(data) == config
+
+
+def test_the_closed_loop_experiments_build_their_loops():
+    configs = default_configs(quick=True)
+    for name in ("navigation", "qualitative"):
+        loop = configs[name].loop("pid")
+        assert loop.controller == "pid" and loop.plant.kind == "bicycle"
+        assert loop.recovery == configs[name].recovery
+    assert configs["navigation"].loop("mpc", plant="dubins").plant.kind == "dubins"

@@ -222,6 +222,14 @@ class _ClosedLoopExperiment(Config):
                        planner_period=self.planner_period)
         check_positive(owner, optional=True, max_speed=self.max_speed)
 
+    def plant(self, kind: str = "bicycle") -> PlantConfig:
+        return PlantConfig(kind, self.turning_radius, self.wheelbase, self.max_speed)
+
+    def loop(self, controller: str, plant: str = "bicycle") -> ClosedLoopConfig:
+        return ClosedLoopConfig(controller=controller, plant=self.plant(plant), pid=self.pid,
+                                mpc=self.mpc, planner_period=self.planner_period,
+                                recovery=self.recovery)
+
 
 @dataclass(frozen=True)
 class NavigationConfig(_ClosedLoopExperiment):
@@ -313,14 +321,6 @@ class NavigationConfig(_ClosedLoopExperiment):
             return self.max_time
         return min(self.max_time, self.time_base + self.time_factor * path_length
                    / self.max_speed)
-
-    def plant(self, kind: str = "bicycle") -> PlantConfig:
-        return PlantConfig(kind, self.turning_radius, self.wheelbase, self.max_speed)
-
-    def loop(self, controller: str, plant: str = "bicycle") -> ClosedLoopConfig:
-        return ClosedLoopConfig(controller=controller, plant=self.plant(plant), pid=self.pid,
-                                mpc=self.mpc, planner_period=self.planner_period,
-                                recovery=self.recovery)
 
     def to_dict(self) -> dict:
         """Plain data, with ``pairs_per_env`` as a mapping {env: pairs}."""
