@@ -19,6 +19,8 @@
 - Measures: :func:`tracking_error` (:class:`TrackingError`),
   :func:`relative_change`, :func:`paired_bootstrap_interval`,
   :func:`wilson_interval`.
+- :func:`seed_summary`: the spread over training seeds of several
+  evaluations (the ``seeds`` command).
 - :func:`main`: the command line.
 """
 
@@ -39,17 +41,19 @@ from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, Scene, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
                                               tracking_pairs)
+from ikap_drake.evaluation._seeds import SEED_COMMANDS, seed_summary
 from ikap_drake.evaluation._tasks import (Leg, NavigateRecord, NavigateTask, SequenceRecord,
                                           SequenceTask, TrackRecord, TrackTask)
 
 __all__ = [
     "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "Leg", "NavigateRecord", "NavigateTask",
     "NavigationConfig", "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig",
-    "RadiusConfig", "Runner", "Scene", "SequenceRecord", "SequenceTask", "TrackRecord",
+    "RadiusConfig", "Runner", "SEED_COMMANDS", "Scene", "SequenceRecord", "SequenceTask",
+    "TrackRecord",
     "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
     "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
     "default_planner_specs", "main", "navigation_pairs", "paired_bootstrap_interval",
     "parse_planner_specs", "planner_spec", "qualitative_scenes", "relative_change",
     "run_navigation", "run_qualitative", "run_radius", "run_tracking", "run_transfer",
-    "tracking_error", "tracking_pairs", "wilson_interval",
+    "seed_summary", "tracking_error", "tracking_pairs", "wilson_interval",
 ]

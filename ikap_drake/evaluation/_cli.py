@@ -23,6 +23,10 @@ commands:
   qualitative  the paper's Fig. 5 cases as top-down PNGs: a star-shaped goal
                sequence, a U-turn, an obstacle course
   all          everything, and OUT/report.md with the paper comparison
+  seeds        the spread over training seeds: Table I and Table II of the
+               evaluation folders given with --runs (one per seed, the same
+               worlds and pairs) side by side, with means, min-max and pooled
+               intervals, into OUT/seeds/
 
 Each command writes OUT/<command>/ (results.json, table.md, PNGs) and keeps
 every finished episode in OUT/episodes.jsonl: the same command again resumes
@@ -35,6 +39,8 @@ examples:
   python -m ikap_drake.evaluation all --out results
   python -m ikap_drake.evaluation tracking --quick --out /tmp/eval
   python -m ikap_drake.evaluation navigation --pid --planners mine=runs/x/planner.pt iKap=ikap.pt
+  python -m ikap_drake.evaluation seeds --runs s0=results/evaluation s1=results/evaluation/seed1 \
+      --out results/evaluation
 """
 
 from __future__ import annotations
@@ -63,6 +69,7 @@ from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
 from ikap_drake.evaluation._planners import parse_planner_specs
 from ikap_drake.evaluation._runner import Runner
 from ikap_drake.evaluation._scenarios import SPLITS
+from ikap_drake.evaluation._seeds import seed_summary
 from ikap_drake.worlds import WORLD_FAMILIES
 
 __all__ = ["COMMANDS", "main"]
@@ -123,11 +130,38 @@ def _max_detour(text: str) -> float | None:
 _UNSET = object()
 
 
+def _run_folder(text: str) -> tuple[str, Path]:
+    """``--runs LABEL=DIR``: one seed's evaluation folder."""
+    label, equals, folder = text.partition("=")
+    if not equals or not label.strip() or not folder.strip():
+        raise argparse.ArgumentTypeError(f"expected LABEL=DIR, e.g. s1=results/evaluation/seed1, "
+                                         f"got {text!r}")
+    return label.strip(), Path(folder.strip())
+
+
+def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace, command_line: str) -> int:
+    """``seeds``: the summary over seeds of the ``--runs`` folders."""
+    runs = dict(args.runs or ())
+    if len(runs) < 2 or len(runs) != len(args.runs or ()):
+        parser.error("seeds needs --runs LABEL=DIR for two or more evaluation folders, with "
+                     "distinct labels")
+    try:
+        summary = {"command": "seeds", "command_line": command_line, **seed_summary(runs)}
+        _check_out(args.out)
+    except ValueError as error:
+        parser.error(str(error))
+    folder = args.out / "seeds"
+    _write_json(folder / "results.json", summary)
+    write_atomic(folder / "table.md", _report.seeds_markdown(summary).encode())
+    print(json.dumps({"out": str(folder), "runs": list(runs)}))
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m ikap_drake.evaluation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add = parser.add_argument
-    add("command", choices=[*COMMANDS, "all"], help="the experiment (see above)")
+    add("command", choices=[*COMMANDS, "all", "seeds"], help="the experiment (see above)")
     add("--out", type=Path, default=Path("runs/evaluation"),
         help="output folder (default runs/evaluation)")
     add("--planners", nargs="+", metavar="NAME=PATH",
@@ -163,6 +197,8 @@ def _parser() -> argparse.ArgumentParser:
         help="closed-loop experiments without the planners' collision-aware recovery")
     add("--restart", action="store_true",
         help="ignore the episodes cached in OUT/episodes.jsonl and start afresh")
+    add("--runs", nargs="+", type=_run_folder, metavar="LABEL=DIR",
+        help="seeds: the evaluation folders of the seeds, e.g. s0=results/evaluation")
     add("--quiet", action="store_true", help="no progress bars")
     return parser
 
@@ -204,9 +240,11 @@ def _check_out(out: Path) -> None:
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
-    commands = COMMANDS if args.command == "all" else (args.command,)
     command_line = "python -m ikap_drake.evaluation " + shlex.join(
         sys.argv[1:] if argv is None else argv)
+    if args.command == "seeds":
+        return _seeds(parser, args, command_line)
+    commands = COMMANDS if args.command == "all" else (args.command,)
     try:
         planners = parse_planner_specs(args.planners)
         learned = [spec for spec in planners if spec.is_learned]

@@ -312,6 +312,50 @@ _MARKDOWN = {"tracking": tracking_markdown, "radius": radius_markdown,
              "qualitative": qualitative_markdown}
 
 
+def seeds_markdown(summary: dict) -> str:
+    """The tables of :func:`~ikap_drake.evaluation.seed_summary`'s output."""
+    labels = list(summary["runs"])
+    text = ("### Spread over training seeds\n\nOne evaluation per training seed, on the same "
+            "worlds and pairs: " + ", ".join(f"`{label}` ({folder})" for label, folder in
+                                              summary["runs"].items()) + ".\n\n")
+    if "tracking" in summary:
+        rows = []
+        for controller, planners in summary["tracking"].items():
+            for planner, cell in planners.items():
+                spread = cell["overall"]
+                rows.append([controller.upper(), planner,
+                             *[_pct(cell["per_seed"][label]) for label in labels],
+                             f"{spread['mean']:+.2f} [{spread['min']:+.2f}, "
+                             f"{spread['max']:+.2f}] %",
+                             f"{cell['envs_lower_every_seed']} of {cell['envs']}"])
+        text += ("Table I: overall change of the mean tracking error against the baseline, "
+                 "per seed; the mean over seeds [min, max]; the envs where it is negative "
+                 "for every seed.\n\n")
+        text += _table(["controller", "planner", *labels, "mean [min, max]",
+                        "lower in every seed"], rows, "ll" + "r" * (len(labels) + 2)) + "\n\n"
+    for command, title in (("navigation", "Table II (v1)"), ("navigation-v2", "Table II (v2)")):
+        if command not in summary:
+            continue
+        rows = []
+        for controller, planners in summary[command].items():
+            for planner, envs in planners.items():
+                cell = envs["overall"]
+                successes, episodes = cell["pooled"]
+                low, high = cell["pooled_ci95"]
+                rates = cell["rate"]
+                rows.append([controller.upper(), planner,
+                             *["{}/{}".format(*cell["per_seed"][label]) for label in labels],
+                             f"{100 * rates['mean']:.1f} [{100 * rates['min']:.0f}, "
+                             f"{100 * rates['max']:.0f}] %",
+                             f"{successes}/{episodes} [{100 * low:.0f}, {100 * high:.0f}] %"])
+        text += (f"{title}: goals reached per seed; the success rate's mean over seeds "
+                 f"[min, max]; all seeds' episodes pooled, with the Wilson 95 % interval."
+                 f"\n\n")
+        text += _table(["controller", "planner", *labels, "mean [min, max]", "pooled [95 % CI]"],
+                       rows, "ll" + "r" * (len(labels) + 2)) + "\n\n"
+    return text
+
+
 def markdown(command: str, result: dict) -> str:
     """The ``table.md`` of one command's result."""
     return (f"## {command}\n\n" + _planner_lines(result) + "\n" + _MARKDOWN[command](result))

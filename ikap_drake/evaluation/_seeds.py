@@ -1,0 +1,118 @@
+"""The spread over training seeds: one evaluation per seed of the planners
+(the same worlds, pairs and loops), summarised side by side.
+
+:func:`seed_summary` reads each seed's evaluation folder (``tracking/``,
+``navigation/`` and ``navigation-v2/``; those present in every folder) and
+gives, per planner (matched by name):
+
+- Table II, each protocol: each seed's successes, the mean and the spread
+  (min, max) of the success rate over seeds, and the rate pooled over all
+  seeds' episodes with its Wilson 95 % interval; per env the same;
+- Table I, each controller: each seed's overall error change against the
+  baseline, in percent, its mean and spread, and in how many envs it is
+  negative for every seed.
+
+The folders must hold the same evaluation (world seed, split and pairs):
+otherwise a ValueError names the difference.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ikap_drake.evaluation._metrics import wilson_interval
+
+__all__ = ["SEED_COMMANDS", "seed_summary"]
+
+SEED_COMMANDS = ("tracking", "navigation", "navigation-v2")
+"""The commands whose results are summarised over seeds."""
+
+
+def _load(folder: Path, command: str) -> dict | None:
+    path = Path(folder) / command / "results.json"
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"cannot read {path}: {error}") from None
+
+
+def _check_same(command: str, results: dict[str, dict]) -> None:
+    (first, reference), *others = results.items()
+    for label, result in others:
+        for name in ("seed", "split", "envs", "pairs"):
+            if result.get(name) != reference.get(name):
+                raise ValueError(f"{command}: the {name} of run {label!r} differ from those "
+                                 f"of run {first!r}; the seeds must share one evaluation")
+
+
+def _spread(values: list[float]) -> dict:
+    return {"mean": float(np.mean(values)), "min": float(min(values)),
+            "max": float(max(values))}
+
+
+def _success(results: dict[str, dict]) -> dict:
+    """{controller: {planner: {env: per seed, mean, spread, pooled}}}."""
+    first = next(iter(results.values()))
+    table = {}
+    for controller, planners in first["success"].items():
+        for planner, envs in planners.items():
+            if not all(planner in r["success"].get(controller, {}) for r in results.values()):
+                continue
+            for env in envs:
+                cells = {label: r["success"][controller][planner][env]
+                         for label, r in results.items()}
+                successes = sum(cell["successes"] for cell in cells.values())
+                episodes = sum(cell["episodes"] for cell in cells.values())
+                rates = [cell["successes"] / cell["episodes"] for cell in cells.values()]
+                table.setdefault(controller, {}).setdefault(planner, {})[env] = {
+                    "per_seed": {label: [cell["successes"], cell["episodes"]]
+                                 for label, cell in cells.items()},
+                    "rate": _spread(rates), "pooled": [successes, episodes],
+                    "pooled_ci95": list(wilson_interval(successes, episodes))}
+    return table
+
+
+def _reduction(results: dict[str, dict]) -> dict:
+    """{controller: {planner: overall change per seed, mean, spread, envs lower}}."""
+    first = next(iter(results.values()))
+    table = {}
+    for controller, planners in first["reduction"].items():
+        for planner in planners:
+            if not all(planner in r["reduction"].get(controller, {}) for r in results.values()):
+                continue
+            cells = {label: r["reduction"][controller][planner] for label, r in results.items()}
+            envs = first["envs"]
+            lower = sum(all(cell[env] < 0 for cell in cells.values()) for env in envs)
+            table.setdefault(controller, {})[planner] = {
+                "per_seed": {label: cell["overall"] for label, cell in cells.items()},
+                "overall": _spread([cell["overall"] for cell in cells.values()]),
+                "envs_lower_every_seed": lower, "envs": len(envs),
+                "baseline": {label: r["baseline"] for label, r in results.items()}}
+    return table
+
+
+def seed_summary(runs: dict[str, str | Path]) -> dict:
+    """The summary over seeds of evaluation folders ``runs`` ({label: OUT}).
+
+    Raises:
+        ValueError: fewer than two runs, a folder without any of
+            :data:`SEED_COMMANDS`, or runs of different evaluations.
+    """
+    if len(runs) < 2:
+        raise ValueError(f"a summary over seeds needs at least two runs, got {len(runs)}")
+    summary = {"runs": {label: str(folder) for label, folder in runs.items()}}
+    for command in SEED_COMMANDS:
+        results = {label: _load(folder, command) for label, folder in runs.items()}
+        if any(result is None for result in results.values()):
+            continue
+        _check_same(command, results)
+        summary[command] = _reduction(results) if command == "tracking" else _success(results)
+    if len(summary) == 1:
+        raise ValueError(f"none of {', '.join(SEED_COMMANDS)} is in every run folder "
+                         f"({', '.join(map(str, runs.values()))})")
+    return summary

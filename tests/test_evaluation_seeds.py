@@ -1,0 +1,83 @@
+"""The summary over training seeds, on hand-made evaluation folders."""
+
+import json
+
+import pytest
+
+from ikap_drake.evaluation import main, seed_summary, wilson_interval
+
+ENVS = ["forest", "indoor"]
+
+
+def _write(folder, command, result):
+    (folder / command).mkdir(parents=True, exist_ok=True)
+    (folder / command / "results.json").write_text(json.dumps(
+        {"seed": 0, "split": "eval", "envs": ENVS, "pairs": [{"id": "forest-0-0"}],
+         "baseline": "iPlanner", **result}))
+
+
+def _cell(successes, episodes):
+    return {"successes": successes, "episodes": episodes}
+
+
+def _run(folder, reductions, ikap_successes):
+    """A run whose iKap changes the error by ``reductions`` (forest, indoor,
+    overall; %) and reaches ``ikap_successes`` (forest, indoor) of 10 each."""
+    forest, indoor, overall = reductions
+    _write(folder, "tracking", {"reduction": {"mpc": {"iKap": {
+        "forest": forest, "indoor": indoor, "overall": overall}}}})
+    f, i = ikap_successes
+    _write(folder, "navigation-v2", {"success": {"mpc": {
+        "iKap": {"forest": _cell(f, 10), "indoor": _cell(i, 10), "overall": _cell(f + i, 20)},
+        "oracle": {"forest": _cell(10, 10), "indoor": _cell(9, 10), "overall": _cell(19, 20)}}}})
+    return folder
+
+
+@pytest.fixture
+def runs(tmp_path):
+    return {"s0": _run(tmp_path / "s0", (-50.0, -30.0, -40.0), (9, 7)),
+            "s1": _run(tmp_path / "s1", (-20.0, 5.0, -10.0), (8, 4))}
+
+
+def test_the_summary_gives_each_seed_the_mean_the_spread_and_the_pooled_interval(runs):
+    summary = seed_summary(runs)
+    ikap = summary["navigation-v2"]["mpc"]["iKap"]["overall"]
+    assert ikap["per_seed"] == {"s0": [16, 20], "s1": [12, 20]}
+    assert ikap["rate"] == pytest.approx({"mean": 0.7, "min": 0.6, "max": 0.8})
+    assert ikap["pooled"] == [28, 40]
+    assert ikap["pooled_ci95"] == pytest.approx(list(wilson_interval(28, 40)))
+    assert summary["navigation-v2"]["mpc"]["oracle"]["indoor"]["pooled"] == [18, 20]
+    tracking = summary["tracking"]["mpc"]["iKap"]
+    assert tracking["per_seed"] == {"s0": -40.0, "s1": -10.0}
+    assert tracking["overall"] == pytest.approx({"mean": -25.0, "min": -40.0, "max": -10.0})
+    assert tracking["envs_lower_every_seed"] == 1  # indoor is +5 % in s1
+    assert "navigation" not in summary  # in neither folder
+
+
+def test_runs_of_different_evaluations_or_too_few_are_refused(runs, tmp_path):
+    other = _run(tmp_path / "other", (-1.0, -1.0, -1.0), (1, 1))
+    data = json.loads((other / "tracking" / "results.json").read_text())
+    (other / "tracking" / "results.json").write_text(json.dumps({**data, "pairs": []}))
+    with pytest.raises(ValueError, match="tracking: the pairs of run 'other' differ"):
+        seed_summary({**runs, "other": other})
+    with pytest.raises(ValueError, match="at least two runs"):
+        seed_summary({"s0": runs["s0"]})
+    with pytest.raises(ValueError, match="none of tracking, navigation, navigation-v2"):
+        seed_summary({"a": tmp_path / "empty1", "b": tmp_path / "empty2"})
+
+
+def test_the_seeds_command_writes_the_summary_and_its_tables(runs, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert main(["seeds", "--runs", f"s0={runs['s0']}", f"s1={runs['s1']}",
+                 "--out", str(out)]) == 0
+    summary = json.loads((out / "seeds" / "results.json").read_text())
+    assert summary["command"] == "seeds" and set(summary["runs"]) == {"s0", "s1"}
+    table = (out / "seeds" / "table.md").read_text()
+    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 [60, 80] % | 28/40 [55, 82] % |" in table
+    assert "| MPC | iKap | -40.00 % | -10.00 % | -25.00 [-40.00, -10.00] % | 1 of 2 |" in table
+    with pytest.raises(SystemExit) as exit_info:
+        main(["seeds", "--out", str(out)])
+    assert exit_info.value.code == 2
+    assert "seeds needs --runs" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["seeds", "--runs", "s0", "--out", str(out)])
