@@ -22,10 +22,11 @@ the SHA-256 of
 - every ``ikap_drake/**/*.py`` module (its path and code) except those of
   :data:`NOT_FINGERPRINTED`: the command lines (``cli_types`` and the data,
   training and evaluation ``_cli`` and ``__main__``), the evaluation's
-  report and plots, and its experiments (they build episodes, whose data
-  are all in the key, and summarise records). Each module is parsed with
-  :mod:`ast` and dumped without its docstrings and other bare string
-  statements, so comments, docstrings and formatting do not count;
+  report, plots and summary over seeds, and its experiments (they build
+  episodes, whose data are all in the key, and summarise records). Each
+  module is parsed with :mod:`ast` and dumped without its docstrings and
+  other bare string statements, so comments, docstrings and formatting do
+  not count;
 - the versions of drake (its distribution's), torch and numpy.
 
 Not fingerprinted: the other libraries (scipy, ...), the Python version
@@ -64,7 +65,8 @@ _PACKAGE = Path(__file__).resolve().parents[1]
 NOT_FINGERPRINTED = frozenset({
     "cli_types.py", "data/__main__.py", "data/_cli.py", "evaluation/__main__.py",
     "evaluation/_cli.py", "evaluation/_experiments.py", "evaluation/_plots.py",
-    "evaluation/_report.py", "training/__main__.py", "training/_cli.py"})
+    "evaluation/_report.py", "evaluation/_seeds.py", "training/__main__.py",
+    "training/_cli.py"})
 """The package modules (paths in ``ikap_drake/``) that no episode executes."""
 
 Task = TrackTask | NavigateTask | SequenceTask
