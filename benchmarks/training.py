@@ -7,15 +7,21 @@ machine load. It reports median step times, samples/s, the cost's share of
 the iKap step and the ratio iKap / iPlanner, for the network
 at initialisation (the start of training, where the references are hardest
 for the MPC) and with the shipped iKap weights (trained references). The
-batch comes from a small dataset rendered into a temporary directory.
+iKap step runs its MPC on one thread (``TrainConfig.mpc_threads``, the
+default); a third step, interleaved with the two, runs it on the network's
+threads (``mpc_threads=None``) for comparison. The batch comes from a small
+dataset rendered into a temporary directory. ``--load N`` keeps N
+busy-looping processes running while it times, the machine that another job
+shares.
 
-    python benchmarks/training.py [--batch 64] [--threads 1 2] [--repeats 15]
+    python benchmarks/training.py [--batch 64] [--threads 1 2] [--repeats 15] [--load 1]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import statistics
 import tempfile
 import time
@@ -25,7 +31,7 @@ import torch
 from torch.utils.data import DataLoader
 
 import ikap_drake
-from ikap_drake.cli_types import positive_int
+from ikap_drake.cli_types import non_negative_int, positive_int
 from ikap_drake.data import NavigationDataset, generate
 from ikap_drake.planning import Planner, PlannerNetwork
 from ikap_drake.training import TrainConfig, UpperLevelObjective
@@ -36,8 +42,8 @@ CHECKPOINTS = Path(ikap_drake.__file__).parent / "checkpoints"
 class _Step:
     """One optimiser step of a planner kind on a fixed batch."""
 
-    def __init__(self, planner_kind: str, weights: dict | None):
-        self.config = TrainConfig(planner=planner_kind)
+    def __init__(self, planner_kind: str, weights: dict | None, **config):
+        self.config = TrainConfig(planner=planner_kind, **config)
         torch.manual_seed(0)
         self.network = PlannerNetwork(self.config.planner_config)
         if weights is not None:
@@ -62,15 +68,23 @@ class _Step:
 def interleaved(batch: dict, weights: dict | None, repeats: int):
     """Alternates iPlanner and iKap steps (so both see the same machine load)."""
     baseline, bilevel = _Step("iplanner", weights), _Step("ikap", weights)
-    times = {"iplanner": [], "ikap": [], "lower": []}
+    shared = _Step("ikap", weights, mpc_threads=None)
+    times = {"iplanner": [], "ikap": [], "lower": [], "ikap_shared": [], "lower_shared": []}
     for repeat in range(repeats + 2):  # two warm-up rounds
         t_base, _ = baseline(batch)
         t_bi, t_lower = bilevel(batch)
+        t_shared, t_lower_shared = shared(batch)
         if repeat >= 2:
-            times["iplanner"].append(t_base)
-            times["ikap"].append(t_bi)
-            times["lower"].append(t_lower)
+            for key, value in (("iplanner", t_base), ("ikap", t_bi), ("lower", t_lower),
+                               ("ikap_shared", t_shared), ("lower_shared", t_lower_shared)):
+                times[key].append(value)
     return {k: statistics.median(v) for k, v in times.items()}
+
+
+def _spin() -> None:
+    """A CPU-bound process: another job on the machine."""
+    while True:
+        pass
 
 
 def main():
@@ -79,6 +93,8 @@ def main():
     parser.add_argument("--batch", type=positive_int, default=64)
     parser.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
     parser.add_argument("--repeats", type=positive_int, default=15)
+    parser.add_argument("--load", type=non_negative_int, default=0,
+                        help="busy-looping processes running while timing (default 0)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as root:
         generate(f"{root}/data", envs=("forest", "garage", "indoor", "campus"),
@@ -88,9 +104,24 @@ def main():
         batch = next(iter(DataLoader(dataset, batch_size=args.batch, shuffle=True,
                                      generator=torch.Generator().manual_seed(0))))
     shipped = torch.load(CHECKPOINTS / "ikap_cpu.pt", weights_only=True)["state_dict"]
+    load = [multiprocessing.get_context("spawn").Process(target=_spin, daemon=True)
+            for _ in range(args.load)]
+    for process in load:
+        process.start()
+    try:
+        rows = _time_rows(batch, shipped, args)
+    finally:
+        for process in load:
+            process.terminate()
+    print(json.dumps({"load": args.load, "rows": rows,
+                      "max_ratio": max(r["ratio"] for r in rows)}))
+
+
+def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
     rows = []
     print(f"{'network':>11} {'threads':>7} | {'iplanner ms':>11} {'ikap ms':>8} "
-          f"{'MPC+cost ms':>11} | {'ratio':>5} | {'iplanner /s':>11} {'ikap /s':>8}")
+          f"{'MPC+cost ms':>11} | {'ratio':>5} | {'iplanner /s':>11} {'ikap /s':>8} | "
+          f"{'MPC on network threads: ikap ms':>31} {'MPC+cost ms':>11} {'ratio':>5}")
     for network, weights in (("initial", None), ("shipped", shipped)):
         for threads in args.threads:
             torch.set_num_threads(threads)
@@ -101,13 +132,19 @@ def main():
                    "ikap_lower_level_forward_ms": 1e3 * t["lower"],
                    "ratio": t["ikap"] / t["iplanner"],
                    "iplanner_samples_per_s": n / t["iplanner"],
-                   "ikap_samples_per_s": n / t["ikap"]}
+                   "ikap_samples_per_s": n / t["ikap"],
+                   "ikap_shared_threads_step_ms": 1e3 * t["ikap_shared"],
+                   "ikap_shared_threads_lower_level_forward_ms": 1e3 * t["lower_shared"],
+                   "shared_threads_ratio": t["ikap_shared"] / t["iplanner"]}
             rows.append(row)
             print(f"{network:>11} {threads:>7} | {row['iplanner_step_ms']:11.1f} "
                   f"{row['ikap_step_ms']:8.1f} {row['ikap_lower_level_forward_ms']:11.1f} | "
                   f"{row['ratio']:5.2f} | {row['iplanner_samples_per_s']:11.1f} "
-                  f"{row['ikap_samples_per_s']:8.1f}", flush=True)
-    print(json.dumps({"rows": rows, "max_ratio": max(r["ratio"] for r in rows)}))
+                  f"{row['ikap_samples_per_s']:8.1f} | "
+                  f"{row['ikap_shared_threads_step_ms']:31.1f} "
+                  f"{row['ikap_shared_threads_lower_level_forward_ms']:11.1f} "
+                  f"{row['shared_threads_ratio']:5.2f}", flush=True)
+    return rows
 
 
 if __name__ == "__main__":

@@ -109,6 +109,29 @@ def test_iplanner_mode_has_no_mpc_in_its_graph(batch):
     assert (terms["tracking"] == 0).all()
 
 
+@pytest.mark.parametrize("mpc_threads", [1, None])
+def test_the_mpc_solves_on_its_own_thread_count(batch, monkeypatch, mpc_threads):
+    """The objective's MPC (training and validation) runs on ``mpc_threads``
+    torch threads and gives the network its threads back afterwards."""
+    config = TrainConfig(mpc_threads=mpc_threads)
+    plan = make_planner(config)(batch["depth"], batch["goal_B"])
+    objective, seen = UpperLevelObjective(config), []
+    solve = objective.mpc.forward
+    monkeypatch.setattr(objective.mpc, "forward",
+                        lambda *args: seen.append(torch.get_num_threads()) or solve(*args))
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        objective(plan, batch)
+        objective.metrics(plan, batch)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+    assert seen == [mpc_threads or 2] * 2
+    with pytest.raises(ValueError, match="mpc_threads must be an integer >= 1"):
+        TrainConfig(mpc_threads=0)
+
+
 def test_train_writes_the_run_directory(tiny_data, tmp_path):
     summary = train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
     run = tmp_path / "run"

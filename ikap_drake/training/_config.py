@@ -77,6 +77,10 @@ class TrainConfig(Config):
     """DataLoader worker processes (0: load in the training process)."""
     threads: int | None = None
     """Torch CPU threads (None: torch's default)."""
+    mpc_threads: int | None = 1
+    """Torch CPU threads of the MPC solves (None: ``threads``). Its small
+    batched operations gain nothing from a second thread, and with more
+    threads than free cores OpenMP's waits make them several times slower."""
     checkpoint_seconds: float = 60.0
     """Write a checkpoint at least this often (and after every epoch), seconds."""
 
@@ -132,7 +136,8 @@ class TrainConfig(Config):
                     mpc_iterations=self.mpc_iterations, val_items=self.val_items,
                     data_frames_per_env=self.data_frames_per_env,
                     data_worlds_per_env=self.data_worlds_per_env)
-        check_count(owner, optional=True, max_steps=self.max_steps, threads=self.threads)
+        check_count(owner, optional=True, max_steps=self.max_steps, threads=self.threads,
+                    mpc_threads=self.mpc_threads)
         check_positive(owner, lr=self.lr, dt=self.dt, turning_radius=self.turning_radius,
                        safety_distance=self.safety_distance, robot_radius=self.robot_radius,
                        checkpoint_seconds=self.checkpoint_seconds,

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 
 import torch
 
@@ -20,6 +21,20 @@ TERMS = ("total", "fear", "environment", "goal", "straight", "tracking")
 VALIDATION_METRICS = ("reference_collision_rate", "tracked_collision_rate",
                       "reference_goal_distance", "tracked_goal_distance",
                       "tracking_residual", "mpc_converged", "goal_blocked")
+
+
+@contextmanager
+def _torch_threads(count: int | None):
+    """Torch's intra-op threads set to ``count`` inside (None: unchanged)."""
+    previous = torch.get_num_threads()
+    if count is None or count == previous:
+        yield
+        return
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
 
 
 class UpperLevelObjective:
@@ -48,6 +63,12 @@ class UpperLevelObjective:
         self.mpc_seconds = 0.0
         """Wall time of the MPC solves in :meth:`__call__` (the caller resets it), s."""
 
+    def _solve(self, reference: torch.Tensor):
+        """The MPC's solution for ``reference`` (B, T+1, 3), on
+        ``config.mpc_threads`` torch threads."""
+        with _torch_threads(self.config.mpc_threads):
+            return self.mpc(reference)
+
     def to(self, device) -> "UpperLevelObjective":
         self.mpc.to(device)
         return self
@@ -71,7 +92,7 @@ class UpperLevelObjective:
         keypoints, reference = plan.keypoints, plan.reference
         if c.planner == "ikap":
             started = time.perf_counter()
-            path = self.mpc(reference).states
+            path = self._solve(reference).states
             self.mpc_seconds += time.perf_counter() - started
             tracking = tracking_cost(path, reference)
         else:
@@ -98,7 +119,7 @@ class UpperLevelObjective:
         whether the reference and its MPC-tracked trajectory collide, their
         final distances to the goal, the mean tracking residual and whether
         the MPC converged."""
-        solution = self.mpc(plan.reference)
+        solution = self._solve(plan.reference)
         collides = [collision_labels(self.esdf_distance(batch, p[..., 1:, :2]),
                                      self.config.robot_radius)
                     for p in (plan.reference, solution.states)]

@@ -37,7 +37,7 @@ _UNCHECKED_VERSIONS = (1,)  # written before checkpoints carried a digest
 CHECKPOINT_KEYS = ("config", "model_args", "state_dict", "optimizer", "scheduler", "step",
                    "epoch", "batch_in_epoch", "epoch_sums", "best_val", "history", "elapsed")
 # Config fields that may change when a run is resumed; all others must match.
-_RESUMABLE_CHANGES = {"epochs", "max_steps", "device", "workers", "threads",
+_RESUMABLE_CHANGES = {"epochs", "max_steps", "device", "workers", "threads", "mpc_threads",
                       "checkpoint_seconds", "out"}
 
 
