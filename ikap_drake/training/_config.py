@@ -79,7 +79,7 @@ class TrainConfig(Config):
     """Torch CPU threads (None: torch's default)."""
     mpc_threads: int | None = 1
     """Torch CPU threads of the MPC solves (None: ``threads``). Its small
-    batched operations gain nothing from a second thread, and with more
+    batched operations gain little from a second free thread, and with more
     threads than free cores OpenMP's waits make them several times slower."""
     checkpoint_seconds: float = 60.0
     """Write a checkpoint at least this often (and after every epoch), seconds."""
