@@ -23,8 +23,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import torch
 
+from ikap_drake import _threads
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.paths import ReferencePath, project_onto_path
 from ikap_drake.systems import MpcTracker, Outcome
@@ -225,13 +225,8 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
                                       or not isinstance(torch_threads, int) or torch_threads < 1):
         raise ValueError(f"run_episode: torch_threads must be an int >= 1 or None, "
                          f"got {torch_threads!r}")
-    threads = torch.get_num_threads()
-    if torch_threads is not None:
-        torch.set_num_threads(torch_threads)
-    try:
+    with _threads.torch_threads(torch_threads):
         return _simulate(loop, X_WB_start, p_WG, max_time, record)
-    finally:
-        torch.set_num_threads(threads)
 
 
 def _reset(loop: ClosedLoop):

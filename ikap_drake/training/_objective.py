@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import time
-from contextlib import contextmanager
 
 import torch
 
+from ikap_drake._threads import torch_threads
 from ikap_drake.costs import (collision_labels, environment_cost, fear_cost, goal_cost,
                               straight_path_cost, tracking_cost)
 from ikap_drake.kinematics import transform_points
@@ -21,20 +21,6 @@ TERMS = ("total", "fear", "environment", "goal", "straight", "tracking")
 VALIDATION_METRICS = ("reference_collision_rate", "tracked_collision_rate",
                       "reference_goal_distance", "tracked_goal_distance",
                       "tracking_residual", "mpc_converged", "goal_blocked")
-
-
-@contextmanager
-def _torch_threads(count: int | None):
-    """Torch's intra-op threads set to ``count`` inside (None: unchanged)."""
-    previous = torch.get_num_threads()
-    if count is None or count == previous:
-        yield
-        return
-    torch.set_num_threads(count)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 class UpperLevelObjective:
@@ -66,7 +52,7 @@ class UpperLevelObjective:
     def _solve(self, reference: torch.Tensor):
         """The MPC's solution for ``reference`` (B, T+1, 3), on
         ``config.mpc_threads`` torch threads."""
-        with _torch_threads(self.config.mpc_threads):
+        with torch_threads(self.config.mpc_threads):
             return self.mpc(reference)
 
     def to(self, device) -> "UpperLevelObjective":
