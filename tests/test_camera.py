@@ -1,4 +1,7 @@
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -198,3 +201,34 @@ def test_merged_perception_meshes_render_as_the_primitives():
     both = hit_a & hit_b
     assert both.mean() > 0.3
     assert np.percentile(np.abs(a[both] - b[both]), 99) < 0.005  # m
+
+
+_RENDER_IN_CHILD = """
+import hashlib, os, sys, numpy as np
+from ikap_drake.systems import DepthCameraConfig, DepthRenderer
+from ikap_drake.worlds import make_world
+camera = DepthCameraConfig(width=int(sys.argv[1]), height=int(sys.argv[2]))
+renderer = DepthRenderer(make_world("forest", 0, size=12.0), camera)
+images = np.stack([renderer.render([x, 0.5 * x, 0.3 * x]) for x in np.linspace(-4, 4, 8)])
+print(os.environ.get("LP_NUM_THREADS"), hashlib.sha256(images.tobytes()).hexdigest())
+"""
+
+
+def _render_in_child(lp_num_threads, width=160, height=90):
+    """(LP_NUM_THREADS after rendering, SHA-256 of the images) in a fresh
+    process: Mesa reads the variable once per process."""
+    env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    if lp_num_threads is not None:
+        env["LP_NUM_THREADS"] = lp_num_threads
+    done = subprocess.run([sys.executable, "-c", _RENDER_IN_CHILD, str(width), str(height)], env=env, check=True,
+                          capture_output=True, text=True)
+    return tuple(done.stdout.split()[-2:])
+
+
+def test_small_frames_draw_in_the_calling_thread_unless_told_otherwise_with_the_same_images():
+    default_setting, default_images = _render_in_child(None)
+    pool_setting, pool_images = _render_in_child("2")
+    assert default_setting == "0"  # set by the camera before its first engine
+    assert pool_setting == "2"  # a value the user set is kept
+    assert default_images == pool_images
+    assert _render_in_child(None, 640, 360)[0] == "None"  # a large frame keeps the pool

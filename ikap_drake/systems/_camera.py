@@ -22,11 +22,23 @@ vehicle frame B (x forward, y left, z up, on the ground) at
     \qquad R_0 = \text{RollPitchYaw}(-\pi/2, 0, -\pi/2),
 
 so a positive pitch tilts the optical axis down.
+
+Where no GPU is, RenderEngineVtk draws on Mesa's software rasteriser,
+llvmpipe, which by default spreads each frame over a pool of one thread
+per CPU. For frames as small as a planner's the pool's synchronisation
+costs more than it saves: drawing in the calling thread
+(``LP_NUM_THREADS=0``) renders the same images, bit for bit, faster on this
+project's 2-core machines up to 320x180, and slower at 640x360
+(``benchmarks/render_threads.py``). So when the first render engine of a
+process starts for a camera of at most :data:`SMALL_FRAME_PIXELS` pixels,
+the camera sets ``LP_NUM_THREADS=0`` unless the variable is already set;
+set it yourself to choose otherwise. GPU drivers ignore it.
 """
 
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -43,10 +55,14 @@ from ikap_drake.systems._pose_source import VehiclePoseSource
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, World, WorldGeometry,
                                perception_instances, register_world)
 
-__all__ = ["DepthCameraConfig", "DepthCameraRig", "DepthRenderer",
+__all__ = ["DepthCameraConfig", "DepthCameraRig", "DepthRenderer", "SMALL_FRAME_PIXELS",
            "add_world_and_depth_camera"]
 
 _NEAR_CLIP = 0.01
+
+SMALL_FRAME_PIXELS = 320 * 180
+"""The largest frame (width x height) for which the camera has llvmpipe draw
+in the calling thread (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -178,6 +194,15 @@ class DepthCameraRig:
         return self.sensor.depth_image_32F_output_port()
 
 
+def _make_render_engine(camera: DepthCameraConfig):
+    """A RenderEngineVtk; for a small frame, llvmpipe draws in the calling
+    thread unless ``LP_NUM_THREADS`` says otherwise (module docstring). Mesa
+    reads the variable once, when the process's first engine starts it."""
+    if camera.width * camera.height <= SMALL_FRAME_PIXELS:
+        os.environ.setdefault("LP_NUM_THREADS", "0")
+    return MakeRenderEngineVtk(RenderEngineVtkParams())
+
+
 def add_world_and_depth_camera(builder: DiagramBuilder, *, world: World,
                                camera: DepthCameraConfig = DepthCameraConfig(),
                                scene_graph: SceneGraph | None = None,
@@ -209,8 +234,7 @@ def add_world_and_depth_camera(builder: DiagramBuilder, *, world: World,
         scene_graph = builder.AddSystem(SceneGraph())
         scene_graph.set_name("scene_graph")
     if not scene_graph.HasRenderer(camera.renderer_name):
-        scene_graph.AddRenderer(camera.renderer_name,
-                                MakeRenderEngineVtk(RenderEngineVtkParams()))
+        scene_graph.AddRenderer(camera.renderer_name, _make_render_engine(camera))
     world_geometry = register_world(scene_graph, world)
     source_id = scene_graph.RegisterSource(name)
     frame_id = scene_graph.RegisterFrame(source_id, GeometryFrame(f"{name}_B"))
