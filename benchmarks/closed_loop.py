@@ -36,7 +36,8 @@ from tqdm import tqdm
 from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
 from ikap_drake.planning import Planner, PlannerNetwork, preset
-from ikap_drake.systems import DepthCameraConfig, MonitorConfig, MpcTrackerConfig, ScriptedPlanner
+from ikap_drake.systems import (RENDER_ENGINES, DepthCameraConfig, MonitorConfig,
+                                MpcTrackerConfig, ScriptedPlanner)
 from ikap_drake.worlds import WORLD_FAMILIES, make_world, sample_start_goal
 
 PARTS = ("render", "network", "controller", "other")
@@ -63,6 +64,9 @@ def parse_args(argv=None):
                              "preset's input)")
     parser.add_argument("--threads", type=positive_int, default=1,
                         help="torch threads (default 1)")
+    parser.add_argument("--render-engine", choices=RENDER_ENGINES, default="vtk",
+                        help="the camera's renderer (default vtk; gl needs an X display, "
+                             "e.g. xvfb-run -a python benchmarks/closed_loop.py ...)")
     return parser.parse_args(argv)
 
 
@@ -106,7 +110,8 @@ def main(argv=None):
         mpc = MpcTrackerConfig(hessian="newton" if controller == "mpc-newton" else "gauss-newton")
         config = ClosedLoopConfig(controller=controller.removesuffix("-newton"),
                                   plant=PlantConfig("bicycle"), mpc=mpc,
-                                  camera=DepthCameraConfig(width=width, height=height),
+                                  camera=DepthCameraConfig(width=width, height=height,
+                                                           render_engine=args.render_engine),
                                   monitor=monitor, collision_check="esdf")
         for name, block in ((f"{controller} + scripted planner (baseline)",
                              ScriptedPlanner(path_W=start_goal.path_W)),
@@ -116,7 +121,7 @@ def main(argv=None):
 
     print(f"\nClosed loop, {args.world} world {args.world_size:g} m (seed {args.seed}), "
           f"{args.duration:g} s simulated x {args.repeats}, camera {width}x{height}, "
-          f"{args.threads} torch thread(s); medians")
+          f"{args.threads} torch thread(s), render engine {args.render_engine}; medians")
     header = ("| loop | sim s / wall s | render | network | controller | other "
               "| ms per call (render / network / controller) |")
     print(header)
@@ -130,7 +135,8 @@ def main(argv=None):
     print("(render, network, controller, other: wall ms per simulated second)")
     summary = {"benchmark": "closed_loop", "world": args.world, "world_size": args.world_size,
                "seed": args.seed, "duration": args.duration, "repeats": args.repeats,
-               "camera": [width, height], "threads": args.threads, "rows": rows}
+               "camera": [width, height], "threads": args.threads,
+               "render_engine": args.render_engine, "rows": rows}
     print(json.dumps(summary))
 
 

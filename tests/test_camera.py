@@ -203,32 +203,72 @@ def test_merged_perception_meshes_render_as_the_primitives():
     assert np.percentile(np.abs(a[both] - b[both]), 99) < 0.005  # m
 
 
-_RENDER_IN_CHILD = """
+_GL_IN_CHILD = """
 import hashlib, os, sys, numpy as np
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import make_world
-camera = DepthCameraConfig(width=int(sys.argv[1]), height=int(sys.argv[2]))
-renderer = DepthRenderer(make_world("forest", 0, size=12.0), camera)
-images = np.stack([renderer.render([x, 0.5 * x, 0.3 * x]) for x in np.linspace(-4, 4, 8)])
-print(os.environ.get("LP_NUM_THREADS"), hashlib.sha256(images.tobytes()).hexdigest())
+from ikap_drake.worlds import Cylinder, World
+cylinders = [((4.0, 0.6), 0.5, 2.0), ((6.5, -1.5), 0.3, 1.0)]
+world = World("test", 0, (-10.0, -10.0, 10.0, 10.0), tuple(Cylinder(c, r, h) for c, r, h in cylinders))
+depth = DepthRenderer(world, DepthCameraConfig(render_engine="gl")).render([0.2, -0.1, 0.05])
+np.save(sys.argv[1], depth)
+print(os.environ.get("LP_NUM_THREADS"), hashlib.sha256(depth.tobytes()).hexdigest())
+try:
+    DepthRenderer(world, DepthCameraConfig())
+except ValueError as error:
+    print(error)
 """
 
 
-def _render_in_child(lp_num_threads, width=160, height=90):
-    """(LP_NUM_THREADS after rendering, SHA-256 of the images) in a fresh
-    process: Mesa reads the variable once per process."""
+def _gl_in_child(display, images_file, lp_num_threads=None):
+    """Renders the two-cylinder scene with RenderEngineGl in a fresh process;
+    returns (its stdout lines)."""
     env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+    env["DISPLAY"] = display
     if lp_num_threads is not None:
         env["LP_NUM_THREADS"] = lp_num_threads
-    done = subprocess.run([sys.executable, "-c", _RENDER_IN_CHILD, str(width), str(height)], env=env, check=True,
-                          capture_output=True, text=True)
-    return tuple(done.stdout.split()[-2:])
+    done = subprocess.run([sys.executable, "-c", _GL_IN_CHILD, str(images_file)], env=env,
+                          capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.splitlines()
 
 
-def test_small_frames_draw_in_the_calling_thread_unless_told_otherwise_with_the_same_images():
-    default_setting, default_images = _render_in_child(None)
-    pool_setting, pool_images = _render_in_child("2")
-    assert default_setting == "0"  # set by the camera before its first engine
-    assert pool_setting == "2"  # a value the user set is kept
-    assert default_images == pool_images
-    assert _render_in_child(None, 640, 360)[0] == "None"  # a large frame keeps the pool
+def test_the_gl_engine_renders_the_analytic_ray_cast_and_vtk_depth(x_display, tmp_path):
+    camera = DepthCameraConfig(width=160, height=90)
+    cylinders = [((4.0, 0.6), 0.5, 2.0), ((6.5, -1.5), 0.3, 1.0)]
+    world = World("test", 0, BOUNDS, tuple(Cylinder(c, r, h) for c, r, h in cylinders))
+    X_WB = [0.2, -0.1, 0.05]
+    lines = _gl_in_child(x_display, tmp_path / "gl.npy")
+    pool_lines = _gl_in_child(x_display, tmp_path / "gl_pool.npy", lp_num_threads="2")
+    # A small GL frame draws in llvmpipe's calling thread unless told
+    # otherwise, with the same images as its thread pool.
+    assert lines[0].split()[0] == "0" and pool_lines[0].split()[0] == "2"
+    assert lines[0].split()[1] == pool_lines[0].split()[1]
+    # A process that started RenderEngineGl refuses RenderEngineVtk (Mesa would abort it).
+    assert "already started render_engine='gl'" in lines[1]
+    gl = np.load(tmp_path / "gl.npy")
+    vtk = DepthRenderer(world, camera).render(X_WB)
+    expected, ground = ray_cast(camera, X_WB, cylinders), ray_cast(camera, X_WB)
+    on_cylinder = expected < ground
+    with np.errstate(invalid="ignore"):
+        rendered_cylinder = (np.abs(gl - ground) > 0.02) | (np.isinf(ground) & np.isfinite(gl))
+    assert (on_cylinder & rendered_cylinder).sum() / (on_cylinder | rendered_cylinder).sum() > 0.97
+    hit_gl, hit_vtk = np.isfinite(gl) & (gl > 0), np.isfinite(vtk) & (vtk > 0)
+    both = hit_gl & hit_vtk
+    assert np.mean(hit_gl != hit_vtk) < 0.002
+    assert np.abs(gl[both] - vtk[both]).max() < 1e-4
+
+
+def test_the_gl_engine_needs_a_display_and_no_other_engine_in_the_process(monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    with pytest.raises(ValueError, match="render_engine='gl' draws through an X display and "
+                                         "DISPLAY is not set"):
+        DepthRenderer(None, DepthCameraConfig(render_engine="gl"))
+    DepthRenderer(None, DepthCameraConfig())  # this process runs RenderEngineVtk
+    assert "LP_NUM_THREADS" not in os.environ  # VTK leaves llvmpipe's threads alone
+    monkeypatch.setenv("DISPLAY", ":0")
+    with pytest.raises(ValueError, match="render_engine='gl' in a process that already "
+                                         "started render_engine='vtk'"):
+        DepthRenderer(None, DepthCameraConfig(render_engine="gl"))
+    with pytest.raises(ValueError, match="render_engine must be one of 'vtk', 'gl', got 'egl'"):
+        DepthCameraConfig(render_engine="egl")

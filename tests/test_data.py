@@ -1,5 +1,6 @@
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -248,3 +249,16 @@ def test_module_help_runs():
     result = subprocess.run([sys.executable, "-m", "ikap_drake.data", "generate", "--help"],
                             capture_output=True, text=True, check=True)
     assert "--worlds-per-env" in result.stdout and "PER ENV" in result.stdout
+
+
+def test_a_dataset_written_before_a_field_was_added_resumes(reference, tmp_path):
+    root = tmp_path / "older"
+    shutil.copytree(reference, root)
+    manifest_file = root / "manifest.json"
+    manifest = json.loads(manifest_file.read_text())
+    del manifest["settings"]["camera"]["render_engine"]  # as written before the field existed
+    manifest_file.write_text(json.dumps(manifest))
+    generate(root, **TINY)  # resumes: nothing to do, no settings mismatch
+    with pytest.raises(DatasetError, match="other settings .*camera"):
+        generate(root, **{**TINY, "camera": DepthCameraConfig(width=32, height=18,
+                                                               render_engine="gl")})

@@ -177,7 +177,7 @@ def _open_directory(root: Path, settings: GenerationSettings) -> dict | None:
                                f"ikap_drake dataset ({MANIFEST}); use an empty or new directory")
         return None
     manifest = read_manifest(root)
-    stored = manifest.get("settings")
+    stored = _with_defaults(manifest.get("settings"))
     if stored != settings.to_dict():
         wanted = settings.to_dict()
         differ = sorted(k for k in set(wanted) | set(stored or {})
@@ -186,6 +186,16 @@ def _open_directory(root: Path, settings: GenerationSettings) -> dict | None:
                            f"(differ: {', '.join(differ)}); re-run with the same settings to "
                            "resume it, or choose another --out")
     return manifest
+
+
+def _with_defaults(stored):
+    """Stored settings with the fields added since they were written filled
+    in with their defaults (so an older dataset resumes); as stored if they
+    do not parse."""
+    try:
+        return GenerationSettings.from_dict(stored).to_dict()
+    except (TypeError, ValueError):
+        return stored
 
 
 def _verified(root: Path, relative_path: str, sha: str | None) -> bool:

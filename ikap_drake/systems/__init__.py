@@ -24,8 +24,8 @@ and :func:`ikap_drake.poses.relative` under their former names.
 from ikap_drake.paths import PathProjection, ReferencePath, point_at_arc_length, project_onto_path
 from ikap_drake.poses import compose as compose_poses
 from ikap_drake.poses import relative as relative_poses
-from ikap_drake.systems._camera import (SMALL_FRAME_PIXELS, DepthCameraConfig, DepthCameraRig,
-                                        DepthRenderer, add_world_and_depth_camera)
+from ikap_drake.systems._camera import (RENDER_ENGINES, SMALL_FRAME_PIXELS, DepthCameraConfig,
+                                        DepthCameraRig, DepthRenderer, add_world_and_depth_camera)
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
                                              PidTrackerConfig)
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
@@ -41,6 +41,7 @@ __all__ = [
     "DepthCameraConfig",
     "DepthCameraRig",
     "DepthRenderer",
+    "RENDER_ENGINES",
     "SMALL_FRAME_PIXELS",
     "VehiclePoseSource",
     "add_world_and_depth_camera",

@@ -1,4 +1,5 @@
-r"""A depth camera on a planar vehicle, rendered headless by RenderEngineVtk.
+r"""A depth camera on a planar vehicle, rendered headless by RenderEngineVtk
+or, where an X display is, by RenderEngineGl.
 
 Depth values (``RgbdSensor``'s ``depth_image_32f``, float32 meters) are
 Z-depths: the distance along the optical axis, not along the ray. Drake sets
@@ -23,16 +24,25 @@ vehicle frame B (x forward, y left, z up, on the ground) at
 
 so a positive pitch tilts the optical axis down.
 
-Where no GPU is, RenderEngineVtk draws on Mesa's software rasteriser,
-llvmpipe, which by default spreads each frame over a pool of one thread
-per CPU. For frames as small as a planner's the pool's synchronisation
-costs more than it saves: drawing in the calling thread
-(``LP_NUM_THREADS=0``) renders the same images, bit for bit, faster on this
-project's 2-core machines up to 320x180, and slower at 640x360
-(``benchmarks/render_threads.py``). So when the first render engine of a
-process starts for a camera of at most :data:`SMALL_FRAME_PIXELS` pixels,
-the camera sets ``LP_NUM_THREADS=0`` unless the variable is already set;
-set it yourself to choose otherwise. GPU drivers ignore it.
+``render_engine="vtk"`` (the default) renders with RenderEngineVtk,
+headless through EGL. ``render_engine="gl"`` renders with RenderEngineGl,
+which needs an X display (a virtual one serves: ``xvfb-run -a python ...``,
+Debian package ``xvfb``). Where no GPU is, both draw on Mesa's software
+rasteriser, llvmpipe; there GL rendered the project's worlds at 160x90
+2.7-5.0x faster than VTK, and at 640x360 2.2-2.8x, with depth equal to
+VTK's to 5e-6 m (99th percentile) wherever the camera is outside every
+obstacle (``benchmarks/render_settings.py``; with the camera inside an
+obstacle the two differ). Mesa aborts a process that starts RenderEngineGl
+after a RenderEngineVtk, so a process uses one engine kind:
+:func:`add_world_and_depth_camera` refuses to mix them with a clear error.
+
+llvmpipe spreads each frame over a pool of one thread per CPU unless
+``LP_NUM_THREADS`` says otherwise, and reads the variable once per
+process. For GL frames up to :data:`SMALL_FRAME_PIXELS` drawing in the
+calling thread (``0``) was 1.06-1.67x faster than the pool, the same
+images; for VTK the two were level. So when a ``"gl"`` camera of at most
+that many pixels starts the process's first engine, the camera sets
+``LP_NUM_THREADS=0`` unless it is already set. GPU drivers ignore it.
 """
 
 from __future__ import annotations
@@ -44,8 +54,9 @@ from dataclasses import dataclass
 import numpy as np
 from pydrake.geometry import (ClippingRange, Cylinder, DepthRange, DepthRenderCamera, FrameId,
                               GeometryFrame, GeometryInstance, IllustrationProperties,
-                              MakeRenderEngineVtk, ProximityProperties, RenderCameraCore,
-                              RenderEngineVtkParams, Rgba, SceneGraph, SourceId)
+                              MakeRenderEngineGl, MakeRenderEngineVtk, ProximityProperties,
+                              RenderCameraCore, RenderEngineGlParams, RenderEngineVtkParams,
+                              Rgba, SceneGraph, SourceId)
 from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.sensors import CameraInfo, RgbdSensor
@@ -55,14 +66,17 @@ from ikap_drake.systems._pose_source import VehiclePoseSource
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, World, WorldGeometry,
                                perception_instances, register_world)
 
-__all__ = ["DepthCameraConfig", "DepthCameraRig", "DepthRenderer", "SMALL_FRAME_PIXELS",
-           "add_world_and_depth_camera"]
+__all__ = ["DepthCameraConfig", "DepthCameraRig", "DepthRenderer", "RENDER_ENGINES",
+           "SMALL_FRAME_PIXELS", "add_world_and_depth_camera"]
 
 _NEAR_CLIP = 0.01
 
+RENDER_ENGINES = ("vtk", "gl")
+"""The values of :attr:`DepthCameraConfig.render_engine`."""
+
 SMALL_FRAME_PIXELS = 320 * 180
-"""The largest frame (width x height) for which the camera has llvmpipe draw
-in the calling thread (module docstring)."""
+"""The largest frame (width x height) for which a ``"gl"`` camera has
+llvmpipe draw in the calling thread (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -80,6 +94,9 @@ class DepthCameraConfig(Config):
         mount_forward: offset of the optical centre along B's x, meters.
         pitch_deg: downward tilt of the optical axis, degrees.
         renderer_name: the SceneGraph renderer to use (added if missing).
+        render_engine: the kind of renderer added: ``"vtk"``
+            (RenderEngineVtk, headless) or ``"gl"`` (RenderEngineGl: needs an X
+            display; module docstring).
     """
 
     width: int = 160
@@ -91,9 +108,13 @@ class DepthCameraConfig(Config):
     mount_forward: float = 0.0
     pitch_deg: float = 0.0
     renderer_name: str = "ikap_drake_vtk"
+    render_engine: str = "vtk"
 
     def __post_init__(self):
         problems = []
+        if self.render_engine not in RENDER_ENGINES:
+            problems.append(f"render_engine must be one of {', '.join(map(repr, RENDER_ENGINES))}, "
+                            f"got {self.render_engine!r}")
         for name in ("width", "height"):
             value = getattr(self, name)
             if not (isinstance(value, (int, np.integer)) and value >= 1):
@@ -194,13 +215,37 @@ class DepthCameraRig:
         return self.sensor.depth_image_32F_output_port()
 
 
+# The engine kinds this process has started (Mesa aborts on mixing them).
+_started_engines: set[str] = set()
+
+
 def _make_render_engine(camera: DepthCameraConfig):
-    """A RenderEngineVtk; for a small frame, llvmpipe draws in the calling
-    thread unless ``LP_NUM_THREADS`` says otherwise (module docstring). Mesa
-    reads the variable once, when the process's first engine starts it."""
-    if camera.width * camera.height <= SMALL_FRAME_PIXELS:
+    """The render engine ``camera.render_engine`` names; for a small GL
+    frame, llvmpipe draws in the calling thread unless ``LP_NUM_THREADS``
+    says otherwise (module docstring). Mesa reads the variable once, when
+    the process's first engine starts it.
+
+    Raises:
+        ValueError: ``"gl"`` without an X display, or an engine kind other
+            than the one this process already started.
+    """
+    kind = camera.render_engine
+    if kind == "gl" and not os.environ.get("DISPLAY"):
+        raise ValueError("DepthCameraConfig: render_engine='gl' draws through an X display and "
+                         "DISPLAY is not set; run under a virtual display (xvfb-run -a python "
+                         "...; Debian package xvfb) or use render_engine='vtk'")
+    other = next(iter(_started_engines - {kind}), None)
+    if other is not None:
+        raise ValueError(f"DepthCameraConfig: render_engine={kind!r} in a process that "
+                         f"already started render_engine={other!r}: Mesa aborts a process "
+                         f"that mixes RenderEngineVtk and RenderEngineGl; use one kind per "
+                         f"process (e.g. one process per kind)")
+    if kind == "gl" and camera.width * camera.height <= SMALL_FRAME_PIXELS:
         os.environ.setdefault("LP_NUM_THREADS", "0")
-    return MakeRenderEngineVtk(RenderEngineVtkParams())
+    engine = (MakeRenderEngineGl(RenderEngineGlParams()) if kind == "gl"
+              else MakeRenderEngineVtk(RenderEngineVtkParams()))
+    _started_engines.add(kind)
+    return engine
 
 
 def add_world_and_depth_camera(builder: DiagramBuilder, *, world: World,
