@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import sys
 
 import numpy as np
 import torch
@@ -141,4 +142,7 @@ def main(argv=None):
 
 
 if __name__ == "__main__":
-    main()
+    try:
+        main()
+    except ValueError as error:  # e.g. --render-engine gl without an X display
+        sys.exit(f"closed_loop.py: {error}")

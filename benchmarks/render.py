@@ -30,20 +30,32 @@ from ikap_drake.systems import DepthCameraConfig, DepthRenderer
 from ikap_drake.worlds import WORLD_FAMILIES, make_world
 
 
-def parse_args(argv=None):
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+def add_world_arguments(parser: argparse.ArgumentParser, frames_help: str) -> None:
+    """--worlds, --world-size, --seed, --frames and --camera, as the render
+    benchmarks share them."""
     parser.add_argument("--worlds", nargs="+", default=sorted(WORLD_FAMILIES),
                         choices=sorted(WORLD_FAMILIES), help="world families (default all)")
     parser.add_argument("--world-size", type=positive_float, default=30.0,
                         help="side of the world, meters (default 30)")
     parser.add_argument("--seed", type=non_negative_int, default=0, help="world seed (default 0)")
-    parser.add_argument("--frames", type=positive_int, default=40,
-                        help="poses per round (default 40)")
-    parser.add_argument("--rounds", type=positive_int, default=5,
-                        help="interleaved rounds; medians are reported (default 5)")
+    parser.add_argument("--frames", type=positive_int, default=40, help=frames_help)
     parser.add_argument("--camera", type=resolution, default=(160, 90),
                         help="depth image WIDTHxHEIGHT (default 160x90)")
+
+
+def diagonal_poses(world_size: float, frames: int) -> list[np.ndarray]:
+    """``frames`` vehicle poses X_WB (x, y, yaw) along a diagonal through a
+    world of side ``world_size`` meters."""
+    half = 0.35 * world_size
+    return [np.array([x, 0.3 * x, 0.7 * x]) for x in np.linspace(-half, half, frames)]
+
+
+def parse_args(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_world_arguments(parser, "poses per round (default 40)")
+    parser.add_argument("--rounds", type=positive_int, default=5,
+                        help="interleaved rounds; medians are reported (default 5)")
     return parser.parse_args(argv)
 
 
@@ -58,8 +70,7 @@ def time_world(family: str, args, camera: DepthCameraConfig) -> dict:
     renderers = {"meshes": DepthRenderer(world, camera),
                  "primitives": DepthRenderer(world, camera, merge_obstacles=False),
                  "ground": DepthRenderer(None, camera)}
-    half = 0.35 * args.world_size
-    poses = [np.array([x, 0.3 * x, 0.7 * x]) for x in np.linspace(-half, half, args.frames)]
+    poses = diagonal_poses(args.world_size, args.frames)
     for renderer in renderers.values():  # VTK's first frames are slow
         renderer.render(poses[0])
     times = {name: [] for name in renderers}

@@ -42,9 +42,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
+from ikap_drake.cli_types import positive_int
 from ikap_drake.systems import RENDER_ENGINES, DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import WORLD_FAMILIES, make_world
+from ikap_drake.worlds import make_world
+from render import add_world_arguments, diagonal_poses  # this folder's depth benchmark
 
 
 def setting(text: str) -> tuple[str, str]:
@@ -65,34 +66,20 @@ def parse_args(argv=None):
                         default=[("vtk", "cpus"), ("vtk", "0")],
                         help="ENGINE:THREADS per setting, the first is the baseline "
                              "(default vtk:cpus vtk:0)")
-    parser.add_argument("--worlds", nargs="+", default=sorted(WORLD_FAMILIES),
-                        choices=sorted(WORLD_FAMILIES), help="world families (default all)")
-    parser.add_argument("--world-size", type=positive_float, default=30.0,
-                        help="side of the world, meters (default 30)")
-    parser.add_argument("--seed", type=non_negative_int, default=0, help="world seed (default 0)")
-    parser.add_argument("--frames", type=positive_int, default=40,
-                        help="poses per world and child (default 40)")
+    add_world_arguments(parser, "poses per world and child (default 40)")
     parser.add_argument("--repeats", type=positive_int, default=3,
                         help="passes over the poses per child; the median is kept (default 3)")
     parser.add_argument("--rounds", type=positive_int, default=5,
                         help="children per setting, alternating; medians are reported "
                              "(default 5)")
-    parser.add_argument("--camera", type=resolution, default=(160, 90),
-                        help="depth image WIDTHxHEIGHT (default 160x90)")
     parser.add_argument("--child", nargs=2, metavar=("ENGINE", "IMAGES"),
                         help=argparse.SUPPRESS)
     return parser.parse_args(argv)
 
 
-def poses(args) -> list[np.ndarray]:
-    """X_WB (x, y, yaw) along a diagonal through the world."""
-    half = 0.35 * args.world_size
-    return [np.array([x, 0.3 * x, 0.7 * x]) for x in np.linspace(-half, half, args.frames)]
-
-
 def outside_obstacles(world, X_WBs, camera: DepthCameraConfig) -> np.ndarray:
-    """(frames,) whether the camera is outside every obstacle (inside one,
-    the engines differ: GL culls the faces VTK shows from behind)."""
+    """(frames,) whether the camera is outside every obstacle taller than it
+    (inside one, the engines' images differ)."""
     p_W = np.array([X_WB[:2] for X_WB in X_WBs])
     inside = np.zeros(len(p_W), dtype=bool)
     for obstacle in world.obstacles:
@@ -107,7 +94,7 @@ def child(args) -> dict:
     engine, images_file = args.child
     width, height = args.camera
     camera = DepthCameraConfig(width=width, height=height, render_engine=engine)
-    X_WBs = poses(args)
+    X_WBs = diagonal_poses(args.world_size, args.frames)
     digest, ms, cpu_ms, all_images = hashlib.sha256(), {}, {}, {}
     for family in args.worlds:
         renderer = DepthRenderer(make_world(family, args.seed, size=args.world_size), camera)
@@ -131,7 +118,8 @@ def run_child(engine: str, threads: str, argv: list[str], images_file: Path) -> 
     done = subprocess.run([sys.executable, __file__, *argv, "--child", engine, str(images_file)],
                           env=env, capture_output=True, text=True)
     if done.returncode != 0:
-        sys.exit(f"render_settings.py: the {engine}:{threads} child failed:\n{done.stderr}")
+        sys.exit(f"render_settings.py: the {engine}:{threads} child failed: "
+                 f"{done.stderr.strip()}")
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
@@ -148,7 +136,10 @@ def main(argv=None):
     argv = sys.argv[1:] if argv is None else list(argv)
     args = parse_args(argv)
     if args.child:
-        print(json.dumps(child(args)))
+        try:
+            print(json.dumps(child(args)))
+        except ValueError as error:  # e.g. a gl setting without an X display
+            sys.exit(str(error))
         return None
     names = [f"{engine}:{threads}" for engine, threads in args.settings]
     results = {name: [] for name in names}
@@ -163,7 +154,7 @@ def main(argv=None):
     width, height = args.camera
     camera = DepthCameraConfig(width=width, height=height)
     outside = {family: outside_obstacles(make_world(family, args.seed, size=args.world_size),
-                                         poses(args), camera) for family in args.worlds}
+                                         diagonal_poses(args.world_size, args.frames), camera) for family in args.worlds}
     hashes = {name: {r["sha256"] for r in runs} for name, runs in results.items()}
     rows = {}
     for family in args.worlds:
