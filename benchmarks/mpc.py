@@ -15,7 +15,8 @@ default weights). Reference sets, all (B, T+1, 3) in the robot frame:
 For each set, B, T and thread count it times one solve plus the backward
 pass of a random linear loss for
 
-* ours: ``TrackingMPC`` (Newton, tolerance 1e-3, cap 20);
+* ours: ``TrackingMPC`` (Newton, tolerance 1e-3, cap 20; ``--newton-solve``
+        picks its step solve, default ``auto``);
 * (b):  stock ``pypose.module.LQR`` with analytic Jacobians (``solver="pypose"``),
         batched, a fixed 10 iterations, then PyPose's differentiable pass;
 * (a):  stock ``pypose.module.MPC`` as shipped (autograd Jacobians, B = 1)
@@ -29,6 +30,7 @@ number of iterations.
 
     python benchmarks/mpc.py [--sets ikap iplanner synthetic hostile] [--batch 1 64 256]
                              [--horizon 20 25 50] [--threads 1 2]
+                             [--newton-solve auto|condensed|riccati]
 """
 
 from __future__ import annotations
@@ -112,14 +114,15 @@ def hostile_set(largest):
         largest, horizon, DT, DEFAULT_PROFILE.turning_radius)[0][:n]
 
 
-def run(name, references, batch, horizon, threads, repeats, stock_samples, stock_cache):
+def run(name, references, batch, horizon, threads, repeats, stock_samples, stock_cache,
+        newton_solve="auto"):
     torch.set_num_threads(threads)
     reference = references(batch, horizon)
     generator = torch.Generator().manual_seed(1)
     w_states = torch.randn(reference.shape, generator=generator)
     w_inputs = torch.randn(batch, horizon, 2, generator=generator)
     model = DubinsCar(turning_radius=DEFAULT_PROFILE.turning_radius)
-    ours = TrackingMPC(model, DT)
+    ours = TrackingMPC(model, DT, newton_solve=newton_solve)
     pypose_lqr = TrackingMPC(model, DT, max_iterations=10, tolerance=0.0, solver="pypose")
     t_ours, u_ours = timed(lambda: forward_backward(solution_tensors(ours), reference,
                                                     w_states, w_inputs), repeats)
@@ -163,6 +166,9 @@ def main():
     parser.add_argument("--horizon", type=positive_int, nargs="+", default=[20, 25, 50])
     parser.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
     parser.add_argument("--repeats", type=positive_int, default=5, help="timed repeats (best of)")
+    parser.add_argument("--newton-solve", default="auto",
+                        choices=["auto", "condensed", "riccati"],
+                        help="TrackingMPC(newton_solve=...) for ours")
     parser.add_argument("--stock-samples", type=positive_int, default=2,
                         help="samples timed for the looped stock MPC, scaled to B")
     args = parser.parse_args()
@@ -183,7 +189,7 @@ def main():
             for horizon in args.horizon:
                 for batch in args.batch:
                     r = run(name, sets[name], batch, horizon, threads, args.repeats,
-                            args.stock_samples, stock_cache)
+                            args.stock_samples, stock_cache, args.newton_solve)
                     rows.append(r)
                     print(f"{name:>9} {batch:>4} {horizon:>3} {threads:>3} | "
                           f"{r['ours_ms']:8.1f} {r['pypose_lqr_ms']:8.1f} "

@@ -52,6 +52,7 @@ __all__ = [
     "DubinsCar",
     "KinematicBicycle",
     "RolloutLinearization",
+    "StepLinearization",
     "VehicleModel",
     "compose",
     "inverse",
@@ -392,6 +393,16 @@ class VehicleModel(abc.ABC):
         self._checked("the rollout", linearization.X, linearization.S)
         return linearization
 
+    def linearize_steps(self, X_init: torch.Tensor, u: torch.Tensor, dt: float, *,
+                        second_order: bool = False) -> "StepLinearization":
+        """The rollout of inputs (..., T, 2) from ``X_init`` (..., 3) and each
+        step's Jacobians; with ``second_order``, what
+        :meth:`StepLinearization.curvature` needs. Memory and work grow as T."""
+        self._check_tensor("state", X_init, self.state_size)
+        linearization = StepLinearization(self, X_init, u, _check_dt(self, dt), second_order)
+        self._checked("the rollout", linearization.X, linearization.A, linearization.B)
+        return linearization
+
     def check(self, X: torch.Tensor | None = None, u: torch.Tensor | None = None):
         """Raises ValueError unless ``X``/``u`` (those not None) are float32 or
         float64 tensors ending in the state/input size, with every value finite
@@ -520,6 +531,70 @@ class RolloutLinearization:
         H_11 = H_11 + torch.diag_embed(own_u[..., 1, 1])
         H = torch.stack((torch.stack((H_00, H_01), -1), torch.stack((H_01.mT, H_11), -1)), -3)
         return H.reshape(X.shape[:-2] + (2 * T, 2 * T))
+
+
+class StepLinearization:
+    r"""A rollout ``X`` (..., T+1, 3) of inputs ``u`` (..., T, 2) with each
+    step's Jacobians ``A_t = dX_{t+1}/dX_t`` (..., T, 3, 3) and ``B_t =
+    dX_{t+1}/du_t`` (..., T, 3, 2): the per-step form of
+    :class:`RolloutLinearization`, for Riccati recursions over time.
+
+    Made by :meth:`VehicleModel.linearize_steps`.
+    """
+
+    def __init__(self, model: VehicleModel, X_init: torch.Tensor, u: torch.Tensor, dt: float,
+                 second_order: bool):
+        if second_order:
+            v, omega, J, self._H_v, self._H_omega = model.twist_hessians(u)
+        else:
+            v, omega, J = model.twist_and_jacobian(u)
+        self.X = se2_rollout(X_init, v, omega, dt)
+        _, self.A, G = se2_step_jacobians(self.X[..., :-1, :], v, omega, dt)
+        self.B = G @ J
+        self._v, self._omega, self._J, self._dt = v, omega, J, dt
+        self._second_order = second_order
+
+    def curvature(self, costates: torch.Tensor):
+        r"""Second derivatives of :math:`\boldsymbol{\lambda}_{t+1}^\top
+        \mathbf{F}(\mathbf{x}_t, \mathbf{u}_t)` for each step t, in closed form:
+        the costate-weighted dynamics curvature of a Newton step's Lagrangian.
+
+        With body-frame weights :math:`\boldsymbol{\mu} = \mathbf{R}(\psi_t)^\top
+        \boldsymbol{\lambda}^p_{t+1}` the weighted step is :math:`\mu_a a + \mu_b
+        b + \lambda^\psi_{t+1}\omega\,dt`, (a, b) the body displacement, so only
+        the heading and the inputs carry curvature.
+
+        Args:
+            costates: :math:`\boldsymbol{\lambda}_{t+1}` (..., T, 3).
+
+        Returns:
+            ``(xx, ux, uu)``: the heading-heading term (..., T), the
+            input-heading column (..., T, 2) (the other state columns are zero)
+            and the input-input block (..., T, 2, 2).
+        """
+        if not self._second_order:
+            raise ValueError("curvature needs linearize_steps(..., second_order=True)")
+        v, omega, J, dt = self._v, self._omega, self._J, self._dt
+        cos, sin = torch.cos(self.X[..., :-1, 2]), torch.sin(self.X[..., :-1, 2])
+        mu_a = cos * costates[..., 0] + sin * costates[..., 1]
+        mu_b = -sin * costates[..., 0] + cos * costates[..., 1]
+        phi = omega * dt
+        S, C = _arc_coefficients(phi)
+        dS, dC = _arc_derivatives(phi)
+        d2S, d2C = _arc_second_derivatives(phi)
+        weighted_dS = mu_a * dS + mu_b * dC
+        W_v = dt * (mu_a * S + mu_b * C)
+        W_w = v * dt * dt * weighted_dS + dt * costates[..., 2]
+        W_vw = dt * dt * weighted_dS
+        W_ww = v * dt ** 3 * (mu_a * d2S + mu_b * d2C)
+        W_yaw = torch.stack((dt * (mu_b * S - mu_a * C), v * dt * dt * (mu_b * dS - mu_a * dC)), -1)
+        xx = -v * dt * (mu_a * S + mu_b * C)
+        ux = (J.mT @ W_yaw.unsqueeze(-1)).squeeze(-1)
+        W_twist = torch.stack((torch.stack((torch.zeros_like(W_vw), W_vw), -1),
+                               torch.stack((W_vw, W_ww), -1)), -2)
+        uu = J.mT @ W_twist @ J + W_v[..., None, None] * self._H_v \
+            + W_w[..., None, None] * self._H_omega
+        return xx, ux, uu
 
 
 def _traced(tensor: torch.Tensor) -> bool:

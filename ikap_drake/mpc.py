@@ -52,7 +52,11 @@ Two solvers share that problem:
   predicted decrease is below the cost's rounding is taken at full length.
   ``hessian="gauss-newton"`` drops the curvature term everywhere: that is the
   LQR subproblem PyPose's (and mpc.pytorch's) iLQR solves, with the states
-  eliminated.
+  eliminated. ``newton_solve="riccati"`` computes the same step (and the
+  gradient) by a Riccati recursion over time instead of the condensed
+  Cholesky (see :meth:`TrackingMPC._riccati_step`): work and memory grow as
+  T, not T^3 and T^2, at the price of 2T small operations per pass, so
+  ``"auto"`` (the default) takes it for large B T^2 only.
 * ``solver="pypose"``: stock :class:`pypose.module.LQR` on a
   :class:`VehicleSystem` (analytic A/B), full steps, and PyPose's own
   gradient: one LQR pass with autograd at the converged point. The reference.
@@ -106,6 +110,10 @@ _COST_ROUNDING = 100
 # converged only with damping at most _DAMPING_CONVERGED, and as stalled once
 # a step fails with damping above _DAMPING_MAX.
 _DAMPING_CONVERGED = 1e-3
+# newton_solve="auto" takes Riccati steps from B * T^2 = this on: below it
+# the condensed Cholesky's few large operations cost less than the
+# recursion's 2T small ones (benchmarks/mpc_newton_solve.py)
+_RICCATI_MIN_WORK = 4e5
 _DAMPING_MAX = 1e3
 # The largest |value| of a reference or initial pose (meters, radians): a
 # robot-frame reference 1,000 km away is no plan, and beyond this bound the
@@ -232,6 +240,42 @@ def _factor(H, H_fallback, damping):
     return factor
 
 
+def _suffix_sum(values):
+    """sum_{s >= t} values[:, s] along dim 1, for every t."""
+    return torch.flip(torch.cumsum(torch.flip(values, (1,)), 1), (1,))
+
+
+def _riccati_backward(stage, dynamics, terminal):
+    """The LQR backward pass in homogeneous coordinates (dx, 1).
+
+    Args:
+        stage: (b, T, 6, 6) stage Hessians over (dx, 1, du), the gradient in
+            the (1, du) blocks.
+        dynamics: (b, T, 4, 6), ``(dx, 1)_{t+1} = dynamics_t (dx, 1, du)_t``.
+        terminal: (3, 3) the final state weight.
+
+    Returns:
+        ``(gains, inverses, failed)``: ``[K_t | k_t]`` (b, T, 2, 4), the
+        inverses of Q_uu,t (b, T, 2, 2), and (b,) whether some Q_uu,t was not
+        positive definite.
+    """
+    b, T = stage.shape[:2]
+    P = stage.new_zeros(b, 4, 4)
+    P[:, :3, :3] = terminal
+    gains, inverses, curvatures = [], [], []
+    for D, L in zip(dynamics.unbind(1)[::-1], stage.unbind(1)[::-1]):
+        M = torch.baddbmm(L, D.mT, P @ D)
+        Q_uu, Q_ux = M[:, 4:, 4:], M[:, 4:, :4]
+        inverse = torch.linalg.inv_ex(Q_uu)[0]
+        K = inverse @ Q_ux
+        P = torch.baddbmm(M[:, :4, :4], Q_ux.mT, K, alpha=-1)
+        gains.append(K)
+        inverses.append(inverse)
+        curvatures.append(Q_uu)
+    failed = (torch.linalg.cholesky_ex(torch.stack(curvatures, 1))[1] != 0).any(1)
+    return -torch.stack(gains[::-1], 1), torch.stack(inverses[::-1], 1), failed
+
+
 def _tracking_error(states, reference):
     e = states - reference
     return torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1)
@@ -258,6 +302,10 @@ class TrackingMPC(torch.nn.Module):
             ``"closed-loop"`` (with the Gauss-Newton LQR's feedback on the
             deviation from the linearised trajectory, as DDP's forward pass;
             fewer iterations far from the optimum, each 2x dearer).
+        newton_solve: how the batched solver computes each step and the
+            gradient: ``"condensed"`` (Cholesky of the 2T x 2T system, work
+            growing as T^3), ``"riccati"`` (a recursion over time, as T) or
+            ``"auto"``: Riccati where B * T^2 >= 4e5, where it measured faster.
 
     Example:
         >>> import torch
@@ -276,7 +324,7 @@ class TrackingMPC(torch.nn.Module):
     def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
                  R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
                  tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton",
-                 line_search: str = "open-loop"):
+                 line_search: str = "open-loop", newton_solve: str = "auto"):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
@@ -289,6 +337,9 @@ class TrackingMPC(torch.nn.Module):
         if hessian not in ("newton", "gauss-newton"):
             raise ValueError(f"TrackingMPC: hessian must be 'newton' or 'gauss-newton', "
                              f"got {hessian!r}")
+        if newton_solve not in ("auto", "condensed", "riccati"):
+            raise ValueError(f"TrackingMPC: newton_solve must be 'auto', 'condensed' or "
+                             f"'riccati', got {newton_solve!r}")
         if line_search not in ("closed-loop", "open-loop"):
             raise ValueError(f"TrackingMPC: line_search must be 'closed-loop' or 'open-loop', "
                              f"got {line_search!r}")
@@ -300,7 +351,7 @@ class TrackingMPC(torch.nn.Module):
             raise ValueError(f"TrackingMPC: tolerance must be a non-negative number of input "
                              f"units, got {tolerance!r}")
         self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
-        self.line_search = line_search
+        self.line_search, self.newton_solve = line_search, newton_solve
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
         self.register_buffer("Q", _as_weight(Q, 3, "Q"))
         self.register_buffer("R", _as_weight(R, 2, "R"))
@@ -393,6 +444,41 @@ class TrackingMPC(torch.nn.Module):
         # (a copy: the solver updates its inputs in place)
         return reference, x_init.detach(), u_init.detach().to(reference, copy=True)
 
+    def _uses_riccati(self, B, T):
+        """Whether a solve of B samples over T steps takes Riccati steps."""
+        if self.newton_solve == "auto":
+            return B * T * T >= _RICCATI_MIN_WORK
+        return self.newton_solve == "riccati"
+
+    def _step(self, reference, x_init, u, damping, riccati):
+        """The damped Newton step about inputs ``u`` (b, T, 2), by
+        :meth:`_riccati_step` or :meth:`_condensed_step`: ``(x, g, du, dx,
+        record)``, ``dx`` None where the line search does not need it."""
+        if riccati:
+            return self._riccati_step(reference, x_init, u, damping)
+        return self._condensed_step(reference, x_init, u, damping)
+
+    def _condensed_step(self, reference, x_init, u, damping):
+        """The step by Cholesky of the condensed (2T x 2T) system.
+
+        Returns:
+            ``(x, g, du, dx, record)``: the rollout (b, T+1, 3), gradient
+            (b, 2T), step (b, T, 2), its linearised state change (b, T+1, 3)
+            (closed-loop line search only, else None), and ``(factor, S)``:
+            the Cholesky factor (b, 2T, 2T) and the rollout Jacobian S
+            (b, T+1, 3, T, 2), for :meth:`_implicit_gradient`.
+        """
+        b, T = u.shape[:2]
+        identity = torch.eye(2 * T, dtype=u.dtype, device=u.device)
+        R = torch.kron(identity[:T, :T], self.R.to(u))
+        x, S, g, H_gauss_newton, H = self._linearise(reference, x_init, u, R)
+        factor = _factor(H, H_gauss_newton, damping[:, None, None] * identity)
+        du = -torch.cholesky_solve(g.unsqueeze(-1), factor).view(b, T, 2)
+        dx = None
+        if self.line_search == "closed-loop":
+            dx = (S.view(b, T + 1, 3, 2 * T) @ du.view(b, 1, 2 * T, 1)).squeeze(-1)
+        return x, g, du, dx, (factor, S)
+
     def _linearise(self, reference, x_init, u, R):
         """Newton system about inputs ``u`` (B, T, 2), with ``R`` the input
         weight of all steps (2T, 2T). Returns the rollout, its Jacobian S
@@ -415,6 +501,82 @@ class TrackingMPC(torch.nn.Module):
                              (weights @ e.unsqueeze(-1)).squeeze(-1)), dim=1)
         return x, S, g, H, H + rollout.weighted_hessian(costate)
 
+    def _riccati_step(self, reference, x_init, u, damping):
+        r"""The damped Newton (or Gauss-Newton) step about inputs ``u`` (b, T, 2)
+        by a Riccati recursion over time: the same step as the condensed
+        system, in work and memory that grow as T.
+
+        The costates :math:`\boldsymbol{\lambda}_t = \mathbf{Q}_t\tilde{\mathbf{x}}_t
+        + \mathbf{A}_t^\top\boldsymbol{\lambda}_{t+1}` give the (halved)
+        gradient :math:`\mathbf{g}_t = \mathbf{R}\mathbf{u}_t +
+        \mathbf{B}_t^\top\boldsymbol{\lambda}_{t+1}` and the stage Hessians of
+        the Lagrangian (the dynamics curvature weighted by
+        :math:`\boldsymbol{\lambda}_{t+1}`, dropped with Gauss-Newton); the LQR
+        backward pass in homogeneous coordinates :math:`(\delta\mathbf{x}, 1)`
+        yields the gains :math:`[\mathbf{K}_t\,|\,\mathbf{k}_t]`, whose
+        forward pass from :math:`\delta\mathbf{x}_0 = 0` is the step (Dunn and
+        Bertsekas 1989). The reduced Hessian is positive definite exactly where
+        every :math:`\mathbf{Q}_{uu,t}` is; samples where one is not step with
+        Gauss-Newton.
+
+        Returns:
+            ``(x, g, du, dx, record)``: the rollout (b, T+1, 3), gradient
+            (b, 2T), step (b, T, 2), its linearised state change (b, T+1, 3),
+            and ``(A, B, K, Q_uu^-1)`` (b, T, ...) for :meth:`_implicit_gradient`.
+        """
+        b, T = u.shape[:2]
+        lin = self.model.linearize_steps(x_init, u, self.dt,
+                                         second_order=self.hessian == "newton")
+        x, A, B = lin.X, lin.A, lin.B
+        weights = self._state_weights(T, u)
+        qe = (weights @ _tracking_error(x[:, 1:], reference[:, 1:]).unsqueeze(-1)).squeeze(-1)
+        # costates lambda_{t+1} for t = 0..T-1, by suffix sums: A_t is the
+        # identity but for its heading column (-dy_t, dx_t, 1)
+        costate_p = _suffix_sum(qe[..., :2])
+        swing = (A[:, :, :2, 2] * costate_p).sum(-1)
+        costate_yaw = _suffix_sum(qe[..., 2]) + torch.cat(
+            (_suffix_sum(swing[:, 1:]), swing.new_zeros(b, 1)), 1)
+        costates = torch.cat((costate_p, costate_yaw.unsqueeze(-1)), -1)
+        R = self.R.to(u)
+        g = u @ R + (B.mT @ costates.unsqueeze(-1)).squeeze(-1)
+        # stage blocks in (dx, 1, du): [[L_xx, 0, L_xu], [0, 0, g^T], [L_ux, g, L_uu]]
+        stage = u.new_zeros(b, T, 6, 6)
+        stage[:, 1:, :3, :3] = weights[:-1]
+        stage[:, :, 4:, 3] = g
+        stage[:, :, 4:, 4:] = R + damping[:, None, None, None] * torch.eye(2).to(u)
+        stage[:, :, 3, 4:] = g
+        dynamics = u.new_zeros(b, T, 4, 6)  # (dx, 1)_{t+1} = dynamics_t (dx, 1, du)_t
+        dynamics[:, :, :3, :3], dynamics[:, :, 3, 3], dynamics[:, :, :3, 4:] = A, 1.0, B
+        terminal = self.Q_terminal.to(u)
+        if self.hessian == "newton":
+            xx, ux, uu = lin.curvature(costates)
+            curved = stage.clone()
+            curved[:, :, 2, 2] += xx
+            curved[:, :, 4:, 2] = curved[:, :, 2, 4:] = ux
+            curved[:, :, 4:, 4:] += uu
+            gains, inverses, failed = _riccati_backward(curved, dynamics, terminal)
+            if failed.any():  # not positive definite: Gauss-Newton for those
+                gains[failed], inverses[failed], _ = _riccati_backward(
+                    stage[failed], dynamics[failed], terminal)
+        else:
+            gains, inverses, _ = _riccati_backward(stage, dynamics, terminal)
+        failed = ~torch.isfinite(gains).all(-1).all(-1).all(-1)
+        if failed.any():
+            # Rounding broke even Gauss-Newton (huge, ill-conditioned
+            # problems): steepest descent scaled by (R + damping)^-1
+            inverses[failed] = torch.linalg.inv(stage[failed][:, :, 4:, 4:])
+            gains[failed] = -inverses[failed] @ stage[failed][:, :, 4:, :4]
+        state = u.new_zeros(b, 4, 1)
+        state[:, 3] = 1.0
+        du, dx = [], [state]
+        for K, D in zip(gains.unbind(1), dynamics.unbind(1)):
+            du.append(K @ state)
+            state = D @ torch.cat((state, du[-1]), 1)
+            dx.append(state)
+        du = torch.stack(du, 1).view(b, T, 2)
+        dx = torch.stack(dx, 1)[:, :, :3, 0]
+        return x, g.reshape(b, 2 * T), du, dx, (A, B, gains[..., :3], inverses)
+
     def _state_weights(self, T, like):
         """Q_t for t = 1..T: (T, 3, 3)."""
         return torch.cat((self.Q.expand(T - 1, 3, 3), self.Q_terminal[None])).to(like)
@@ -423,10 +585,9 @@ class TrackingMPC(torch.nn.Module):
         """Damped Newton (or Gauss-Newton) with a line search over
         :data:`_LINE_SEARCH_STEPS` and per-sample convergence; converged
         samples leave the batch. Returns the solution, per-sample status, and
-        the Cholesky factor of the undamped Hessian and the Jacobian S at the
-        solution, for the backward pass (without ``need_gradient`` the samples
-        that reach the iteration cap are not linearised again, and their
-        factors are left undefined)."""
+        the record of the undamped step at the solution (see :meth:`_step`)
+        for the backward pass; without ``need_gradient`` no record (None), and
+        the samples that reach the iteration cap are not linearised again."""
         with _trusted():  # inputs checked in forward; overflow is handled here
             return self._newton(reference, x_init, u, need_gradient)
 
@@ -476,41 +637,44 @@ class TrackingMPC(torch.nn.Module):
             u = torch.where(wild[:, None, None], torch.zeros_like(u), u)
             cost = self.tracking_cost(self.model.rollout(x_init, u, self.dt), u, reference)
         states = u.new_empty(B, T + 1, 3)
-        jacobians = u.new_empty(B, T + 1, 3, T, 2)
-        factors = u.new_empty(B, 2 * T, 2 * T)
+        records = None  # per sample, what the gradient needs (see _step)
         converged = torch.zeros(B, dtype=torch.bool, device=u.device)
         iterations = torch.zeros(B, dtype=torch.long, device=u.device)
         damping = torch.zeros_like(cost)
         stalled = torch.zeros(B, dtype=torch.bool, device=u.device)
         steps = torch.tensor(_LINE_SEARCH_STEPS).to(u)
-        identity = torch.eye(2 * T, dtype=u.dtype, device=u.device)
-        R = torch.kron(identity[:T, :T], self.R.to(u))
+        riccati = self._uses_riccati(B, T)
         index = torch.arange(B, device=u.device)  # samples still iterating
         for iteration in range(self.max_iterations + 1):
             if iteration == self.max_iterations and not need_gradient:
                 states[index] = self.model.rollout(x_init[index], u[index], self.dt)
                 break
             ref, u_i, mu = reference[index], u[index], damping[index]
-            x, S, g, H_gauss_newton, H = self._linearise(ref, x_init[index], u_i, R)
-            factor = _factor(H, H_gauss_newton, mu[:, None, None] * identity)
-            du = -torch.cholesky_solve(g.unsqueeze(-1), factor).view(-1, T, 2)
+            x, g, du, dx, record = self._step(ref, x_init[index], u_i, mu, riccati)
             decrease = -(g * du.view(-1, 2 * T)).sum(-1)
             small = (du.abs().amax((-1, -2)) <= self.tolerance) & (mu <= _DAMPING_CONVERGED)
             done = small | stalled[index] | (iteration == self.max_iterations)
             if done.any():
                 finished = index[done]
                 converged[finished] = small[done]
-                states[finished], jacobians[finished] = x[done], S[done]
-                factors[finished] = factor[done]
-                damped = done & (mu > 0)  # their gradient needs the undamped factor
-                if damped.any():
-                    factors[index[damped]] = _factor(H[damped], H_gauss_newton[damped], 0.0)
+                states[finished] = x[done]
+                if need_gradient:
+                    if records is None:
+                        records = [value.new_empty((B,) + value.shape[1:]) for value in record]
+                    for stored, value in zip(records, record):
+                        stored[finished] = value[done]
+                    damped = done & (mu > 0)  # their gradient needs the undamped step
+                    if damped.any():
+                        undamped = self._step(ref[damped], x_init[index[damped]], u_i[damped],
+                                              torch.zeros_like(mu[damped]), riccati)[-1]
+                        for stored, value in zip(records, undamped):
+                            stored[index[damped]] = value
                 index, ref, u_i, du = index[~done], ref[~done], u_i[~done], du[~done]
-                x, S, decrease = x[~done], S[~done], decrease[~done]
+                x, decrease = x[~done], decrease[~done]
+                dx = dx[~done] if dx is not None else None
                 if index.numel() == 0:
                     break
             if self.line_search == "closed-loop":
-                dx = (S.view(-1, T + 1, 3, 2 * T) @ du.view(-1, 1, 2 * T, 1)).squeeze(-1)
                 candidates, rollouts = self._candidates(x_init[index], x, u_i, du, dx,
                                                         self._gains(x, u_i), steps)
             else:
@@ -534,7 +698,39 @@ class TrackingMPC(torch.nn.Module):
             mu = torch.where(improved & (steps[best] >= 0.5), mu / 10, (10 * mu).clamp_min(1e-3))
             damping[index] = torch.where(mu < 1e-6, 0.0, mu)
             stalled[index] = ~improved & (mu > _DAMPING_MAX)
-        return states, u, cost, converged, iterations, factors, jacobians
+        return states, u, cost, converged, iterations, records
+
+    def _implicit_gradient(self, record, grad_states, grad_inputs):
+        r"""The reference's gradient (B, T+1, 3) from the solution's,
+        :math:`\mathbf{Q}_t\mathbf{S}_t\mathbf{z}` with :math:`\mathbf{H}
+        \mathbf{z} = \mathbf{w} = \nabla_{\mathbf{u}}\ell +
+        \sum_t\mathbf{S}_t^\top\nabla_{\mathbf{x}_t}\ell`, for a record of
+        :meth:`_step` at the solution. With a Riccati record, z is the
+        negated step of the same LQR with linear terms w, whose states
+        :math:`-\mathbf{S}\mathbf{z}` come from its forward pass."""
+        batch, T = grad_inputs.shape[:2]
+        weights = self._state_weights(T, grad_inputs)
+        if len(record) == 2:
+            factor, S = record
+            w = grad_inputs.reshape(batch, 2 * T) + torch.einsum(
+                "btic,bti->bc", S.reshape(batch, T + 1, 3, 2 * T), grad_states)
+            z = torch.cholesky_solve(w.unsqueeze(-1), factor)
+            change = (S[:, 1:].reshape(batch, T, 3, 2 * T) @ z.unsqueeze(1)).squeeze(-1)
+        else:
+            A, G, K, inverse = record
+            p = grad_states[:, T].unsqueeze(-1)
+            feedforward = []
+            for t in range(T - 1, -1, -1):
+                q_u = grad_inputs[:, t].unsqueeze(-1) + G[:, t].mT @ p
+                feedforward.append(inverse[:, t] @ q_u)
+                p = grad_states[:, t].unsqueeze(-1) + A[:, t].mT @ p + K[:, t].mT @ q_u
+            dx, states = grad_inputs.new_zeros(batch, 3, 1), []
+            for t, k in enumerate(feedforward[::-1]):
+                dx = A[:, t] @ dx + G[:, t] @ (K[:, t] @ dx - k)
+                states.append(dx)
+            change = -torch.stack(states, 1).squeeze(-1)
+        return torch.cat((torch.zeros_like(grad_states[:, :1]),
+                          (weights @ change.unsqueeze(-1)).squeeze(-1)), dim=1)
 
     def _problem(self, reference, states):
         """PyPose's ``(Q, p)`` (B, T+1, 5, 5), (B, T+1, 5) about ``states``,
@@ -599,25 +795,17 @@ class _ImplicitMPC(torch.autograd.Function):
     @staticmethod
     def forward(ctx, reference, x_init, u_init, mpc):
         with torch.no_grad():
-            x, u, cost, converged, iterations, factor, S = mpc._solve_batched(
+            x, u, cost, converged, iterations, record = mpc._solve_batched(
                 reference, x_init, u_init)
-        ctx.save_for_backward(factor, S)
+        ctx.save_for_backward(*record)
         ctx.mpc = mpc
         ctx.mark_non_differentiable(cost, converged, iterations)
         return x, u, cost, converged, iterations
 
     @staticmethod
     def backward(ctx, grad_states, grad_inputs, *_):
-        factor, S = ctx.saved_tensors
-        B, T = grad_inputs.shape[:2]
-        w = grad_inputs.reshape(B, 2 * T) + torch.einsum("btic,bti->bc",
-                                                         S.reshape(B, T + 1, 3, 2 * T),
-                                                         grad_states)
-        z = torch.cholesky_solve(w.unsqueeze(-1), factor)
-        grad_reference = torch.cat((torch.zeros_like(grad_states[:, :1]), (
-            ctx.mpc._state_weights(T, z) @ (S[:, 1:].reshape(B, T, 3, 2 * T) @ z.unsqueeze(1))
-        ).squeeze(-1)), dim=1)
-        return grad_reference, None, None, None
+        return ctx.mpc._implicit_gradient(ctx.saved_tensors, grad_states, grad_inputs), \
+            None, None, None
 
 
 def stock_pypose_mpc(mpc: TrackingMPC, reference: torch.Tensor,

@@ -234,7 +234,53 @@ def test_weighted_rollout_hessian_at_zero_turn_rate():
                                atol=1e-8, rtol=0)
 
 
+@pytest.mark.parametrize("model", MODELS, ids=repr)
+def test_step_linearization_matches_steps_and_autograd(model):
+    torch.manual_seed(8)
+    X0, u = torch.randn(2, 3, dtype=torch.float64), torch.randn(2, 5, 2, dtype=torch.float64)
+    costates = torch.randn(2, 5, 3, dtype=torch.float64)
+    steps = model.linearize_steps(X0, u, 0.1, second_order=True)
+    torch.testing.assert_close(steps.X, model.rollout(X0, u, 0.1), atol=1e-12, rtol=0)
+    _, A, B = model.step_and_jacobians(steps.X[:, :-1], u, 0.1)
+    torch.testing.assert_close(steps.A, A, atol=1e-12, rtol=0)
+    torch.testing.assert_close(steps.B, B, atol=1e-12, rtol=0)
+    weighted = lambda z, lam: lam @ model.step(z[:3], z[3:], 0.1)  # noqa
+    hessian = torch.func.vmap(torch.func.vmap(torch.func.hessian(weighted)))(
+        torch.cat((steps.X[:, :-1], u), -1), costates)  # (2, 5, 5, 5) over (x, u)
+    xx, ux, uu = steps.curvature(costates)
+    torch.testing.assert_close(hessian[..., 2, 2], xx, atol=1e-11, rtol=0)
+    torch.testing.assert_close(hessian[..., 3:, 2], ux, atol=1e-11, rtol=0)
+    torch.testing.assert_close(hessian[..., 3:, 3:], uu, atol=1e-11, rtol=0)
+    assert hessian[..., :2, :].abs().max() < 1e-12  # positions enter linearly
+    assert hessian[..., 3:, :2].abs().max() < 1e-12
+
+
+def test_step_curvature_at_zero_turn_rate():
+    """At omega = 0 (the series branch): central differences of the analytic
+    step Jacobians' weighted sum."""
+    model = DubinsCar(turning_radius=1.0)
+    X = torch.tensor([0.2, -0.1, 0.4], dtype=torch.float64)
+    u = torch.tensor([1.0, 0.0], dtype=torch.float64)
+    costate = torch.tensor([0.3, -0.7, 0.5], dtype=torch.float64)
+
+    def gradient(z):
+        _, A, B = model.step_and_jacobians(z[:3], z[3:], 0.1)
+        return costate @ torch.cat((A, B), -1)
+
+    z, h = torch.cat((X, u)), 1e-6
+    numeric = torch.stack([(gradient(z + h * e) - gradient(z - h * e)) / (2 * h)
+                           for e in torch.eye(5, dtype=torch.float64)], -1)
+    xx, ux, uu = model.linearize_steps(X, u[None], 0.1, second_order=True).curvature(
+        costate[None])
+    torch.testing.assert_close(xx[0], numeric[2, 2], atol=1e-8, rtol=0)
+    torch.testing.assert_close(ux[0], numeric[3:, 2], atol=1e-8, rtol=0)
+    torch.testing.assert_close(uu[0], numeric[3:, 3:], atol=1e-8, rtol=0)
+
+
 def test_weighted_hessian_needs_a_second_order_linearization():
     rollout = DubinsCar().linearize_rollout(torch.zeros(3), torch.zeros(4, 2), 0.1)
     with pytest.raises(ValueError, match="second_order=True"):
         rollout.weighted_hessian(torch.zeros(5, 3))
+    steps = DubinsCar().linearize_steps(torch.zeros(3), torch.zeros(4, 2), 0.1)
+    with pytest.raises(ValueError, match="second_order=True"):
+        steps.curvature(torch.zeros(4, 3))

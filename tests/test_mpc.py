@@ -3,6 +3,7 @@ import math
 import pytest
 import torch
 
+from ikap_drake.hostile import hostile_references
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
 from ikap_drake.mpc import (TrackingMPC, VehicleSystem, _StockVehicleSystem,
                             stock_pypose_mpc, warm_start_inputs)
@@ -222,6 +223,44 @@ def test_newton_gradient_matches_finite_differences():
     assert fd_relative_error(mpc, wiggly(10)) < 1e-3
 
 
+def test_riccati_newton_gradient_matches_finite_differences():
+    model, reference = curved_reference()
+    mpc = TrackingMPC(model, DT, tolerance=1e-12, max_iterations=100, newton_solve="riccati")
+    assert fd_relative_error(mpc, reference) < 1e-4
+    assert fd_relative_error(mpc, wiggly(10)) < 1e-3
+
+
+@pytest.mark.parametrize("hessian", ["newton", "gauss-newton"])
+@pytest.mark.parametrize("line_search", ["open-loop", "closed-loop"])
+def test_riccati_and_condensed_solves_agree(hessian, line_search):
+    """Same iterates, solution and gradient to float64 rounding on hard
+    references, where many Newton Hessians are indefinite along the way."""
+    reference = hostile_references(16, 15, DT, 1.46, dtype=torch.float64)[0]
+    generator = torch.Generator().manual_seed(4)
+    w_states = torch.randn(reference.shape, dtype=torch.float64, generator=generator)
+    w_inputs = torch.randn(16, 15, 2, dtype=torch.float64, generator=generator)
+    results = [reference_gradient(TrackingMPC(DubinsCar(turning_radius=1.46), DT,
+                                              hessian=hessian, line_search=line_search,
+                                              newton_solve=solve), reference, w_states, w_inputs)
+               for solve in ("condensed", "riccati")]
+    (condensed, grad_condensed), (riccati, grad_riccati) = results
+    assert torch.equal(condensed.iterations, riccati.iterations)
+    assert torch.equal(condensed.converged, riccati.converged)
+    assert condensed.iterations.float().mean() > 3
+    torch.testing.assert_close(riccati.inputs, condensed.inputs, atol=1e-10, rtol=0)
+    torch.testing.assert_close(riccati.states, condensed.states, atol=1e-10, rtol=0)
+    torch.testing.assert_close(grad_riccati, grad_condensed, atol=1e-9, rtol=1e-9)
+
+
+def test_auto_newton_solve_takes_riccati_steps_on_large_problems():
+    model = DubinsCar(turning_radius=1.46)
+    for batch, horizon, expected in ((2, 20, "condensed"), (256, 40, "riccati")):
+        reference = hostile_references(batch, horizon, DT, 1.46, dtype=torch.float64)[0]
+        auto = TrackingMPC(model, DT, max_iterations=3)(reference)
+        chosen = TrackingMPC(model, DT, max_iterations=3, newton_solve=expected)(reference)
+        assert torch.equal(auto.inputs, chosen.inputs), (batch, horizon)
+
+
 def test_gauss_newton_gradient_is_exact_only_without_residual():
     """The Gauss-Newton (PyPose) gradient drops residual-weighted curvature: it
     equals finite differences for a reference tracked exactly (no effort
@@ -292,6 +331,8 @@ def test_bad_arguments_raise_clear_errors():
         TrackingMPC(DubinsCar(), DT)(torch.zeros(2, 5, 3), u_init=torch.zeros(2, 5, 2))
     with pytest.raises(ValueError, match="hessian must be 'newton' or 'gauss-newton'"):
         TrackingMPC(DubinsCar(), DT, hessian="exact")
+    with pytest.raises(ValueError, match="newton_solve must be 'auto', 'condensed' or"):
+        TrackingMPC(DubinsCar(), DT, newton_solve="banded")
     with pytest.raises(ValueError, match="solver must be 'batched' or 'pypose'"):
         TrackingMPC(DubinsCar(), DT, solver="fast")
     with pytest.raises(ValueError, match="R must be positive definite"):

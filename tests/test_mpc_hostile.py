@@ -12,6 +12,7 @@ from ikap_drake.kinematics import DubinsCar, wrap_angle
 from ikap_drake.mpc import TrackingMPC, warm_start_inputs
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "mpc.py"
+SOLVE_BENCHMARK = BENCHMARK.with_name("mpc_newton_solve.py")
 DT, RADIUS = 0.1, 1.46
 
 
@@ -70,6 +71,28 @@ def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     (row,) = json.loads(lines[-1])["rows"]
     assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
+
+
+def test_newton_solve_benchmark_compares_both_solves_and_ends_with_json():
+    result = subprocess.run([sys.executable, str(SOLVE_BENCHMARK), "--batch", "3",
+                             "--horizon", "6", "--rounds", "1", "--repeats", "1"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    (row,) = json.loads(result.stdout.strip().splitlines()[-1])["rows"]
+    assert (row["batch"], row["horizon"], row["auto"]) == (3, 6, "condensed")
+    assert row["condensed_ms"] > 0 and row["riccati_ms"] > 0
+    assert row["max_input_gap_converged"] < 1e-3  # the same optimum where both converge
+
+
+def test_benchmark_takes_the_newton_solve_option():
+    result = subprocess.run([sys.executable, str(BENCHMARK), "--sets", "hostile", "--batch", "2",
+                             "--horizon", "4", "--threads", "1", "--repeats", "1",
+                             "--stock-samples", "1", "--newton-solve", "riccati"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    bad = subprocess.run([sys.executable, str(BENCHMARK), "--newton-solve", "banded"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "invalid choice: 'banded'" in bad.stderr
 
 
 @pytest.mark.parametrize("line_search", ["open-loop", "closed-loop"])
