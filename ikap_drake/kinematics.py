@@ -444,7 +444,22 @@ class VehicleModel(abc.ABC):
         return outputs if len(outputs) > 1 else outputs[0]
 
 
-class RolloutLinearization:
+class _Linearization:
+    """A rollout ``X`` (..., T+1, 3) of inputs ``u`` (..., T, 2), with the
+    twists, their input Jacobian and, with ``second_order``, their Hessians."""
+
+    def __init__(self, model: VehicleModel, X_init: torch.Tensor, u: torch.Tensor, dt: float,
+                 second_order: bool):
+        if second_order:
+            v, omega, J, self._H_v, self._H_omega = model.twist_hessians(u)
+        else:
+            v, omega, J = model.twist_and_jacobian(u)
+        self.X = se2_rollout(X_init, v, omega, dt)
+        self._v, self._omega, self._J, self._dt = v, omega, J, dt
+        self._second_order = second_order
+
+
+class RolloutLinearization(_Linearization):
     r"""A rollout ``X`` (..., T+1, 3), its input Jacobian ``S = dX_t/du_s``
     (..., T+1, 3, T, 2) (zero for t <= s) and, if made with
     ``second_order``, the closed-form weighted Hessian of
@@ -457,14 +472,8 @@ class RolloutLinearization:
 
     def __init__(self, model: VehicleModel, X_init: torch.Tensor, u: torch.Tensor, dt: float,
                  second_order: bool):
-        if second_order:
-            v, omega, J, self._H_v, self._H_omega = model.twist_hessians(u)
-        else:
-            v, omega, J = model.twist_and_jacobian(u)
-        self.X = se2_rollout(X_init, v, omega, dt)
-        self.S = se2_rollout_jacobian(self.X, v, omega, dt, input_jacobian=J)
-        self._v, self._omega, self._J, self._dt = v, omega, J, dt
-        self._second_order = second_order
+        super().__init__(model, X_init, u, dt, second_order)
+        self.S = se2_rollout_jacobian(self.X, self._v, self._omega, dt, input_jacobian=self._J)
 
     def weighted_hessian(self, weights: torch.Tensor) -> torch.Tensor:
         r"""Hessian of :math:`\sum_t \boldsymbol{\lambda}_t^\top\mathbf{X}_t(\mathbf{u})`
@@ -533,7 +542,7 @@ class RolloutLinearization:
         return H.reshape(X.shape[:-2] + (2 * T, 2 * T))
 
 
-class StepLinearization:
+class StepLinearization(_Linearization):
     r"""A rollout ``X`` (..., T+1, 3) of inputs ``u`` (..., T, 2) with each
     step's Jacobians ``A_t = dX_{t+1}/dX_t`` (..., T, 3, 3) and ``B_t =
     dX_{t+1}/du_t`` (..., T, 3, 2): the per-step form of
@@ -544,15 +553,9 @@ class StepLinearization:
 
     def __init__(self, model: VehicleModel, X_init: torch.Tensor, u: torch.Tensor, dt: float,
                  second_order: bool):
-        if second_order:
-            v, omega, J, self._H_v, self._H_omega = model.twist_hessians(u)
-        else:
-            v, omega, J = model.twist_and_jacobian(u)
-        self.X = se2_rollout(X_init, v, omega, dt)
-        _, self.A, G = se2_step_jacobians(self.X[..., :-1, :], v, omega, dt)
-        self.B = G @ J
-        self._v, self._omega, self._J, self._dt = v, omega, J, dt
-        self._second_order = second_order
+        super().__init__(model, X_init, u, dt, second_order)
+        _, self.A, G = se2_step_jacobians(self.X[..., :-1, :], self._v, self._omega, dt)
+        self.B = G @ self._J
 
     def curvature(self, costates: torch.Tensor):
         r"""Second derivatives of :math:`\boldsymbol{\lambda}_{t+1}^\top
