@@ -276,6 +276,34 @@ def _riccati_backward(stage, dynamics, terminal):
     return -torch.stack(gains[::-1], 1), torch.stack(inverses[::-1], 1), failed
 
 
+def _riccati_gains(stage, curved, dynamics, terminal, damping):
+    """Gains and Q_uu inverses of :func:`_riccati_backward` for the stage
+    Hessians ``curved`` (Newton; None: Gauss-Newton) plus ``damping`` (b,)
+    (None: undamped) on the inputs. Samples where Newton's Q_uu is not
+    positive definite take Gauss-Newton's ``stage``; where rounding breaks
+    even that (huge, ill-conditioned problems), steepest descent scaled by
+    (R + damping)^-1."""
+    if damping is not None:
+        shift = damping[:, None, None, None] * torch.eye(2).to(stage)
+        stage = stage.clone()
+        stage[:, :, 4:, 4:] += shift
+        if curved is not None:
+            curved = curved.clone()
+            curved[:, :, 4:, 4:] += shift
+    if curved is None:
+        gains, inverses, _ = _riccati_backward(stage, dynamics, terminal)
+    else:
+        gains, inverses, failed = _riccati_backward(curved, dynamics, terminal)
+        if failed.any():
+            gains[failed], inverses[failed], _ = _riccati_backward(
+                stage[failed], dynamics[failed], terminal)
+    failed = ~torch.isfinite(gains).all(-1).all(-1).all(-1)
+    if failed.any():
+        inverses[failed] = torch.linalg.inv(stage[failed][:, :, 4:, 4:])
+        gains[failed] = -inverses[failed] @ stage[failed][:, :, 4:, :4]
+    return gains, inverses
+
+
 def _tracking_error(states, reference):
     e = states - reference
     return torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1)
@@ -453,7 +481,8 @@ class TrackingMPC(torch.nn.Module):
     def _step(self, reference, x_init, u, damping, riccati):
         """The damped Newton step about inputs ``u`` (b, T, 2), by
         :meth:`_riccati_step` or :meth:`_condensed_step`: ``(x, g, du, dx,
-        record)``, ``dx`` None where the line search does not need it."""
+        record, undamped)``, ``dx`` None where the line search does not need
+        it."""
         if riccati:
             return self._riccati_step(reference, x_init, u, damping)
         return self._condensed_step(reference, x_init, u, damping)
@@ -464,9 +493,10 @@ class TrackingMPC(torch.nn.Module):
         Returns:
             ``(x, g, du, dx, record)``: the rollout (b, T+1, 3), gradient
             (b, 2T), step (b, T, 2), its linearised state change (b, T+1, 3)
-            (closed-loop line search only, else None), and ``(factor, S)``:
-            the Cholesky factor (b, 2T, 2T) and the rollout Jacobian S
-            (b, T+1, 3, T, 2), for :meth:`_implicit_gradient`.
+            (closed-loop line search only, else None), ``(factor, S)``: the
+            Cholesky factor (b, 2T, 2T) and the rollout Jacobian S
+            (b, T+1, 3, T, 2), for :meth:`_implicit_gradient`, and a function
+            of a (b,) mask giving that record for the undamped Hessian.
         """
         b, T = u.shape[:2]
         identity = torch.eye(2 * T, dtype=u.dtype, device=u.device)
@@ -477,7 +507,8 @@ class TrackingMPC(torch.nn.Module):
         dx = None
         if self.line_search == "closed-loop":
             dx = (S.view(b, T + 1, 3, 2 * T) @ du.view(b, 1, 2 * T, 1)).squeeze(-1)
-        return x, g, du, dx, (factor, S)
+        return x, g, du, dx, (factor, S), \
+            lambda keep: (_factor(H[keep], H_gauss_newton[keep], 0.0), S[keep])
 
     def _linearise(self, reference, x_init, u, R):
         """Newton system about inputs ``u`` (B, T, 2), with ``R`` the input
@@ -522,7 +553,8 @@ class TrackingMPC(torch.nn.Module):
         Returns:
             ``(x, g, du, dx, record)``: the rollout (b, T+1, 3), gradient
             (b, 2T), step (b, T, 2), its linearised state change (b, T+1, 3),
-            and ``(A, B, K, Q_uu^-1)`` (b, T, ...) for :meth:`_implicit_gradient`.
+            ``(A, B, K, Q_uu^-1)`` (b, T, ...) for :meth:`_implicit_gradient`,
+            and a function of a (b,) mask giving that record undamped.
         """
         b, T = u.shape[:2]
         lin = self.model.linearize_steps(x_init, u, self.dt,
@@ -543,29 +575,25 @@ class TrackingMPC(torch.nn.Module):
         stage = u.new_zeros(b, T, 6, 6)
         stage[:, 1:, :3, :3] = weights[:-1]
         stage[:, :, 4:, 3] = g
-        stage[:, :, 4:, 4:] = R + damping[:, None, None, None] * torch.eye(2).to(u)
+        stage[:, :, 4:, 4:] = R
         stage[:, :, 3, 4:] = g
         dynamics = u.new_zeros(b, T, 4, 6)  # (dx, 1)_{t+1} = dynamics_t (dx, 1, du)_t
         dynamics[:, :, :3, :3], dynamics[:, :, 3, 3], dynamics[:, :, :3, 4:] = A, 1.0, B
         terminal = self.Q_terminal.to(u)
+        curved = None
         if self.hessian == "newton":
             xx, ux, uu = lin.curvature(costates)
             curved = stage.clone()
             curved[:, :, 2, 2] += xx
             curved[:, :, 4:, 2] = curved[:, :, 2, 4:] = ux
             curved[:, :, 4:, 4:] += uu
-            gains, inverses, failed = _riccati_backward(curved, dynamics, terminal)
-            if failed.any():  # not positive definite: Gauss-Newton for those
-                gains[failed], inverses[failed], _ = _riccati_backward(
-                    stage[failed], dynamics[failed], terminal)
-        else:
-            gains, inverses, _ = _riccati_backward(stage, dynamics, terminal)
-        failed = ~torch.isfinite(gains).all(-1).all(-1).all(-1)
-        if failed.any():
-            # Rounding broke even Gauss-Newton (huge, ill-conditioned
-            # problems): steepest descent scaled by (R + damping)^-1
-            inverses[failed] = torch.linalg.inv(stage[failed][:, :, 4:, 4:])
-            gains[failed] = -inverses[failed] @ stage[failed][:, :, 4:, :4]
+        gains, inverses = _riccati_gains(stage, curved, dynamics, terminal, damping)
+
+        def undamped(keep):
+            gains, inverses = _riccati_gains(stage[keep], None if curved is None else curved[keep],
+                                             dynamics[keep], terminal, None)
+            return A[keep], B[keep], gains[..., :3], inverses
+
         state = u.new_zeros(b, 4, 1)
         state[:, 3] = 1.0
         du, dx = [], [state]
@@ -575,7 +603,7 @@ class TrackingMPC(torch.nn.Module):
             dx.append(state)
         du = torch.stack(du, 1).view(b, T, 2)
         dx = torch.stack(dx, 1)[:, :, :3, 0]
-        return x, g.reshape(b, 2 * T), du, dx, (A, B, gains[..., :3], inverses)
+        return x, g.reshape(b, 2 * T), du, dx, (A, B, gains[..., :3], inverses), undamped
 
     def _state_weights(self, T, like):
         """Q_t for t = 1..T: (T, 3, 3)."""
@@ -650,7 +678,7 @@ class TrackingMPC(torch.nn.Module):
                 states[index] = self.model.rollout(x_init[index], u[index], self.dt)
                 break
             ref, u_i, mu = reference[index], u[index], damping[index]
-            x, g, du, dx, record = self._step(ref, x_init[index], u_i, mu, riccati)
+            x, g, du, dx, record, undamped = self._step(ref, x_init[index], u_i, mu, riccati)
             decrease = -(g * du.view(-1, 2 * T)).sum(-1)
             small = (du.abs().amax((-1, -2)) <= self.tolerance) & (mu <= _DAMPING_CONVERGED)
             done = small | stalled[index] | (iteration == self.max_iterations)
@@ -665,9 +693,7 @@ class TrackingMPC(torch.nn.Module):
                         stored[finished] = value[done]
                     damped = done & (mu > 0)  # their gradient needs the undamped step
                     if damped.any():
-                        undamped = self._step(ref[damped], x_init[index[damped]], u_i[damped],
-                                              torch.zeros_like(mu[damped]), riccati)[-1]
-                        for stored, value in zip(records, undamped):
+                        for stored, value in zip(records, undamped(damped)):
                             stored[index[damped]] = value
                 index, ref, u_i, du = index[~done], ref[~done], u_i[~done], du[~done]
                 x, decrease = x[~done], decrease[~done]
@@ -710,7 +736,7 @@ class TrackingMPC(torch.nn.Module):
         :math:`-\mathbf{S}\mathbf{z}` come from its forward pass."""
         batch, T = grad_inputs.shape[:2]
         weights = self._state_weights(T, grad_inputs)
-        if len(record) == 2:
+        if len(record) == 2:  # condensed: (factor, S)
             factor, S = record
             w = grad_inputs.reshape(batch, 2 * T) + torch.einsum(
                 "btic,bti->bc", S.reshape(batch, T + 1, 3, 2 * T), grad_states)
