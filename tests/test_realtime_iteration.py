@@ -10,6 +10,7 @@ import torch
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.systems import MpcTracker, MpcTrackerConfig, ReferencePath, relative_poses
+from ikap_drake.systems._compiled_kinematics import rollout, rollout_jacobian, twists
 from ikap_drake.systems._realtime_iteration import GaussNewtonStep
 
 T, DT = 15, 0.1
@@ -50,6 +51,23 @@ def test_step_equals_the_torch_gauss_newton_iteration(name):
     assert moved >= 20  # the steps did change the inputs
 
 
+@pytest.mark.parametrize("model", [*MODELS.values(), KinematicBicycle(0.4, 0.5),
+                                   DubinsCar(turning_radius=2.0)], ids=repr)
+def test_compiled_twists_equal_the_models_own(model):
+    """The compiled twists of the Dubins car and the bicycle against the
+    models' torch code (itself checked against autograd), at random inputs,
+    at zero and far in the saturation."""
+    rng = np.random.default_rng(3)
+    u = np.concatenate([rng.normal(0, 2, (200, 2)),
+                        [[0.0, 0.0], [-0.0, 0.3], [0.0, -5.0], [40.0, 40.0], [-40.0, 1e-9]]])
+    actual = twists(model, u.reshape(41, 5, 2))
+    with torch.inference_mode():
+        expected = model.twist_and_jacobian(torch.from_numpy(u))
+    for got, want in zip(actual, expected):
+        np.testing.assert_allclose(got.reshape(want.shape), want.numpy(), rtol=1e-13,
+                                   atol=1e-15)
+
+
 @pytest.mark.parametrize("name", MODELS)
 def test_jacobian_matches_finite_differences(name):
     model, rng = MODELS[name], np.random.default_rng(1)
@@ -57,14 +75,14 @@ def test_jacobian_matches_finite_differences(name):
     _, u = random_problem(rng)
     with torch.inference_mode():
         v, omega, J = (x.numpy() for x in model.twist_and_jacobian(torch.from_numpy(u)))
-    S = step._jacobian(step._rollout(v, omega), v, omega, J)
+    S = rollout_jacobian(rollout(v, omega, DT), v, omega, J, DT)
     eps = 1e-6
     for s in range(T):
         for j in range(2):
             du = np.zeros_like(u)
             du[s, j] = eps
-            numeric = (step._rollout(*step._twist(u + du)) -
-                       step._rollout(*step._twist(u - du))) / (2 * eps)
+            numeric = (rollout(*step.twist(u + du), DT) -
+                       rollout(*step.twist(u - du), DT)) / (2 * eps)
             np.testing.assert_allclose(S[:, :, s, j], numeric, atol=1e-6)
 
 

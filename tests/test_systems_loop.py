@@ -136,14 +136,17 @@ def test_plant_contract_and_vector_field(plant):
         plant.set_pose(context, [0.0, math.inf, 0.0])
 
 
-def test_plant_twist_memo_is_keyed_on_the_exact_input():
-    plant = DubinsPlant(R_MIN)
-    assert plant.twist([0.0, 0.0]) == (0.0, 0.0)
-    v, omega = plant.twist([-0.0, -0.0])  # equal to the last input, yet other bits
-    assert math.copysign(1.0, v) == math.copysign(1.0, omega) == -1.0
-    fresh = DubinsPlant(R_MIN)
-    for u in ([0.3, -0.2], [0.0, 0.0], [0.3, -0.2]):
-        assert plant.twist(u) == fresh.twist(u) == DubinsPlant(R_MIN).twist(u)
+@pytest.mark.parametrize("plant", [DubinsPlant(R_MIN, max_speed=1.5),
+                                   BicyclePlant.from_turning_radius(R_MIN)], ids=repr)
+def test_plant_twist_is_the_models(plant):
+    """The plant's compiled twist equals the model's torch twist, the signs
+    of zero speed included."""
+    for u in ([0.0, 0.0], [-0.0, -0.0], [0.3, -0.2], [-1.1, 4.0], [25.0, -25.0]):
+        with torch.inference_mode():
+            v, omega = (float(x) for x in plant.model.twist(torch.tensor(u, dtype=torch.float64)))
+        got = plant.twist(u)
+        assert got == pytest.approx((v, omega), rel=1e-14, abs=1e-300)
+        assert math.copysign(1.0, got[0]) == math.copysign(1.0, v)
 
 
 def test_plant_integrates_the_exact_arc():

@@ -18,9 +18,9 @@ is :math:`\delta_{\max}\tanh(u_\delta/\delta_{\max})`, so
 :math:`v_{\max}\tanh(u_v/v_{\max})`. Any input is accepted and no path ever
 curves tighter than :math:`R_{\min}`.
 
-The twist depends on the input only, and the input is held between
-controller updates, so the plant evaluates the (torch) model once per new
-input value and integrates the field in numpy.
+The plant evaluates the twist with the compiled formulas of
+:mod:`~ikap_drake.systems._compiled_kinematics` (the model's torch code for
+other models) at every derivative evaluation.
 """
 
 from __future__ import annotations
@@ -28,10 +28,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import torch
 from pydrake.systems.framework import LeafSystem
 
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
+from ikap_drake.systems._compiled_kinematics import twists
 
 __all__ = ["BicyclePlant", "DubinsPlant", "VehiclePlant"]
 
@@ -66,8 +66,6 @@ class VehiclePlant(LeafSystem):
         self._actuation_port = self.DeclareVectorInputPort("actuation", 2)
         state_index = self.DeclareContinuousState(3)
         self._state_port = self.DeclareStateOutputPort("state", state_index)
-        self._twist_input = None
-        self._twist = (0.0, 0.0)
 
     def get_actuation_input_port(self):
         return self._actuation_port
@@ -89,17 +87,10 @@ class VehiclePlant(LeafSystem):
         context.SetContinuousState(X_WB)
 
     def twist(self, u) -> tuple[float, float]:
-        """(v, omega) in m/s and rad/s produced by the input ``u`` (2,).
-
-        A one-entry memo of the model's pure function, keyed on the exact
-        bits of ``u`` (so -0.0 and 0.0 differ): it holds no episode state."""
-        u = np.array(u, dtype=np.float64)
-        key = u.tobytes()
-        if key != self._twist_input:
-            with torch.inference_mode():
-                v, omega = self.model.twist(torch.from_numpy(u))
-            self._twist_input, self._twist = key, (float(v), float(omega))
-        return self._twist
+        """(v, omega) in m/s and rad/s produced by the input ``u`` (2,)
+        (:func:`~ikap_drake.systems._compiled_kinematics.twists`)."""
+        v, omega, _ = twists(self.model, np.asarray(u, dtype=np.float64))
+        return float(v), float(omega)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
         v, omega = self.twist(self._actuation_port.Eval(context))
