@@ -15,7 +15,7 @@ update), network (``Planner.plan``), controller (its updates) and the rest
 (integration, monitors, loggers, Drake's event handling). The machine is
 shared with other jobs: each row is repeated and the medians are reported.
 The ``mpc-newton`` rows run the MPC tracker with the torch solver's exact
-Newton warm steps instead of the default numpy Gauss-Newton ones. Prints a
+Newton warm steps instead of the default compiled Gauss-Newton ones. Prints a
 table and a final JSON line.
 
 Example:

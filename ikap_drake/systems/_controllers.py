@@ -209,9 +209,9 @@ class MpcTrackerConfig(Config):
         iterations_per_step: steps per control update (1: real-time
             iteration).
         hessian: the Hessian of those warm-started steps:
-            ``"gauss-newton"`` (the real-time iteration's usual choice, made
-            in numpy, 4-6x faster than the torch solver's step) or ``"newton"`` (the batched torch solver's exact
-            Newton step); the cold first solve is always Newton. Both share
+            ``"gauss-newton"`` (the real-time iteration's usual choice,
+            compiled: :mod:`~ikap_drake.systems._realtime_iteration`) or
+            ``"newton"`` (the batched torch solver's exact Newton step); the cold first solve is always Newton. Both share
             the MPC's optimum as their fixed point.
         first_solve_iterations: iteration cap of the cold first solve.
         tolerance: the first solve's convergence tolerance, input units.
