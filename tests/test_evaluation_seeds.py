@@ -1,12 +1,40 @@
-"""The summary over training seeds, on hand-made evaluation folders."""
+"""The shipped planners of each training seed, and the summary over
+training seeds on hand-made evaluation folders."""
 
 import json
+from pathlib import Path
 
 import pytest
 
-from ikap_drake.evaluation import main, seed_summary, wilson_interval
+from ikap_drake.evaluation import (SHIPPED_SEEDS, default_planner_specs, main, seed_summary,
+                                   shipped_planner_specs, wilson_interval)
+from ikap_drake.planning import load_planner
 
+ROOT = Path(__file__).resolve().parents[1]
 ENVS = ["forest", "indoor"]
+
+
+def test_each_shipped_seed_is_the_file_its_committed_evaluation_used():
+    assert SHIPPED_SEEDS == (0, 1, 2)
+    assert [s.name for s in default_planner_specs()] == \
+        ["iPlanner", "iKap", "straight", "blind-iKap", "oracle"]
+    assert default_planner_specs() == shipped_planner_specs(0)
+    controls = {}
+    for seed in SHIPPED_SEEDS:
+        specs = shipped_planner_specs(seed)
+        assert [s.name for s in specs] == ["iPlanner", "iKap", "straight", "blind-iKap", "oracle"]
+        for spec in specs[:2]:  # the file's own training record says the seed and the kind
+            assert load_planner(spec.path).metadata["config"]["seed"] == seed
+            assert spec.kind == spec.name.lower()
+        assert specs[3].file_sha256 == specs[1].sha256  # blind-iKap feeds this seed's iKap
+        controls[seed] = [specs[2].sha256, specs[4].sha256]
+        folder = ROOT / "results/evaluation" / ("" if seed == 0 else f"seed{seed}")
+        committed = json.loads((folder / "navigation-v2/results.json").read_text())
+        assert [p["sha256"] for p in committed["planners"]] == [s.sha256 for s in specs]
+    assert controls[0] == controls[1] == controls[2]  # straight and oracle: one identity
+    assert [s.name for s in shipped_planner_specs(1, controls=False)] == ["iPlanner", "iKap"]
+    with pytest.raises(ValueError, match="training seeds 0, 1, 2, got 3"):
+        shipped_planner_specs(3)
 
 
 def _write(folder, command, result):

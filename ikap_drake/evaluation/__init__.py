@@ -6,7 +6,8 @@
   :class:`QualitativeConfig`; :func:`default_configs` (paper size or quick).
 - Planners: :class:`PlannerSpec`, :func:`parse_planner_specs` (``NAME=PATH``),
   :func:`default_planner_specs` (the shipped checkpoints in
-  :data:`CHECKPOINT_DIR`).
+  :data:`CHECKPOINT_DIR`, training seed 0), :func:`shipped_planner_specs`
+  (those of each training seed in :data:`SHIPPED_SEEDS`).
 - What runs: :func:`tracking_pairs`, :func:`navigation_pairs`,
   :func:`qualitative_scenes` on evaluation worlds (:class:`WorldSpec`);
   :class:`Runner` runs :class:`Episode` lists (a world, a planner, a loop and
@@ -34,9 +35,9 @@ from ikap_drake.evaluation._experiments import (OUTCOMES, choose_baseline, run_n
                                                 run_transfer)
 from ikap_drake.evaluation._metrics import (TrackingError, paired_bootstrap_interval,
                                             relative_change, tracking_error, wilson_interval)
-from ikap_drake.evaluation._planners import (CHECKPOINT_DIR, PlannerSpec,
+from ikap_drake.evaluation._planners import (CHECKPOINT_DIR, SHIPPED_SEEDS, PlannerSpec,
                                              default_planner_specs, parse_planner_specs,
-                                             planner_spec)
+                                             planner_spec, shipped_planner_specs)
 from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, Scene, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
@@ -48,12 +49,12 @@ from ikap_drake.evaluation._tasks import (Leg, NavigateRecord, NavigateTask, Seq
 __all__ = [
     "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "Leg", "NavigateRecord", "NavigateTask",
     "NavigationConfig", "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig",
-    "RadiusConfig", "Runner", "SEED_COMMANDS", "Scene", "SequenceRecord", "SequenceTask",
-    "TrackRecord",
-    "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
+    "RadiusConfig", "Runner", "SEED_COMMANDS", "SHIPPED_SEEDS", "Scene", "SequenceRecord",
+    "SequenceTask", "TrackRecord", "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
     "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
     "default_planner_specs", "main", "navigation_pairs", "paired_bootstrap_interval",
     "parse_planner_specs", "planner_spec", "qualitative_scenes", "relative_change",
     "run_navigation", "run_qualitative", "run_radius", "run_tracking", "run_transfer",
-    "seed_summary", "tracking_error", "tracking_pairs", "wilson_interval",
+    "seed_summary", "shipped_planner_specs", "tracking_error", "tracking_pairs",
+    "wilson_interval",
 ]

@@ -33,8 +33,9 @@ from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, OraclePlanner,
                                 ScriptedPlanner)
 from ikap_drake.worlds import Esdf, World, make_planning_grid
 
-__all__ = ["CHECKPOINT_DIR", "CONTROLS", "PlannerSpec", "control_spec", "default_planner_specs",
-           "parse_planner_specs", "planner_block", "planner_spec"]
+__all__ = ["CHECKPOINT_DIR", "CONTROLS", "PlannerSpec", "SHIPPED", "SHIPPED_SEEDS", "control_spec",
+           "default_planner_specs", "parse_planner_specs", "planner_block", "planner_spec",
+           "shipped_planner_specs"]
 
 CONTROLS = ("straight", "blind", "oracle")
 """The control planners (module docstring)."""
@@ -42,8 +43,14 @@ CONTROLS = ("straight", "blind", "oracle")
 CHECKPOINT_DIR = Path(ikap_drake.__file__).resolve().parent / "checkpoints"
 """Package data: the planners shipped with the package."""
 
-# (display name, file) of the shipped planners, baseline first as in the paper's tables.
-SHIPPED = (("iPlanner", "iplanner_cpu.pt"), ("iKap", "ikap_cpu.pt"))
+SHIPPED = ((0, "iPlanner", "iplanner_cpu.pt"), (0, "iKap", "ikap_cpu.pt"),
+           (1, "iPlanner", "iplanner_cpu_seed1.pt"), (1, "iKap", "ikap_cpu_seed1.pt"),
+           (2, "iPlanner", "iplanner_cpu_seed2.pt"), (2, "iKap", "ikap_cpu_seed2.pt"))
+"""(training seed, display name, file in :data:`CHECKPOINT_DIR`) of the shipped
+planners, each seed's baseline first as in the paper's tables; the seed is
+the training's ``--seed`` (the file's ``metadata["config"]["seed"]``)."""
+SHIPPED_SEEDS = tuple(dict.fromkeys(seed for seed, _, _ in SHIPPED))
+"""The training seeds shipped, (0, 1, 2); seed 0 is the default."""
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
@@ -181,23 +188,39 @@ def _digest(data: dict) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 
-def default_planner_specs(controls: bool = True) -> list[PlannerSpec]:
-    """The shipped iPlanner and iKap checkpoints (package data), then (with
-    ``controls``) ``straight``, ``blind-iKap`` and ``oracle``.
+def shipped_planner_specs(seed: int = 0, controls: bool = True) -> list[PlannerSpec]:
+    """The shipped iPlanner and iKap of training ``seed`` (package data), then
+    (with ``controls``) ``straight``, ``blind-iKap`` (that seed's iKap) and
+    ``oracle``.
 
     Raises:
-        ValueError: if a shipped file is missing, saying what to do.
+        ValueError: for a seed not in :data:`SHIPPED_SEEDS`, or if a shipped
+            file is missing, saying what to do.
     """
-    missing = [file for _, file in SHIPPED if not (CHECKPOINT_DIR / file).is_file()]
+    if seed not in SHIPPED_SEEDS:
+        raise ValueError(f"the shipped planners are of training seeds "
+                         f"{', '.join(map(str, SHIPPED_SEEDS))}, got {seed!r}")
+    files = [(name, CHECKPOINT_DIR / file) for s, name, file in SHIPPED if s == seed]
+    missing = [path.name for _, path in files if not path.is_file()]
     if missing:
         raise ValueError(f"the shipped planner files {missing} are missing from "
                          f"{CHECKPOINT_DIR}; train them (python -m ikap_drake.training) or "
                          f"name planner files with --planners NAME=PATH [NAME=PATH ...]")
-    specs = [planner_spec(name, CHECKPOINT_DIR / file) for name, file in SHIPPED]
     if not controls:
-        return specs
-    return parse_planner_specs([f"{name}={CHECKPOINT_DIR / file}" for name, file in SHIPPED]
+        return [planner_spec(name, path) for name, path in files]
+    return parse_planner_specs([f"{name}={path}" for name, path in files]
                                + ["straight", "blind:iKap", "oracle"])
+
+
+def default_planner_specs(controls: bool = True) -> list[PlannerSpec]:
+    """The shipped planners of training seed 0 (:func:`shipped_planner_specs`):
+    iPlanner and iKap, then (with ``controls``) ``straight``, ``blind-iKap``
+    and ``oracle``.
+
+    Raises:
+        ValueError: if a shipped file is missing, saying what to do.
+    """
+    return shipped_planner_specs(0, controls)
 
 
 def _is_control(item: str) -> bool:
