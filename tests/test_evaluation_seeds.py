@@ -48,16 +48,22 @@ def _cell(successes, episodes):
     return {"successes": successes, "episodes": episodes}
 
 
-def _run(folder, reductions, ikap_successes):
+def _run(folder, reductions, ikap_successes, oracle=(10, 9), digests=None):
     """A run whose iKap changes the error by ``reductions`` (forest, indoor,
-    overall; %) and reaches ``ikap_successes`` (forest, indoor) of 10 each."""
+    overall; %) and reaches ``ikap_successes`` (forest, indoor) of 10 each,
+    the oracle ``oracle``; ``digests``: {planner: sha256} for its
+    ``planners`` list (None: a folder without one)."""
     forest, indoor, overall = reductions
     _write(folder, "tracking", {"reduction": {"mpc": {"iKap": {
         "forest": forest, "indoor": indoor, "overall": overall}}}})
     f, i = ikap_successes
-    _write(folder, "navigation-v2", {"success": {"mpc": {
+    o_f, o_i = oracle
+    planners = {} if digests is None else {"planners": [
+        {"name": name, "sha256": sha256} for name, sha256 in digests.items()]}
+    _write(folder, "navigation-v2", {**planners, "success": {"mpc": {
         "iKap": {"forest": _cell(f, 10), "indoor": _cell(i, 10), "overall": _cell(f + i, 20)},
-        "oracle": {"forest": _cell(10, 10), "indoor": _cell(9, 10), "overall": _cell(19, 20)}}}})
+        "oracle": {"forest": _cell(o_f, 10), "indoor": _cell(o_i, 10),
+                   "overall": _cell(o_f + o_i, 20)}}}})
     return folder
 
 
@@ -80,6 +86,40 @@ def test_the_summary_gives_each_seed_the_mean_the_spread_and_the_pooled_interval
     assert tracking["overall"] == pytest.approx({"mean": -25.0, "min": -40.0, "max": -10.0})
     assert tracking["envs_lower_every_seed"] == 1  # indoor is +5 % in s1
     assert "navigation" not in summary  # in neither folder
+
+
+def test_a_planner_with_the_same_episodes_in_every_run_is_pooled_once(tmp_path, capsys):
+    """The oracle of one sha256 and the same successes in both runs counts
+    its 20 episodes once; iKap (a sha256 per seed) counts each run's."""
+    one = {"iKap": "a" * 64, "oracle": "o" * 64}
+    runs = {"s0": _run(tmp_path / "s0", (-5.0, -5.0, -5.0), (9, 7), digests=one),
+            "s1": _run(tmp_path / "s1", (-5.0, -5.0, -5.0), (8, 4),
+                       digests={**one, "iKap": "b" * 64})}
+    table = seed_summary(runs)["navigation-v2"]["mpc"]
+    oracle, ikap = table["oracle"], table["iKap"]
+    assert oracle["overall"]["same_in_every_run"] and oracle["indoor"]["same_in_every_run"]
+    assert oracle["overall"]["per_seed"] == {"s0": [19, 20], "s1": [19, 20]}
+    assert oracle["overall"]["pooled"] == [19, 20] and oracle["indoor"]["pooled"] == [9, 10]
+    assert oracle["overall"]["pooled_ci95"] == pytest.approx(list(wilson_interval(19, 20)))
+    assert not ikap["overall"]["same_in_every_run"] and ikap["overall"]["pooled"] == [28, 40]
+    out = tmp_path / "out"
+    assert main(["seeds", "--runs", f"s0={runs['s0']}", f"s1={runs['s1']}",
+                 "--out", str(out)]) == 0
+    markdown = (out / "seeds" / "table.md").read_text()
+    assert ("| MPC | oracle | 19/20 | 19/20 | 95.0 [95, 95] % | 19/20 [76, 99] % (once) |"
+            in markdown)
+    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 [60, 80] % | 28/40 [55, 82] % |" in markdown
+    assert "`oracle`: the same planner (sha256) and successes in every run" in markdown
+    assert json.loads((out / "seeds" / "results.json").read_text())["navigation-v2"]["mpc"][
+        "oracle"]["overall"]["same_in_every_run"] is True
+    # The same sha256 with other successes (another code), another sha256, or
+    # no planners list (an old folder): each run's episodes count.
+    for name, oracle, digests in (("changed", (10, 8), one), ("other", (10, 9),
+                                   {**one, "oracle": "p" * 64}), ("old", (10, 9), None)):
+        runs["s1"] = _run(tmp_path / name, (-5.0, -5.0, -5.0), (8, 4), oracle, digests)
+        cell = seed_summary(runs)["navigation-v2"]["mpc"]["oracle"]["overall"]
+        assert not cell["same_in_every_run"], name
+        assert cell["pooled"] == [19 + sum(oracle), 40], name
 
 
 def test_runs_of_different_evaluations_or_too_few_are_refused(runs, tmp_path):

@@ -336,23 +336,32 @@ def seeds_markdown(summary: dict) -> str:
     for command, title in (("navigation", "Table II (v1)"), ("navigation-v2", "Table II (v2)")):
         if command not in summary:
             continue
-        rows = []
+        rows, same = [], []
         for controller, planners in summary[command].items():
             for planner, envs in planners.items():
                 cell = envs["overall"]
                 successes, episodes = cell["pooled"]
                 low, high = cell["pooled_ci95"]
                 rates = cell["rate"]
+                once = cell.get("same_in_every_run", False)
+                if once and planner not in same:
+                    same.append(planner)
                 rows.append([controller.upper(), planner,
                              *["{}/{}".format(*cell["per_seed"][label]) for label in labels],
                              f"{100 * rates['mean']:.1f} [{100 * rates['min']:.0f}, "
                              f"{100 * rates['max']:.0f}] %",
-                             f"{successes}/{episodes} [{100 * low:.0f}, {100 * high:.0f}] %"])
+                             f"{successes}/{episodes} [{100 * low:.0f}, {100 * high:.0f}] %"
+                             + (" (once)" if once else "")])
         text += (f"{title}: goals reached per seed; the success rate's mean over seeds "
                  f"[min, max]; all seeds' episodes pooled, with the Wilson 95 % interval."
                  f"\n\n")
         text += _table(["controller", "planner", *labels, "mean [min, max]", "pooled [95 % CI]"],
-                       rows, "ll" + "r" * (len(labels) + 2)) + "\n\n"
+                       rows, "ll" + "r" * (len(labels) + 2))
+        if same:
+            text += (f"\n{', '.join(f'`{name}`' for name in same)}: the same planner (sha256) "
+                     f"and successes in every run, so the same episodes; marked (once), they "
+                     f"are pooled once, not once per run.\n")
+        text += "\n\n"
     return text
 
 

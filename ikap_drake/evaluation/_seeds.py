@@ -7,7 +7,11 @@ gives, per planner (matched by name):
 
 - Table II, each protocol: each seed's successes, the mean and the spread
   (min, max) of the success rate over seeds, and the rate pooled over all
-  seeds' episodes with its Wilson 95 % interval; per env the same;
+  seeds' episodes with its Wilson 95 % interval; per env the same. A
+  planner whose episodes are the same in every run (the same ``sha256`` in
+  every run's ``planners`` and the same successes in every env: the
+  ``straight`` and ``oracle`` controls, which have no training seed) is
+  pooled once, not once per run, and marked ``"same_in_every_run": true``;
 - Table I, each controller: each seed's overall error change against the
   baseline, in percent, its mean and spread, and in how many envs it is
   negative for every seed.
@@ -55,6 +59,23 @@ def _spread(values: list[float]) -> dict:
             "max": float(max(values))}
 
 
+def _digests(result: dict) -> dict[str, str]:
+    """{planner name: sha256} of a result's ``planners`` (empty if absent)."""
+    return {p["name"]: p.get("sha256") for p in result.get("planners", ())}
+
+
+def _same_in_every_run(results: dict[str, dict], controller: str, planner: str) -> bool:
+    """Whether ``planner``'s episodes are those of one run repeated: the same
+    sha256 in every run and the same successes and episodes in every env."""
+    digests = {_digests(r).get(planner) for r in results.values()}
+    if len(digests) != 1 or None in digests:
+        return False
+    tables = [r["success"][controller][planner] for r in results.values()]
+    return all({env: (cell["successes"], cell["episodes"]) for env, cell in table.items()}
+               == {env: (cell["successes"], cell["episodes"]) for env, cell in tables[0].items()}
+               for table in tables)
+
+
 def _success(results: dict[str, dict]) -> dict:
     """{controller: {planner: {env: per seed, mean, spread, pooled}}}."""
     first = next(iter(results.values()))
@@ -63,17 +84,20 @@ def _success(results: dict[str, dict]) -> dict:
         for planner, envs in planners.items():
             if not all(planner in r["success"].get(controller, {}) for r in results.values()):
                 continue
+            same = _same_in_every_run(results, controller, planner)
             for env in envs:
                 cells = {label: r["success"][controller][planner][env]
                          for label, r in results.items()}
-                successes = sum(cell["successes"] for cell in cells.values())
-                episodes = sum(cell["episodes"] for cell in cells.values())
+                pooled = [next(iter(cells.values()))] if same else cells.values()
+                successes = sum(cell["successes"] for cell in pooled)
+                episodes = sum(cell["episodes"] for cell in pooled)
                 rates = [cell["successes"] / cell["episodes"] for cell in cells.values()]
                 table.setdefault(controller, {}).setdefault(planner, {})[env] = {
                     "per_seed": {label: [cell["successes"], cell["episodes"]]
                                  for label, cell in cells.items()},
                     "rate": _spread(rates), "pooled": [successes, episodes],
-                    "pooled_ci95": list(wilson_interval(successes, episodes))}
+                    "pooled_ci95": list(wilson_interval(successes, episodes)),
+                    "same_in_every_run": same}
     return table
 
 
