@@ -2,8 +2,9 @@
 (the same worlds, pairs and loops), summarised side by side.
 
 :func:`seed_summary` reads each seed's evaluation folder (``tracking/``,
-``navigation/`` and ``navigation-v2/``; those present in every folder) and
-gives, per planner (matched by name):
+``navigation/`` and ``navigation-v2/``; those present in every folder),
+:func:`summarise_seeds` takes the results themselves (``all --seeds``); both
+give, per planner (matched by name):
 
 - Table II, each protocol: each seed's successes, the mean and the spread
   (min, max) of the success rate over seeds, and the rate pooled over all
@@ -29,7 +30,7 @@ import numpy as np
 
 from ikap_drake.evaluation._metrics import wilson_interval
 
-__all__ = ["SEED_COMMANDS", "seed_summary"]
+__all__ = ["SEED_COMMANDS", "seed_summary", "summarise_seeds"]
 
 SEED_COMMANDS = ("tracking", "navigation", "navigation-v2")
 """The commands whose results are summarised over seeds."""
@@ -127,15 +128,30 @@ def seed_summary(runs: dict[str, str | Path]) -> dict:
         ValueError: fewer than two runs, a folder without any of
             :data:`SEED_COMMANDS`, or runs of different evaluations.
     """
+    results = {label: {command: result for command in SEED_COMMANDS
+                       if (result := _load(folder, command)) is not None}
+               for label, folder in runs.items()}
+    return summarise_seeds(results, runs)
+
+
+def summarise_seeds(results: dict[str, dict[str, dict]], runs: dict[str, str | Path]) -> dict:
+    """The summary over seeds of ``results`` ({label: {command: result}},
+    e.g. one ``all`` run's seeds) written to the folders ``runs``
+    ({label: OUT}, recorded); :func:`seed_summary` reads them from the folders.
+
+    Raises:
+        ValueError: fewer than two runs, none of :data:`SEED_COMMANDS` in
+            every run, or runs of different evaluations.
+    """
     if len(runs) < 2:
         raise ValueError(f"a summary over seeds needs at least two runs, got {len(runs)}")
     summary = {"runs": {label: str(folder) for label, folder in runs.items()}}
     for command in SEED_COMMANDS:
-        results = {label: _load(folder, command) for label, folder in runs.items()}
-        if any(result is None for result in results.values()):
+        if not all(command in results[label] for label in runs):
             continue
-        _check_same(command, results)
-        summary[command] = _reduction(results) if command == "tracking" else _success(results)
+        by_run = {label: results[label][command] for label in runs}
+        _check_same(command, by_run)
+        summary[command] = _reduction(by_run) if command == "tracking" else _success(by_run)
     if len(summary) == 1:
         raise ValueError(f"none of {', '.join(SEED_COMMANDS)} is in every run folder "
                          f"({', '.join(map(str, runs.values()))})")
