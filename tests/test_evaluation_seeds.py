@@ -4,10 +4,12 @@ training seeds on hand-made evaluation folders."""
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ikap_drake.evaluation import (SHIPPED_SEEDS, default_planner_specs, main, seed_summary,
                                    shipped_planner_specs, wilson_interval)
+from ikap_drake.evaluation._report import seeds_claims
 from ikap_drake.planning import load_planner
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -120,6 +122,34 @@ def test_a_planner_with_the_same_episodes_in_every_run_is_pooled_once(tmp_path, 
         cell = seed_summary(runs)["navigation-v2"]["mpc"]["oracle"]["overall"]
         assert not cell["same_in_every_run"], name
         assert cell["pooled"] == [19 + sum(oracle), 40], name
+
+
+def test_the_claims_on_the_mean_over_seeds_say_what_holds_with_the_numbers(runs):
+    summary = seed_summary(runs)
+    assert seeds_claims(summary) == [
+        "Seeds, Table I MPC: iKap's error is lower than iPlanner's in 1 of 2 envs in every "
+        "seed (overall change, mean over seeds -25.00 % [-40.00, -10.00]); lower in every env "
+        "for each seed **does not hold**.",
+        "Seeds, navigation v2: iKap reaches 70.0 % on the mean over seeds (>= 90 % overall and "
+        ">= 80 % in every env **does not hold**; below 80 % in indoor 55.0 %).",
+        "Seeds, navigation v2: iKap 70.0 % vs oracle 95.0 % on the mean over seeds (-25.0 "
+        "points; within 10 points **does not hold**)."]
+    summary["tracking"]["mpc"]["iKap"]["envs_lower_every_seed"] = 2
+    ikap = summary["navigation-v2"]["mpc"]["iKap"]
+    for env, mean in (("overall", float(np.mean([0.85, 0.95]))), ("forest", 0.95),
+                      ("indoor", 0.85)):
+        ikap[env]["rate"]["mean"] = mean  # overall 89.99999999999999 %: 90 % to 1e-9
+    for name, mean in (("straight", 0.5), ("blind-iKap", 0.51)):
+        summary["navigation-v2"]["mpc"][name] = {
+            env: {"rate": {"mean": mean}} for env in ("overall", *ENVS)}
+    claims = seeds_claims(summary)
+    assert [claim.rsplit("**", 2)[1] for claim in claims] == \
+        ["holds", "holds", "holds", "holds", "does not hold"]  # thresholds met exactly count
+    assert claims[-2:] == [
+        "Seeds, navigation v2: iKap 90.0 % vs straight 50.0 % on the mean over seeds (+40.0 "
+        "points; at least 40 points above **holds**).",
+        "Seeds, navigation v2: iKap 90.0 % vs blind-iKap 51.0 % on the mean over seeds (+39.0 "
+        "points; at least 40 points above **does not hold**)."]
 
 
 def test_runs_of_different_evaluations_or_too_few_are_refused(runs, tmp_path):

@@ -3,13 +3,15 @@ comparison against the paper's numbers (Sec. IV, Tables I and II)."""
 
 from __future__ import annotations
 
+import functools
 import math
+from pathlib import Path
 
 from ikap_drake.evaluation._experiments import OUTCOMES
 from ikap_drake.profile import RobotProfile
 
 __all__ = ["PAPER_NAVIGATION", "PAPER_REDUCTION", "PAPER_TRACKING", "markdown", "paper_rows",
-           "report"]
+           "report", "seeds_claims", "seeds_markdown"]
 
 PAPER_TRACKING = {
     "pid": {"iPlanner": {"forest": 0.2084, "garage": 0.2542, "indoor": 0.3157, "campus": 0.3594},
@@ -454,6 +456,10 @@ def _navigation_comparison(result: dict) -> tuple[str, list[str]]:
     return _table(["planner", *envs, "overall"], rows, "l" + "r" * (len(envs) + 1)), claims
 
 
+def _holds(ok: bool) -> str:
+    return "**holds**" if ok else "**does not hold**"
+
+
 def _controls_comparison(result: dict) -> list[str]:
     """Claims about iKap against iPlanner and the controls (MPC), in points
     of success rate; empty without iKap or the MPC."""
@@ -465,21 +471,18 @@ def _controls_comparison(result: dict) -> list[str]:
     protocol = result["config"].get("protocol", "v1")
     rate = {name: 100 * cells["overall"]["success_rate"] for name, cells in table.items()}
 
-    def holds(ok: bool) -> str:
-        return "**holds**" if ok else "**does not hold**"
-
     claims = []
     if protocol == "v2":
         low = [env for env in envs if table[ikap][env]["success_rate"] < 0.8]
         claims.append(f"Navigation {protocol}: iKap reaches {_rate(table[ikap]['overall'])} "
                       f"(>= 90 % overall and >= 80 % in every env "
-                      f"{holds(rate[ikap] >= 90 and not low)}"
+                      f"{_holds(rate[ikap] >= 90 and not low)}"
                       + (f"; below 80 % in {', '.join(low)}" if low else "") + ").")
     if "iPlanner" in rows:
         behind = [env for env in envs if table[ikap][env]["success_rate"]
                   < table[rows["iPlanner"]][env]["success_rate"]]
         claims.append(f"Navigation {protocol}: iKap >= iPlanner in every env "
-                      f"{holds(not behind)}" + (f" (behind in {', '.join(behind)})" if behind
+                      f"{_holds(not behind)}" + (f" (behind in {', '.join(behind)})" if behind
                                                 else "") + ".")
     controls = {p["name"]: p["control"] for p in result["planners"] if p.get("control")}
     for name, control in controls.items():
@@ -489,12 +492,93 @@ def _controls_comparison(result: dict) -> list[str]:
         if control == "oracle":
             claims.append(f"Navigation {protocol}: iKap {rate[ikap]:.0f} % vs oracle "
                           f"{rate[name]:.0f} % ({gap:+.0f} points; within 10 points "
-                          f"{holds(gap >= -10)}).")
+                          f"{_holds(gap >= -10)}).")
         else:
             claims.append(f"Navigation {protocol}: iKap {rate[ikap]:.0f} % vs {name} "
                           f"{rate[name]:.0f} % ({gap:+.0f} points; at least 40 points above "
-                          f"{holds(gap >= 40)}).")
+                          f"{_holds(gap >= 40)}).")
     return claims
+
+
+def _mean_rate(table: dict, name: str, env: str = "overall") -> float:
+    """``name``'s success rate in ``env``, mean over seeds, percent (to 1e-9:
+    a mean equal to a threshold meets it whatever the float rounding)."""
+    return round(100 * table[name][env]["rate"]["mean"], 9)
+
+
+def seeds_claims(summary: dict) -> list[str]:
+    """The claims on the mean over seeds of :func:`~ikap_drake.evaluation.seed_summary`'s
+    output (MPC; planners by name: iPlanner, iKap, straight, blind-iKap, oracle):
+    Table I's iKap lower than iPlanner in every env for each seed, and per
+    protocol iKap's success against the thresholds, iPlanner and the controls,
+    in points of the mean success rate over seeds."""
+    claims = []
+    for controller, planners in summary.get("tracking", {}).items():
+        if "iKap" not in planners:
+            continue
+        cell = planners["iKap"]
+        spread = cell["overall"]
+        baseline = set(cell["baseline"].values())
+        claims.append(f"Seeds, Table I {controller.upper()}: iKap's error is lower "
+                      f"than {' / '.join(sorted(baseline))}'s in {cell['envs_lower_every_seed']} "
+                      f"of {cell['envs']} envs in every seed (overall change, mean over seeds "
+                      f"{spread['mean']:+.2f} % [{spread['min']:+.2f}, {spread['max']:+.2f}]); "
+                      f"lower in every env for each seed "
+                      f"{_holds(cell['envs_lower_every_seed'] == cell['envs'])}.")
+    for command, protocol in (("navigation", "v1"), ("navigation-v2", "v2")):
+        table = summary.get(command, {}).get("mpc", {})
+        if "iKap" not in table:
+            continue
+        envs = [env for env in table["iKap"] if env != "overall"]
+        mean = functools.partial(_mean_rate, table)
+        ikap = mean("iKap")
+        if protocol == "v2":
+            low = [f"{env} {mean('iKap', env):.1f} %" for env in envs if mean("iKap", env) < 80]
+            claims.append(f"Seeds, navigation {protocol}: iKap reaches {ikap:.1f} % on the mean "
+                          f"over seeds (>= 90 % overall and >= 80 % in every env "
+                          f"{_holds(ikap >= 90 and not low)}"
+                          + (f"; below 80 % in {', '.join(low)}" if low else "") + ").")
+        if "iPlanner" in table:
+            behind = [f"{env} {mean('iKap', env):.1f} vs {mean('iPlanner', env):.1f} %"
+                      for env in envs if mean("iKap", env) < mean("iPlanner", env)]
+            claims.append(f"Seeds, navigation {protocol}: iKap {ikap:.1f} % vs iPlanner "
+                          f"{mean('iPlanner'):.1f} % on the mean over seeds; iKap >= iPlanner in "
+                          f"every env {_holds(not behind)}"
+                          + (f" (behind in {', '.join(behind)})" if behind else "") + ".")
+        for name, within in (("oracle", True), ("straight", False), ("blind-iKap", False)):
+            if name not in table:
+                continue
+            gap = ikap - mean(name)
+            test = (f"within 10 points {_holds(gap >= -10)}" if within else
+                    f"at least 40 points above {_holds(gap >= 40)}")
+            claims.append(f"Seeds, navigation {protocol}: iKap {ikap:.1f} % vs {name} "
+                          f"{mean(name):.1f} % on the mean over seeds ({gap:+.1f} points; "
+                          f"{test}).")
+    return claims
+
+
+def _seeds_section(summary: dict) -> list[str]:
+    """``report.md``'s Seeds section: the claims on the mean over seeds, the
+    tables of each seed and the summary's."""
+    (first, here), *others = summary["runs"].items()
+    commands = [command for command in ("tracking", "navigation", "navigation-v2")
+                if command in summary]
+    tables = []
+    for label, folder in others:
+        folder = Path(folder)
+        if folder.is_relative_to(here):  # the report is in the first run's folder
+            folder = folder.relative_to(here)
+        tables.append(f"{label}: " + ", ".join(f"[{command}]({(folder / command).as_posix()}"
+                                                f"/table.md)" for command in commands))
+    claims = seeds_claims(summary)
+    return ["## Seeds\n",
+            f"The shipped planners of each training seed on the same worlds and pairs; "
+            f"{first}'s tables are those above, the other seeds' are in their folders "
+            f"({'; '.join(tables)}), the summary in [seeds/table.md](seeds/table.md). The "
+            f"claims on the mean over the seeds {', '.join(summary['runs'])} (navigation: "
+            f"MPC):\n",
+            ("\n".join(f"- {c}" for c in claims) + "\n") if claims else "",
+            seeds_markdown(summary)]
 
 
 _FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"],
@@ -503,9 +587,11 @@ _FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"]
             "qualitative": []}
 
 
-def report(results: dict[str, dict], *, command_line: str, timings: dict) -> str:
+def report(results: dict[str, dict], *, command_line: str, timings: dict,
+           seeds: dict | None = None) -> str:
     """The combined ``report.md``: every table and figure, the paper
-    comparison and the claims met or not, the command and wall times."""
+    comparison and the claims met or not, with ``seeds`` (the summary over
+    training seeds) its Seeds section, the command and wall times."""
     first = next(iter(results.values()))
     text = ["# iKap evaluation report\n",
             f"Made by `{command_line}` (seed {first['seed']}, split `{first['split']}`: worlds "
@@ -531,6 +617,8 @@ def report(results: dict[str, dict], *, command_line: str, timings: dict) -> str
         figures = "\n".join(f"![{command} {name}]({command}/{name})"
                             for name in _FIGURES[command])
         text += [f"## {command}\n", body, figures + "\n" if figures else ""]
+    if seeds is not None:
+        text += _seeds_section(seeds)
     text += ["## Wall time\n", _table(["command", "wall time (s)", "episodes run",
                                        "episodes reused from the cache"],
                                       [[name, f"{t['wall_time_s']:.1f}", t["episodes_run"],
