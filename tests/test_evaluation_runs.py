@@ -11,10 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from ikap_drake.evaluation import (COMMANDS, OUTCOMES, Episode, Leg, NavigateRecord,
-                                   NavigateTask, Runner, SequenceRecord, SequenceTask,
-                                   TrackingConfig, TrackingError, TrackRecord, TrackTask,
-                                   WorldSpec, main, planner_spec)
+from ikap_drake.evaluation import (COMMANDS, OUTCOMES, SEED_COMMANDS, Episode, Leg,
+                                   NavigateRecord, NavigateTask, Runner, SequenceRecord,
+                                   SequenceTask, TrackingConfig, TrackingError, TrackRecord,
+                                   TrackTask, WorldSpec, main, planner_spec,
+                                   shipped_planner_specs)
 from ikap_drake import _workers
 from ikap_drake.evaluation import _planners
 from ikap_drake.evaluation import _runner as runner_module
@@ -246,6 +247,82 @@ def test_same_seed_same_numbers_and_each_command_resumes(quick_run, tmp_path):
         assert main([command, "--quick", "--workers", "1", "--quiet", "--out", str(out),
                      *options]) == 0
         assert _strict_json(out / command / "results.json")["timing"]["episodes_run"] == 0
+
+
+def test_all_evaluates_each_training_seed_in_one_cache_and_summarises_them(tmp_path, capsys):
+    """`all --seeds 0,1` on the shipped planners: seed 0 every command into
+    OUT/, seed 1 the seed commands into OUT/seed1/, straight and oracle once."""
+    out = tmp_path / "out"
+    assert main(["all", "--seeds", "0,1", "--quick", "--envs", "forest", "--radii", "1.46",
+                 "--workers", "1", "--quiet", "--out", str(out)]) == 0
+    printed = json.loads(capsys.readouterr().out.splitlines()[-1])
+    assert printed["seeds"] == ["s0", "s1"]
+    assert printed["commands"] == [*COMMANDS, *(f"seed1/{c}" for c in SEED_COMMANDS)]
+    names = ["iPlanner", "iKap", "straight", "blind-iKap", "oracle"]
+    specs = {seed: shipped_planner_specs(seed) for seed in (0, 1)}
+    assert specs[0][1].sha256 != specs[1][1].sha256
+    for command in SEED_COMMANDS:
+        for seed, folder in ((0, out), (1, out / "seed1")):
+            result = _strict_json(folder / command / "results.json")
+            count = 5 if command in ("navigation", "navigation-v2") else 2
+            assert [p["name"] for p in result["planners"]] == names[:count]
+            assert [p["sha256"] for p in result["planners"]] == \
+                [spec.sha256 for spec in specs[seed][:count]]
+            assert all(p["training"]["seed"] == seed for p in result["planners"]
+                       if p["control"] in (None, "blind"))
+            assert (folder / command / "table.md").read_text().startswith(f"## {command}")
+        if command != "tracking":  # straight and oracle: seed 0's records, wall time and all
+            rows = [[e for e in _strict_json(folder / command / "results.json")["episodes"]
+                     if e["planner"] in ("straight", "oracle")] for folder in (out, out / "seed1")]
+            assert len(rows[0]) == 2 and rows[1] == rows[0]
+    assert sorted(path.name for path in (out / "seed1").iterdir()) == sorted(SEED_COMMANDS)
+    summary = _strict_json(out / "summary.json")
+    for command in ("navigation", "navigation-v2"):  # 1 pair: 3 planners run, 2 from the cache
+        timing = summary["timings"][f"seed1/{command}"]
+        assert (timing["episodes_run"], timing["episodes_cached"]) == (3, 2)
+    assert set(summary["seeds"]) == {"s0", "s1"}
+    assert summary["seeds"]["s1"]["episodes_cached"] == 4
+    seeds = _strict_json(out / "seeds" / "results.json")
+    assert seeds["runs"] == {"s0": str(out), "s1": str(out / "seed1")}
+    assert set(seeds) >= {"tracking", "navigation", "navigation-v2"}
+    oracle, ikap = (seeds["navigation-v2"]["mpc"][name]["overall"] for name in ("oracle", "iKap"))
+    assert oracle["same_in_every_run"] and oracle["pooled"][1] == 1  # 1 pair, pooled once
+    assert not ikap["same_in_every_run"] and ikap["pooled"][1] == 2
+    assert "| MPC | iKap |" in (out / "seeds" / "table.md").read_text()
+    report = (out / "report.md").read_text()
+    assert "## Seeds" in report and "Seeds, navigation v2: iKap reaches" in report
+    assert "Seeds, Table I MPC: iKap's error is lower than iPlanner's in" in report
+    assert "[tracking](seed1/tracking/table.md)" in report
+    # A single command takes --seeds too: every episode is cached now.
+    assert main(["tracking", "--seeds", "0,1", "--quick", "--envs", "forest", "--workers", "1",
+                 "--quiet", "--out", str(out)]) == 0
+    assert json.loads(capsys.readouterr().out)["episodes_run"] == 0
+    assert set(_strict_json(out / "seeds" / "results.json")) == {"command", "command_line",
+                                                                 "runs", "tracking"}
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["all", "--seeds", "0,1"], "--seeds picks the training seeds of the shipped planners"),
+    (["tracking", "--seeds", "0,3"], "among 0,1,2"),
+    (["tracking", "--seeds", "1,1"], "distinct"),
+    (["radius", "--seeds", "0"], "--seeds (training seeds of the shipped planners) runs with "
+                                 "all, tracking, navigation, navigation-v2, not radius"),
+])
+def test_seeds_take_the_shipped_planners_of_the_seed_commands_only(arguments, message,
+                                                                     planner_files, tmp_path,
+                                                                     capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main([*arguments, "--planners", f"p={planner_files['ikap']}", "--out",
+              str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    for arguments, message in ((["all", "--seeds", "1,2"], "all --seeds must include 0"),
+                               (["seeds", "--seeds", "0,1", "--runs", "a=x", "b=y"],
+                                "not seeds")):
+        with pytest.raises(SystemExit):
+            main([*arguments, "--out", str(tmp_path / "out")])
+        assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 @pytest.mark.parametrize("arguments, message", [

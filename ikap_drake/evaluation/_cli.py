@@ -22,21 +22,29 @@ commands:
                bicycle (equal R_min), both controllers: tracking and success
   qualitative  the paper's Fig. 5 cases as top-down PNGs: a star-shaped goal
                sequence, a U-turn, an obstacle course
-  all          everything, and OUT/report.md with the paper comparison
+  all          every command above into OUT/ (the shipped planners of
+               training seed 0, or the --planners files); with the shipped
+               planners also tracking, navigation and navigation-v2 for each
+               other training seed s into OUT/seed<s>/ (--seeds, default
+               0,1,2; the straight and oracle episodes run once) and the
+               summary over seeds into OUT/seeds/; OUT/report.md with the
+               paper comparison and the claims on the mean over seeds
   seeds        the spread over training seeds: Table I and Table II of the
                evaluation folders given with --runs (one per seed, the same
                worlds and pairs) side by side, with means, min-max and pooled
-               intervals, into OUT/seeds/
+               intervals, into OUT/seeds/ (what all writes for its seeds)
 
 Each command writes OUT/<command>/ (results.json, table.md, PNGs) and keeps
 every finished episode in OUT/episodes.jsonl: the same command again resumes
-(and commands share episodes); --restart starts afresh. Planners default to
-the shipped ikap_drake/checkpoints/{iplanner,ikap}_cpu.pt; --planners takes
+(and commands and seeds share episodes); --restart starts afresh. Planners
+default to the shipped ikap_drake/checkpoints/{iplanner,ikap}_cpu.pt
+(training seed 0; --seeds picks others, *_cpu_seed<s>.pt); --planners takes
 NAME=PATH (or PATH) items to evaluate your own. Worlds come from
 world_seed(--seed, env, k, split="eval"), disjoint from the training worlds.
 
 examples:
   python -m ikap_drake.evaluation all --out results
+  python -m ikap_drake.evaluation all --seeds 0 --out /tmp/eval      # seed 0 only
   python -m ikap_drake.evaluation tracking --quick --out /tmp/eval
   python -m ikap_drake.evaluation navigation --pid --planners mine=runs/x/planner.pt iKap=ikap.pt
   python -m ikap_drake.evaluation seeds --runs s0=results/evaluation s1=results/evaluation/seed1 \
@@ -66,10 +74,11 @@ from ikap_drake.evaluation._config import ENVS, default_configs
 from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
                                                 run_qualitative, run_radius, run_tracking,
                                                 run_transfer)
-from ikap_drake.evaluation._planners import parse_planner_specs
+from ikap_drake.evaluation._planners import (SHIPPED_SEEDS, parse_planner_specs,
+                                             shipped_planner_specs)
 from ikap_drake.evaluation._runner import Runner
 from ikap_drake.evaluation._scenarios import SPLITS
-from ikap_drake.evaluation._seeds import seed_summary
+from ikap_drake.evaluation._seeds import SEED_COMMANDS, seed_summary, summarise_seeds
 from ikap_drake.worlds import WORLD_FAMILIES
 
 __all__ = ["COMMANDS", "main"]
@@ -77,6 +86,8 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS = ("tracking", "radius", "navigation", "navigation-v2", "transfer", "qualitative")
 WITH_CONTROLS = ("navigation", "navigation-v2")
 """The commands that also run the control planners; the others skip them."""
+WITH_SEEDS = ("all", *SEED_COMMANDS)
+"""The commands that take ``--seeds`` (training seeds of the shipped planners)."""
 _RUN = {"tracking": run_tracking, "radius": run_radius, "navigation": run_navigation,
         "navigation-v2": run_navigation, "transfer": run_transfer, "qualitative": run_qualitative}
 
@@ -139,6 +150,19 @@ def _run_folder(text: str) -> tuple[str, Path]:
     return label.strip(), Path(folder.strip())
 
 
+def _seed_list(text: str) -> tuple[int, ...]:
+    """``--seeds 0,1,2``: distinct training seeds of the shipped planners, sorted."""
+    try:
+        seeds = [non_negative_int(item.strip()) for item in text.split(",")]
+    except argparse.ArgumentTypeError:
+        seeds = []
+    if not seeds or len(set(seeds)) != len(seeds) or not set(seeds) <= set(SHIPPED_SEEDS):
+        raise argparse.ArgumentTypeError(
+            f"training seeds must be distinct comma-separated seeds of the shipped planners, "
+            f"among {','.join(map(str, SHIPPED_SEEDS))}, e.g. 0,1; got {text!r}")
+    return tuple(sorted(seeds))
+
+
 def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace, command_line: str) -> int:
     """``seeds``: the summary over seeds of the ``--runs`` folders."""
     runs = dict(args.runs or ())
@@ -171,7 +195,14 @@ def _parser() -> argparse.ArgumentParser:
     add("--baseline", metavar="NAME",
         help="the planner the others are compared with (default: the one of kind "
              "'iplanner', else the first)")
-    add("--seed", type=non_negative_int, default=0, help="draws the evaluation worlds and pairs (default 0)")
+    add("--seed", type=non_negative_int, default=0,
+        help="draws the evaluation worlds and pairs (default 0; the planners' training seeds "
+             "are --seeds)")
+    add("--seeds", type=_seed_list, metavar="TRAINING_SEEDS",
+        help="the training seeds of the shipped planners to evaluate on the same worlds, "
+             "e.g. 0,1,2 (all, tracking, navigation, navigation-v2; default: every shipped "
+             "seed for all, 0 for the others; not with --planners): seed 0 writes OUT/, seed "
+             "s OUT/seed<s>/, two or more the summary OUT/seeds/")
     add("--split", choices=SPLITS, default="eval",
         help="'eval' (default): the evaluation worlds; 'dev': a third set of worlds for "
              "developing a protocol without looking at the evaluation worlds")
@@ -237,22 +268,66 @@ def _check_out(out: Path) -> None:
         raise ValueError(f"--out: {cache} is not a file; remove it or give another folder")
 
 
+def _training_seeds(args: argparse.Namespace) -> tuple[int, ...] | None:
+    """The shipped planners' training seeds to run (None: the --planners files).
+
+    Raises:
+        ValueError: --seeds with another command, with --planners, or
+            (``all``) without seed 0.
+    """
+    if args.seeds is None:
+        return None if args.planners else SHIPPED_SEEDS if args.command == "all" else (0,)
+    if args.command not in WITH_SEEDS:
+        raise ValueError(f"--seeds (training seeds of the shipped planners) runs with "
+                         f"{', '.join(WITH_SEEDS)}, not {args.command}")
+    if args.planners:
+        raise ValueError("--seeds picks the training seeds of the shipped planners, and "
+                         "--planners names other planner files: give one of them (--seed "
+                         "draws the evaluation worlds)")
+    if args.command == "all" and 0 not in args.seeds:
+        raise ValueError(f"all --seeds must include 0: seed 0 runs every command into OUT/, "
+                         f"each other seed {', '.join(SEED_COMMANDS)} into OUT/seed<s>/")
+    return args.seeds
+
+
+def _evaluations(args: argparse.Namespace, seeds: tuple[int, ...] | None) -> list[tuple]:
+    """(label, folder, commands, planners) of each evaluation: the --planners
+    files into OUT/ (label None), or each training seed's shipped planners
+    (label ``s<seed>``): seed 0 into OUT/, seed s into OUT/seed<s>/ (only
+    :data:`SEED_COMMANDS`)."""
+    commands = COMMANDS if args.command == "all" else (args.command,)
+    if seeds is None:
+        return [(None, args.out, commands, parse_planner_specs(args.planners))]
+    evaluations = []
+    for seed in seeds:
+        folder, chosen = (args.out, commands) if seed == 0 else (
+            args.out / f"seed{seed}", tuple(c for c in commands if c in SEED_COMMANDS))
+        evaluations.append((f"s{seed}", folder, chosen, shipped_planner_specs(seed)))
+    return evaluations
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
     command_line = "python -m ikap_drake.evaluation " + shlex.join(
         sys.argv[1:] if argv is None else argv)
+    try:
+        seeds = _training_seeds(args)
+    except ValueError as error:
+        parser.error(str(error))
     if args.command == "seeds":
         return _seeds(parser, args, command_line)
-    commands = COMMANDS if args.command == "all" else (args.command,)
     try:
-        planners = parse_planner_specs(args.planners)
-        learned = [spec for spec in planners if spec.is_learned]
-        needs_files = [command for command in commands if command not in WITH_CONTROLS]
-        if needs_files and not learned:
-            raise ValueError(f"{', '.join(needs_files)} compare planner files; --planners names "
-                             f"only controls (they run in {', '.join(WITH_CONTROLS)})")
-        baseline = choose_baseline(learned, args.baseline)
+        evaluations = []
+        for label, folder, commands, planners in _evaluations(args, seeds):
+            learned = [spec for spec in planners if spec.is_learned]
+            needs_files = [command for command in commands if command not in WITH_CONTROLS]
+            if needs_files and not learned:
+                raise ValueError(f"{', '.join(needs_files)} compare planner files; --planners "
+                                 f"names only controls (they run in {', '.join(WITH_CONTROLS)})")
+            baseline = choose_baseline(learned, args.baseline)
+            evaluations.append((label, folder, commands, planners, learned, baseline))
+        _, _, _, planners, learned, baseline = evaluations[0]
         robot = next((spec for spec in learned if spec.name == baseline),
                      (learned or planners)[0])
         configs = default_configs(quick=args.quick, envs=args.envs, tracking_pairs=args.pairs,
@@ -269,45 +344,64 @@ def main(argv: list[str] | None = None) -> int:
     environment = {"ikap_drake": ikap_drake.__version__, "git_commit": _git_commit(),
                    "torch": torch.__version__, "drake": importlib.metadata.version("drake"),
                    "python": sys.version.split()[0]}
-    results, timings = {}, {}
+    results = {label: {} for label, *_ in evaluations}
+    timings, seed_timings = {}, {}
     start = time.perf_counter()
     try:
         with Runner(workers=args.workers, cache=args.out / "episodes.jsonl",
                     resume=not args.restart, progress=not args.quiet) as runner:
-            for command in commands:
-                began, run, cached = time.perf_counter(), runner.stats.run, runner.stats.cached
-                chosen = planners if command in WITH_CONTROLS else learned
-                result = _RUN[command](runner, chosen, configs[command], seed=args.seed,
-                                       split=args.split, baseline=baseline)
-                timings[command] = {"wall_time_s": time.perf_counter() - began,
-                                    "episodes_run": runner.stats.run - run,
-                                    "episodes_cached": runner.stats.cached - cached}
-                result = {"command": command, "command_line": command_line, "quick": args.quick,
-                          "workers": args.workers, "environment": environment, **result,
-                          "timing": timings[command]}
-                folder = args.out / command
-                _write_json(folder / "results.json", result)
-                write_atomic(folder / "table.md", _report.markdown(command, result).encode())
-                for name, png in _figures(command, result).items():
-                    write_atomic(folder / name, png)
-                results[command] = result
-                if not args.quiet:
-                    print(f"{command}: {timings[command]['wall_time_s']:.1f} s -> {folder}",
-                          file=sys.stderr)
+            for label, root, commands, planners, learned, baseline in evaluations:
+                seed_began, seed_run = time.perf_counter(), runner.stats.run
+                seed_cached = runner.stats.cached
+                for command in commands:
+                    began, run, cached = (time.perf_counter(), runner.stats.run,
+                                          runner.stats.cached)
+                    chosen = planners if command in WITH_CONTROLS else learned
+                    result = _RUN[command](runner, chosen, configs[command], seed=args.seed,
+                                           split=args.split, baseline=baseline)
+                    folder = root / command
+                    name = folder.relative_to(args.out).as_posix()  # tracking, seed1/tracking
+                    timings[name] = {"wall_time_s": time.perf_counter() - began,
+                                     "episodes_run": runner.stats.run - run,
+                                     "episodes_cached": runner.stats.cached - cached}
+                    result = {"command": command, "command_line": command_line,
+                              "quick": args.quick, "workers": args.workers,
+                              "environment": environment, **result, "timing": timings[name]}
+                    _write_json(folder / "results.json", result)
+                    write_atomic(folder / "table.md", _report.markdown(command, result).encode())
+                    for figure, png in _figures(command, result).items():
+                        write_atomic(folder / figure, png)
+                    results[label][command] = result
+                    if not args.quiet:
+                        print(f"{name}: {timings[name]['wall_time_s']:.1f} s -> {folder}",
+                              file=sys.stderr)
+                if label is not None:
+                    seed_timings[label] = {"wall_time_s": time.perf_counter() - seed_began,
+                                           "episodes_run": runner.stats.run - seed_run,
+                                           "episodes_cached": runner.stats.cached - seed_cached}
             stats = runner.stats.to_dict()
     except KeyboardInterrupt:
         print(f"interrupted; the finished episodes are in {args.out / 'episodes.jsonl'}: run "
               f"the same command again to resume", file=sys.stderr)
         return 130
     total = time.perf_counter() - start
+    ran = list(timings)
+    summary = None
+    if len(evaluations) >= 2:
+        summary = {"command": "seeds", "command_line": command_line, **summarise_seeds(
+            results, {label: folder for label, folder, *_ in evaluations})}
+        _write_json(args.out / "seeds" / "results.json", summary)
+        write_atomic(args.out / "seeds" / "table.md", _report.seeds_markdown(summary).encode())
     if args.command == "all":
         timings["all"] = {"wall_time_s": total, "episodes_run": stats["episodes_run"],
                           "episodes_cached": stats["episodes_cached"]}
         write_atomic(args.out / "report.md", _report.report(
-            results, command_line=command_line, timings=timings).encode())
-        _write_json(args.out / "summary.json", {"command_line": command_line,
-                                                "environment": environment,
-                                                "timings": timings, "runner": stats})
-    print(json.dumps(_json_safe({"out": str(args.out), "commands": list(commands),
+            results[evaluations[0][0]], command_line=command_line, timings=timings,
+            seeds=summary).encode())
+        _write_json(args.out / "summary.json", {
+            "command_line": command_line, "environment": environment, "timings": timings,
+            **({"seeds": seed_timings} if summary else {}), "runner": stats})
+    print(json.dumps(_json_safe({"out": str(args.out), "commands": ran,
+                                 **({"seeds": list(seed_timings)} if summary else {}),
                                  "wall_time_s": round(total, 2), **stats})))
     return 0
