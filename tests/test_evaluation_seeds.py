@@ -1,12 +1,42 @@
-"""The summary over training seeds, on hand-made evaluation folders."""
+"""The shipped planners of each training seed, and the summary over
+training seeds on hand-made evaluation folders."""
 
 import json
+from pathlib import Path
 
+import numpy as np
 import pytest
 
-from ikap_drake.evaluation import main, seed_summary, wilson_interval
+from ikap_drake.evaluation import (SHIPPED_SEEDS, default_planner_specs, main, seed_summary,
+                                   shipped_planner_specs, wilson_interval)
+from ikap_drake.evaluation._report import seeds_claims
+from ikap_drake.planning import load_planner
 
+ROOT = Path(__file__).resolve().parents[1]
 ENVS = ["forest", "indoor"]
+
+
+def test_each_shipped_seed_is_the_file_its_committed_evaluation_used():
+    assert SHIPPED_SEEDS == (0, 1, 2)
+    assert [s.name for s in default_planner_specs()] == \
+        ["iPlanner", "iKap", "straight", "blind-iKap", "oracle"]
+    assert default_planner_specs() == shipped_planner_specs(0)
+    controls = {}
+    for seed in SHIPPED_SEEDS:
+        specs = shipped_planner_specs(seed)
+        assert [s.name for s in specs] == ["iPlanner", "iKap", "straight", "blind-iKap", "oracle"]
+        for spec in specs[:2]:  # the file's own training record says the seed and the kind
+            assert load_planner(spec.path).metadata["config"]["seed"] == seed
+            assert spec.kind == spec.name.lower()
+        assert specs[3].file_sha256 == specs[1].sha256  # blind-iKap feeds this seed's iKap
+        controls[seed] = [specs[2].sha256, specs[4].sha256]
+        folder = ROOT / "results/evaluation" / ("" if seed == 0 else f"seed{seed}")
+        committed = json.loads((folder / "navigation-v2/results.json").read_text())
+        assert [p["sha256"] for p in committed["planners"]] == [s.sha256 for s in specs]
+    assert controls[0] == controls[1] == controls[2]  # straight and oracle: one identity
+    assert [s.name for s in shipped_planner_specs(1, controls=False)] == ["iPlanner", "iKap"]
+    with pytest.raises(ValueError, match="training seeds 0, 1, 2, got 3"):
+        shipped_planner_specs(3)
 
 
 def _write(folder, command, result):
@@ -20,16 +50,22 @@ def _cell(successes, episodes):
     return {"successes": successes, "episodes": episodes}
 
 
-def _run(folder, reductions, ikap_successes):
+def _run(folder, reductions, ikap_successes, oracle=(10, 9), digests=None):
     """A run whose iKap changes the error by ``reductions`` (forest, indoor,
-    overall; %) and reaches ``ikap_successes`` (forest, indoor) of 10 each."""
+    overall; %) and reaches ``ikap_successes`` (forest, indoor) of 10 each,
+    the oracle ``oracle``; ``digests``: {planner: sha256} for its
+    ``planners`` list (None: a folder without one)."""
     forest, indoor, overall = reductions
     _write(folder, "tracking", {"reduction": {"mpc": {"iKap": {
         "forest": forest, "indoor": indoor, "overall": overall}}}})
     f, i = ikap_successes
-    _write(folder, "navigation-v2", {"success": {"mpc": {
+    o_f, o_i = oracle
+    planners = {} if digests is None else {"planners": [
+        {"name": name, "sha256": sha256} for name, sha256 in digests.items()]}
+    _write(folder, "navigation-v2", {**planners, "success": {"mpc": {
         "iKap": {"forest": _cell(f, 10), "indoor": _cell(i, 10), "overall": _cell(f + i, 20)},
-        "oracle": {"forest": _cell(10, 10), "indoor": _cell(9, 10), "overall": _cell(19, 20)}}}})
+        "oracle": {"forest": _cell(o_f, 10), "indoor": _cell(o_i, 10),
+                   "overall": _cell(o_f + o_i, 20)}}}})
     return folder
 
 
@@ -52,6 +88,68 @@ def test_the_summary_gives_each_seed_the_mean_the_spread_and_the_pooled_interval
     assert tracking["overall"] == pytest.approx({"mean": -25.0, "min": -40.0, "max": -10.0})
     assert tracking["envs_lower_every_seed"] == 1  # indoor is +5 % in s1
     assert "navigation" not in summary  # in neither folder
+
+
+def test_a_planner_with_the_same_episodes_in_every_run_is_pooled_once(tmp_path, capsys):
+    """The oracle of one sha256 and the same successes in both runs counts
+    its 20 episodes once; iKap (a sha256 per seed) counts each run's."""
+    one = {"iKap": "a" * 64, "oracle": "o" * 64}
+    runs = {"s0": _run(tmp_path / "s0", (-5.0, -5.0, -5.0), (9, 7), digests=one),
+            "s1": _run(tmp_path / "s1", (-5.0, -5.0, -5.0), (8, 4),
+                       digests={**one, "iKap": "b" * 64})}
+    table = seed_summary(runs)["navigation-v2"]["mpc"]
+    oracle, ikap = table["oracle"], table["iKap"]
+    assert oracle["overall"]["same_in_every_run"] and oracle["indoor"]["same_in_every_run"]
+    assert oracle["overall"]["per_seed"] == {"s0": [19, 20], "s1": [19, 20]}
+    assert oracle["overall"]["pooled"] == [19, 20] and oracle["indoor"]["pooled"] == [9, 10]
+    assert oracle["overall"]["pooled_ci95"] == pytest.approx(list(wilson_interval(19, 20)))
+    assert not ikap["overall"]["same_in_every_run"] and ikap["overall"]["pooled"] == [28, 40]
+    out = tmp_path / "out"
+    assert main(["seeds", "--runs", f"s0={runs['s0']}", f"s1={runs['s1']}",
+                 "--out", str(out)]) == 0
+    markdown = (out / "seeds" / "table.md").read_text()
+    assert ("| MPC | oracle | 19/20 | 19/20 | 95.0 [95, 95] % | 19/20 [76, 99] % (once) |"
+            in markdown)
+    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 [60, 80] % | 28/40 [55, 82] % |" in markdown
+    assert "`oracle`: the same planner (sha256) and successes in every run" in markdown
+    assert json.loads((out / "seeds" / "results.json").read_text())["navigation-v2"]["mpc"][
+        "oracle"]["overall"]["same_in_every_run"] is True
+    # The same sha256 with other successes (another code), another sha256, or
+    # no planners list (an old folder): each run's episodes count.
+    for name, oracle, digests in (("changed", (10, 8), one), ("other", (10, 9),
+                                   {**one, "oracle": "p" * 64}), ("old", (10, 9), None)):
+        runs["s1"] = _run(tmp_path / name, (-5.0, -5.0, -5.0), (8, 4), oracle, digests)
+        cell = seed_summary(runs)["navigation-v2"]["mpc"]["oracle"]["overall"]
+        assert not cell["same_in_every_run"], name
+        assert cell["pooled"] == [19 + sum(oracle), 40], name
+
+
+def test_the_claims_on_the_mean_over_seeds_say_what_holds_with_the_numbers(runs):
+    summary = seed_summary(runs)
+    assert seeds_claims(summary) == [
+        "Seeds, Table I MPC: iKap's error is lower than iPlanner's in 1 of 2 envs in every "
+        "seed (overall change, mean over seeds -25.00 % [-40.00, -10.00]); lower in every env "
+        "for each seed **does not hold**.",
+        "Seeds, navigation v2: iKap reaches 70.0 % on the mean over seeds (>= 90 % overall and "
+        ">= 80 % in every env **does not hold**; below 80 % in indoor 55.0 %).",
+        "Seeds, navigation v2: iKap 70.0 % vs oracle 95.0 % on the mean over seeds (-25.0 "
+        "points; within 10 points **does not hold**)."]
+    summary["tracking"]["mpc"]["iKap"]["envs_lower_every_seed"] = 2
+    ikap = summary["navigation-v2"]["mpc"]["iKap"]
+    for env, mean in (("overall", float(np.mean([0.85, 0.95]))), ("forest", 0.95),
+                      ("indoor", 0.85)):
+        ikap[env]["rate"]["mean"] = mean  # overall 89.99999999999999 %: 90 % to 1e-9
+    for name, mean in (("straight", 0.5), ("blind-iKap", 0.51)):
+        summary["navigation-v2"]["mpc"][name] = {
+            env: {"rate": {"mean": mean}} for env in ("overall", *ENVS)}
+    claims = seeds_claims(summary)
+    assert [claim.rsplit("**", 2)[1] for claim in claims] == \
+        ["holds", "holds", "holds", "holds", "does not hold"]  # thresholds met exactly count
+    assert claims[-2:] == [
+        "Seeds, navigation v2: iKap 90.0 % vs straight 50.0 % on the mean over seeds (+40.0 "
+        "points; at least 40 points above **holds**).",
+        "Seeds, navigation v2: iKap 90.0 % vs blind-iKap 51.0 % on the mean over seeds (+39.0 "
+        "points; at least 40 points above **does not hold**)."]
 
 
 def test_runs_of_different_evaluations_or_too_few_are_refused(runs, tmp_path):

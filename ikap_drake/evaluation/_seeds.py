@@ -2,12 +2,17 @@
 (the same worlds, pairs and loops), summarised side by side.
 
 :func:`seed_summary` reads each seed's evaluation folder (``tracking/``,
-``navigation/`` and ``navigation-v2/``; those present in every folder) and
-gives, per planner (matched by name):
+``navigation/`` and ``navigation-v2/``; those present in every folder),
+:func:`summarise_seeds` takes the results themselves (``all --seeds``); both
+give, per planner (matched by name):
 
 - Table II, each protocol: each seed's successes, the mean and the spread
   (min, max) of the success rate over seeds, and the rate pooled over all
-  seeds' episodes with its Wilson 95 % interval; per env the same;
+  seeds' episodes with its Wilson 95 % interval; per env the same. A
+  planner whose episodes are the same in every run (the same ``sha256`` in
+  every run's ``planners`` and the same successes in every env: the
+  ``straight`` and ``oracle`` controls, which have no training seed) is
+  pooled once, not once per run, and marked ``"same_in_every_run": true``;
 - Table I, each controller: each seed's overall error change against the
   baseline, in percent, its mean and spread, and in how many envs it is
   negative for every seed.
@@ -25,7 +30,7 @@ import numpy as np
 
 from ikap_drake.evaluation._metrics import wilson_interval
 
-__all__ = ["SEED_COMMANDS", "seed_summary"]
+__all__ = ["SEED_COMMANDS", "seed_summary", "summarise_seeds"]
 
 SEED_COMMANDS = ("tracking", "navigation", "navigation-v2")
 """The commands whose results are summarised over seeds."""
@@ -55,6 +60,23 @@ def _spread(values: list[float]) -> dict:
             "max": float(max(values))}
 
 
+def _digests(result: dict) -> dict[str, str]:
+    """{planner name: sha256} of a result's ``planners`` (empty if absent)."""
+    return {p["name"]: p.get("sha256") for p in result.get("planners", ())}
+
+
+def _same_in_every_run(results: dict[str, dict], controller: str, planner: str) -> bool:
+    """Whether ``planner``'s episodes are those of one run repeated: the same
+    sha256 in every run and the same successes and episodes in every env."""
+    digests = {_digests(r).get(planner) for r in results.values()}
+    if len(digests) != 1 or None in digests:
+        return False
+    tables = [r["success"][controller][planner] for r in results.values()]
+    return all({env: (cell["successes"], cell["episodes"]) for env, cell in table.items()}
+               == {env: (cell["successes"], cell["episodes"]) for env, cell in tables[0].items()}
+               for table in tables)
+
+
 def _success(results: dict[str, dict]) -> dict:
     """{controller: {planner: {env: per seed, mean, spread, pooled}}}."""
     first = next(iter(results.values()))
@@ -63,17 +85,20 @@ def _success(results: dict[str, dict]) -> dict:
         for planner, envs in planners.items():
             if not all(planner in r["success"].get(controller, {}) for r in results.values()):
                 continue
+            same = _same_in_every_run(results, controller, planner)
             for env in envs:
                 cells = {label: r["success"][controller][planner][env]
                          for label, r in results.items()}
-                successes = sum(cell["successes"] for cell in cells.values())
-                episodes = sum(cell["episodes"] for cell in cells.values())
+                pooled = [next(iter(cells.values()))] if same else cells.values()
+                successes = sum(cell["successes"] for cell in pooled)
+                episodes = sum(cell["episodes"] for cell in pooled)
                 rates = [cell["successes"] / cell["episodes"] for cell in cells.values()]
                 table.setdefault(controller, {}).setdefault(planner, {})[env] = {
                     "per_seed": {label: [cell["successes"], cell["episodes"]]
                                  for label, cell in cells.items()},
                     "rate": _spread(rates), "pooled": [successes, episodes],
-                    "pooled_ci95": list(wilson_interval(successes, episodes))}
+                    "pooled_ci95": list(wilson_interval(successes, episodes)),
+                    "same_in_every_run": same}
     return table
 
 
@@ -103,15 +128,30 @@ def seed_summary(runs: dict[str, str | Path]) -> dict:
         ValueError: fewer than two runs, a folder without any of
             :data:`SEED_COMMANDS`, or runs of different evaluations.
     """
+    results = {label: {command: result for command in SEED_COMMANDS
+                       if (result := _load(folder, command)) is not None}
+               for label, folder in runs.items()}
+    return summarise_seeds(results, runs)
+
+
+def summarise_seeds(results: dict[str, dict[str, dict]], runs: dict[str, str | Path]) -> dict:
+    """The summary over seeds of ``results`` ({label: {command: result}},
+    e.g. one ``all`` run's seeds) written to the folders ``runs``
+    ({label: OUT}, recorded); :func:`seed_summary` reads them from the folders.
+
+    Raises:
+        ValueError: fewer than two runs, none of :data:`SEED_COMMANDS` in
+            every run, or runs of different evaluations.
+    """
     if len(runs) < 2:
         raise ValueError(f"a summary over seeds needs at least two runs, got {len(runs)}")
     summary = {"runs": {label: str(folder) for label, folder in runs.items()}}
     for command in SEED_COMMANDS:
-        results = {label: _load(folder, command) for label, folder in runs.items()}
-        if any(result is None for result in results.values()):
+        if not all(command in results[label] for label in runs):
             continue
-        _check_same(command, results)
-        summary[command] = _reduction(results) if command == "tracking" else _success(results)
+        by_run = {label: results[label][command] for label in runs}
+        _check_same(command, by_run)
+        summary[command] = _reduction(by_run) if command == "tracking" else _success(by_run)
     if len(summary) == 1:
         raise ValueError(f"none of {', '.join(SEED_COMMANDS)} is in every run folder "
                          f"({', '.join(map(str, runs.values()))})")
