@@ -27,7 +27,8 @@ the SHA-256 of
   module is parsed with :mod:`ast` and dumped without its docstrings and
   other bare string statements, so comments, docstrings and formatting do
   not count;
-- the versions of drake (its distribution's), torch and numpy.
+- the versions of drake (its distribution's), torch, numpy and numba (it
+  compiles the closed loop's kinematics).
 
 Not fingerprinted: the other libraries (scipy, ...), the Python version
 (beyond its ast dump, which may differ from one Python to the next), files
@@ -138,7 +139,7 @@ def code_fingerprint() -> str:
         if name not in NOT_FINGERPRINTED:
             digest.update(f"{name}\n{_code(path.read_text(encoding='utf-8'))}\n".encode())
     versions = {"drake": importlib.metadata.version("drake"), "torch": torch.__version__,
-                "numpy": np.__version__}
+                "numpy": np.__version__, "numba": importlib.metadata.version("numba")}
     digest.update(json.dumps(versions, sort_keys=True).encode())
     return digest.hexdigest()
 
