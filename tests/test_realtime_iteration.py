@@ -51,12 +51,18 @@ def test_step_equals_the_torch_gauss_newton_iteration(name):
     assert moved >= 20  # the steps did change the inputs
 
 
+class _OtherModel(DubinsCar):
+    """A model the compiled twists do not know: its own torch code serves."""
+
+
 @pytest.mark.parametrize("model", [*MODELS.values(), KinematicBicycle(0.4, 0.5),
-                                   DubinsCar(turning_radius=2.0)], ids=repr)
+                                   DubinsCar(turning_radius=2.0),
+                                   _OtherModel(turning_radius=1.0, max_speed=1.0)], ids=repr)
 def test_compiled_twists_equal_the_models_own(model):
-    """The compiled twists of the Dubins car and the bicycle against the
-    models' torch code (itself checked against autograd), at random inputs,
-    at zero and far in the saturation."""
+    """The compiled twists of the Dubins car and the bicycle (and the torch
+    fallback of any other model) against the models' torch code (itself
+    checked against autograd), at random inputs, at zero and far in the
+    saturation."""
     rng = np.random.default_rng(3)
     u = np.concatenate([rng.normal(0, 2, (200, 2)),
                         [[0.0, 0.0], [-0.0, 0.3], [0.0, -5.0], [40.0, 40.0], [-40.0, 1e-9]]])
