@@ -726,37 +726,47 @@ class TrackingMPC(torch.nn.Module):
             stalled[index] = ~improved & (mu > _DAMPING_MAX)
         return states, u, cost, converged, iterations, records
 
-    def _implicit_gradient(self, record, grad_states, grad_inputs):
+    def _implicit_gradient(self, record, grad_states, grad_inputs, riccati: bool):
         r"""The reference's gradient (B, T+1, 3) from the solution's,
         :math:`\mathbf{Q}_t\mathbf{S}_t\mathbf{z}` with :math:`\mathbf{H}
         \mathbf{z} = \mathbf{w} = \nabla_{\mathbf{u}}\ell +
         \sum_t\mathbf{S}_t^\top\nabla_{\mathbf{x}_t}\ell`, for a record of
-        :meth:`_step` at the solution. With a Riccati record, z is the
-        negated step of the same LQR with linear terms w, whose states
-        :math:`-\mathbf{S}\mathbf{z}` come from its forward pass."""
+        :meth:`_step` at the solution (a Riccati one where ``riccati``)."""
         batch, T = grad_inputs.shape[:2]
         weights = self._state_weights(T, grad_inputs)
-        if len(record) == 2:  # condensed: (factor, S)
-            factor, S = record
-            w = grad_inputs.reshape(batch, 2 * T) + torch.einsum(
-                "btic,bti->bc", S.reshape(batch, T + 1, 3, 2 * T), grad_states)
-            z = torch.cholesky_solve(w.unsqueeze(-1), factor)
-            change = (S[:, 1:].reshape(batch, T, 3, 2 * T) @ z.unsqueeze(1)).squeeze(-1)
-        else:
-            A, G, K, inverse = record
-            p = grad_states[:, T].unsqueeze(-1)
-            feedforward = []
-            for t in range(T - 1, -1, -1):
-                q_u = grad_inputs[:, t].unsqueeze(-1) + G[:, t].mT @ p
-                feedforward.append(inverse[:, t] @ q_u)
-                p = grad_states[:, t].unsqueeze(-1) + A[:, t].mT @ p + K[:, t].mT @ q_u
-            dx, states = grad_inputs.new_zeros(batch, 3, 1), []
-            for t, k in enumerate(feedforward[::-1]):
-                dx = A[:, t] @ dx + G[:, t] @ (K[:, t] @ dx - k)
-                states.append(dx)
-            change = -torch.stack(states, 1).squeeze(-1)
+        change = (self._riccati_state_change if riccati else self._condensed_state_change)(
+            record, grad_states, grad_inputs)
         return torch.cat((torch.zeros_like(grad_states[:, :1]),
                           (weights @ change.unsqueeze(-1)).squeeze(-1)), dim=1)
+
+    @staticmethod
+    def _condensed_state_change(record, grad_states, grad_inputs):
+        """S_t z (B, T, 3) for t = 1..T, z by the Cholesky factor of H."""
+        factor, S = record
+        batch, T = grad_inputs.shape[:2]
+        w = grad_inputs.reshape(batch, 2 * T) + torch.einsum(
+            "btic,bti->bc", S.reshape(batch, T + 1, 3, 2 * T), grad_states)
+        z = torch.cholesky_solve(w.unsqueeze(-1), factor)
+        return (S[:, 1:].reshape(batch, T, 3, 2 * T) @ z.unsqueeze(1)).squeeze(-1)
+
+    @staticmethod
+    def _riccati_state_change(record, grad_states, grad_inputs):
+        """S_t z (B, T, 3) for t = 1..T: z is the negated step of the LQR of
+        the Riccati record with linear terms w, whose states -S z come from
+        its forward pass."""
+        A, G, K, inverse = record
+        batch, T = grad_inputs.shape[:2]
+        p = grad_states[:, T].unsqueeze(-1)
+        feedforward = []
+        for t in range(T - 1, -1, -1):
+            q_u = grad_inputs[:, t].unsqueeze(-1) + G[:, t].mT @ p
+            feedforward.append(inverse[:, t] @ q_u)
+            p = grad_states[:, t].unsqueeze(-1) + A[:, t].mT @ p + K[:, t].mT @ q_u
+        dx, states = grad_inputs.new_zeros(batch, 3, 1), []
+        for t, k in enumerate(feedforward[::-1]):
+            dx = A[:, t] @ dx + G[:, t] @ (K[:, t] @ dx - k)
+            states.append(dx)
+        return -torch.stack(states, 1).squeeze(-1)
 
     def _problem(self, reference, states):
         """PyPose's ``(Q, p)`` (B, T+1, 5, 5), (B, T+1, 5) about ``states``,
@@ -824,14 +834,14 @@ class _ImplicitMPC(torch.autograd.Function):
             x, u, cost, converged, iterations, record = mpc._solve_batched(
                 reference, x_init, u_init)
         ctx.save_for_backward(*record)
-        ctx.mpc = mpc
+        ctx.mpc, ctx.riccati = mpc, mpc._uses_riccati(*u_init.shape[:2])
         ctx.mark_non_differentiable(cost, converged, iterations)
         return x, u, cost, converged, iterations
 
     @staticmethod
     def backward(ctx, grad_states, grad_inputs, *_):
-        return ctx.mpc._implicit_gradient(ctx.saved_tensors, grad_states, grad_inputs), \
-            None, None, None
+        return ctx.mpc._implicit_gradient(ctx.saved_tensors, grad_states, grad_inputs,
+                                          ctx.riccati), None, None, None
 
 
 def stock_pypose_mpc(mpc: TrackingMPC, reference: torch.Tensor,
