@@ -12,9 +12,13 @@ default); a third step, interleaved with the two, runs it on the network's
 threads (``mpc_threads=None``) for comparison. The batch comes from a small
 dataset rendered into a temporary directory. ``--load N`` keeps N
 busy-looping processes running while it times, the machine that another job
-shares.
+shares. ``--mpc-compile`` interleaves a fourth step, iKap with
+``TrainConfig.mpc_compile`` (the MPC's linearisation through
+``torch.compile``; compiled in the warm-up rounds), and reports its ratio to
+iPlanner and its speed-up over the eager iKap step.
 
     python benchmarks/training.py [--batch 64] [--threads 1 2] [--repeats 15] [--load 1]
+                                  [--mpc-compile]
 """
 
 from __future__ import annotations
@@ -65,19 +69,19 @@ class _Step:
         return time.perf_counter() - start, after_cost - before_cost
 
 
-def interleaved(batch: dict, weights: dict | None, repeats: int):
-    """Alternates iPlanner and iKap steps (so both see the same machine load)."""
-    baseline, bilevel = _Step("iplanner", weights), _Step("ikap", weights)
-    shared = _Step("ikap", weights, mpc_threads=None)
-    times = {"iplanner": [], "ikap": [], "lower": [], "ikap_shared": [], "lower_shared": []}
+def interleaved(batch: dict, weights: dict | None, repeats: int, mpc_compile: bool = False):
+    """Alternates iPlanner and iKap steps (so all see the same machine load)."""
+    steps = {"iplanner": _Step("iplanner", weights), "ikap": _Step("ikap", weights),
+             "ikap_shared": _Step("ikap", weights, mpc_threads=None)}
+    if mpc_compile:
+        steps["ikap_compiled"] = _Step("ikap", weights, mpc_compile=True)
+    times = {}
     for repeat in range(repeats + 2):  # two warm-up rounds
-        t_base, _ = baseline(batch)
-        t_bi, t_lower = bilevel(batch)
-        t_shared, t_lower_shared = shared(batch)
-        if repeat >= 2:
-            for key, value in (("iplanner", t_base), ("ikap", t_bi), ("lower", t_lower),
-                               ("ikap_shared", t_shared), ("lower_shared", t_lower_shared)):
-                times[key].append(value)
+        for name, step in steps.items():
+            t_step, t_lower = step(batch)
+            if repeat >= 2:
+                times.setdefault(name, []).append(t_step)
+                times.setdefault(f"{name}_lower", []).append(t_lower)
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -95,6 +99,8 @@ def main():
     parser.add_argument("--repeats", type=positive_int, default=15)
     parser.add_argument("--load", type=non_negative_int, default=0,
                         help="busy-looping processes running while timing (default 0)")
+    parser.add_argument("--mpc-compile", action="store_true",
+                        help="also time iKap with the MPC's linearisation compiled")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as root:
         generate(f"{root}/data", envs=("forest", "garage", "indoor", "campus"),
@@ -125,17 +131,22 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
     for network, weights in (("initial", None), ("shipped", shipped)):
         for threads in args.threads:
             torch.set_num_threads(threads)
-            t = interleaved(batch, weights, args.repeats)
+            t = interleaved(batch, weights, args.repeats, args.mpc_compile)
             n = len(batch["goal_B"])
             row = {"network": network, "threads": threads, "batch": n,
                    "iplanner_step_ms": 1e3 * t["iplanner"], "ikap_step_ms": 1e3 * t["ikap"],
-                   "ikap_lower_level_forward_ms": 1e3 * t["lower"],
+                   "ikap_lower_level_forward_ms": 1e3 * t["ikap_lower"],
                    "ratio": t["ikap"] / t["iplanner"],
                    "iplanner_samples_per_s": n / t["iplanner"],
                    "ikap_samples_per_s": n / t["ikap"],
                    "ikap_shared_threads_step_ms": 1e3 * t["ikap_shared"],
-                   "ikap_shared_threads_lower_level_forward_ms": 1e3 * t["lower_shared"],
+                   "ikap_shared_threads_lower_level_forward_ms": 1e3 * t["ikap_shared_lower"],
                    "shared_threads_ratio": t["ikap_shared"] / t["iplanner"]}
+            if args.mpc_compile:
+                row |= {"ikap_compiled_step_ms": 1e3 * t["ikap_compiled"],
+                        "ikap_compiled_lower_level_forward_ms": 1e3 * t["ikap_compiled_lower"],
+                        "compiled_ratio": t["ikap_compiled"] / t["iplanner"],
+                        "compiled_speedup": t["ikap"] / t["ikap_compiled"]}
             rows.append(row)
             print(f"{network:>11} {threads:>7} | {row['iplanner_step_ms']:11.1f} "
                   f"{row['ikap_step_ms']:8.1f} {row['ikap_lower_level_forward_ms']:11.1f} | "
@@ -143,7 +154,11 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
                   f"{row['ikap_samples_per_s']:8.1f} | "
                   f"{row['ikap_shared_threads_step_ms']:31.1f} "
                   f"{row['ikap_shared_threads_lower_level_forward_ms']:11.1f} "
-                  f"{row['shared_threads_ratio']:5.2f}", flush=True)
+                  f"{row['shared_threads_ratio']:5.2f}"
+                  + (f" | compiled MPC: ikap ms {row['ikap_compiled_step_ms']:.1f}, MPC+cost ms "
+                     f"{row['ikap_compiled_lower_level_forward_ms']:.1f}, ratio "
+                     f"{row['compiled_ratio']:.2f}, {row['compiled_speedup']:.2f}x faster"
+                     if args.mpc_compile else ""), flush=True)
     return rows
 
 

@@ -86,6 +86,7 @@ What the gradient drops:
 from __future__ import annotations
 
 import numbers
+import warnings
 from typing import NamedTuple
 
 import pypose as pp
@@ -334,6 +335,12 @@ class TrackingMPC(torch.nn.Module):
             gradient: ``"condensed"`` (Cholesky of the 2T x 2T system, work
             growing as T^3), ``"riccati"`` (a recursion over time, as T) or
             ``"auto"``: Riccati where B * T^2 >= 4e5, where it measured faster.
+        compile: run the condensed solve's linearisation (the rollout's
+            Jacobian and Hessians, the Newton system) through
+            ``torch.compile`` with dynamic shapes: a C++ compiler builds it in
+            the first solve (about a minute on 2 cores, again for a new
+            dtype); results equal the eager ones to float rounding. Where
+            compiling fails it warns once and stays eager.
 
     Example:
         >>> import torch
@@ -352,7 +359,8 @@ class TrackingMPC(torch.nn.Module):
     def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
                  R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
                  tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton",
-                 line_search: str = "open-loop", newton_solve: str = "auto"):
+                 line_search: str = "open-loop", newton_solve: str = "auto",
+                 compile: bool = False):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
@@ -371,6 +379,8 @@ class TrackingMPC(torch.nn.Module):
         if line_search not in ("closed-loop", "open-loop"):
             raise ValueError(f"TrackingMPC: line_search must be 'closed-loop' or 'open-loop', "
                              f"got {line_search!r}")
+        if not isinstance(compile, bool):
+            raise ValueError(f"TrackingMPC: compile must be True or False, got {compile!r}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, numbers.Integral) \
                 or max_iterations < 1:
             raise ValueError(f"TrackingMPC: max_iterations must be an integer >= 1, "
@@ -381,6 +391,8 @@ class TrackingMPC(torch.nn.Module):
         self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
         self.line_search, self.newton_solve = line_search, newton_solve
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
+        self.compile = compile
+        self._compiled_linearise = None  # built at the first solve that needs it
         self.register_buffer("Q", _as_weight(Q, 3, "Q"))
         self.register_buffer("R", _as_weight(R, 2, "R"))
         self.register_buffer("Q_terminal", self.Q.clone() if Q_terminal is None
@@ -501,7 +513,7 @@ class TrackingMPC(torch.nn.Module):
         b, T = u.shape[:2]
         identity = torch.eye(2 * T, dtype=u.dtype, device=u.device)
         R = torch.kron(identity[:T, :T], self.R.to(u))
-        x, S, g, H_gauss_newton, H = self._linearise(reference, x_init, u, R)
+        x, S, g, H_gauss_newton, H = self._linearisation(reference, x_init, u, R)
         factor = _factor(H, H_gauss_newton, damping[:, None, None] * identity)
         du = -torch.cholesky_solve(g.unsqueeze(-1), factor).view(b, T, 2)
         dx = None
@@ -509,6 +521,31 @@ class TrackingMPC(torch.nn.Module):
             dx = (S.view(b, T + 1, 3, 2 * T) @ du.view(b, 1, 2 * T, 1)).squeeze(-1)
         return x, g, du, dx, (factor, S), \
             lambda keep: (_factor(H[keep], H_gauss_newton[keep], 0.0), S[keep])
+
+    def _linearisation(self, *args):
+        """:meth:`_linearise`, through ``torch.compile`` with ``compile``; a
+        compilation that fails warns and leaves this instance eager."""
+        if not self.compile:
+            return self._linearise(*args)
+        if self._compiled_linearise is None:
+            self._compiled_linearise = torch.compile(self._linearise, dynamic=True)
+        try:
+            with warnings.catch_warnings():
+                # the cached masks of ikap_drake.kinematics depend on shapes only
+                warnings.filterwarnings("ignore", "Dynamo detected a call to a "
+                                        "`functools.lru_cache`", UserWarning)
+                return self._compiled_linearise(*args)
+        except torch._dynamo.exc.BackendCompilerFailed as error:
+            warnings.warn(f"TrackingMPC(compile=True): torch.compile failed ({error}); "
+                          f"solving eagerly", RuntimeWarning, stacklevel=2)
+            self.compile = False
+            return self._linearise(*args)
+
+    def __getstate__(self):
+        """Copies and pickles leave the compiled function behind."""
+        state = dict(super().__getstate__())
+        state["_compiled_linearise"] = None
+        return state
 
     def _linearise(self, reference, x_init, u, R):
         """Newton system about inputs ``u`` (B, T, 2), with ``R`` the input

@@ -1,4 +1,5 @@
 import math
+import pickle
 
 import pytest
 import torch
@@ -252,6 +253,46 @@ def test_riccati_and_condensed_solves_agree(hessian, line_search):
     torch.testing.assert_close(grad_riccati, grad_condensed, atol=1e-9, rtol=1e-9)
 
 
+def test_compiled_linearisation_equals_the_eager_one():
+    """compile=True (torch.compile of the Newton system, dynamic shapes: the
+    batch shrinks as samples converge) gives the eager iterates, solution
+    and gradient to float64 rounding; copies leave the compiled code behind."""
+    reference = hostile_references(12, 10, DT, 1.46, dtype=torch.float64)[0]
+    generator = torch.Generator().manual_seed(5)
+    w_states = torch.randn(reference.shape, dtype=torch.float64, generator=generator)
+    w_inputs = torch.randn(12, 10, 2, dtype=torch.float64, generator=generator)
+    model = DubinsCar(turning_radius=1.46)
+    compiled = TrackingMPC(model, DT, compile=True)
+    (eager, grad_eager), (fast, grad_fast) = [
+        reference_gradient(mpc, reference, w_states, w_inputs)
+        for mpc in (TrackingMPC(model, DT), compiled)]
+    assert compiled.compile and compiled._compiled_linearise is not None
+    assert torch.equal(eager.iterations, fast.iterations)
+    assert eager.iterations.float().mean() > 3
+    torch.testing.assert_close(fast.inputs, eager.inputs, atol=1e-12, rtol=0)
+    torch.testing.assert_close(grad_fast, grad_eager, atol=1e-11, rtol=1e-11)
+    copy = pickle.loads(pickle.dumps(compiled))
+    assert copy.compile and copy._compiled_linearise is None
+    torch.testing.assert_close(copy(reference).inputs, eager.inputs, atol=1e-12, rtol=0)
+
+
+def test_a_failed_compilation_warns_and_solves_eagerly(monkeypatch):
+    def failing_compile(function, **options):
+        def run(*args):
+            raise torch._dynamo.exc.BackendCompilerFailed(function, RuntimeError("no C++"), None)
+        return run
+
+    monkeypatch.setattr(torch, "compile", failing_compile)
+    reference = hostile_references(4, 8, DT, 1.46, dtype=torch.float64)[0]
+    model = DubinsCar(turning_radius=1.46)
+    mpc = TrackingMPC(model, DT, compile=True)
+    with pytest.warns(RuntimeWarning,
+                      match="(?s)torch.compile failed .*no C\\+\\+.*solving eagerly"):
+        solution = mpc(reference)
+    assert not mpc.compile
+    assert torch.equal(solution.inputs, TrackingMPC(model, DT)(reference).inputs)
+
+
 def test_auto_newton_solve_takes_riccati_steps_on_large_problems():
     model = DubinsCar(turning_radius=1.46)
     for batch, horizon, expected in ((2, 20, "condensed"), (256, 40, "riccati")):
@@ -333,6 +374,8 @@ def test_bad_arguments_raise_clear_errors():
         TrackingMPC(DubinsCar(), DT, hessian="exact")
     with pytest.raises(ValueError, match="newton_solve must be 'auto', 'condensed' or"):
         TrackingMPC(DubinsCar(), DT, newton_solve="banded")
+    with pytest.raises(ValueError, match="compile must be True or False"):
+        TrackingMPC(DubinsCar(), DT, compile="yes")
     with pytest.raises(ValueError, match="solver must be 'batched' or 'pypose'"):
         TrackingMPC(DubinsCar(), DT, solver="fast")
     with pytest.raises(ValueError, match="R must be positive definite"):

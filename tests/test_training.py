@@ -132,6 +132,13 @@ def test_the_mpc_solves_on_its_own_thread_count(batch, monkeypatch, mpc_threads)
         TrainConfig(mpc_threads=0)
 
 
+def test_mpc_compile_reaches_the_objectives_mpc():
+    assert UpperLevelObjective(TrainConfig(mpc_compile=True)).mpc.compile
+    assert not UpperLevelObjective(TrainConfig()).mpc.compile
+    with pytest.raises(ValueError, match="mpc_compile must be true or false"):
+        TrainConfig(mpc_compile="fast")
+
+
 def test_train_writes_the_run_directory(tiny_data, tmp_path):
     summary = train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
     run = tmp_path / "run"

@@ -8,10 +8,10 @@ from pathlib import Path
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "training.py"
 
 
-def test_benchmark_times_both_mpc_thread_settings_under_load():
+def test_benchmark_times_both_mpc_thread_settings_and_the_compiled_mpc_under_load():
     result = subprocess.run([sys.executable, str(BENCHMARK), "--batch", "8", "--threads", "1",
-                             "--repeats", "1", "--load", "1"], capture_output=True, text=True,
-                            timeout=300)
+                             "--repeats", "1", "--load", "1", "--mpc-compile"],
+                            capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert "MPC on network threads" in lines[0]
@@ -24,3 +24,5 @@ def test_benchmark_times_both_mpc_thread_settings_under_load():
         assert 0 < row["ikap_shared_threads_lower_level_forward_ms"] \
             < row["ikap_shared_threads_step_ms"]
         assert row["ratio"] == row["ikap_step_ms"] / row["iplanner_step_ms"]
+        assert 0 < row["ikap_compiled_lower_level_forward_ms"] < row["ikap_compiled_step_ms"]
+        assert row["compiled_speedup"] == row["ikap_step_ms"] / row["ikap_compiled_step_ms"]

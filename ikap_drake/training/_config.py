@@ -102,6 +102,10 @@ class TrainConfig(Config):
     """MPC convergence tolerance on the input step."""
     mpc_hessian: str = "newton"
     """``newton`` (exact gradient) or ``gauss-newton`` (PyPose's iLQR)."""
+    mpc_compile: bool = False
+    """Run the MPC's Newton-system linearisation through ``torch.compile``
+    (:class:`~ikap_drake.mpc.TrackingMPC`'s ``compile``): about a minute to
+    compile at the first step, then a faster MPC; equal to float rounding."""
 
     alpha: float = 1.0
     """Weight of the fear cost C_F (Eq. 7)."""
@@ -158,6 +162,8 @@ class TrainConfig(Config):
         except ValueError as error:
             fail(owner, str(error))
         check_choice(owner, "mpc_hessian", self.mpc_hessian, ("newton", "gauss-newton"))
+        if not isinstance(self.mpc_compile, bool):
+            fail(owner, f"mpc_compile must be true or false, got {self.mpc_compile!r}")
 
     @property
     def profile(self) -> RobotProfile:
