@@ -169,12 +169,6 @@ class GaussNewtonStep:
         """Body twists v, omega (...) of inputs u (..., 2) (:func:`twists`)."""
         return twists(self.model, u)[:2]
 
-    def cost(self, u: np.ndarray, reference: np.ndarray) -> float:
-        """TrackingMPC's cost of inputs u (T, 2) for the reference (T+1, 3)."""
-        v, omega = self.twist(u)
-        return float(_costs(v[None], omega[None], u[None], reference, self._Q, self._R,
-                            self.dt)[0])
-
     def __call__(self, reference: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Improved inputs (T, 2) for the reference (T+1, 3) in the vehicle
         frame, from inputs u (T, 2); u itself if the step is below the
