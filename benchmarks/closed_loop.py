@@ -4,9 +4,10 @@ One episode per row in a seeded forest world with the full loop of
 ``ikap_drake.diagrams.build_closed_loop``: RgbdSensor depth rendered at the
 planner rate, the ``cpu`` planner network (untrained weights: the latency is
 that of a trained one) at 10 Hz, each controller (PID, MPC) at 50 Hz, the
-bicycle plant and the monitors. The end conditions are switched off so that
-every episode runs the same simulated time (the untrained planner would
-soon collide). The baseline row per controller replaces the planner by the
+bicycle plant and the monitors. The end conditions and the collision check
+are switched off so that every episode runs the full simulated time (the
+untrained planner collides within seconds, and drives on through the
+obstacles); each row reports the simulated seconds it ran. The baseline row per controller replaces the planner by the
 network-free ScriptedPlanner (no rendering, no network), which isolates the
 cost of the controller and of Drake.
 
@@ -74,13 +75,14 @@ def parse_args(argv=None):
 def time_row(loop, start_goal, duration, repeats, label):
     """Runs ``repeats`` episodes; returns per-episode realtime factors and
     per-part wall milliseconds per simulated second, and per-call ms."""
-    factors, parts, calls = [], {p: [] for p in PARTS}, {}
+    factors, simulated, parts, calls = [], [], {p: [] for p in PARTS}, {}
     # A short untimed episode first: torch's and VTK's first calls are slow.
     run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG, max_time=1.0)
     for _ in tqdm(range(repeats), desc=label, leave=False):
         result = run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG,
                              max_time=duration)
         factors.append(result.realtime_factor)
+        simulated.append(result.time)
         for part in PARTS:
             parts[part].append(1e3 * result.timings[part] / result.time)
         timers = {"render": getattr(loop.planner, "render_timer", None),
@@ -91,6 +93,7 @@ def time_row(loop, start_goal, duration, repeats, label):
                 calls.setdefault(name, []).append(1e3 * timer.seconds / timer.count)
     return {"realtime_factor": statistics.median(factors),
             "realtime_factors": factors,
+            "simulated_seconds": simulated,
             "ms_per_simulated_second": {p: statistics.median(v) for p, v in parts.items()},
             "ms_per_call": {name: statistics.median(v) for name, v in calls.items()}}
 
@@ -103,7 +106,7 @@ def main(argv=None):
     start_goal = sample_start_goal(world, np.random.default_rng(args.seed), min_distance=10.0)[0]
     planner = Planner(PlannerNetwork(preset("cpu")))
     width, height = args.camera
-    # No end conditions: every episode simulates the full duration.
+    # No end conditions, no collision check: every episode simulates the full duration.
     monitor = MonitorConfig(goal_tolerance=None, deadlock_window=None,
                             untrackable_duration=None)
     rows = {}
@@ -113,7 +116,7 @@ def main(argv=None):
                                   plant=PlantConfig("bicycle"), mpc=mpc,
                                   camera=DepthCameraConfig(width=width, height=height,
                                                            render_engine=args.render_engine),
-                                  monitor=monitor, collision_check="esdf")
+                                  monitor=monitor, collision_check="none")
         for name, block in ((f"{controller} + scripted planner (baseline)",
                              ScriptedPlanner(path_W=start_goal.path_W)),
                             (f"{controller} + cpu planner + depth", planner)):

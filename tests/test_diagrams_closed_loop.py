@@ -353,4 +353,6 @@ def test_benchmark_script_prints_a_table_and_json(tmp_path):
     assert set(summary["rows"]) == {"pid + scripted planner (baseline)",
                                     "pid + cpu planner + depth"}
     assert all(row["realtime_factor"] > 0 for row in summary["rows"].values())
+    # Nothing ends an episode early: every row simulates the whole duration.
+    assert all(row["simulated_seconds"] == [0.5] for row in summary["rows"].values())
     assert "| pid + cpu planner + depth |" in output
