@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from ikap_drake._compiled_kinematics import rollout, rollout_jacobian, twists
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.systems import MpcTracker, MpcTrackerConfig, ReferencePath, relative_poses
-from ikap_drake.systems._compiled_kinematics import rollout, rollout_jacobian, twists
 from ikap_drake.systems._realtime_iteration import GaussNewtonStep
 
 T, DT = 15, 0.1

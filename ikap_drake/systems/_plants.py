@@ -19,7 +19,7 @@ is :math:`\delta_{\max}\tanh(u_\delta/\delta_{\max})`, so
 curves tighter than :math:`R_{\min}`.
 
 The plant evaluates the twist with the compiled formulas of
-:mod:`~ikap_drake.systems._compiled_kinematics` (the model's torch code for
+:mod:`~ikap_drake._compiled_kinematics` (the model's torch code for
 other models) at every derivative evaluation.
 """
 
@@ -31,7 +31,7 @@ import numpy as np
 from pydrake.systems.framework import LeafSystem
 
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
-from ikap_drake.systems._compiled_kinematics import twists
+from ikap_drake._compiled_kinematics import twists
 
 __all__ = ["BicyclePlant", "DubinsPlant", "VehiclePlant"]
 
@@ -88,7 +88,7 @@ class VehiclePlant(LeafSystem):
 
     def twist(self, u) -> tuple[float, float]:
         """(v, omega) in m/s and rad/s produced by the input ``u`` (2,)
-        (:func:`~ikap_drake.systems._compiled_kinematics.twists`)."""
+        (:func:`~ikap_drake._compiled_kinematics.twists`)."""
         v, omega, _ = twists(self.model, np.asarray(u, dtype=np.float64))
         return float(v), float(omega)
 

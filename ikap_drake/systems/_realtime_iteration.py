@@ -7,7 +7,7 @@ dominates at one sample and horizon 15 (a warm step is a few hundred small
 operations), and so do numpy's array operations at this size. This is the
 same step in float64 loops: the inputs' body twists, the exact SE(2) arcs
 and their closed-form input Jacobian
-(:mod:`~ikap_drake.systems._compiled_kinematics`), the condensed
+(:mod:`~ikap_drake._compiled_kinematics`), the condensed
 Gauss-Newton system
 
 .. math::
@@ -27,10 +27,9 @@ import math
 
 import numpy as np
 
+from ikap_drake._compiled_kinematics import compiled, rollout, rollout_jacobian, twists, wrap
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import _LINE_SEARCH_STEPS
-from ikap_drake.systems._compiled_kinematics import (compiled, rollout, rollout_jacobian,
-                                                     twists, wrap)
 
 __all__ = ["GaussNewtonStep"]
 

@@ -1,7 +1,8 @@
 """Single-vehicle kinematics in compiled float64 loops (numba, cached on
-disk after the first call) for the closed loop's per-step numpy work: the
-body twists of the Dubins car and the kinematic bicycle with their input
-Jacobians, exact SE(2) rollouts from the origin and their input Jacobian.
+disk after the first call) for the closed loop's per-step numpy work and the
+compiled MPC solver (:mod:`ikap_drake._compiled_mpc`): the body twists of
+the Dubins car and the kinematic bicycle with their input Jacobians, the arc
+coefficients, exact SE(2) rollouts from the origin and their input Jacobian.
 
 They are the formulas of :mod:`ikap_drake.kinematics` (whose torch code is
 checked against autograd), without the per-operation cost of torch or numpy
