@@ -15,8 +15,10 @@ default weights). Reference sets, all (B, T+1, 3) in the robot frame:
 For each set, B, T and thread count it times one solve plus the backward
 pass of a random linear loss for
 
-* ours: ``TrackingMPC`` (Newton, tolerance 1e-3, cap 20; ``--newton-solve``
-        picks its step solve, default ``auto``);
+* ours: ``TrackingMPC`` (Newton, tolerance 1e-3, cap 20; ``--solver``
+        picks the torch solver, ``batched``, or the same solver compiled,
+        ``compiled``; ``--newton-solve`` the torch solver's step solve,
+        default ``auto``);
 * (b):  stock ``pypose.module.LQR`` with analytic Jacobians (``solver="pypose"``),
         batched, a fixed 10 iterations, then PyPose's differentiable pass;
 * (a):  stock ``pypose.module.MPC`` as shipped (autograd Jacobians, B = 1)
@@ -30,6 +32,7 @@ number of iterations.
 
     python benchmarks/mpc.py [--sets ikap iplanner synthetic hostile] [--batch 1 64 256]
                              [--horizon 20 25 50] [--threads 1 2]
+                             [--solver batched|compiled]
                              [--newton-solve auto|condensed|riccati]
 """
 
@@ -115,14 +118,14 @@ def hostile_set(largest):
 
 
 def run(name, references, batch, horizon, threads, repeats, stock_samples, stock_cache,
-        newton_solve="auto"):
+        newton_solve="auto", solver="batched"):
     torch.set_num_threads(threads)
     reference = references(batch, horizon)
     generator = torch.Generator().manual_seed(1)
     w_states = torch.randn(reference.shape, generator=generator)
     w_inputs = torch.randn(batch, horizon, 2, generator=generator)
     model = DubinsCar(turning_radius=DEFAULT_PROFILE.turning_radius)
-    ours = TrackingMPC(model, DT, newton_solve=newton_solve)
+    ours = TrackingMPC(model, DT, newton_solve=newton_solve, solver=solver)
     pypose_lqr = TrackingMPC(model, DT, max_iterations=10, tolerance=0.0, solver="pypose")
     t_ours, u_ours = timed(lambda: forward_backward(solution_tensors(ours), reference,
                                                     w_states, w_inputs), repeats)
@@ -166,6 +169,8 @@ def main():
     parser.add_argument("--horizon", type=positive_int, nargs="+", default=[20, 25, 50])
     parser.add_argument("--threads", type=positive_int, nargs="+", default=[1, 2])
     parser.add_argument("--repeats", type=positive_int, default=5, help="timed repeats (best of)")
+    parser.add_argument("--solver", default="batched", choices=["batched", "compiled"],
+                        help="TrackingMPC(solver=...) for ours")
     parser.add_argument("--newton-solve", default="auto",
                         choices=["auto", "condensed", "riccati"],
                         help="TrackingMPC(newton_solve=...) for ours")
@@ -182,6 +187,7 @@ def main():
     header = (f"{'set':>9} {'B':>4} {'T':>3} {'thr':>3} | {'ours ms':>8} {'(b) ms':>8} "
               f"{'(a) ms':>9} | {'x(b)':>6} {'x(a)':>7} | {'du(b)':>7} {'du(a)':>7} | "
               f"conv  iters max")
+    print(f"ours: TrackingMPC(solver={args.solver!r}, newton_solve={args.newton_solve!r})")
     print(header)
     print("-" * len(header))
     for name in args.sets:
@@ -189,7 +195,8 @@ def main():
             for horizon in args.horizon:
                 for batch in args.batch:
                     r = run(name, sets[name], batch, horizon, threads, args.repeats,
-                            args.stock_samples, stock_cache, args.newton_solve)
+                            args.stock_samples, stock_cache, args.newton_solve,
+                            args.solver)
                     rows.append(r)
                     print(f"{name:>9} {batch:>4} {horizon:>3} {threads:>3} | "
                           f"{r['ours_ms']:8.1f} {r['pypose_lqr_ms']:8.1f} "
@@ -198,7 +205,7 @@ def main():
                           f"{r['max_input_gap_vs_pypose_lqr']:7.1e} "
                           f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
                           f"{r['mean_iterations']:5.1f} {r['max_iterations']:3d}", flush=True)
-    summary = {"rows": rows, "B64_T25_1thread": {}}
+    summary = {"solver": args.solver, "rows": rows, "B64_T25_1thread": {}}
     for r in rows:
         if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1):
             summary["B64_T25_1thread"][r["set"]] = {

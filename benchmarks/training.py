@@ -15,10 +15,14 @@ busy-looping processes running while it times, the machine that another job
 shares. ``--mpc-compile`` interleaves a fourth step, iKap with
 ``TrainConfig.mpc_compile`` (the MPC's linearisation through
 ``torch.compile``; compiled in the warm-up rounds), and reports its ratio to
-iPlanner and its speed-up over the eager iKap step.
+iPlanner and its speed-up over the eager iKap step. The iKap steps take the
+default ``TrainConfig.mpc_solver`` (``compiled``); ``--mpc-batched``
+interleaves one more, iKap with the torch solver (``mpc_solver="batched"``),
+and reports its ratio to iPlanner and how much slower it is; the
+``--mpc-compile`` step is of that solver, and its speed-up is over it.
 
     python benchmarks/training.py [--batch 64] [--threads 1 2] [--repeats 15] [--load 1]
-                                  [--mpc-compile]
+                                  [--mpc-batched] [--mpc-compile]
 """
 
 from __future__ import annotations
@@ -69,12 +73,16 @@ class _Step:
         return time.perf_counter() - start, after_cost - before_cost
 
 
-def interleaved(batch: dict, weights: dict | None, repeats: int, mpc_compile: bool = False):
+def interleaved(batch: dict, weights: dict | None, repeats: int, mpc_batched: bool = False,
+                mpc_compile: bool = False):
     """Alternates iPlanner and iKap steps (so all see the same machine load)."""
     steps = {"iplanner": _Step("iplanner", weights), "ikap": _Step("ikap", weights),
              "ikap_shared": _Step("ikap", weights, mpc_threads=None)}
+    if mpc_batched or mpc_compile:
+        steps["ikap_batched"] = _Step("ikap", weights, mpc_solver="batched")
     if mpc_compile:
-        steps["ikap_compiled"] = _Step("ikap", weights, mpc_compile=True)
+        steps["ikap_compiled"] = _Step("ikap", weights, mpc_solver="batched",
+                                       mpc_compile=True)
     times = {}
     for repeat in range(repeats + 2):  # two warm-up rounds
         for name, step in steps.items():
@@ -99,8 +107,11 @@ def main():
     parser.add_argument("--repeats", type=positive_int, default=15)
     parser.add_argument("--load", type=non_negative_int, default=0,
                         help="busy-looping processes running while timing (default 0)")
+    parser.add_argument("--mpc-batched", action="store_true",
+                        help="also time iKap with the torch MPC solver")
     parser.add_argument("--mpc-compile", action="store_true",
-                        help="also time iKap with the MPC's linearisation compiled")
+                        help="also time iKap with the torch MPC solver's linearisation "
+                             "compiled (and the torch solver)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as root:
         generate(f"{root}/data", envs=("forest", "garage", "indoor", "campus"),
@@ -131,7 +142,7 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
     for network, weights in (("initial", None), ("shipped", shipped)):
         for threads in args.threads:
             torch.set_num_threads(threads)
-            t = interleaved(batch, weights, args.repeats, args.mpc_compile)
+            t = interleaved(batch, weights, args.repeats, args.mpc_batched, args.mpc_compile)
             n = len(batch["goal_B"])
             row = {"network": network, "threads": threads, "batch": n,
                    "iplanner_step_ms": 1e3 * t["iplanner"], "ikap_step_ms": 1e3 * t["ikap"],
@@ -142,11 +153,16 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
                    "ikap_shared_threads_step_ms": 1e3 * t["ikap_shared"],
                    "ikap_shared_threads_lower_level_forward_ms": 1e3 * t["ikap_shared_lower"],
                    "shared_threads_ratio": t["ikap_shared"] / t["iplanner"]}
+            if "ikap_batched" in t:
+                row |= {"ikap_batched_step_ms": 1e3 * t["ikap_batched"],
+                        "ikap_batched_lower_level_forward_ms": 1e3 * t["ikap_batched_lower"],
+                        "batched_ratio": t["ikap_batched"] / t["iplanner"],
+                        "batched_slowdown": t["ikap_batched"] / t["ikap"]}
             if args.mpc_compile:
                 row |= {"ikap_compiled_step_ms": 1e3 * t["ikap_compiled"],
                         "ikap_compiled_lower_level_forward_ms": 1e3 * t["ikap_compiled_lower"],
                         "compiled_ratio": t["ikap_compiled"] / t["iplanner"],
-                        "compiled_speedup": t["ikap"] / t["ikap_compiled"]}
+                        "compiled_speedup": t["ikap_batched"] / t["ikap_compiled"]}
             rows.append(row)
             print(f"{network:>11} {threads:>7} | {row['iplanner_step_ms']:11.1f} "
                   f"{row['ikap_step_ms']:8.1f} {row['ikap_lower_level_forward_ms']:11.1f} | "
@@ -155,6 +171,10 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
                   f"{row['ikap_shared_threads_step_ms']:31.1f} "
                   f"{row['ikap_shared_threads_lower_level_forward_ms']:11.1f} "
                   f"{row['shared_threads_ratio']:5.2f}"
+                  + (f" | torch MPC solver: ikap ms {row['ikap_batched_step_ms']:.1f}, MPC+cost "
+                     f"ms {row['ikap_batched_lower_level_forward_ms']:.1f}, ratio "
+                     f"{row['batched_ratio']:.2f}, {row['batched_slowdown']:.2f}x slower"
+                     if "ikap_batched" in t else "")
                   + (f" | compiled MPC: ikap ms {row['ikap_compiled_step_ms']:.1f}, MPC+cost ms "
                      f"{row['ikap_compiled_lower_level_forward_ms']:.1f}, ratio "
                      f"{row['compiled_ratio']:.2f}, {row['compiled_speedup']:.2f}x faster"

@@ -115,7 +115,7 @@ def _mpc_case(rng):
     model = _model(rng)
     pypose = rng.random() < 0.15
     mpc = TrackingMPC(model, dt=0.1, max_iterations=int(rng.integers(1, 6 if pypose else 25)),
-                      solver="pypose" if pypose else "batched",
+                      solver="pypose" if pypose else _pick(rng, ("batched", "compiled")),
                       hessian=_pick(rng, ("newton", "gauss-newton")),
                       newton_solve=_pick(rng, ("auto", "condensed", "riccati")))
     B, T = int(rng.integers(1, 5)), int(rng.integers(1, 12 if pypose else 31))

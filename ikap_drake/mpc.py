@@ -15,7 +15,7 @@ The lower level of iKap (paper Sec. III-C, Eq. 2-4): given reference poses
 with :math:`\tilde{\mathbf{x}}_t = \mathbf{x}_t - \mathbf{x}^{\text{ref}}_t`, its
 heading component wrapped to :math:`[-\pi, \pi)`.
 
-Two solvers share that problem:
+Three solvers share that problem:
 
 * ``solver="batched"`` (default): Newton's method in the inputs. The vehicle
   models' rollouts, their Jacobians :math:`\mathbf{S}_t = \partial
@@ -57,6 +57,16 @@ Two solvers share that problem:
   Cholesky (see :meth:`TrackingMPC._riccati_step`): work and memory grow as
   T, not T^3 and T^2, at the price of 2T small operations per pass, so
   ``"auto"`` (the default) takes it for large B T^2 only.
+* ``solver="compiled"``: the batched solver's algorithm with Riccati steps
+  (damping, fallbacks, open-loop line search, rounding rule, convergence and
+  stall tests alike) in compiled float64 loops, one sample at a time
+  (:mod:`ikap_drake._compiled_mpc`, numba), the batch split over torch's
+  threads; its backward pass is the batched solver's, with the Riccati
+  record of its last step. In float64 it takes the batched solver's iterates
+  (the same iteration counts; solutions to 1e-6,
+  ``tests/test_compiled_mpc.py``), without the cost per tensor operation
+  that dominates the batched solver at training's sizes. Dubins car and
+  bicycle only; training's default.
 * ``solver="pypose"``: stock :class:`pypose.module.LQR` on a
   :class:`VehicleSystem` (analytic A/B), full steps, and PyPose's own
   gradient: one LQR pass with autograd at the converged point. The reference.
@@ -89,10 +99,13 @@ import numbers
 import warnings
 from typing import NamedTuple
 
+import numpy as np
 import pypose as pp
 import torch
 
-from ikap_drake.kinematics import _DTYPES, _MAX_VALUE, VehicleModel, _trusted, wrap_angle
+from ikap_drake import _compiled_mpc
+from ikap_drake.kinematics import (_DTYPES, _MAX_VALUE, DubinsCar, KinematicBicycle,
+                                   VehicleModel, _trusted, wrap_angle)
 
 __all__ = [
     "MpcSolution",
@@ -116,6 +129,8 @@ _DAMPING_CONVERGED = 1e-3
 # recursion's 2T small ones (benchmarks/mpc_newton_solve.py)
 _RICCATI_MIN_WORK = 4e5
 _DAMPING_MAX = 1e3
+# The models solver="compiled" knows.
+_COMPILED_MODELS = (DubinsCar, KinematicBicycle)
 # The largest |value| of a reference or initial pose (meters, radians): a
 # robot-frame reference 1,000 km away is no plan, and beyond this bound the
 # float32 cost and its curvature would overflow.
@@ -323,7 +338,14 @@ class TrackingMPC(torch.nn.Module):
         max_iterations: Newton iteration cap per solve.
         tolerance: a sample has converged when its (undamped) Newton step
             changes no input by more than this, in input units.
-        solver: ``"batched"`` or ``"pypose"`` (stock ``pypose.module.LQR``).
+        solver: ``"batched"`` (torch), ``"compiled"`` (the batched solver's
+            iterations with Riccati steps in compiled float64 loops, sample
+            by sample, on as many threads as torch's; for
+            :class:`~ikap_drake.kinematics.DubinsCar` and
+            :class:`~ikap_drake.kinematics.KinematicBicycle` with the
+            open-loop line search; the same iterates to float64 rounding and
+            the batched solver's implicit gradient) or ``"pypose"`` (stock
+            ``pypose.module.LQR``).
         hessian: ``"newton"`` (exact) or ``"gauss-newton"`` (iLQR, as PyPose),
             for the batched solver's steps and gradient.
         line_search: how the batched solver's line search applies a step:
@@ -367,8 +389,8 @@ class TrackingMPC(torch.nn.Module):
         if not (isinstance(dt, numbers.Real) and not isinstance(dt, bool) and 0 < dt <= 1e6):
             raise ValueError(f"TrackingMPC: dt must be positive seconds (at most 1e6), "
                              f"got {dt!r}")
-        if solver not in ("batched", "pypose"):
-            raise ValueError(f"TrackingMPC: solver must be 'batched' or 'pypose', "
+        if solver not in ("batched", "compiled", "pypose"):
+            raise ValueError(f"TrackingMPC: solver must be 'batched', 'compiled' or 'pypose', "
                              f"got {solver!r}")
         if hessian not in ("newton", "gauss-newton"):
             raise ValueError(f"TrackingMPC: hessian must be 'newton' or 'gauss-newton', "
@@ -379,8 +401,16 @@ class TrackingMPC(torch.nn.Module):
         if line_search not in ("closed-loop", "open-loop"):
             raise ValueError(f"TrackingMPC: line_search must be 'closed-loop' or 'open-loop', "
                              f"got {line_search!r}")
+        if solver == "compiled" and (type(model) not in _COMPILED_MODELS
+                                     or line_search != "open-loop"):
+            raise ValueError(f"TrackingMPC: solver='compiled' solves DubinsCar and "
+                             f"KinematicBicycle with line_search='open-loop', got "
+                             f"{type(model).__name__} with line_search={line_search!r}")
         if not isinstance(compile, bool):
             raise ValueError(f"TrackingMPC: compile must be True or False, got {compile!r}")
+        if compile and solver != "batched":
+            raise ValueError(f"TrackingMPC: compile=True compiles the batched solver's "
+                             f"linearisation, got solver={solver!r}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, numbers.Integral) \
                 or max_iterations < 1:
             raise ValueError(f"TrackingMPC: max_iterations must be an integer >= 1, "
@@ -486,6 +516,8 @@ class TrackingMPC(torch.nn.Module):
 
     def _uses_riccati(self, B, T):
         """Whether a solve of B samples over T steps takes Riccati steps."""
+        if self.solver == "compiled":
+            return True
         if self.newton_solve == "auto":
             return B * T * T >= _RICCATI_MIN_WORK
         return self.newton_solve == "riccati"
@@ -653,8 +685,40 @@ class TrackingMPC(torch.nn.Module):
         the record of the undamped step at the solution (see :meth:`_step`)
         for the backward pass; without ``need_gradient`` no record (None), and
         the samples that reach the iteration cap are not linearised again."""
+        if self.solver == "compiled":
+            return self._solve_compiled(reference, x_init, u, need_gradient)
         with _trusted():  # inputs checked in forward; overflow is handled here
             return self._newton(reference, x_init, u, need_gradient)
+
+    def _solve_compiled(self, reference, x_init, u, need_gradient):
+        """:meth:`_newton` with Riccati steps, by
+        :func:`ikap_drake._compiled_mpc.solve` in float64."""
+        B, T = u.shape[:2]
+        model = self.model
+        if type(model) is DubinsCar:
+            kind, parameters = _compiled_mpc.DUBINS, (model.turning_radius, model.max_speed, 0)
+        else:
+            kind, parameters = _compiled_mpc.BICYCLE, (model.wheelbase, model.max_steering,
+                                                       model.max_speed)
+
+        def array(tensor):
+            return np.ascontiguousarray(tensor.detach().cpu().numpy(), dtype=np.float64)
+
+        u_solved = array(u)
+        states, cost, converged, iterations, *record = _compiled_mpc.solve(
+            kind, np.array([value or 0.0 for value in parameters], dtype=np.float64),
+            array(reference), array(x_init), u_solved, array(self.Q), array(self.Q_terminal),
+            array(self.R), self.dt, self.hessian == "newton", self.max_iterations,
+            self.tolerance, _COST_ROUNDING * torch.finfo(reference.dtype).eps,
+            _DAMPING_CONVERGED, _DAMPING_MAX, np.asarray(_LINE_SEARCH_STEPS), need_gradient,
+            threads=torch.get_num_threads())
+        if need_gradient:  # the record of _riccati_step: A, B, K, Q_uu^-1
+            A, G, gains, inverses = (torch.from_numpy(value).to(reference) for value in record)
+            record = A, G, gains[..., :3], inverses
+        device = reference.device
+        return (torch.from_numpy(states).to(reference), torch.from_numpy(u_solved).to(reference),
+                torch.from_numpy(cost).to(reference), torch.from_numpy(converged).to(device),
+                torch.from_numpy(iterations).to(device), record if need_gradient else None)
 
     def _gains(self, x, u):
         """Feedback gains K (B, T, 2, 3) of the Gauss-Newton LQR about the

@@ -376,8 +376,10 @@ def test_bad_arguments_raise_clear_errors():
         TrackingMPC(DubinsCar(), DT, newton_solve="banded")
     with pytest.raises(ValueError, match="compile must be True or False"):
         TrackingMPC(DubinsCar(), DT, compile="yes")
-    with pytest.raises(ValueError, match="solver must be 'batched' or 'pypose'"):
+    with pytest.raises(ValueError, match="solver must be 'batched', 'compiled' or 'pypose'"):
         TrackingMPC(DubinsCar(), DT, solver="fast")
+    with pytest.raises(ValueError, match="compile=True compiles the batched solver"):
+        TrackingMPC(DubinsCar(), DT, solver="compiled", compile=True)
     with pytest.raises(ValueError, match="R must be positive definite"):
         TrackingMPC(DubinsCar(), DT, R=(0.0, 1.0))
     with pytest.raises(ValueError, match="Q must be positive semi-definite"):

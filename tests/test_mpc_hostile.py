@@ -63,12 +63,15 @@ def test_hostile_references_reject_bad_sizes():
 def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     result = subprocess.run([sys.executable, str(BENCHMARK), "--sets", "hostile", "--batch", "4",
                              "--horizon", "5", "--threads", "1", "--repeats", "1",
-                             "--stock-samples", "1"], capture_output=True, text=True,
-                            timeout=300)
+                             "--stock-samples", "1", "--solver", "compiled"],
+                            capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
-    assert lines[0].split()[-3:] == ["conv", "iters", "max"]
-    (row,) = json.loads(lines[-1])["rows"]
+    assert lines[0] == "ours: TrackingMPC(solver='compiled', newton_solve='auto')"
+    assert lines[1].split()[-3:] == ["conv", "iters", "max"]
+    summary = json.loads(lines[-1])
+    assert summary["solver"] == "compiled"
+    (row,) = summary["rows"]
     assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
 

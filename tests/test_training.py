@@ -132,11 +132,18 @@ def test_the_mpc_solves_on_its_own_thread_count(batch, monkeypatch, mpc_threads)
         TrainConfig(mpc_threads=0)
 
 
-def test_mpc_compile_reaches_the_objectives_mpc():
-    assert UpperLevelObjective(TrainConfig(mpc_compile=True)).mpc.compile
-    assert not UpperLevelObjective(TrainConfig()).mpc.compile
+def test_mpc_solver_and_compile_reach_the_objectives_mpc():
+    default = UpperLevelObjective(TrainConfig()).mpc
+    assert default.solver == "compiled" and not default.compile
+    batched = UpperLevelObjective(TrainConfig(mpc_solver="batched")).mpc
+    assert batched.solver == "batched" and not batched.compile
+    assert UpperLevelObjective(TrainConfig(mpc_solver="batched", mpc_compile=True)).mpc.compile
     with pytest.raises(ValueError, match="mpc_compile must be true or false"):
-        TrainConfig(mpc_compile="fast")
+        TrainConfig(mpc_solver="batched", mpc_compile="fast")
+    with pytest.raises(ValueError, match="mpc_solver"):
+        TrainConfig(mpc_solver="fast")
+    with pytest.raises(ValueError, match="set mpc_solver=batched with it"):
+        TrainConfig(mpc_compile=True)
 
 
 def test_train_writes_the_run_directory(tiny_data, tmp_path):

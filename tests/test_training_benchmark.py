@@ -25,4 +25,7 @@ def test_benchmark_times_both_mpc_thread_settings_and_the_compiled_mpc_under_loa
             < row["ikap_shared_threads_step_ms"]
         assert row["ratio"] == row["ikap_step_ms"] / row["iplanner_step_ms"]
         assert 0 < row["ikap_compiled_lower_level_forward_ms"] < row["ikap_compiled_step_ms"]
-        assert row["compiled_speedup"] == row["ikap_step_ms"] / row["ikap_compiled_step_ms"]
+        assert 0 < row["ikap_batched_lower_level_forward_ms"] < row["ikap_batched_step_ms"]
+        assert row["compiled_speedup"] == row["ikap_batched_step_ms"] \
+            / row["ikap_compiled_step_ms"]
+        assert row["batched_slowdown"] == row["ikap_batched_step_ms"] / row["ikap_step_ms"]

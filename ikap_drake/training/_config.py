@@ -102,10 +102,15 @@ class TrainConfig(Config):
     """MPC convergence tolerance on the input step."""
     mpc_hessian: str = "newton"
     """``newton`` (exact gradient) or ``gauss-newton`` (PyPose's iLQR)."""
+    mpc_solver: str = "compiled"
+    """The MPC's solver (:class:`~ikap_drake.mpc.TrackingMPC`'s ``solver``):
+    ``compiled`` (its Newton iterations in compiled float64 loops, the same
+    iterates as the torch solver's) or ``batched`` (torch)."""
     mpc_compile: bool = False
-    """Run the MPC's Newton-system linearisation through ``torch.compile``
-    (:class:`~ikap_drake.mpc.TrackingMPC`'s ``compile``): about a minute to
-    compile at the first step, then a faster MPC; equal to float rounding."""
+    """With ``mpc_solver="batched"``: run the MPC's Newton-system
+    linearisation through ``torch.compile`` (:class:`~ikap_drake.mpc.TrackingMPC`'s
+    ``compile``): about a minute to compile at the first step, then a faster
+    MPC; equal to float rounding."""
 
     alpha: float = 1.0
     """Weight of the fear cost C_F (Eq. 7)."""
@@ -162,8 +167,12 @@ class TrainConfig(Config):
         except ValueError as error:
             fail(owner, str(error))
         check_choice(owner, "mpc_hessian", self.mpc_hessian, ("newton", "gauss-newton"))
+        check_choice(owner, "mpc_solver", self.mpc_solver, ("compiled", "batched"))
         if not isinstance(self.mpc_compile, bool):
             fail(owner, f"mpc_compile must be true or false, got {self.mpc_compile!r}")
+        if self.mpc_compile and self.mpc_solver != "batched":
+            fail(owner, "mpc_compile=true compiles the batched solver's linearisation: "
+                        "set mpc_solver=batched with it")
 
     @property
     def profile(self) -> RobotProfile:

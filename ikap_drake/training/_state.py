@@ -38,7 +38,7 @@ CHECKPOINT_KEYS = ("config", "model_args", "state_dict", "optimizer", "scheduler
                    "epoch", "batch_in_epoch", "epoch_sums", "best_val", "history", "elapsed")
 # Config fields that may change when a run is resumed; all others must match.
 _RESUMABLE_CHANGES = {"epochs", "max_steps", "device", "workers", "threads", "mpc_threads",
-                      "mpc_compile", "checkpoint_seconds", "out"}
+                      "mpc_solver", "mpc_compile", "checkpoint_seconds", "out"}
 
 
 class CheckpointError(ValueError):
