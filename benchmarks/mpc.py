@@ -28,7 +28,10 @@ pass of a random linear loss for
 and reports the ratios, how far apart the solutions' inputs are (PyPose's
 full steps need not converge near the turning limit), and for ours the
 fraction of samples converged within the cap and the mean and largest
-number of iterations.
+number of iterations, and ours over the arithmetic floor: the time of as
+many batched products and Cholesky solves of the condensed Newton system
+(B, 2T x 2T, from the rollout Jacobian (B, 3T x 2T)) as ours takes steps,
+mean iterations + 1 at the full batch, plus the backward pass's solve.
 
     python benchmarks/mpc.py [--sets ikap iplanner synthetic hostile] [--batch 1 64 256]
                              [--horizon 20 25 50] [--threads 1 2]
@@ -106,6 +109,24 @@ def solution_tensors(mpc):
     return solve
 
 
+def arithmetic_floor(batch, horizon, steps, repeats):
+    """Seconds of ``steps`` (B, 2T, 2T) Gauss-Newton products S^T Q S with
+    their Cholesky factor and solve, plus one more solve (the backward)."""
+    generator = torch.Generator().manual_seed(2)
+    S = torch.randn(batch, 3 * horizon, 2 * horizon, generator=generator)
+    weights = torch.rand(3 * horizon, 1, generator=generator) + 0.1
+    g = torch.randn(batch, 2 * horizon, 1, generator=generator)
+    identity = torch.eye(2 * horizon)
+
+    def step():
+        factor = torch.linalg.cholesky(S.mT @ (weights * S) + identity)
+        return torch.cholesky_solve(g, factor), factor
+
+    t_step, (_, factor) = timed(step, repeats)
+    t_solve, _ = timed(lambda: torch.cholesky_solve(g, factor), repeats)
+    return steps * t_step + t_solve
+
+
 def spline_set(keypoints):
     """The set's references (n, T+1, 3) for (n, T): splines through ``keypoints``."""
     return lambda n, horizon: keypoints_to_reference(keypoints[:n], horizon + 1)
@@ -131,6 +152,8 @@ def run(name, references, batch, horizon, threads, repeats, stock_samples, stock
                                                     w_states, w_inputs), repeats)
     with torch.no_grad():
         status = ours(reference)
+    mean_iterations = status.iterations.float().mean().item()
+    t_floor = arithmetic_floor(batch, horizon, mean_iterations + 1, repeats)
     t_b, u_b = timed(lambda: forward_backward(solution_tensors(pypose_lqr), reference,
                                               w_states, w_inputs), max(1, repeats // 3))
     key = (name, horizon, threads)
@@ -155,7 +178,8 @@ def run(name, references, batch, horizon, threads, repeats, stock_samples, stock
         "max_input_gap_vs_pypose_lqr": (u_ours - u_b).abs().max().item(),
         "max_input_gap_vs_stock_mpc": (u_ours[:n] - u_a[:n]).abs().max().item(),
         "converged": status.converged.float().mean().item(),
-        "mean_iterations": status.iterations.float().mean().item(),
+        "mean_iterations": mean_iterations,
+        "arithmetic_floor_ms": 1e3 * t_floor, "over_arithmetic_floor": t_ours / t_floor,
         "max_iterations": status.iterations.max().item(),
     }
 
@@ -186,7 +210,7 @@ def main():
     rows, stock_cache = [], {}
     header = (f"{'set':>9} {'B':>4} {'T':>3} {'thr':>3} | {'ours ms':>8} {'(b) ms':>8} "
               f"{'(a) ms':>9} | {'x(b)':>6} {'x(a)':>7} | {'du(b)':>7} {'du(a)':>7} | "
-              f"conv  iters max")
+              f"conv  iters max | floor")
     print(f"ours: TrackingMPC(solver={args.solver!r}, newton_solve={args.newton_solve!r})")
     print(header)
     print("-" * len(header))
@@ -204,14 +228,16 @@ def main():
                           f"{r['speedup_vs_stock_mpc']:7.0f} | "
                           f"{r['max_input_gap_vs_pypose_lqr']:7.1e} "
                           f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
-                          f"{r['mean_iterations']:5.1f} {r['max_iterations']:3d}", flush=True)
+                          f"{r['mean_iterations']:5.1f} {r['max_iterations']:3d} | "
+                          f"{r['over_arithmetic_floor']:5.1f}", flush=True)
     summary = {"solver": args.solver, "rows": rows, "B64_T25_1thread": {}}
     for r in rows:
         if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1):
             summary["B64_T25_1thread"][r["set"]] = {
                 key: r[key] for key in ("ours_ms", "speedup_vs_pypose_lqr",
                                         "speedup_vs_stock_mpc", "converged",
-                                        "mean_iterations", "max_iterations")}
+                                        "mean_iterations", "max_iterations",
+                                        "over_arithmetic_floor")}
     print(json.dumps(summary))
 
 

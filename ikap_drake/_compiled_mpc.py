@@ -27,7 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ikap_drake._compiled_kinematics import _arc, _arc_derivative, compiled, wrap
+from ikap_drake._compiled_kinematics import compiled, wrap
 from ikap_drake.kinematics import _EPSILON_SPEED, _SERIES_THRESHOLD
 
 __all__ = ["BICYCLE", "DUBINS", "solve"]
@@ -36,15 +36,26 @@ DUBINS, BICYCLE = 0, 1
 
 
 @compiled
-def _arc_second_derivative(phi: float):
-    """d2S/dphi2 and d2C/dphi2, by their Taylor series for small |phi|."""
+def _arc_terms(phi: float):
+    """S = sin(phi)/phi, C = (1 - cos(phi))/phi, their first and second
+    derivatives in phi (by their Taylor series for small |phi|, as
+    :mod:`ikap_drake.kinematics`), cos(phi) and sin(phi), from one sine and
+    one cosine of phi/2."""
+    half = 0.5 * phi
+    sin_half, cos_half = math.sin(half), math.cos(half)
+    sinc_half = 1.0 if half == 0 else sin_half / half
+    sin, cos = 2 * sin_half * cos_half, 1 - 2 * sin_half * sin_half
     p2 = phi * phi
     if abs(phi) < _SERIES_THRESHOLD:
-        return (-1 / 3 + p2 * (1 / 10 - p2 * (1 / 168 - p2 / 6480)),
-                phi * (-1 / 4 + p2 * (1 / 36 - p2 * (1 / 960 - p2 / 50400))))
-    sin, cos = math.sin(phi), math.cos(phi)
-    return (((2 - p2) * sin - 2 * phi * cos) / (p2 * phi),
-            ((p2 - 2) * cos - 2 * phi * sin + 2) / (p2 * phi))
+        dS = phi * (-1 / 3 + p2 * (1 / 30 - p2 / 840))
+        dC = 0.5 + p2 * (-1 / 8 + p2 * (1 / 144 - p2 / 5760))
+        d2S = -1 / 3 + p2 * (1 / 10 - p2 * (1 / 168 - p2 / 6480))
+        d2C = phi * (-1 / 4 + p2 * (1 / 36 - p2 * (1 / 960 - p2 / 50400)))
+    else:
+        dS, dC = (phi * cos - sin) / p2, (phi * sin + cos - 1) / p2
+        d2S = ((2 - p2) * sin - 2 * phi * cos) / (p2 * phi)
+        d2C = ((p2 - 2) * cos - 2 * phi * sin + 2) / (p2 * phi)
+    return sinc_half * cos_half, sin_half * sinc_half, dS, dC, d2S, d2C, cos, sin
 
 
 @compiled
@@ -100,20 +111,41 @@ def _twist(kind: int, parameters: np.ndarray, u0: float, u1: float, J: np.ndarra
 
 
 @compiled
+def _twist_only(kind: int, parameters: np.ndarray, u0: float, u1: float):
+    """The body twist (v, omega) of the input (u0, u1), as :func:`_twist`."""
+    if kind == DUBINS:
+        radius, max_speed = parameters[0], parameters[1]
+        v = _saturate(u0, max_speed)[0]
+        if radius == 0:
+            return v, u1
+        w = math.sqrt(v * v + _EPSILON_SPEED ** 2) / radius
+        return v, w * math.tanh(u1 / w)
+    wheelbase, max_steering, max_speed = parameters[0], parameters[1], parameters[2]
+    v = _saturate(u0, max_speed)[0]
+    return v, v * math.tan(_saturate(u1, max_steering)[0]) / wheelbase
+
+
+@compiled
 def _rollout(kind: int, parameters: np.ndarray, x_init: np.ndarray, u: np.ndarray,
              dt: float, X: np.ndarray):
-    """Writes the rollout X (T+1, 3) of inputs u (T, 2) from x_init (3,)."""
-    J, H_v, H_omega = np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2))
+    """Writes the rollout X (T+1, 3) of inputs u (T, 2) from x_init (3,); the
+    heading's cosine and sine turn by each step's angle (a rotation, not two
+    more transcendental calls per step: the line search's hot loop)."""
     X[0] = x_init
+    cos, sin = math.cos(x_init[2]), math.sin(x_init[2])
     for t in range(u.shape[0]):
-        v, omega = _twist(kind, parameters, u[t, 0], u[t, 1], J, H_v, H_omega)
+        v, omega = _twist_only(kind, parameters, u[t, 0], u[t, 1])
         phi = omega * dt
-        S, C = _arc(phi)
-        a, b = v * dt * S, v * dt * C
-        cos, sin = math.cos(X[t, 2]), math.sin(X[t, 2])
+        half = 0.5 * phi
+        sin_half, cos_half = math.sin(half), math.cos(half)
+        sinc_half = 1.0 if half == 0 else sin_half / half
+        a, b = v * dt * sinc_half * cos_half, v * dt * sin_half * sinc_half
         X[t + 1, 0] = X[t, 0] + (cos * a - sin * b)
         X[t + 1, 1] = X[t, 1] + (sin * a + cos * b)
         X[t + 1, 2] = X[t, 2] + phi
+        # (cos, sin) of the heading turned by phi = 2 half
+        cos_phi, sin_phi = 1 - 2 * sin_half * sin_half, 2 * sin_half * cos_half
+        cos, sin = cos * cos_phi - sin * sin_phi, sin * cos_phi + cos * sin_phi
 
 
 @compiled
@@ -139,43 +171,67 @@ def _cost(X: np.ndarray, u: np.ndarray, reference: np.ndarray, Q: np.ndarray,
 
 
 @compiled
-def _backward(stages: np.ndarray, dynamics: np.ndarray, Q_terminal: np.ndarray,
+def _backward(A: np.ndarray, B: np.ndarray, g: np.ndarray, Q: np.ndarray,
+              Q_terminal: np.ndarray, R: np.ndarray, damping: float, curvature,
               gains: np.ndarray, inverses: np.ndarray) -> bool:
-    """The LQR backward pass in homogeneous coordinates (dx, 1): writes the
-    gains [K_t | k_t] (T, 2, 4) and the inverses of Q_uu,t (T, 2, 2) of the
-    stage Hessians (T, 6, 6) over (dx, 1, du) and the dynamics (T, 4, 6);
-    False where some Q_uu,t is not positive definite."""
-    T = stages.shape[0]
-    P = np.zeros((4, 4))
-    P[:3, :3] = Q_terminal
-    PD, M = np.empty((4, 6)), np.empty((6, 6))
+    """The LQR backward pass of a step: stage Hessians Q (x_t, t >= 1) and
+    R + damping (u_t), the linear terms g_t (T, 2) on the inputs only, the
+    dynamics dx_{t+1} = A_t dx_t + B_t du_t; with ``curvature`` = (xx (T,),
+    ux (T, 2), uu (T, 2, 2)) the dynamics curvature of Newton's Lagrangian
+    added to the heading-heading, input-heading and input-input blocks.
+    Writes the gains [K_t | k_t] (T, 2, 4) (du_t = K_t dx_t + k_t) and the
+    Q_uu,t inverses (T, 2, 2); False where some Q_uu,t is not positive
+    definite. (The homogeneous-coordinates recursion of
+    ``ikap_drake.mpc._riccati_backward``, block by block.)"""
+    T = g.shape[0]
+    xx, ux, uu = curvature
+    newton = xx.shape[0] > 0
+    V, v = Q_terminal.copy(), np.zeros(3)  # value Hessian and gradient at x_{t+1}
+    VA, VB = np.empty((3, 3)), np.empty((3, 2))
+    Q_xx, Q_ux, Q_uu = np.empty((3, 3)), np.empty((2, 3)), np.empty((2, 2))
+    q_x, q_u = np.empty(3), np.empty(2)
     definite = True
     for t in range(T - 1, -1, -1):
-        D = dynamics[t]
-        for i in range(4):
-            for j in range(6):
-                total = 0.0
-                for k in range(4):
-                    total += P[i, k] * D[k, j]
-                PD[i, j] = total
-        for i in range(6):
-            for j in range(6):
-                total = stages[t, i, j]
-                for k in range(4):
-                    total += D[k, i] * PD[k, j]
-                M[i, j] = total
-        a, b, c, d = M[4, 4], M[4, 5], M[5, 4], M[5, 5]
+        for i in range(3):
+            for j in range(3):
+                VA[i, j] = V[i, 0] * A[t, 0, j] + V[i, 1] * A[t, 1, j] + V[i, 2] * A[t, 2, j]
+            for j in range(2):
+                VB[i, j] = V[i, 0] * B[t, 0, j] + V[i, 1] * B[t, 1, j] + V[i, 2] * B[t, 2, j]
+        for i in range(3):
+            q_x[i] = A[t, 0, i] * v[0] + A[t, 1, i] * v[1] + A[t, 2, i] * v[2]
+            for j in range(3):
+                Q_xx[i, j] = (Q[i, j] if t > 0 else 0.0) + A[t, 0, i] * VA[0, j] \
+                    + A[t, 1, i] * VA[1, j] + A[t, 2, i] * VA[2, j]
+        for i in range(2):
+            q_u[i] = g[t, i] + B[t, 0, i] * v[0] + B[t, 1, i] * v[1] + B[t, 2, i] * v[2]
+            for j in range(3):
+                Q_ux[i, j] = B[t, 0, i] * VA[0, j] + B[t, 1, i] * VA[1, j] \
+                    + B[t, 2, i] * VA[2, j]
+            for j in range(2):
+                Q_uu[i, j] = R[i, j] + (damping if i == j else 0.0) + B[t, 0, i] * VB[0, j] \
+                    + B[t, 1, i] * VB[1, j] + B[t, 2, i] * VB[2, j]
+        if newton:
+            Q_xx[2, 2] += xx[t]
+            for i in range(2):
+                Q_ux[i, 2] += ux[t, i]
+                for j in range(2):
+                    Q_uu[i, j] += uu[t, i, j]
+        a, b, c, d = Q_uu[0, 0], Q_uu[0, 1], Q_uu[1, 0], Q_uu[1, 1]
         if not (a > 0 and d - c * c / a > 0):
             definite = False
         det = a * d - b * c
         inverses[t, 0, 0], inverses[t, 0, 1] = d / det, -b / det
         inverses[t, 1, 0], inverses[t, 1, 1] = -c / det, a / det
-        for j in range(4):
-            for i in range(2):
-                gains[t, i, j] = -(inverses[t, i, 0] * M[4, j] + inverses[t, i, 1] * M[5, j])
-        for i in range(4):
-            for j in range(4):
-                P[i, j] = M[i, j] + M[4, i] * gains[t, 0, j] + M[5, i] * gains[t, 1, j]
+        for i in range(2):
+            for j in range(3):
+                gains[t, i, j] = -(inverses[t, i, 0] * Q_ux[0, j]
+                                   + inverses[t, i, 1] * Q_ux[1, j])
+            gains[t, i, 3] = -(inverses[t, i, 0] * q_u[0] + inverses[t, i, 1] * q_u[1])
+        # V = Q_xx + Q_ux^T K, v = q_x + Q_ux^T k
+        for i in range(3):
+            v[i] = q_x[i] + Q_ux[0, i] * gains[t, 0, 3] + Q_ux[1, i] * gains[t, 1, 3]
+            for j in range(3):
+                V[i, j] = Q_xx[i, j] + Q_ux[0, i] * gains[t, 0, j] + Q_ux[1, i] * gains[t, 1, j]
     return definite
 
 
@@ -192,15 +248,19 @@ def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
     T = u.shape[0]
     J, H_v, H_omega = np.empty((T, 2, 2)), np.empty((T, 2, 2)), np.empty((T, 2, 2))
     v, omega = np.empty(T), np.empty(T)
+    arcs = np.empty((T, 6))  # S, C and their derivatives, per step
+    headings = np.empty((T, 2))  # cos and sin of the heading before each step
     A[:] = 0.0
     X[0] = x_init
+    cos, sin = math.cos(x_init[2]), math.sin(x_init[2])
     for t in range(T):
         v[t], omega[t] = _twist(kind, parameters, u[t, 0], u[t, 1], J[t], H_v[t], H_omega[t])
         phi = omega[t] * dt
-        S, C = _arc(phi)
-        dS, dC = _arc_derivative(phi)
+        S, C, dS, dC, d2S, d2C, cos_phi, sin_phi = _arc_terms(phi)
+        arcs[t, 0], arcs[t, 1], arcs[t, 2], arcs[t, 3], arcs[t, 4], arcs[t, 5] = \
+            S, C, dS, dC, d2S, d2C
+        headings[t, 0], headings[t, 1] = cos, sin
         a, b = v[t] * dt * S, v[t] * dt * C
-        cos, sin = math.cos(X[t, 2]), math.sin(X[t, 2])
         step_x, step_y = cos * a - sin * b, sin * a + cos * b
         X[t + 1, 0], X[t + 1, 1] = X[t, 0] + step_x, X[t, 1] + step_y
         X[t + 1, 2] = X[t, 2] + phi
@@ -213,6 +273,7 @@ def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
             B[t, 0, j] = G_xv * J[t, 0, j] + G_xw * J[t, 1, j]
             B[t, 1, j] = G_yv * J[t, 0, j] + G_yw * J[t, 1, j]
             B[t, 2, j] = dt * J[t, 1, j]
+        cos, sin = cos * cos_phi - sin * sin_phi, sin * cos_phi + cos * sin_phi
     # costates lambda_{t+1}, t = 0..T-1: Q_{t+1} e_{t+1} + A_{t+1}^T lambda_{t+2}
     costates = np.zeros((T, 3))
     e = np.empty(3)
@@ -227,52 +288,40 @@ def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
                 for k in range(3):
                     costates[t, i] += A[t + 1, k, i] * costates[t + 1, k]
     g = np.empty((T, 2))
-    stages, curved = np.zeros((T, 6, 6)), np.zeros((T, 6, 6))
-    dynamics = np.zeros((T, 4, 6))
     for t in range(T):
         for i in range(2):
             g[t, i] = R[i, 0] * u[t, 0] + R[i, 1] * u[t, 1]
             for k in range(3):
                 g[t, i] += B[t, k, i] * costates[t, k]
-        if t > 0:
-            stages[t, :3, :3] = Q
-        for i in range(2):
-            stages[t, 4 + i, 3] = stages[t, 3, 4 + i] = g[t, i]
-            for j in range(2):
-                stages[t, 4 + i, 4 + j] = R[i, j] + (damping if i == j else 0.0)
-        dynamics[t, :3, :3] = A[t]
-        dynamics[t, 3, 3] = 1.0
-        dynamics[t, :3, 4:] = B[t]
-        if newton:
-            curved[t] = stages[t]
-            cos, sin = math.cos(X[t, 2]), math.sin(X[t, 2])
+    flat = (np.empty(0), np.empty((0, 2)), np.empty((0, 2, 2)))
+    if newton:
+        xx, ux, uu = np.empty(T), np.empty((T, 2)), np.empty((T, 2, 2))
+        for t in range(T):
+            cos, sin = headings[t, 0], headings[t, 1]
             mu_a = cos * costates[t, 0] + sin * costates[t, 1]
             mu_b = -sin * costates[t, 0] + cos * costates[t, 1]
-            phi = omega[t] * dt
-            S, C = _arc(phi)
-            dS, dC = _arc_derivative(phi)
-            d2S, d2C = _arc_second_derivative(phi)
+            S, C, dS, dC, d2S, d2C = arcs[t]
             weighted_dS = mu_a * dS + mu_b * dC
             W_v = dt * (mu_a * S + mu_b * C)
             W_w = v[t] * dt * dt * weighted_dS + dt * costates[t, 2]
             W_vw = dt * dt * weighted_dS
             W_ww = v[t] * dt ** 3 * (mu_a * d2S + mu_b * d2C)
             W_yaw = (dt * (mu_b * S - mu_a * C), v[t] * dt * dt * (mu_b * dS - mu_a * dC))
-            curved[t, 2, 2] += -v[t] * dt * (mu_a * S + mu_b * C)
+            xx[t] = -v[t] * dt * (mu_a * S + mu_b * C)
             for i in range(2):
-                curved[t, 4 + i, 2] = curved[t, 2, 4 + i] = \
-                    J[t, 0, i] * W_yaw[0] + J[t, 1, i] * W_yaw[1]
+                ux[t, i] = J[t, 0, i] * W_yaw[0] + J[t, 1, i] * W_yaw[1]
                 for j in range(2):
-                    curved[t, 4 + i, 4 + j] += W_vw * (J[t, 0, i] * J[t, 1, j]
-                                                       + J[t, 1, i] * J[t, 0, j]) \
+                    uu[t, i, j] = W_vw * (J[t, 0, i] * J[t, 1, j] + J[t, 1, i] * J[t, 0, j]) \
                         + W_ww * J[t, 1, i] * J[t, 1, j] \
                         + W_v * H_v[t, i, j] + W_w * H_omega[t, i, j]
-    if not (newton and _backward(curved, dynamics, Q_terminal, gains, inverses)):
-        _backward(stages, dynamics, Q_terminal, gains, inverses)
+        if not _backward(A, B, g, Q, Q_terminal, R, damping, (xx, ux, uu), gains, inverses):
+            _backward(A, B, g, Q, Q_terminal, R, damping, flat, gains, inverses)
+    else:
+        _backward(A, B, g, Q, Q_terminal, R, damping, flat, gains, inverses)
     if not np.isfinite(gains).all():  # steepest descent scaled by (R + damping)^-1
         for t in range(T):
-            a, b = stages[t, 4, 4], stages[t, 4, 5]
-            c, d = stages[t, 5, 4], stages[t, 5, 5]
+            a, b = R[0, 0] + damping, R[0, 1]
+            c, d = R[1, 0], R[1, 1] + damping
             det = a * d - b * c
             inverses[t, 0, 0], inverses[t, 0, 1] = d / det, -b / det
             inverses[t, 1, 0], inverses[t, 1, 1] = -c / det, a / det

@@ -68,12 +68,14 @@ def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
     assert lines[0] == "ours: TrackingMPC(solver='compiled', newton_solve='auto')"
-    assert lines[1].split()[-3:] == ["conv", "iters", "max"]
+    assert lines[1].split()[-5:] == ["conv", "iters", "max", "|", "floor"]
     summary = json.loads(lines[-1])
     assert summary["solver"] == "compiled"
     (row,) = summary["rows"]
     assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
+    assert row["over_arithmetic_floor"] == pytest.approx(row["ours_ms"] / row["arithmetic_floor_ms"])
+    assert row["arithmetic_floor_ms"] > 0
 
 
 def test_newton_solve_benchmark_compares_both_solves_and_ends_with_json():
