@@ -7,7 +7,7 @@ dominates at the batch sizes and horizons of training. This is the same
 algorithm, sample by sample: each Newton (or Gauss-Newton) step is the
 Riccati recursion over time of ``newton_solve="riccati"`` (the costates, the
 stage Hessians of the Lagrangian with the dynamics curvature in closed form,
-the LQR backward pass in homogeneous coordinates and its forward pass), with
+the LQR backward pass, here block by block, and its forward pass), with
 the same Levenberg-Marquardt damping, Gauss-Newton fallback where a
 :math:`\mathbf{Q}_{uu,t}` is not positive definite, open-loop line search,
 rounding rule, convergence and stall tests. ``tests/test_compiled_mpc.py``
@@ -59,7 +59,7 @@ def _arc_terms(phi: float):
 
 
 @compiled
-def _saturate(z: float, limit: float):
+def _saturate_derivatives(z: float, limit: float):
     """limit tanh(z / limit) and its first and second derivatives (z, 1, 0
     for limit 0: none)."""
     if limit == 0:
@@ -78,7 +78,7 @@ def _twist(kind: int, parameters: np.ndarray, u0: float, u1: float, J: np.ndarra
     J[0, 1] = 0.0
     if kind == DUBINS:
         radius, max_speed = parameters[0], parameters[1]
-        v, dv, d2v = _saturate(u0, max_speed)
+        v, dv, d2v = _saturate_derivatives(u0, max_speed)
         J[0, 0], H_v[0, 0] = dv, d2v
         if radius == 0:
             J[1, 0], J[1, 1] = 0.0, 1.0
@@ -98,8 +98,8 @@ def _twist(kind: int, parameters: np.ndarray, u0: float, u1: float, J: np.ndarra
         H_omega[1, 1] = -2 * t * sech2 / w
         return v, w * t
     wheelbase, max_steering, max_speed = parameters[0], parameters[1], parameters[2]
-    v, dv, d2v = _saturate(u0, max_speed)
-    delta, ddelta, d2delta = _saturate(u1, max_steering)
+    v, dv, d2v = _saturate_derivatives(u0, max_speed)
+    delta, ddelta, d2delta = _saturate_derivatives(u1, max_steering)
     tan = math.tan(delta)
     sec2 = 1 + tan * tan
     J[0, 0], J[1, 0], J[1, 1] = dv, tan / wheelbase * dv, v * sec2 / wheelbase * ddelta
@@ -115,14 +115,14 @@ def _twist_only(kind: int, parameters: np.ndarray, u0: float, u1: float):
     """The body twist (v, omega) of the input (u0, u1), as :func:`_twist`."""
     if kind == DUBINS:
         radius, max_speed = parameters[0], parameters[1]
-        v = _saturate(u0, max_speed)[0]
+        v = _saturate_derivatives(u0, max_speed)[0]
         if radius == 0:
             return v, u1
         w = math.sqrt(v * v + _EPSILON_SPEED ** 2) / radius
         return v, w * math.tanh(u1 / w)
     wheelbase, max_steering, max_speed = parameters[0], parameters[1], parameters[2]
-    v = _saturate(u0, max_speed)[0]
-    return v, v * math.tan(_saturate(u1, max_steering)[0]) / wheelbase
+    v = _saturate_derivatives(u0, max_speed)[0]
+    return v, v * math.tan(_saturate_derivatives(u1, max_steering)[0]) / wheelbase
 
 
 @compiled
