@@ -13,6 +13,7 @@ from ikap_drake.mpc import TrackingMPC, warm_start_inputs
 
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "mpc.py"
 SOLVE_BENCHMARK = BENCHMARK.with_name("mpc_newton_solve.py")
+WARM_START_BENCHMARK = BENCHMARK.with_name("mpc_warm_starts.py")
 DT, RADIUS = 0.1, 1.46
 
 
@@ -127,3 +128,15 @@ def test_line_searches_reach_the_same_optimum():
 def test_bad_line_search_raises():
     with pytest.raises(ValueError, match="line_search must be 'closed-loop' or 'open-loop'"):
         TrackingMPC(DubinsCar(), DT, line_search="wolfe")
+
+
+def test_warm_start_benchmark_compares_the_starts_and_ends_with_json():
+    result = subprocess.run([sys.executable, str(WARM_START_BENCHMARK), "--seeds", "1"],
+                            capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr
+    rows = json.loads(result.stdout.strip().splitlines()[-1])["rows"]
+    assert set(rows) == {"arcs", "arcs-0.7", "lqr-feedback", "pursuit"}
+    assert rows["arcs"]["cost_over_arcs_per_seed"] == [1.0]
+    for row in rows.values():
+        assert 0 < row["converged"] <= 1 and set(row["mean_iterations_per_kind"]) \
+            == set(HOSTILE_KINDS)
