@@ -48,13 +48,13 @@ def _arc_derivative(phi: float):
 
 
 @compiled
-def _saturate(z: float, limit: float):
-    """limit tanh(z / limit) and its derivative; z and 1 for limit 0 (none),
-    as the models' own saturation."""
+def _saturate_derivatives(z: float, limit: float):
+    """limit tanh(z / limit) and its first and second derivatives; z, 1 and 0
+    for limit 0 (none), as the models' own saturation."""
     if limit == 0:
-        return z, 1.0
+        return z, 1.0, 0.0
     t = math.tanh(z / limit)
-    return limit * t, 1 - t * t
+    return limit * t, 1 - t * t, -2 * t * (1 - t * t) / limit
 
 
 @compiled
@@ -64,7 +64,7 @@ def _dubins_twists(u: np.ndarray, turning_radius: float, max_speed: float):
     N = u.shape[0]
     v, omega, J = np.empty(N), np.empty(N), np.zeros((N, 2, 2))
     for k in range(N):
-        v[k], dv = _saturate(u[k, 0], max_speed)
+        v[k], dv, _ = _saturate_derivatives(u[k, 0], max_speed)
         J[k, 0, 0] = dv
         if turning_radius == 0:
             omega[k], J[k, 1, 1] = u[k, 1], 1.0
@@ -85,8 +85,8 @@ def _bicycle_twists(u: np.ndarray, wheelbase: float, max_steering: float, max_sp
     N = u.shape[0]
     v, omega, J = np.empty(N), np.empty(N), np.zeros((N, 2, 2))
     for k in range(N):
-        v[k], dv = _saturate(u[k, 0], max_speed)
-        delta, ddelta = _saturate(u[k, 1], max_steering)
+        v[k], dv, _ = _saturate_derivatives(u[k, 0], max_speed)
+        delta, ddelta, _ = _saturate_derivatives(u[k, 1], max_steering)
         tan = math.tan(delta)
         omega[k] = v[k] * tan / wheelbase
         J[k, 0, 0], J[k, 1, 0] = dv, tan / wheelbase * dv

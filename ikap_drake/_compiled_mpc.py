@@ -27,7 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from ikap_drake._compiled_kinematics import compiled, wrap
+from ikap_drake._compiled_kinematics import _saturate_derivatives, compiled, wrap
 from ikap_drake.kinematics import _EPSILON_SPEED, _SERIES_THRESHOLD
 
 __all__ = ["BICYCLE", "DUBINS", "solve"]
@@ -56,16 +56,6 @@ def _arc_terms(phi: float):
         d2S = ((2 - p2) * sin - 2 * phi * cos) / (p2 * phi)
         d2C = ((p2 - 2) * cos - 2 * phi * sin + 2) / (p2 * phi)
     return sinc_half * cos_half, sin_half * sinc_half, dS, dC, d2S, d2C, cos, sin
-
-
-@compiled
-def _saturate_derivatives(z: float, limit: float):
-    """limit tanh(z / limit) and its first and second derivatives (z, 1, 0
-    for limit 0: none)."""
-    if limit == 0:
-        return z, 1.0, 0.0
-    t = math.tanh(z / limit)
-    return limit * t, 1 - t * t, -2 * t * (1 - t * t) / limit
 
 
 @compiled
@@ -149,33 +139,45 @@ def _rollout(kind: int, parameters: np.ndarray, x_init: np.ndarray, u: np.ndarra
 
 
 @compiled
-def _cost(X: np.ndarray, u: np.ndarray, reference: np.ndarray, Q: np.ndarray,
-          Q_terminal: np.ndarray, R: np.ndarray) -> float:
-    """TrackingMPC's cost of the rollout X (T+1, 3) of inputs u (T, 2); inf
-    where not finite."""
-    T = u.shape[0]
-    total = 0.0
-    e = np.empty(3)
-    for t in range(T + 1):
-        e[0], e[1] = X[t, 0] - reference[t, 0], X[t, 1] - reference[t, 1]
-        e[2] = wrap(X[t, 2] - reference[t, 2])
-        W = Q_terminal if t == T else Q
-        for i in range(3):
-            for j in range(3):
-                total += e[i] * W[i, j] * e[j]
-    for t in range(T):
-        for i in range(2):
-            for j in range(2):
-                total += u[t, i] * R[i, j] * u[t, j]
-    return total if math.isfinite(total) else math.inf
+def _error(X: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """X - reference (T+1, 3), the heading wrapped."""
+    e = X - reference
+    for t in range(e.shape[0]):
+        e[t, 2] = wrap(e[t, 2])
+    return e
 
 
 @compiled
-def _backward(A: np.ndarray, B: np.ndarray, g: np.ndarray, Q: np.ndarray,
-              Q_terminal: np.ndarray, R: np.ndarray, damping: float, curvature,
-              gains: np.ndarray, inverses: np.ndarray) -> bool:
-    """The LQR backward pass of a step: stage Hessians Q (x_t, t >= 1) and
-    R + damping (u_t), the linear terms g_t (T, 2) on the inputs only, the
+def _cost(X: np.ndarray, u: np.ndarray, reference: np.ndarray, Q: np.ndarray,
+          R: np.ndarray) -> float:
+    """TrackingMPC's cost of the rollout X (T+1, 3) of inputs u (T, 2), with
+    the state weights Q (T+1, 3, 3) of each time (Q_T the last): the sum of
+    each time's e_t^T Q_t e_t and u_t^T R u_t, indexed in place (the line
+    search's hot loop)."""
+    total = 0.0
+    e = np.empty(3)  # one time's error, as a row of _error
+    for t in range(X.shape[0]):
+        e[0], e[1] = X[t, 0] - reference[t, 0], X[t, 1] - reference[t, 1]
+        e[2] = wrap(X[t, 2] - reference[t, 2])
+        quadratic = 0.0
+        for i in range(3):
+            for j in range(3):
+                quadratic += e[i] * Q[t, i, j] * e[j]
+        total += quadratic
+    for t in range(u.shape[0]):
+        quadratic = 0.0
+        for i in range(2):
+            for j in range(2):
+                quadratic += u[t, i] * R[i, j] * u[t, j]
+        total += quadratic
+    return total
+
+
+@compiled
+def _backward(A: np.ndarray, B: np.ndarray, g: np.ndarray, Q: np.ndarray, R: np.ndarray,
+              damping: float, curvature, gains: np.ndarray, inverses: np.ndarray) -> bool:
+    """The LQR backward pass of a step: stage Hessians Q_t (x_t, t >= 1; Q is
+    (T+1, 3, 3)) and R + damping (u_t), the linear terms g_t (T, 2) on the inputs only, the
     dynamics dx_{t+1} = A_t dx_t + B_t du_t; with ``curvature`` = (xx (T,),
     ux (T, 2), uu (T, 2, 2)) the dynamics curvature of Newton's Lagrangian
     added to the heading-heading, input-heading and input-input blocks.
@@ -186,7 +188,7 @@ def _backward(A: np.ndarray, B: np.ndarray, g: np.ndarray, Q: np.ndarray,
     T = g.shape[0]
     xx, ux, uu = curvature
     newton = xx.shape[0] > 0
-    V, v = Q_terminal.copy(), np.zeros(3)  # value Hessian and gradient at x_{t+1}
+    V, v = Q[T].copy(), np.zeros(3)  # value Hessian and gradient at x_{t+1}
     VA, VB = np.empty((3, 3)), np.empty((3, 2))
     Q_xx, Q_ux, Q_uu = np.empty((3, 3)), np.empty((2, 3)), np.empty((2, 2))
     q_x, q_u = np.empty(3), np.empty(2)
@@ -200,7 +202,7 @@ def _backward(A: np.ndarray, B: np.ndarray, g: np.ndarray, Q: np.ndarray,
         for i in range(3):
             q_x[i] = A[t, 0, i] * v[0] + A[t, 1, i] * v[1] + A[t, 2, i] * v[2]
             for j in range(3):
-                Q_xx[i, j] = (Q[i, j] if t > 0 else 0.0) + A[t, 0, i] * VA[0, j] \
+                Q_xx[i, j] = (Q[t, i, j] if t > 0 else 0.0) + A[t, 0, i] * VA[0, j] \
                     + A[t, 1, i] * VA[1, j] + A[t, 2, i] * VA[2, j]
         for i in range(2):
             q_u[i] = g[t, i] + B[t, 0, i] * v[0] + B[t, 1, i] * v[1] + B[t, 2, i] * v[2]
@@ -237,8 +239,7 @@ def _backward(A: np.ndarray, B: np.ndarray, g: np.ndarray, Q: np.ndarray,
 
 @compiled
 def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.ndarray,
-          u: np.ndarray, damping: float, Q: np.ndarray, Q_terminal: np.ndarray, R: np.ndarray,
-          dt: float, newton: bool, X: np.ndarray, du: np.ndarray, A: np.ndarray,
+          u: np.ndarray, damping: float, Q: np.ndarray, R: np.ndarray, dt: float, newton: bool, X: np.ndarray, du: np.ndarray, A: np.ndarray,
           B: np.ndarray, gains: np.ndarray, inverses: np.ndarray) -> float:
     """The damped Newton (Gauss-Newton without ``newton``) step about inputs u
     (T, 2): writes the rollout X (T+1, 3), the step du (T, 2) and what the
@@ -276,13 +277,11 @@ def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
         cos, sin = cos * cos_phi - sin * sin_phi, sin * cos_phi + cos * sin_phi
     # costates lambda_{t+1}, t = 0..T-1: Q_{t+1} e_{t+1} + A_{t+1}^T lambda_{t+2}
     costates = np.zeros((T, 3))
-    e = np.empty(3)
+    e = _error(X, reference)
     for t in range(T - 1, -1, -1):
-        W = Q_terminal if t == T - 1 else Q
-        e[0], e[1] = X[t + 1, 0] - reference[t + 1, 0], X[t + 1, 1] - reference[t + 1, 1]
-        e[2] = wrap(X[t + 1, 2] - reference[t + 1, 2])
+        W, e_next = Q[t + 1], e[t + 1]
         for i in range(3):
-            costates[t, i] = W[i, 0] * e[0] + W[i, 1] * e[1] + W[i, 2] * e[2]
+            costates[t, i] = W[i, 0] * e_next[0] + W[i, 1] * e_next[1] + W[i, 2] * e_next[2]
         if t < T - 1:
             for i in range(3):
                 for k in range(3):
@@ -314,10 +313,10 @@ def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
                     uu[t, i, j] = W_vw * (J[t, 0, i] * J[t, 1, j] + J[t, 1, i] * J[t, 0, j]) \
                         + W_ww * J[t, 1, i] * J[t, 1, j] \
                         + W_v * H_v[t, i, j] + W_w * H_omega[t, i, j]
-        if not _backward(A, B, g, Q, Q_terminal, R, damping, (xx, ux, uu), gains, inverses):
-            _backward(A, B, g, Q, Q_terminal, R, damping, flat, gains, inverses)
+        if not _backward(A, B, g, Q, R, damping, (xx, ux, uu), gains, inverses):
+            _backward(A, B, g, Q, R, damping, flat, gains, inverses)
     else:
-        _backward(A, B, g, Q, Q_terminal, R, damping, flat, gains, inverses)
+        _backward(A, B, g, Q, R, damping, flat, gains, inverses)
     if not np.isfinite(gains).all():  # steepest descent scaled by (R + damping)^-1
         for t in range(T):
             a, b = R[0, 0] + damping, R[0, 1]
@@ -345,8 +344,7 @@ def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
 
 @compiled
 def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
-                  x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, Q_terminal: np.ndarray,
-                  R: np.ndarray, dt: float, newton: bool, max_iterations: int,
+                  x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float, newton: bool, max_iterations: int,
                   tolerance: float, rounding: float, damping_converged: float,
                   damping_max: float, steps: np.ndarray, need_gradient: bool, X: np.ndarray,
                   A: np.ndarray, B: np.ndarray, gains: np.ndarray, inverses: np.ndarray):
@@ -358,23 +356,21 @@ def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
     du, candidate, best_u = np.empty((T, 2)), np.empty((T, 2)), np.empty((T, 2))
     candidate_X = np.empty((T + 1, 3))
     _rollout(kind, parameters, x_init, u, dt, X)
-    cost = _cost(X, u, reference, Q, Q_terminal, R)
+    cost = _cost(X, u, reference, Q, R)
     if not math.isfinite(cost):  # a warm start that overflows: start from rest
         u[:] = 0.0
         _rollout(kind, parameters, x_init, u, dt, X)
-        cost = _cost(X, u, reference, Q, Q_terminal, R)
+        cost = _cost(X, u, reference, Q, R)
     damping, stalled, iterations = 0.0, False, 0
     for iteration in range(max_iterations + 1):
         if iteration == max_iterations and not need_gradient:
             _rollout(kind, parameters, x_init, u, dt, X)
             return cost, False, iterations
-        decrease = _step(kind, parameters, reference, x_init, u, damping, Q, Q_terminal, R,
-                         dt, newton, X, du, A, B, gains, inverses)
+        decrease = _step(kind, parameters, reference, x_init, u, damping, Q, R, dt, newton, X, du, A, B, gains, inverses)
         small = np.abs(du).max() <= tolerance and damping <= damping_converged
         if small or stalled or iteration == max_iterations:
             if need_gradient and damping > 0:  # the gradient needs the undamped step
-                _step(kind, parameters, reference, x_init, u, 0.0, Q, Q_terminal, R, dt,
-                      newton, X, du, A, B, gains, inverses)
+                _step(kind, parameters, reference, x_init, u, 0.0, Q, R, dt, newton, X, du, A, B, gains, inverses)
             return cost, small, iterations
         best, best_cost, first_cost = 0, math.inf, math.inf
         for k in range(steps.shape[0]):
@@ -382,7 +378,7 @@ def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
                 candidate[t, 0] = u[t, 0] + steps[k] * du[t, 0]
                 candidate[t, 1] = u[t, 1] + steps[k] * du[t, 1]
             _rollout(kind, parameters, x_init, candidate, dt, candidate_X)
-            value = _cost(candidate_X, candidate, reference, Q, Q_terminal, R)
+            value = _cost(candidate_X, candidate, reference, Q, R)
             if k == 0:
                 first_cost = value
             if value < best_cost:
@@ -415,8 +411,7 @@ def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
 
 @compiled
 def _solve_samples(kind: int, parameters: np.ndarray, reference: np.ndarray,
-                   x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, Q_terminal: np.ndarray,
-                   R: np.ndarray, dt: float, newton: bool, max_iterations: int,
+                   x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float, newton: bool, max_iterations: int,
                    tolerance: float, rounding: float, damping_converged: float,
                    damping_max: float, steps: np.ndarray, need_gradient: bool,
                    outputs, start: int, stop: int):
@@ -424,7 +419,7 @@ def _solve_samples(kind: int, parameters: np.ndarray, reference: np.ndarray,
     states, costs, converged, iterations, A, B, gains, inverses = outputs
     for n in range(start, stop):
         costs[n], converged[n], iterations[n] = _solve_sample(
-            kind, parameters, reference[n], x_init[n], u[n], Q, Q_terminal, R, dt, newton,
+            kind, parameters, reference[n], x_init[n], u[n], Q, R, dt, newton,
             max_iterations, tolerance, rounding, damping_converged, damping_max, steps,
             need_gradient, states[n], A[n], B[n], gains[n], inverses[n])
 
@@ -471,7 +466,9 @@ def solve(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
                np.zeros(batch, dtype=np.int64), np.empty((batch, T, 3, 3)),
                np.empty((batch, T, 3, 2)), np.empty((batch, T, 2, 4)),
                np.empty((batch, T, 2, 2)))
-    arguments = (kind, parameters, reference, x_init, u, Q, Q_terminal, R, dt, newton,
+    weights = np.ascontiguousarray(np.concatenate((np.broadcast_to(Q, (T, 3, 3)),
+                                                   Q_terminal[None])))  # Q_t, t = 0..T
+    arguments = (kind, parameters, reference, x_init, u, weights, R, dt, newton,
                  max_iterations, tolerance, rounding, damping_converged, damping_max, steps,
                  need_gradient, outputs)
     workers = max(1, min(threads, batch))

@@ -27,42 +27,12 @@ import math
 
 import numpy as np
 
-from ikap_drake._compiled_kinematics import compiled, rollout, rollout_jacobian, twists, wrap
+from ikap_drake._compiled_kinematics import compiled, rollout, rollout_jacobian, twists
+from ikap_drake._compiled_mpc import _cost, _error
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import _LINE_SEARCH_STEPS
 
 __all__ = ["GaussNewtonStep"]
-
-
-@compiled
-def _error(X: np.ndarray, reference: np.ndarray) -> np.ndarray:
-    e = X - reference
-    for t in range(e.shape[0]):
-        e[t, 2] = wrap(e[t, 2])
-    return e
-
-
-@compiled
-def _quadratic(x: np.ndarray, W: np.ndarray) -> float:
-    """x^T W x for x (n,), W (n, n)."""
-    total = 0.0
-    for i in range(x.shape[0]):
-        for j in range(x.shape[0]):
-            total += x[i] * W[i, j] * x[j]
-    return total
-
-
-@compiled
-def _cost(X: np.ndarray, u: np.ndarray, reference: np.ndarray, Q: np.ndarray,
-          R: np.ndarray) -> float:
-    """TrackingMPC's cost of the rollout X (T+1, 3) of inputs u (T, 2)."""
-    e = _error(X, reference)
-    total = 0.0
-    for t in range(e.shape[0]):
-        total += _quadratic(e[t], Q[t])
-    for t in range(u.shape[0]):
-        total += _quadratic(u[t], R)
-    return total
 
 
 @compiled
