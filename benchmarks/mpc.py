@@ -18,7 +18,9 @@ pass of a random linear loss for
 * ours: ``TrackingMPC`` (Newton, tolerance 1e-3, cap 20; ``--solver``
         picks the torch solver, ``batched``, or the same solver compiled,
         ``compiled``; ``--newton-solve`` the torch solver's step solve,
-        default ``auto``);
+        default ``auto``; ``--line-search`` and ``--warm-start`` its search
+        and first iterate, default the class's, ``open-loop`` and ``arcs``;
+        training's are ``closed-loop`` and ``reference-lqr``);
 * (b):  stock ``pypose.module.LQR`` with analytic Jacobians (``solver="pypose"``),
         batched, a fixed 10 iterations, then PyPose's differentiable pass;
 * (a):  stock ``pypose.module.MPC`` as shipped (autograd Jacobians, B = 1)
@@ -31,12 +33,15 @@ fraction of samples converged within the cap and the mean and largest
 number of iterations, and ours over the arithmetic floor: the time of as
 many batched products and Cholesky solves of the condensed Newton system
 (B, 2T x 2T, from the rollout Jacobian (B, 3T x 2T)) as ours takes steps,
-mean iterations + 1 at the full batch, plus the backward pass's solve.
+mean iterations + 1 (+ 1 more for the ``reference-lqr`` start's LQR pass)
+at the full batch, plus the backward pass's solve.
 
     python benchmarks/mpc.py [--sets ikap iplanner synthetic hostile] [--batch 1 64 256]
                              [--horizon 20 25 50] [--threads 1 2]
                              [--solver batched|compiled]
                              [--newton-solve auto|condensed|riccati]
+                             [--line-search open-loop|closed-loop]
+                             [--warm-start arcs|reference-lqr]
 """
 
 from __future__ import annotations
@@ -139,21 +144,23 @@ def hostile_set(largest):
 
 
 def run(name, references, batch, horizon, threads, repeats, stock_samples, stock_cache,
-        newton_solve="auto", solver="batched"):
+        newton_solve="auto", solver="batched", line_search="open-loop", warm_start="arcs"):
     torch.set_num_threads(threads)
     reference = references(batch, horizon)
     generator = torch.Generator().manual_seed(1)
     w_states = torch.randn(reference.shape, generator=generator)
     w_inputs = torch.randn(batch, horizon, 2, generator=generator)
     model = DubinsCar(turning_radius=DEFAULT_PROFILE.turning_radius)
-    ours = TrackingMPC(model, DT, newton_solve=newton_solve, solver=solver)
+    ours = TrackingMPC(model, DT, newton_solve=newton_solve, solver=solver,
+                       line_search=line_search, warm_start=warm_start)
     pypose_lqr = TrackingMPC(model, DT, max_iterations=10, tolerance=0.0, solver="pypose")
     t_ours, u_ours = timed(lambda: forward_backward(solution_tensors(ours), reference,
                                                     w_states, w_inputs), repeats)
     with torch.no_grad():
         status = ours(reference)
     mean_iterations = status.iterations.float().mean().item()
-    t_floor = arithmetic_floor(batch, horizon, mean_iterations + 1, repeats)
+    passes = mean_iterations + 1 + (warm_start == "reference-lqr")
+    t_floor = arithmetic_floor(batch, horizon, passes, repeats)
     t_b, u_b = timed(lambda: forward_backward(solution_tensors(pypose_lqr), reference,
                                               w_states, w_inputs), max(1, repeats // 3))
     key = (name, horizon, threads)
@@ -198,6 +205,11 @@ def main():
     parser.add_argument("--newton-solve", default="auto",
                         choices=["auto", "condensed", "riccati"],
                         help="TrackingMPC(newton_solve=...) for ours")
+    parser.add_argument("--line-search", default="open-loop",
+                        choices=["open-loop", "closed-loop"],
+                        help="TrackingMPC(line_search=...) for ours")
+    parser.add_argument("--warm-start", default="arcs", choices=["arcs", "reference-lqr"],
+                        help="TrackingMPC(warm_start=...) for ours")
     parser.add_argument("--stock-samples", type=positive_int, default=2,
                         help="samples timed for the looped stock MPC, scaled to B")
     args = parser.parse_args()
@@ -211,7 +223,8 @@ def main():
     header = (f"{'set':>9} {'B':>4} {'T':>3} {'thr':>3} | {'ours ms':>8} {'(b) ms':>8} "
               f"{'(a) ms':>9} | {'x(b)':>6} {'x(a)':>7} | {'du(b)':>7} {'du(a)':>7} | "
               f"conv  iters max | floor")
-    print(f"ours: TrackingMPC(solver={args.solver!r}, newton_solve={args.newton_solve!r})")
+    print(f"ours: TrackingMPC(solver={args.solver!r}, newton_solve={args.newton_solve!r}, "
+          f"line_search={args.line_search!r}, warm_start={args.warm_start!r})")
     print(header)
     print("-" * len(header))
     for name in args.sets:
@@ -220,7 +233,7 @@ def main():
                 for batch in args.batch:
                     r = run(name, sets[name], batch, horizon, threads, args.repeats,
                             args.stock_samples, stock_cache, args.newton_solve,
-                            args.solver)
+                            args.solver, args.line_search, args.warm_start)
                     rows.append(r)
                     print(f"{name:>9} {batch:>4} {horizon:>3} {threads:>3} | "
                           f"{r['ours_ms']:8.1f} {r['pypose_lqr_ms']:8.1f} "
@@ -230,7 +243,8 @@ def main():
                           f"{r['max_input_gap_vs_stock_mpc']:7.1e} | {r['converged']:4.2f} "
                           f"{r['mean_iterations']:5.1f} {r['max_iterations']:3d} | "
                           f"{r['over_arithmetic_floor']:5.1f}", flush=True)
-    summary = {"solver": args.solver, "rows": rows, "B64_T25_1thread": {}}
+    summary = {"solver": args.solver, "line_search": args.line_search,
+               "warm_start": args.warm_start, "rows": rows, "B64_T25_1thread": {}}
     for r in rows:
         if (r["batch"], r["horizon"], r["threads"]) == (64, 25, 1):
             summary["B64_T25_1thread"][r["set"]] = {

@@ -2,8 +2,8 @@
 
 For each candidate first iterate it solves the hostile set
 (:func:`ikap_drake.hostile.hostile_references`, B = 64, T = 25, float64,
-``TrackingMPC(solver="compiled")`` with its defaults) for each ``--seeds``
-seed, and reports the fraction of samples converged within the cap, the mean
+``TrackingMPC(solver="compiled")`` with the ``--line-search``, default
+open-loop) for each ``--seeds`` seed, and reports the fraction of samples converged within the cap, the mean
 iterations (all and per kind), and the quality of the optimum reached: the
 total cost over the samples that it and the default start both converge,
 over the default's. Fewer iterations into worse local optima is no gain.
@@ -16,9 +16,11 @@ Candidates:
 * ``lqr-feedback``: the arcs rolled out in closed loop with half the
   Gauss-Newton LQR feedback gains about the reference;
 * ``pursuit``: a pure-pursuit rollout, the arcs' speed and the curvature
-  2 sin(alpha) / l toward the reference position 1.2 s ahead.
+  2 sin(alpha) / l toward the reference position 1.2 s ahead;
+* ``reference-lqr``: ``TrackingMPC(warm_start="reference-lqr")``'s, the
+  arcs improved by one LQR step about the reference states.
 
-    python benchmarks/mpc_warm_starts.py [--seeds 1 2 3 4]
+    python benchmarks/mpc_warm_starts.py [--seeds 1 2 3 4] [--line-search closed-loop]
 """
 
 from __future__ import annotations
@@ -75,14 +77,19 @@ def main():
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--seeds", type=non_negative_int, nargs="+", default=[1, 2, 3, 4],
                         help="hostile-set seeds (default 1-4; the MPC benchmark's is 0)")
+    parser.add_argument("--line-search", default="open-loop",
+                        choices=["open-loop", "closed-loop"],
+                        help="TrackingMPC(line_search=...) of the solves")
     args = parser.parse_args()
     torch.set_num_threads(1)
     model = DubinsCar(turning_radius=DEFAULT_PROFILE.turning_radius)
-    mpc = TrackingMPC(model, DT, solver="compiled")
+    mpc = TrackingMPC(model, DT, solver="compiled", line_search=args.line_search)
     starts = {"arcs": lambda r: warm_start_inputs(model, r, DT),
               "arcs-0.7": lambda r: arcs_clipped(model, r),
               "lqr-feedback": lambda r: lqr_feedback(mpc, r),
-              "pursuit": lambda r: pursuit(model, r)}
+              "pursuit": lambda r: pursuit(model, r),
+              "reference-lqr": lambda r: mpc._reference_start(
+                  r, torch.zeros_like(r[:, 0]), warm_start_inputs(model, r, DT))}
     solved = {name: [] for name in starts}
     kinds = []
     for seed in args.seeds:
@@ -93,7 +100,8 @@ def main():
             solved[name].append(mpc(reference, u_init=start(reference)))
     kinds = torch.cat(kinds)
     default = solved["arcs"]
-    print(f"hostile set, seeds {args.seeds}, B = 64, T = 25, float64, compiled solver")
+    print(f"hostile set, seeds {args.seeds}, B = 64, T = 25, float64, compiled solver, "
+          f"{args.line_search} line search")
     print(f"{'start':>13} | conv  iters | " + " ".join(f"{k:>10}" for k in HOSTILE_KINDS)
           + " | cost over arcs'")
     rows = {}
@@ -112,7 +120,8 @@ def main():
         print(f"{name:>13} | {rows[name]['converged']:4.3f} {rows[name]['mean_iterations']:5.2f} | "
               + " ".join(f"{v:10.1f}" for v in rows[name]["mean_iterations_per_kind"].values())
               + " | " + " ".join(f"{r:.2f}" for r in ratios), flush=True)
-    print(json.dumps({"benchmark": "mpc_warm_starts", "seeds": args.seeds, "rows": rows}))
+    print(json.dumps({"benchmark": "mpc_warm_starts", "seeds": args.seeds,
+                      "line_search": args.line_search, "rows": rows}))
 
 
 if __name__ == "__main__":

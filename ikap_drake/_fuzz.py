@@ -117,7 +117,9 @@ def _mpc_case(rng):
     mpc = TrackingMPC(model, dt=0.1, max_iterations=int(rng.integers(1, 6 if pypose else 25)),
                       solver="pypose" if pypose else _pick(rng, ("batched", "compiled")),
                       hessian=_pick(rng, ("newton", "gauss-newton")),
-                      newton_solve=_pick(rng, ("auto", "condensed", "riccati")))
+                      newton_solve=_pick(rng, ("auto", "condensed", "riccati")),
+                      line_search=_pick(rng, ("open-loop", "closed-loop")),
+                      warm_start=_pick(rng, ("arcs", "reference-lqr")))
     B, T = int(rng.integers(1, 5)), int(rng.integers(1, 12 if pypose else 31))
     dtype = _pick(rng, _DTYPES)
     if rng.random() < 0.05:

@@ -43,12 +43,21 @@ Three solvers share that problem:
   DDP's forward pass does: :math:`\mathbf{u}_t + \alpha
   \delta\mathbf{u}_t + \mathbf{K}_t(\mathbf{x}'_t - \mathbf{x}_t - \alpha
   \mathbf{S}_t\delta\mathbf{u})` rolled out in closed loop, with
-  :math:`\mathbf{K}_t` the Gauss-Newton LQR's feedback gains; the feedback
-  vanishes as the step does, so the fixed point is unchanged. On the
-  hostile references of :mod:`ikap_drake.hostile` it converges on more
-  samples in fewer iterations (B = 64, T = 25, float32: 98-100 % vs
-  97-100 %, mean 7.9-8.0 vs 8.6-9.3 iterations over two seeds) but costs
-  1.6-2.2x more per solve. A step whose
+  :math:`\mathbf{K}_t` the Gauss-Newton LQR's feedback gains, over the
+  step lengths :data:`_CLOSED_LOOP_STEPS` (up to 2); the full step is taken
+  without trying the others where its cost falls at least as much as the
+  quadratic model predicts. The feedback vanishes as the step does, so the
+  fixed points are unchanged. ``warm_start="reference-lqr"`` starts from
+  the arcs improved by one LQR step of the multiple-shooting problem about
+  the reference states (:meth:`TrackingMPC._reference_lqr`). On the hostile
+  references of :mod:`ikap_drake.hostile`, both together converge on more
+  samples in fewer iterations to lower optima (B = 64, T = 25, float32,
+  seeds 1-4: 100 % converged with a mean of 5.7-6.0 iterations and 9-20 %
+  less cost in all, against 94-100 % with 7.9-9.2); with the compiled
+  solver a solve takes about as long as the open-loop search's, with the
+  torch solver about 2x longer (its closed-loop rollouts step through time
+  one tensor operation at a time). Training uses them; the class defaults
+  stay open-loop from the arcs. A step whose
   predicted decrease is below the cost's rounding is taken at full length.
   ``hessian="gauss-newton"`` drops the curvature term everywhere: that is the
   LQR subproblem PyPose's (and mpc.pytorch's) iLQR solves, with the states
@@ -58,8 +67,8 @@ Three solvers share that problem:
   T, not T^3 and T^2, at the price of 2T small operations per pass, so
   ``"auto"`` (the default) takes it for large B T^2 only.
 * ``solver="compiled"``: the batched solver's algorithm with Riccati steps
-  (damping, fallbacks, open-loop line search, rounding rule, convergence and
-  stall tests alike) in compiled float64 loops, one sample at a time
+  (damping, fallbacks, either line search and first iterate, rounding rule,
+  convergence and stall tests alike) in compiled float64 loops, one sample at a time
   (:mod:`ikap_drake._compiled_mpc`, numba), the batch split over torch's
   threads; its backward pass is the batched solver's, with the Riccati
   record of its last step. In float64 it takes the batched solver's iterates
@@ -95,6 +104,7 @@ What the gradient drops:
 
 from __future__ import annotations
 
+import math
 import numbers
 import warnings
 from typing import NamedTuple
@@ -116,6 +126,17 @@ __all__ = [
 ]
 
 _LINE_SEARCH_STEPS = (1.0, 0.5, 0.25, 0.1, 0.03)
+# The closed-loop line search's step lengths: its rollouts stay near the
+# linearisation, so longer steps and a finer grid pay off (chosen on the
+# hostile set's seeds 1-4, benchmarks/mpc_warm_starts.py).
+_CLOSED_LOOP_STEPS = (2.0, 1.4, 1.0, 0.7, 0.45, 0.2, 0.05)
+# The closed-loop search takes the full step without trying the others where
+# its cost falls by at least this share of the quadratic model's decrease
+# (half the first-order one), as trust-region methods accept a step whose
+# model holds (chosen on the hostile set's seeds 1-4).
+_CLOSED_LOOP_ACCEPT = 1.0
+# The step lengths of warm_start="reference-lqr"'s first iterate.
+_START_STEPS = (1.0, 0.5, 0.25)
 # A step whose first-order decrease -g.du is below this many float roundings
 # of the cost cannot be judged by comparing costs: it is taken (full length)
 # unless its cost rises by more than that.
@@ -342,17 +363,25 @@ class TrackingMPC(torch.nn.Module):
             iterations with Riccati steps in compiled float64 loops, sample
             by sample, on as many threads as torch's; for
             :class:`~ikap_drake.kinematics.DubinsCar` and
-            :class:`~ikap_drake.kinematics.KinematicBicycle` with the
-            open-loop line search; the same iterates to float64 rounding and
-            the batched solver's implicit gradient) or ``"pypose"`` (stock
+            :class:`~ikap_drake.kinematics.KinematicBicycle`; the same
+            iterates to float64 rounding and the batched solver's implicit
+            gradient) or ``"pypose"`` (stock
             ``pypose.module.LQR``).
         hessian: ``"newton"`` (exact) or ``"gauss-newton"`` (iLQR, as PyPose),
             for the batched solver's steps and gradient.
         line_search: how the batched solver's line search applies a step:
             ``"open-loop"`` (the inputs scaled along the step) or
             ``"closed-loop"`` (with the Gauss-Newton LQR's feedback on the
-            deviation from the linearised trajectory, as DDP's forward pass;
-            fewer iterations far from the optimum, each 2x dearer).
+            deviation from the linearised trajectory, as DDP's forward pass,
+            over longer and finer step lengths; fewer iterations far from
+            the optimum, and lower optima on references beyond the turning
+            limit).
+        warm_start: the first iterate where ``forward`` gets no ``u_init``:
+            ``"arcs"`` (:func:`warm_start_inputs`) or ``"reference-lqr"``
+            (the arcs improved by one Gauss-Newton LQR step of the
+            multiple-shooting problem about the reference states, which
+            closes the arcs' dynamics gaps in closed loop; see
+            :meth:`_reference_start`).
         newton_solve: how the batched solver computes each step and the
             gradient: ``"condensed"`` (Cholesky of the 2T x 2T system, work
             growing as T^3), ``"riccati"`` (a recursion over time, as T) or
@@ -381,8 +410,8 @@ class TrackingMPC(torch.nn.Module):
     def __init__(self, model: VehicleModel, dt: float, Q=(1.0, 1.0, 0.1),
                  R=(0.01, 0.01), Q_terminal=None, max_iterations: int = 20,
                  tolerance: float = 1e-3, solver: str = "batched", hessian: str = "newton",
-                 line_search: str = "open-loop", newton_solve: str = "auto",
-                 compile: bool = False):
+                 line_search: str = "open-loop", warm_start: str = "arcs",
+                 newton_solve: str = "auto", compile: bool = False):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
@@ -401,11 +430,12 @@ class TrackingMPC(torch.nn.Module):
         if line_search not in ("closed-loop", "open-loop"):
             raise ValueError(f"TrackingMPC: line_search must be 'closed-loop' or 'open-loop', "
                              f"got {line_search!r}")
-        if solver == "compiled" and (type(model) not in _COMPILED_MODELS
-                                     or line_search != "open-loop"):
+        if warm_start not in ("arcs", "reference-lqr"):
+            raise ValueError(f"TrackingMPC: warm_start must be 'arcs' or 'reference-lqr', "
+                             f"got {warm_start!r}")
+        if solver == "compiled" and type(model) not in _COMPILED_MODELS:
             raise ValueError(f"TrackingMPC: solver='compiled' solves DubinsCar and "
-                             f"KinematicBicycle with line_search='open-loop', got "
-                             f"{type(model).__name__} with line_search={line_search!r}")
+                             f"KinematicBicycle, got {type(model).__name__}")
         if not isinstance(compile, bool):
             raise ValueError(f"TrackingMPC: compile must be True or False, got {compile!r}")
         if compile and solver != "batched":
@@ -419,7 +449,7 @@ class TrackingMPC(torch.nn.Module):
             raise ValueError(f"TrackingMPC: tolerance must be a non-negative number of input "
                              f"units, got {tolerance!r}")
         self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
-        self.line_search, self.newton_solve = line_search, newton_solve
+        self.line_search, self.warm_start, self.newton_solve = line_search, warm_start, newton_solve
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
         self.compile = compile
         self._compiled_linearise = None  # built at the first solve that needs it
@@ -447,22 +477,26 @@ class TrackingMPC(torch.nn.Module):
             reference: (B, T+1, 3) poses (x, y, yaw) at times ``t * dt``,
                 usually in the robot frame at the planning instant.
             x_init: (B, 3) or (3,) initial state; default zeros.
-            u_init: optional (B, T, 2) initial inputs; default
-                :func:`warm_start_inputs`.
+            u_init: optional (B, T, 2) initial inputs; default the
+                ``warm_start``.
 
         Returns:
             :class:`MpcSolution`; ``states`` and ``inputs`` carry gradients to
             ``reference``.
         """
+        start = u_init is None and self.warm_start == "reference-lqr"
         reference, x_init, u_init = self._check(reference, x_init, u_init)
         if self.solver == "pypose":
+            if start:
+                with torch.no_grad():
+                    u_init = self._reference_start(reference, x_init, u_init)
             solution = self._solve_pypose(reference, x_init, u_init)
         elif not (torch.is_grad_enabled() and reference.requires_grad):
             with torch.no_grad():
-                solution = MpcSolution(*self._solve_batched(reference, x_init, u_init,
+                solution = MpcSolution(*self._solve_batched(reference, x_init, u_init, start,
                                                             need_gradient=False)[:5])
         else:
-            solution = MpcSolution(*_ImplicitMPC.apply(reference, x_init, u_init, self))
+            solution = MpcSolution(*_ImplicitMPC.apply(reference, x_init, u_init, start, self))
         if not all(torch.isfinite(value).all() for value in solution[:3]):
             raise ValueError("TrackingMPC: the solution overflows "
                              f"{reference.dtype}; the reference, weights or dt are too large")
@@ -678,21 +712,25 @@ class TrackingMPC(torch.nn.Module):
         """Q_t for t = 1..T: (T, 3, 3)."""
         return torch.cat((self.Q.expand(T - 1, 3, 3), self.Q_terminal[None])).to(like)
 
-    def _solve_batched(self, reference, x_init, u, need_gradient=True):
-        """Damped Newton (or Gauss-Newton) with a line search over
-        :data:`_LINE_SEARCH_STEPS` and per-sample convergence; converged
+    def _solve_batched(self, reference, x_init, u, start, need_gradient=True):
+        """Damped Newton (or Gauss-Newton) from ``u`` (improved by
+        :meth:`_reference_start` with ``start``) with a line search over
+        :data:`_LINE_SEARCH_STEPS` (closed-loop: :data:`_CLOSED_LOOP_STEPS`)
+        and per-sample convergence; converged
         samples leave the batch. Returns the solution, per-sample status, and
         the record of the undamped step at the solution (see :meth:`_step`)
         for the backward pass; without ``need_gradient`` no record (None), and
         the samples that reach the iteration cap are not linearised again."""
         if self.solver == "compiled":
-            return self._solve_compiled(reference, x_init, u, need_gradient)
+            return self._solve_compiled(reference, x_init, u, start, need_gradient)
         with _trusted():  # inputs checked in forward; overflow is handled here
+            if start:
+                u = self._reference_start(reference, x_init, u)
             return self._newton(reference, x_init, u, need_gradient)
 
-    def _solve_compiled(self, reference, x_init, u, need_gradient):
-        """:meth:`_newton` with Riccati steps, by
-        :func:`ikap_drake._compiled_mpc.solve` in float64."""
+    def _solve_compiled(self, reference, x_init, u, start, need_gradient):
+        """:meth:`_newton` with Riccati steps (from :meth:`_reference_start`
+        with ``start``), by :func:`ikap_drake._compiled_mpc.solve` in float64."""
         B, T = u.shape[:2]
         model = self.model
         if type(model) is DubinsCar:
@@ -710,7 +748,11 @@ class TrackingMPC(torch.nn.Module):
             array(reference), array(x_init), u_solved, array(self.Q), array(self.Q_terminal),
             array(self.R), self.dt, self.hessian == "newton", self.max_iterations,
             self.tolerance, _COST_ROUNDING * torch.finfo(reference.dtype).eps,
-            _DAMPING_CONVERGED, _DAMPING_MAX, np.asarray(_LINE_SEARCH_STEPS), need_gradient,
+            _DAMPING_CONVERGED, _DAMPING_MAX, np.asarray(
+                _CLOSED_LOOP_STEPS if self.line_search == "closed-loop" else _LINE_SEARCH_STEPS),
+            self.line_search == "closed-loop",
+            _CLOSED_LOOP_ACCEPT if self.line_search == "closed-loop" else math.inf,
+            np.asarray(_START_STEPS if start else (), dtype=np.float64), need_gradient,
             threads=torch.get_num_threads())
         if need_gradient:  # the record of _riccati_step: A, B, K, Q_uu^-1
             A, G, gains, inverses = (torch.from_numpy(value).to(reference) for value in record)
@@ -719,6 +761,60 @@ class TrackingMPC(torch.nn.Module):
         return (torch.from_numpy(states).to(reference), torch.from_numpy(u_solved).to(reference),
                 torch.from_numpy(cost).to(reference), torch.from_numpy(converged).to(device),
                 torch.from_numpy(iterations).to(device), record if need_gradient else None)
+
+    def _reference_lqr(self, reference, x_init, u):
+        r"""The Gauss-Newton LQR step of the multiple-shooting problem about
+        the nominal states :math:`\bar{\mathbf{x}}_0 = \mathbf{x}_{\text{init}}`
+        (B, 3), :math:`\bar{\mathbf{x}}_t = \mathbf{x}^{\text{ref}}_t` for t >= 1
+        (so the state costs' gradients vanish) and the inputs ``u`` (B, T, 2),
+        whose dynamics gaps :math:`\mathbf{c}_t = \mathbf{F}(\bar{\mathbf{x}}_t,
+        \mathbf{u}_t) - \bar{\mathbf{x}}_{t+1}` (heading wrapped) enter the
+        recursion as affine terms: :math:`\delta\mathbf{x}_{t+1} =
+        \mathbf{A}_t\delta\mathbf{x}_t + \mathbf{B}_t\delta\mathbf{u}_t +
+        \mathbf{c}_t`. Returns the nominal states (B, T+1, 3), the gaps (B, T, 3),
+        the Jacobians A (B, T, 3, 3), B (B, T, 3, 2) and the gains
+        :math:`[\mathbf{K}_t|\mathbf{k}_t]` (B, T, 2, 4), with
+        :math:`\delta\mathbf{u}_t = \mathbf{K}_t\delta\mathbf{x}_t + \mathbf{k}_t`."""
+        B, T = u.shape[:2]
+        nominal = torch.cat((x_init[:, None], reference[:, 1:]), 1)
+        following, A, G = self.model.step_and_jacobians(nominal[:, :-1], u, self.dt)
+        gaps = _tracking_error(following, nominal[:, 1:])
+        R = self.R.to(u)
+        stage = u.new_zeros(B, T, 6, 6)  # over (dx, 1, du), as _riccati_step's
+        stage[:, 1:, :3, :3] = self._state_weights(T, u)[:-1]
+        stage[:, :, 4:, 3] = stage[:, :, 3, 4:] = u @ R
+        stage[:, :, 4:, 4:] = R
+        dynamics = u.new_zeros(B, T, 4, 6)
+        dynamics[:, :, :3, :3], dynamics[:, :, :3, 4:], dynamics[:, :, 3, 3] = A, G, 1.0
+        dynamics[:, :, :3, 3] = gaps
+        gains = _riccati_backward(stage, dynamics, self.Q_terminal.to(u))[0]
+        return nominal, gaps, A, G, gains
+
+    def _reference_start(self, reference, x_init, u):
+        r"""The first iterate of ``warm_start="reference-lqr"``: the step of
+        :meth:`_reference_lqr` applied in closed loop from x_init, so the gaps
+        close: the inputs :math:`\mathbf{u}_t + a\mathbf{k}_t +
+        \mathbf{K}_t(\mathbf{x}'_t - \bar{\mathbf{x}}_t)` (the deviation's
+        heading wrapped) for each a in :data:`_START_STEPS`. Returns (B, T, 2),
+        per sample, the cheapest of those and ``u``."""
+        B, T = u.shape[:2]
+        nominal, *_, gains = self._reference_lqr(reference, x_init, u)
+        steps = torch.tensor(_START_STEPS).to(u).view(-1, 1, 1)
+        state = x_init.expand(steps.shape[0], B, 3)
+        states, inputs = [state], []
+        for t in range(T):
+            deviation = _tracking_error(state, nominal[:, t])
+            inputs.append(u[:, t] + steps * gains[:, t, :, 3]
+                          + (gains[:, t, :, :3] @ deviation.unsqueeze(-1)).squeeze(-1))
+            state = self.model.step(state, inputs[-1], self.dt)
+            states.append(state)
+        candidates = torch.cat((torch.stack(inputs, -2), u[None]))  # (L+1, B, T, 2)
+        rollouts = torch.cat((torch.stack(states, -2),
+                              self.model.rollout(x_init, u, self.dt)[None]))
+        costs = self.tracking_cost(rollouts, candidates, reference)
+        best = torch.where(torch.isfinite(costs), costs, torch.inf).min(0)[1]
+        best = torch.where(torch.isfinite(costs).any(0), best, steps.shape[0])  # else u
+        return candidates[best, torch.arange(B)]
 
     def _gains(self, x, u):
         """Feedback gains K (B, T, 2, 3) of the Gauss-Newton LQR about the
@@ -771,7 +867,8 @@ class TrackingMPC(torch.nn.Module):
         iterations = torch.zeros(B, dtype=torch.long, device=u.device)
         damping = torch.zeros_like(cost)
         stalled = torch.zeros(B, dtype=torch.bool, device=u.device)
-        steps = torch.tensor(_LINE_SEARCH_STEPS).to(u)
+        lengths = _CLOSED_LOOP_STEPS if self.line_search == "closed-loop" else _LINE_SEARCH_STEPS
+        steps, full = torch.tensor(lengths).to(u), lengths.index(1.0)
         riccati = self._uses_riccati(B, T)
         index = torch.arange(B, device=u.device)  # samples still iterating
         for iteration in range(self.max_iterations + 1):
@@ -809,11 +906,16 @@ class TrackingMPC(torch.nn.Module):
                 rollouts = self.model.rollout(x_init[index], candidates, self.dt)
             costs = self.tracking_cost(rollouts, candidates, ref)  # (L, b)
             best_cost, best = torch.where(torch.isfinite(costs), costs, torch.inf).min(0)
+            if self.line_search == "closed-loop":  # a full step the model predicts
+                drop = cost[index] - costs[full]
+                good = (drop > 0) & (drop >= _CLOSED_LOOP_ACCEPT * 0.5 * decrease)
+                best = torch.where(good, full, best)
+                best_cost = torch.where(good, costs[full], best_cost)
             rounding = _COST_ROUNDING * torch.finfo(u.dtype).eps * cost[index].abs()
-            unresolved = (decrease <= rounding) & (costs[0] <= cost[index] + rounding)
+            unresolved = (decrease <= rounding) & (costs[full] <= cost[index] + rounding)
             improved = best_cost < cost[index]
-            best = torch.where(unresolved & ~improved, 0, best)
-            best_cost = torch.where(unresolved & ~improved, costs[0], best_cost)
+            best = torch.where(unresolved & ~improved, full, best)
+            best_cost = torch.where(unresolved & ~improved, costs[full], best_cost)
             improved |= unresolved
             u[index] = torch.where(improved[:, None, None],
                                    candidates[best, torch.arange(index.numel())], u_i)
@@ -930,10 +1032,10 @@ class _ImplicitMPC(torch.autograd.Function):
     function theorem at its fixed point (see the module docstring)."""
 
     @staticmethod
-    def forward(ctx, reference, x_init, u_init, mpc):
+    def forward(ctx, reference, x_init, u_init, start, mpc):
         with torch.no_grad():
             x, u, cost, converged, iterations, record = mpc._solve_batched(
-                reference, x_init, u_init)
+                reference, x_init, u_init, start)
         ctx.save_for_backward(*record)
         ctx.mpc, ctx.riccati = mpc, mpc._uses_riccati(*u_init.shape[:2])
         ctx.mark_non_differentiable(cost, converged, iterations)
@@ -942,7 +1044,7 @@ class _ImplicitMPC(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_states, grad_inputs, *_):
         return ctx.mpc._implicit_gradient(ctx.saved_tensors, grad_states, grad_inputs,
-                                          ctx.riccati), None, None, None
+                                          ctx.riccati), None, None, None, None
 
 
 def stock_pypose_mpc(mpc: TrackingMPC, reference: torch.Tensor,

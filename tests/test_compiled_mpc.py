@@ -2,13 +2,14 @@
 
 import multiprocessing
 
+import numpy as np
 import pytest
 import torch
 
 from ikap_drake import _compiled_mpc
 from ikap_drake.hostile import hostile_references
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
-from ikap_drake.mpc import TrackingMPC, warm_start_inputs
+from ikap_drake.mpc import _START_STEPS, TrackingMPC, warm_start_inputs
 
 DT = 0.1
 MODELS = {
@@ -32,14 +33,21 @@ def gradient(mpc, reference, weights):
     return solution, reference.grad
 
 
+SEARCHES = [("open-loop", "arcs"), ("closed-loop", "reference-lqr")]
+
+
+@pytest.mark.parametrize("line_search, warm_start", SEARCHES)
 @pytest.mark.parametrize("hessian", ["newton", "gauss-newton"])
 @pytest.mark.parametrize("name", list(MODELS))
-def test_compiled_solver_takes_the_torch_solvers_iterates(name, hessian):
+def test_compiled_solver_takes_the_torch_solvers_iterates(name, hessian, line_search,
+                                                          warm_start):
     """Same iterations, convergence, solution and gradient as the torch
-    solver with Riccati steps, in float64 on hostile references."""
+    solver with Riccati steps, in float64 on hostile references, with either
+    line search and first iterate."""
     model, reference = MODELS[name], hostile()
-    torch_solver = TrackingMPC(model, DT, hessian=hessian, newton_solve="riccati")
-    compiled = TrackingMPC(model, DT, hessian=hessian, solver="compiled")
+    options = dict(hessian=hessian, line_search=line_search, warm_start=warm_start)
+    torch_solver = TrackingMPC(model, DT, newton_solve="riccati", **options)
+    compiled = TrackingMPC(model, DT, solver="compiled", **options)
     generator = torch.Generator().manual_seed(0)
     weights = (torch.randn(32, 16, 3, generator=generator, dtype=torch.float64),
                torch.randn(32, 15, 2, generator=generator, dtype=torch.float64))
@@ -48,10 +56,13 @@ def test_compiled_solver_takes_the_torch_solvers_iterates(name, hessian):
     assert torch.equal(solution.iterations, expected.iterations)
     assert torch.equal(solution.converged, expected.converged)
     assert solution.converged.float().mean() > 0.5
-    torch.testing.assert_close(solution.inputs, expected.inputs, atol=1e-6, rtol=0)
-    torch.testing.assert_close(solution.states, expected.states, atol=1e-6, rtol=0)
-    torch.testing.assert_close(solution.cost, expected.cost, atol=0, rtol=1e-9)
-    torch.testing.assert_close(grad, expected_grad, atol=1e-6 * expected_grad.abs().max(),
+    # (the closed-loop search's feedback carries the roundings forward: 4e-6
+    # measured on one Gauss-Newton bicycle sample)
+    atol, cost_rtol = (1e-6, 1e-9) if line_search == "open-loop" else (1e-5, 1e-7)
+    torch.testing.assert_close(solution.inputs, expected.inputs, atol=atol, rtol=0)
+    torch.testing.assert_close(solution.states, expected.states, atol=atol, rtol=0)
+    torch.testing.assert_close(solution.cost, expected.cost, atol=0, rtol=cost_rtol)
+    torch.testing.assert_close(grad, expected_grad, atol=atol * expected_grad.abs().max(),
                                rtol=0)
 
 
@@ -172,9 +183,41 @@ class _OtherModel(DubinsCar):
     """A model the compiled solver does not know."""
 
 
-@pytest.mark.parametrize("model, line_search", [(_OtherModel(), "open-loop"),
-                                                (MODELS["dubins"], "closed-loop")])
-def test_compiled_solver_names_what_it_solves(model, line_search):
+def test_compiled_solver_names_what_it_solves():
     with pytest.raises(ValueError, match="solver='compiled' solves DubinsCar and "
-                                         "KinematicBicycle with line_search='open-loop'"):
-        TrackingMPC(model, DT, solver="compiled", line_search=line_search)
+                                         "KinematicBicycle, got _OtherModel"):
+        TrackingMPC(_OtherModel(), DT, solver="compiled")
+
+
+@pytest.mark.parametrize("line_search, warm_start", [("open-loop", "reference-lqr"),
+                                                     ("closed-loop", "arcs")])
+def test_compiled_solver_follows_each_search_and_start_alone(line_search, warm_start):
+    model, reference = MODELS["dubins"], hostile()
+    options = dict(line_search=line_search, warm_start=warm_start)
+    expected = TrackingMPC(model, DT, newton_solve="riccati", **options)(reference)
+    solution = TrackingMPC(model, DT, solver="compiled", **options)(reference)
+    assert torch.equal(solution.iterations, expected.iterations)
+    torch.testing.assert_close(solution.inputs, expected.inputs, atol=1e-6, rtol=0)
+
+
+@pytest.mark.parametrize("name", ["dubins", "bicycle-speed-limit"])
+def test_compiled_reference_start_is_the_torch_one(name):
+    model, reference = MODELS[name], hostile()
+    mpc = TrackingMPC(model, DT)
+    x_init = 0.1 * torch.randn(32, 3, generator=torch.Generator().manual_seed(3),
+                               dtype=torch.float64)
+    arcs = warm_start_inputs(model, reference, DT)
+    expected = mpc._reference_start(reference, x_init, arcs)
+    if name == "dubins":
+        kind, parameters = _compiled_mpc.DUBINS, [model.turning_radius, 0.0, 0.0]
+    else:
+        kind, parameters = _compiled_mpc.BICYCLE, [model.wheelbase, model.max_steering,
+                                                   model.max_speed]
+    weights = torch.cat((mpc.Q.expand(15, 3, 3), mpc.Q_terminal[None])).numpy()
+    for n in range(32):
+        u = arcs[n].numpy().copy()
+        _compiled_mpc._reference_start(kind, np.array(parameters), reference[n].numpy(),
+                                       x_init[n].numpy(), u, weights, mpc.R.numpy(), DT,
+                                       np.array(_START_STEPS))
+        np.testing.assert_allclose(u, expected[n].numpy(), atol=1e-9, rtol=0)
+    assert not torch.equal(expected, arcs)  # the start moved most samples

@@ -64,14 +64,17 @@ def test_hostile_references_reject_bad_sizes():
 def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     result = subprocess.run([sys.executable, str(BENCHMARK), "--sets", "hostile", "--batch", "4",
                              "--horizon", "5", "--threads", "1", "--repeats", "1",
-                             "--stock-samples", "1", "--solver", "compiled"],
+                             "--stock-samples", "1", "--solver", "compiled",
+                             "--line-search", "closed-loop", "--warm-start", "reference-lqr"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
-    assert lines[0] == "ours: TrackingMPC(solver='compiled', newton_solve='auto')"
+    assert lines[0] == ("ours: TrackingMPC(solver='compiled', newton_solve='auto', "
+                        "line_search='closed-loop', warm_start='reference-lqr')")
     assert lines[1].split()[-5:] == ["conv", "iters", "max", "|", "floor"]
     summary = json.loads(lines[-1])
-    assert summary["solver"] == "compiled"
+    assert (summary["solver"], summary["line_search"], summary["warm_start"]) \
+        == ("compiled", "closed-loop", "reference-lqr")
     (row,) = summary["rows"]
     assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
@@ -113,16 +116,45 @@ def test_solver_converges_on_the_hostile_set(line_search):
     assert solution.iterations.float().mean() <= {"open-loop": 9, "closed-loop": 8}[line_search]
 
 
-def test_line_searches_reach_the_same_optimum():
-    """The closed-loop line search changes the path to the fixed point, not the
-    fixed point: on references with one optimum both give the same solution."""
+def test_training_settings_converge_on_the_hostile_set_in_fewer_iterations():
+    """Training's MPC (compiled, closed-loop search from the reference LQR
+    start) against the open-loop search from the arcs, float32, on seed 1:
+    measured 100 % converged with a mean of 5.9 iterations and 9 % less cost
+    in all, against 93.8 % with 9.2."""
+    references, _ = hostile_references(64, 25, DT, RADIUS, seed=1)
+    model = DubinsCar(turning_radius=RADIUS)
+    with torch.no_grad():
+        training, plain = (TrackingMPC(model, DT, solver="compiled", line_search=search,
+                                       warm_start=start)(references)
+                           for search, start in (("closed-loop", "reference-lqr"),
+                                                 ("open-loop", "arcs")))
+    assert training.converged.float().mean() >= 0.99
+    assert training.iterations.float().mean() <= 6.5
+    assert training.iterations.float().mean() < plain.iterations.float().mean() - 2
+    assert training.cost.sum() < 0.95 * plain.cost.sum()
+
+
+def test_line_searches_share_their_fixed_points():
+    """The closed-loop line search changes the path, not the fixed points:
+    started at the open-loop search's solution it stays there, and where
+    the two reach an optimum of the same cost it is the same solution. On
+    these references several optima exist: measured, the closed-loop search
+    reaches lower ones on 3 of 8 and a higher one on none."""
     model = DubinsCar(turning_radius=RADIUS)
     references, _ = hostile_references(8, 20, DT, 3 * RADIUS, seed=5, dtype=torch.float64)
-    solutions = [TrackingMPC(model, DT, tolerance=1e-10, max_iterations=60,
-                             line_search=line_search)(references)
-                 for line_search in ("closed-loop", "open-loop")]
+    closed, opened = (TrackingMPC(model, DT, tolerance=1e-10, max_iterations=60,
+                                  line_search=line_search)
+                      for line_search in ("closed-loop", "open-loop"))
+    solutions = [closed(references), opened(references)]
     assert all(solution.converged.all() for solution in solutions)
-    torch.testing.assert_close(solutions[0].inputs, solutions[1].inputs, atol=1e-8, rtol=0)
+    assert (solutions[0].cost <= solutions[1].cost * (1 + 1e-9)).all()
+    same = (solutions[0].cost - solutions[1].cost).abs() <= 1e-9 * solutions[1].cost
+    assert same.sum() >= 4
+    torch.testing.assert_close(solutions[0].inputs[same], solutions[1].inputs[same],
+                               atol=1e-8, rtol=0)
+    restarted = closed(references, u_init=solutions[1].inputs)
+    assert restarted.converged.all() and (restarted.iterations <= 1).all()
+    torch.testing.assert_close(restarted.inputs, solutions[1].inputs, atol=1e-8, rtol=0)
 
 
 def test_bad_line_search_raises():
@@ -131,11 +163,14 @@ def test_bad_line_search_raises():
 
 
 def test_warm_start_benchmark_compares_the_starts_and_ends_with_json():
-    result = subprocess.run([sys.executable, str(WARM_START_BENCHMARK), "--seeds", "1"],
+    result = subprocess.run([sys.executable, str(WARM_START_BENCHMARK), "--seeds", "1",
+                             "--line-search", "closed-loop"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
-    rows = json.loads(result.stdout.strip().splitlines()[-1])["rows"]
-    assert set(rows) == {"arcs", "arcs-0.7", "lqr-feedback", "pursuit"}
+    summary = json.loads(result.stdout.strip().splitlines()[-1])
+    assert summary["line_search"] == "closed-loop"
+    rows = summary["rows"]
+    assert set(rows) == {"arcs", "arcs-0.7", "lqr-feedback", "pursuit", "reference-lqr"}
     assert rows["arcs"]["cost_over_arcs_per_seed"] == [1.0]
     for row in rows.values():
         assert 0 < row["converged"] <= 1 and set(row["mean_iterations_per_kind"]) \

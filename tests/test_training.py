@@ -146,6 +146,18 @@ def test_mpc_solver_and_compile_reach_the_objectives_mpc():
         TrainConfig(mpc_compile=True)
 
 
+def test_mpc_line_search_and_warm_start_reach_the_objectives_mpc():
+    default = UpperLevelObjective(TrainConfig()).mpc
+    assert (default.line_search, default.warm_start) == ("closed-loop", "reference-lqr")
+    plain = UpperLevelObjective(TrainConfig(mpc_line_search="open-loop",
+                                            mpc_warm_start="arcs")).mpc
+    assert (plain.line_search, plain.warm_start) == ("open-loop", "arcs")
+    with pytest.raises(ValueError, match="mpc_line_search must be one of"):
+        TrainConfig(mpc_line_search="wolfe")
+    with pytest.raises(ValueError, match="mpc_warm_start must be one of"):
+        TrainConfig(mpc_warm_start="pursuit")
+
+
 def test_train_writes_the_run_directory(tiny_data, tmp_path):
     summary = train(tiny_config(tiny_data, tmp_path / "run"), progress=False)
     run = tmp_path / "run"

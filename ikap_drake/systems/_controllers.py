@@ -285,8 +285,9 @@ class MpcTracker(_Tracker):
         # memory: (time of the last solve, NaN before the first; its T inputs)
         super().__init__(model, config.period, np.concatenate(([math.nan], np.zeros(2 * T))))
         self.config = config
+        # (the open-loop search from the arcs, as the shipped evaluation ran)
         weights = dict(Q=config.Q, R=config.R, Q_terminal=config.Q_terminal,
-                       tolerance=config.tolerance)
+                       tolerance=config.tolerance, line_search="open-loop", warm_start="arcs")
         self.mpc = TrackingMPC(model, config.dt, max_iterations=config.first_solve_iterations,
                                **weights)
         self._warm_mpc = TrackingMPC(model, config.dt, max_iterations=config.iterations_per_step,

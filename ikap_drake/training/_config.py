@@ -106,6 +106,16 @@ class TrainConfig(Config):
     """The MPC's solver (:class:`~ikap_drake.mpc.TrackingMPC`'s ``solver``):
     ``compiled`` (its Newton iterations in compiled float64 loops, the same
     iterates as the torch solver's) or ``batched`` (torch)."""
+    mpc_line_search: str = "closed-loop"
+    """How the MPC's line search applies a step (:class:`~ikap_drake.mpc.TrackingMPC`'s
+    ``line_search``): ``closed-loop`` (with the LQR's feedback, as DDP's
+    forward pass; on references beyond the turning limit, as an untrained
+    planner's, it converges in fewer iterations to lower optima) or
+    ``open-loop``."""
+    mpc_warm_start: str = "reference-lqr"
+    """The MPC's first iterate (:class:`~ikap_drake.mpc.TrackingMPC`'s
+    ``warm_start``): ``reference-lqr`` (the arcs improved by one LQR step
+    about the reference states) or ``arcs``."""
     mpc_compile: bool = False
     """With ``mpc_solver="batched"``: run the MPC's Newton-system
     linearisation through ``torch.compile`` (:class:`~ikap_drake.mpc.TrackingMPC`'s
@@ -168,6 +178,8 @@ class TrainConfig(Config):
             fail(owner, str(error))
         check_choice(owner, "mpc_hessian", self.mpc_hessian, ("newton", "gauss-newton"))
         check_choice(owner, "mpc_solver", self.mpc_solver, ("compiled", "batched"))
+        check_choice(owner, "mpc_line_search", self.mpc_line_search, ("closed-loop", "open-loop"))
+        check_choice(owner, "mpc_warm_start", self.mpc_warm_start, ("reference-lqr", "arcs"))
         if not isinstance(self.mpc_compile, bool):
             fail(owner, f"mpc_compile must be true or false, got {self.mpc_compile!r}")
         if self.mpc_compile and self.mpc_solver != "batched":

@@ -46,7 +46,8 @@ class UpperLevelObjective:
                                Q=config.mpc_state_weight, R=config.mpc_input_weight,
                                max_iterations=config.mpc_iterations,
                                tolerance=config.mpc_tolerance, hessian=config.mpc_hessian,
-                               solver=config.mpc_solver, compile=config.mpc_compile)
+                               solver=config.mpc_solver, line_search=config.mpc_line_search,
+                               warm_start=config.mpc_warm_start, compile=config.mpc_compile)
         self.mpc_seconds = 0.0
         """Wall time of the MPC solves in :meth:`__call__` (the caller resets it), s."""
 
