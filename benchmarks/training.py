@@ -20,9 +20,12 @@ default ``TrainConfig.mpc_solver`` (``compiled``); ``--mpc-batched``
 interleaves one more, iKap with the torch solver (``mpc_solver="batched"``),
 and reports its ratio to iPlanner and how much slower it is; the
 ``--mpc-compile`` step is of that solver, and its speed-up is over it.
+``--mpc-open-loop`` interleaves iKap with the MPC's open-loop line search
+from the arcs (``mpc_line_search="open-loop"``, ``mpc_warm_start="arcs"``)
+in place of training's closed-loop search from the reference LQR start.
 
     python benchmarks/training.py [--batch 64] [--threads 1 2] [--repeats 15] [--load 1]
-                                  [--mpc-batched] [--mpc-compile]
+                                  [--mpc-batched] [--mpc-compile] [--mpc-open-loop]
 """
 
 from __future__ import annotations
@@ -74,12 +77,15 @@ class _Step:
 
 
 def interleaved(batch: dict, weights: dict | None, repeats: int, mpc_batched: bool = False,
-                mpc_compile: bool = False):
+                mpc_compile: bool = False, mpc_open_loop: bool = False):
     """Alternates iPlanner and iKap steps (so all see the same machine load)."""
     steps = {"iplanner": _Step("iplanner", weights), "ikap": _Step("ikap", weights),
              "ikap_shared": _Step("ikap", weights, mpc_threads=None)}
     if mpc_batched or mpc_compile:
         steps["ikap_batched"] = _Step("ikap", weights, mpc_solver="batched")
+    if mpc_open_loop:
+        steps["ikap_open_loop"] = _Step("ikap", weights, mpc_line_search="open-loop",
+                                        mpc_warm_start="arcs")
     if mpc_compile:
         steps["ikap_compiled"] = _Step("ikap", weights, mpc_solver="batched",
                                        mpc_compile=True)
@@ -112,6 +118,8 @@ def main():
     parser.add_argument("--mpc-compile", action="store_true",
                         help="also time iKap with the torch MPC solver's linearisation "
                              "compiled (and the torch solver)")
+    parser.add_argument("--mpc-open-loop", action="store_true",
+                        help="also time iKap with the MPC's open-loop search from the arcs")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as root:
         generate(f"{root}/data", envs=("forest", "garage", "indoor", "campus"),
@@ -142,7 +150,8 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
     for network, weights in (("initial", None), ("shipped", shipped)):
         for threads in args.threads:
             torch.set_num_threads(threads)
-            t = interleaved(batch, weights, args.repeats, args.mpc_batched, args.mpc_compile)
+            t = interleaved(batch, weights, args.repeats, args.mpc_batched, args.mpc_compile,
+                            args.mpc_open_loop)
             n = len(batch["goal_B"])
             row = {"network": network, "threads": threads, "batch": n,
                    "iplanner_step_ms": 1e3 * t["iplanner"], "ikap_step_ms": 1e3 * t["ikap"],
@@ -158,6 +167,10 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
                         "ikap_batched_lower_level_forward_ms": 1e3 * t["ikap_batched_lower"],
                         "batched_ratio": t["ikap_batched"] / t["iplanner"],
                         "batched_slowdown": t["ikap_batched"] / t["ikap"]}
+            if args.mpc_open_loop:
+                row |= {"ikap_open_loop_step_ms": 1e3 * t["ikap_open_loop"],
+                        "ikap_open_loop_lower_level_forward_ms": 1e3 * t["ikap_open_loop_lower"],
+                        "open_loop_ratio": t["ikap_open_loop"] / t["iplanner"]}
             if args.mpc_compile:
                 row |= {"ikap_compiled_step_ms": 1e3 * t["ikap_compiled"],
                         "ikap_compiled_lower_level_forward_ms": 1e3 * t["ikap_compiled_lower"],
@@ -175,6 +188,9 @@ def _time_rows(batch: dict, shipped: dict, args) -> list[dict]:
                      f"ms {row['ikap_batched_lower_level_forward_ms']:.1f}, ratio "
                      f"{row['batched_ratio']:.2f}, {row['batched_slowdown']:.2f}x slower"
                      if "ikap_batched" in t else "")
+                  + (f" | open-loop MPC search: ikap ms {row['ikap_open_loop_step_ms']:.1f}, "
+                     f"MPC+cost ms {row['ikap_open_loop_lower_level_forward_ms']:.1f}, ratio "
+                     f"{row['open_loop_ratio']:.2f}" if args.mpc_open_loop else "")
                   + (f" | compiled MPC: ikap ms {row['ikap_compiled_step_ms']:.1f}, MPC+cost ms "
                      f"{row['ikap_compiled_lower_level_forward_ms']:.1f}, ratio "
                      f"{row['compiled_ratio']:.2f}, {row['compiled_speedup']:.2f}x faster"

@@ -28,6 +28,7 @@ import math
 import os
 from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 
 from ikap_drake._compiled_kinematics import _saturate_derivatives, compiled, wrap
@@ -118,27 +119,35 @@ def _twist_only(kind: int, parameters: np.ndarray, u0: float, u1: float):
     return v, v * math.tan(_saturate_derivatives(u1, max_steering)[0]) / wheelbase
 
 
+@numba.njit(cache=True, nogil=True, inline="always")  # (called, the solves measured 1.1x slower)
+def _advance(kind: int, parameters: np.ndarray, u0: float, u1: float, dt: float,
+             X: np.ndarray, t: int, cos: float, sin: float):
+    """Writes X[t + 1] (3,), the step of the input (u0, u1) from X[t], whose
+    heading has the cosine ``cos`` and sine ``sin``; returns those of
+    X[t + 1], the heading turned by the step's angle (a rotation, not two
+    more transcendental calls per step: the line search's hot loop)."""
+    v, omega = _twist_only(kind, parameters, u0, u1)
+    phi = omega * dt
+    half = 0.5 * phi
+    sin_half, cos_half = math.sin(half), math.cos(half)
+    sinc_half = 1.0 if half == 0 else sin_half / half
+    a, b = v * dt * sinc_half * cos_half, v * dt * sin_half * sinc_half
+    X[t + 1, 0] = X[t, 0] + (cos * a - sin * b)
+    X[t + 1, 1] = X[t, 1] + (sin * a + cos * b)
+    X[t + 1, 2] = X[t, 2] + phi
+    # (cos, sin) of the heading turned by phi = 2 half
+    cos_phi, sin_phi = 1 - 2 * sin_half * sin_half, 2 * sin_half * cos_half
+    return cos * cos_phi - sin * sin_phi, sin * cos_phi + cos * sin_phi
+
+
 @compiled
 def _rollout(kind: int, parameters: np.ndarray, x_init: np.ndarray, u: np.ndarray,
              dt: float, X: np.ndarray):
-    """Writes the rollout X (T+1, 3) of inputs u (T, 2) from x_init (3,); the
-    heading's cosine and sine turn by each step's angle (a rotation, not two
-    more transcendental calls per step: the line search's hot loop)."""
+    """Writes the rollout X (T+1, 3) of inputs u (T, 2) from x_init (3,)."""
     X[0] = x_init
     cos, sin = math.cos(x_init[2]), math.sin(x_init[2])
     for t in range(u.shape[0]):
-        v, omega = _twist_only(kind, parameters, u[t, 0], u[t, 1])
-        phi = omega * dt
-        half = 0.5 * phi
-        sin_half, cos_half = math.sin(half), math.cos(half)
-        sinc_half = 1.0 if half == 0 else sin_half / half
-        a, b = v * dt * sinc_half * cos_half, v * dt * sin_half * sinc_half
-        X[t + 1, 0] = X[t, 0] + (cos * a - sin * b)
-        X[t + 1, 1] = X[t, 1] + (sin * a + cos * b)
-        X[t + 1, 2] = X[t, 2] + phi
-        # (cos, sin) of the heading turned by phi = 2 half
-        cos_phi, sin_phi = 1 - 2 * sin_half * sin_half, 2 * sin_half * cos_half
-        cos, sin = cos * cos_phi - sin * sin_phi, sin * cos_phi + cos * sin_phi
+        cos, sin = _advance(kind, parameters, u[t, 0], u[t, 1], dt, X, t, cos, sin)
 
 
 @compiled
@@ -190,18 +199,8 @@ def _closed_loop_rollout(kind: int, parameters: np.ndarray, x_init: np.ndarray,
         for i in range(2):
             candidate[t, i] = u[t, i] + a * du[t, i] + gains[t, i, 0] * deviation[0] \
                 + gains[t, i, 1] * deviation[1] + gains[t, i, 2] * deviation[2]
-        v, omega = _twist_only(kind, parameters, candidate[t, 0], candidate[t, 1])
-        phi = omega * dt
-        half = 0.5 * phi
-        sin_half, cos_half = math.sin(half), math.cos(half)
-        sinc_half = 1.0 if half == 0 else sin_half / half
-        a_step, b_step = v * dt * sinc_half * cos_half, v * dt * sin_half * sinc_half
-        candidate_X[t + 1, 0] = candidate_X[t, 0] + (cos * a_step - sin * b_step)
-        candidate_X[t + 1, 1] = candidate_X[t, 1] + (sin * a_step + cos * b_step)
-        candidate_X[t + 1, 2] = candidate_X[t, 2] + phi
-        # (cos, sin) of the heading turned by phi, as in _rollout
-        cos_phi, sin_phi = 1 - 2 * sin_half * sin_half, 2 * sin_half * cos_half
-        cos, sin = cos * cos_phi - sin * sin_phi, sin * cos_phi + cos * sin_phi
+        cos, sin = _advance(kind, parameters, candidate[t, 0], candidate[t, 1], dt,
+                            candidate_X, t, cos, sin)
 
 
 @compiled

@@ -106,8 +106,9 @@ def test_benchmark_takes_the_newton_solve_option():
 
 @pytest.mark.parametrize("line_search", ["open-loop", "closed-loop"])
 def test_solver_converges_on_the_hostile_set(line_search):
-    """float32, cap 20, this set: measured 100 % converged with a mean of 7.4
-    accepted steps (closed-loop), 96.9 % with 8.6 (open-loop, the default)."""
+    """float32, cap 20, this set, from the arcs: measured 100 % converged with
+    a mean of 7.1 accepted steps (closed-loop), 96.9 % with 8.3 (open-loop,
+    the default)."""
     references, _ = hostile_references(64, 25, DT, RADIUS)
     mpc = TrackingMPC(DubinsCar(turning_radius=RADIUS), DT, line_search=line_search)
     with torch.no_grad():

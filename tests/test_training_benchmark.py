@@ -8,9 +8,10 @@ from pathlib import Path
 BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "training.py"
 
 
-def test_benchmark_times_both_mpc_thread_settings_and_the_compiled_mpc_under_load():
+def test_benchmark_times_both_mpc_thread_settings_and_the_mpc_variants_under_load():
     result = subprocess.run([sys.executable, str(BENCHMARK), "--batch", "8", "--threads", "1",
-                             "--repeats", "1", "--load", "1", "--mpc-compile"],
+                             "--repeats", "1", "--load", "1", "--mpc-compile",
+                             "--mpc-open-loop"],
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr
     lines = result.stdout.strip().splitlines()
@@ -29,3 +30,5 @@ def test_benchmark_times_both_mpc_thread_settings_and_the_compiled_mpc_under_loa
         assert row["compiled_speedup"] == row["ikap_batched_step_ms"] \
             / row["ikap_compiled_step_ms"]
         assert row["batched_slowdown"] == row["ikap_batched_step_ms"] / row["ikap_step_ms"]
+        assert 0 < row["ikap_open_loop_lower_level_forward_ms"] < row["ikap_open_loop_step_ms"]
+        assert row["open_loop_ratio"] == row["ikap_open_loop_step_ms"] / row["iplanner_step_ms"]
