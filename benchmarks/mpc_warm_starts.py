@@ -3,10 +3,10 @@
 For each candidate first iterate it solves the hostile set
 (:func:`ikap_drake.hostile.hostile_references`, B = 64, T = 25, float64,
 ``TrackingMPC(solver="compiled")`` with the ``--line-search``, default
-open-loop) for each ``--seeds`` seed, and reports the fraction of samples converged within the cap, the mean
-iterations (all and per kind), and the quality of the optimum reached: the
-total cost over the samples that it and the default start both converge,
-over the default's. Fewer iterations into worse local optima is no gain.
+open-loop) for each ``--seeds`` seed, and reports the fraction of samples
+converged within the cap, the mean iterations (all and per kind), and the
+quality of the optimum reached: the total cost over the samples that it and
+the default start both converge, over the default's. Fewer iterations into worse local optima is no gain.
 
 Candidates:
 

@@ -119,7 +119,8 @@ def _twist_only(kind: int, parameters: np.ndarray, u0: float, u1: float):
     return v, v * math.tan(_saturate_derivatives(u1, max_steering)[0]) / wheelbase
 
 
-@numba.njit(cache=True, nogil=True, inline="always")  # (called, the solves measured 1.1x slower)
+# inlined: as a call per step the open-loop solve measured 1.1x slower
+@numba.njit(cache=True, nogil=True, inline="always")
 def _advance(kind: int, parameters: np.ndarray, u0: float, u1: float, dt: float,
              X: np.ndarray, t: int, cos: float, sin: float):
     """Writes X[t + 1] (3,), the step of the input (u0, u1) from X[t], whose
@@ -480,7 +481,8 @@ def _reference_start(kind: int, parameters: np.ndarray, reference: np.ndarray,
 
 @compiled
 def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
-                  x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float, newton: bool, max_iterations: int,
+                  x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float,
+                  newton: bool, max_iterations: int,
                   tolerance: float, rounding: float, damping_converged: float,
                   damping_max: float, steps: np.ndarray, closed_loop: bool, accept: float,
                   start_steps: np.ndarray, need_gradient: bool, X: np.ndarray,
@@ -564,7 +566,8 @@ def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
 
 @compiled
 def _solve_samples(kind: int, parameters: np.ndarray, reference: np.ndarray,
-                   x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float, newton: bool, max_iterations: int,
+                   x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float,
+                  newton: bool, max_iterations: int,
                    tolerance: float, rounding: float, damping_converged: float,
                    damping_max: float, steps: np.ndarray, closed_loop: bool, accept: float,
                    start_steps: np.ndarray, need_gradient: bool, outputs, start: int,
@@ -594,7 +597,8 @@ def solve(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
           u: np.ndarray, Q: np.ndarray, Q_terminal: np.ndarray, R: np.ndarray, dt: float,
           newton: bool, max_iterations: int, tolerance: float, rounding: float,
           damping_converged: float, damping_max: float, steps: np.ndarray,
-          closed_loop: bool, accept: float, start_steps: np.ndarray, need_gradient: bool, threads: int = 1):
+          closed_loop: bool, accept: float, start_steps: np.ndarray, need_gradient: bool,
+          threads: int = 1):
     """Solves each sample (float64 arrays); ``u`` (B, T, 2) holds the initial
     inputs and is overwritten with the solution. With ``threads`` > 1 the
     batch is cut into that many contiguous parts, solved on as many threads

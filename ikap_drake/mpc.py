@@ -52,11 +52,11 @@ Three solvers share that problem:
   the reference states (:meth:`TrackingMPC._reference_lqr`). On the hostile
   references of :mod:`ikap_drake.hostile`, both together converge on more
   samples in fewer iterations to lower optima (B = 64, T = 25, float32,
-  seeds 1-4: 100 % converged with a mean of 5.7-6.0 iterations and 9-20 %
+  seeds 1-4: 100 % converged with a mean of 5.7-6.0 iterations and 6-20 %
   less cost in all, against 94-100 % with 7.9-9.2); with the compiled
-  solver a solve takes about as long as the open-loop search's, with the
-  torch solver about 2x longer (its closed-loop rollouts step through time
-  one tensor operation at a time). Training uses them; the class defaults
+  solver a solve is 1.1-1.2x faster than the open-loop search's from the
+  arcs, with the torch solver about 2x slower (its closed-loop rollouts step
+  through time one tensor operation at a time). Training uses them; the class defaults
   stay open-loop from the arcs. A step whose
   predicted decrease is below the cost's rounding is taken at full length.
   ``hessian="gauss-newton"`` drops the curvature term everywhere: that is the

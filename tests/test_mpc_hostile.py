@@ -78,7 +78,8 @@ def test_benchmark_runs_on_the_hostile_set_and_ends_with_json():
     (row,) = summary["rows"]
     assert (row["set"], row["batch"], row["horizon"]) == ("hostile", 4, 5)
     assert 0 <= row["converged"] <= 1 and row["mean_iterations"] <= row["max_iterations"]
-    assert row["over_arithmetic_floor"] == pytest.approx(row["ours_ms"] / row["arithmetic_floor_ms"])
+    assert row["over_arithmetic_floor"] \
+        == pytest.approx(row["ours_ms"] / row["arithmetic_floor_ms"])
     assert row["arithmetic_floor_ms"] > 0
 
 
@@ -113,7 +114,8 @@ def test_solver_converges_on_the_hostile_set(line_search):
     mpc = TrackingMPC(DubinsCar(turning_radius=RADIUS), DT, line_search=line_search)
     with torch.no_grad():
         solution = mpc(references)
-    assert solution.converged.float().mean() >= {"open-loop": 0.95, "closed-loop": 0.99}[line_search]
+    assert solution.converged.float().mean() \
+        >= {"open-loop": 0.95, "closed-loop": 0.99}[line_search]
     assert solution.iterations.float().mean() <= {"open-loop": 9, "closed-loop": 8}[line_search]
 
 
