@@ -190,16 +190,16 @@ def _closed_loop_rollout(kind: int, parameters: np.ndarray, x_init: np.ndarray,
     three columns of ``gains`` (T, 2, >= 3); with ``wrap_deviation`` the
     deviation's heading is wrapped."""
     candidate_X[0] = x_init
-    deviation = np.empty(3)
     cos, sin = math.cos(x_init[2]), math.sin(x_init[2])
     for t in range(u.shape[0]):
-        for i in range(3):
-            deviation[i] = candidate_X[t, i] - X[t, i] - a * dX[t, i]
+        d_x = candidate_X[t, 0] - X[t, 0] - a * dX[t, 0]
+        d_y = candidate_X[t, 1] - X[t, 1] - a * dX[t, 1]
+        d_yaw = candidate_X[t, 2] - X[t, 2] - a * dX[t, 2]
         if wrap_deviation:
-            deviation[2] = wrap(deviation[2])
+            d_yaw = wrap(d_yaw)
         for i in range(2):
-            candidate[t, i] = u[t, i] + a * du[t, i] + gains[t, i, 0] * deviation[0] \
-                + gains[t, i, 1] * deviation[1] + gains[t, i, 2] * deviation[2]
+            candidate[t, i] = u[t, i] + a * du[t, i] + gains[t, i, 0] * d_x \
+                + gains[t, i, 1] * d_y + gains[t, i, 2] * d_yaw
         cos, sin = _advance(kind, parameters, candidate[t, 0], candidate[t, 1], dt,
                             candidate_X, t, cos, sin)
 
@@ -482,15 +482,15 @@ def _reference_start(kind: int, parameters: np.ndarray, reference: np.ndarray,
 @compiled
 def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
                   x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float,
-                  newton: bool, max_iterations: int,
-                  tolerance: float, rounding: float, damping_converged: float,
-                  damping_max: float, steps: np.ndarray, closed_loop: bool, accept: float,
-                  start_steps: np.ndarray, need_gradient: bool, X: np.ndarray,
-                  A: np.ndarray, B: np.ndarray, gains: np.ndarray, inverses: np.ndarray):
-    """One sample of :func:`solve`: overwrites u (T, 2) with the solution,
-    writes its rollout X (T+1, 3) and, with ``need_gradient``, the undamped
-    step's A, B, gains and inverses there; returns (cost, converged,
-    iterations)."""
+                  settings, X: np.ndarray, A: np.ndarray, B: np.ndarray, gains: np.ndarray,
+                  inverses: np.ndarray):
+    """One sample of :func:`solve` (``settings``: its solver arguments from
+    ``newton`` to ``need_gradient``, in order): overwrites u (T, 2) with the
+    solution, writes its rollout X (T+1, 3) and, with ``need_gradient``, the
+    undamped step's A, B, gains and inverses there; returns (cost,
+    converged, iterations)."""
+    newton, max_iterations, tolerance, rounding, damping_converged, damping_max, steps, \
+        closed_loop, accept, start_steps, need_gradient = settings
     T = u.shape[0]
     du, candidate, best_u = np.empty((T, 2)), np.empty((T, 2)), np.empty((T, 2))
     full_u, feedback = np.empty((T, 2)), np.empty((T, 2, 3))
@@ -567,19 +567,13 @@ def _solve_sample(kind: int, parameters: np.ndarray, reference: np.ndarray,
 @compiled
 def _solve_samples(kind: int, parameters: np.ndarray, reference: np.ndarray,
                    x_init: np.ndarray, u: np.ndarray, Q: np.ndarray, R: np.ndarray, dt: float,
-                  newton: bool, max_iterations: int,
-                   tolerance: float, rounding: float, damping_converged: float,
-                   damping_max: float, steps: np.ndarray, closed_loop: bool, accept: float,
-                   start_steps: np.ndarray, need_gradient: bool, outputs, start: int,
-                   stop: int):
+                   settings, outputs, start: int, stop: int):
     """:func:`_solve_sample` for the samples start..stop-1, into ``outputs``."""
     states, costs, converged, iterations, A, B, gains, inverses = outputs
     for n in range(start, stop):
         costs[n], converged[n], iterations[n] = _solve_sample(
-            kind, parameters, reference[n], x_init[n], u[n], Q, R, dt, newton,
-            max_iterations, tolerance, rounding, damping_converged, damping_max, steps,
-            closed_loop, accept, start_steps, need_gradient, states[n], A[n], B[n], gains[n],
-            inverses[n])
+            kind, parameters, reference[n], x_init[n], u[n], Q, R, dt, settings, states[n],
+            A[n], B[n], gains[n], inverses[n])
 
 
 _pool: tuple[int, int, ThreadPoolExecutor] | None = None  # (pid, workers, pool)
@@ -635,9 +629,9 @@ def solve(kind: int, parameters: np.ndarray, reference: np.ndarray, x_init: np.n
                np.empty((batch, T, 2, 2)))
     weights = np.ascontiguousarray(np.concatenate((np.broadcast_to(Q, (T, 3, 3)),
                                                    Q_terminal[None])))  # Q_t, t = 0..T
-    arguments = (kind, parameters, reference, x_init, u, weights, R, dt, newton,
-                 max_iterations, tolerance, rounding, damping_converged, damping_max, steps,
-                 closed_loop, accept, start_steps, need_gradient, outputs)
+    settings = (newton, max_iterations, tolerance, rounding, damping_converged, damping_max,
+                steps, closed_loop, accept, start_steps, need_gradient)
+    arguments = (kind, parameters, reference, x_init, u, weights, R, dt, settings, outputs)
     workers = max(1, min(threads, batch))
     if workers == 1:
         _solve_samples(*arguments, 0, batch)
