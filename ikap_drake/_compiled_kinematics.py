@@ -21,7 +21,8 @@ import torch
 from ikap_drake.kinematics import (_EPSILON_SPEED, _SERIES_THRESHOLD, DubinsCar,
                                    KinematicBicycle, VehicleModel, _trusted)
 
-__all__ = ["compiled", "rollout", "rollout_jacobian", "twists", "wrap"]
+__all__ = ["BICYCLE", "DUBINS", "compiled", "compiled_model", "model_twists", "rollout",
+           "rollout_jacobian", "twists", "wrap"]
 
 compiled = numba.njit(cache=True, nogil=True)
 """numba's ``njit``, cached on disk."""
@@ -94,16 +95,41 @@ def _bicycle_twists(u: np.ndarray, wheelbase: float, max_steering: float, max_sp
     return v, omega, J
 
 
+DUBINS, BICYCLE = 0, 1
+"""The ``kind`` of the models the compiled code knows (:func:`compiled_model`)."""
+
+
+def compiled_model(model: VehicleModel) -> tuple[int, np.ndarray] | None:
+    """``(kind, parameters)`` of a model the compiled code knows: DUBINS with
+    (turning radius, speed limit, 0) or BICYCLE with (wheelbase, steering
+    limit, speed limit), 0 standing for None (float64 (3,)); None for any
+    other model (subclasses included: they may change the formulas)."""
+    if type(model) is DubinsCar:
+        kind, parameters = DUBINS, (model.turning_radius, model.max_speed, 0.0)
+    elif type(model) is KinematicBicycle:
+        kind, parameters = BICYCLE, (model.wheelbase, model.max_steering, model.max_speed)
+    else:
+        return None
+    return kind, np.array([value or 0.0 for value in parameters], dtype=np.float64)
+
+
+@compiled
+def model_twists(kind: int, parameters: np.ndarray, u: np.ndarray):
+    """v, omega (N,) and J (N, 2, 2) of inputs u (N, 2) for a
+    :func:`compiled_model` description."""
+    if kind == DUBINS:
+        return _dubins_twists(u, parameters[0], parameters[1])
+    return _bicycle_twists(u, parameters[0], parameters[1], parameters[2])
+
+
 def twists(model: VehicleModel, u: np.ndarray):
     """Body twists v, omega (...) and their input Jacobians J (..., 2, 2) of
     inputs u (..., 2) (float64), compiled for the Dubins car and the
     bicycle, by the model's torch code otherwise."""
     flat = np.ascontiguousarray(u, dtype=np.float64).reshape(-1, 2)
-    if type(model) is DubinsCar:
-        v, omega, J = _dubins_twists(flat, model.turning_radius or 0.0, model.max_speed or 0.0)
-    elif type(model) is KinematicBicycle:
-        v, omega, J = _bicycle_twists(flat, model.wheelbase, model.max_steering,
-                                      model.max_speed or 0.0)
+    description = compiled_model(model)
+    if description is not None:
+        v, omega, J = model_twists(*description, flat)
     else:
         with _trusted(), torch.inference_mode():
             v, omega, J = (x.numpy() for x in model.twist_and_jacobian(torch.from_numpy(flat)))

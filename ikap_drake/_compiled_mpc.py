@@ -31,12 +31,11 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-from ikap_drake._compiled_kinematics import _saturate_derivatives, compiled, wrap
+from ikap_drake._compiled_kinematics import (BICYCLE, DUBINS, _saturate_derivatives, compiled,
+                                             wrap)
 from ikap_drake.kinematics import _EPSILON_SPEED, _SERIES_THRESHOLD
 
 __all__ = ["BICYCLE", "DUBINS", "solve"]
-
-DUBINS, BICYCLE = 0, 1
 
 
 @compiled

@@ -114,8 +114,8 @@ import pypose as pp
 import torch
 
 from ikap_drake import _compiled_mpc
-from ikap_drake.kinematics import (_DTYPES, _MAX_VALUE, DubinsCar, KinematicBicycle,
-                                   VehicleModel, _trusted, wrap_angle)
+from ikap_drake._compiled_kinematics import compiled_model
+from ikap_drake.kinematics import _DTYPES, _MAX_VALUE, VehicleModel, _trusted, wrap_angle
 
 __all__ = [
     "MpcSolution",
@@ -150,8 +150,6 @@ _DAMPING_CONVERGED = 1e-3
 # recursion's 2T small ones (benchmarks/mpc_newton_solve.py)
 _RICCATI_MIN_WORK = 4e5
 _DAMPING_MAX = 1e3
-# The models solver="compiled" knows.
-_COMPILED_MODELS = (DubinsCar, KinematicBicycle)
 # The largest |value| of a reference or initial pose (meters, radians): a
 # robot-frame reference 1,000 km away is no plan, and beyond this bound the
 # float32 cost and its curvature would overflow.
@@ -433,7 +431,7 @@ class TrackingMPC(torch.nn.Module):
         if warm_start not in ("arcs", "reference-lqr"):
             raise ValueError(f"TrackingMPC: warm_start must be 'arcs' or 'reference-lqr', "
                              f"got {warm_start!r}")
-        if solver == "compiled" and type(model) not in _COMPILED_MODELS:
+        if solver == "compiled" and compiled_model(model) is None:
             raise ValueError(f"TrackingMPC: solver='compiled' solves DubinsCar and "
                              f"KinematicBicycle, got {type(model).__name__}")
         if not isinstance(compile, bool):
@@ -732,19 +730,14 @@ class TrackingMPC(torch.nn.Module):
         """:meth:`_newton` with Riccati steps (from :meth:`_reference_start`
         with ``start``), by :func:`ikap_drake._compiled_mpc.solve` in float64."""
         B, T = u.shape[:2]
-        model = self.model
-        if type(model) is DubinsCar:
-            kind, parameters = _compiled_mpc.DUBINS, (model.turning_radius, model.max_speed, 0)
-        else:
-            kind, parameters = _compiled_mpc.BICYCLE, (model.wheelbase, model.max_steering,
-                                                       model.max_speed)
+        kind, parameters = compiled_model(self.model)
 
         def array(tensor):
             return np.ascontiguousarray(tensor.detach().cpu().numpy(), dtype=np.float64)
 
         u_solved = array(u)
         states, cost, converged, iterations, *record = _compiled_mpc.solve(
-            kind, np.array([value or 0.0 for value in parameters], dtype=np.float64),
+            kind, parameters,
             array(reference), array(x_init), u_solved, array(self.Q), array(self.Q_terminal),
             array(self.R), self.dt, self.hessian == "newton", self.max_iterations,
             self.tolerance, _COST_ROUNDING * torch.finfo(reference.dtype).eps,

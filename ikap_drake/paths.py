@@ -14,8 +14,8 @@ the same time-parameterised path:
 linear in x, y and (unwrapped) yaw between poses and held at the ends.
 
 :func:`project_onto_path` finds the closest point of a polyline and
-:func:`point_at_arc_length` the point at a distance along it. Plain numpy,
-without Drake.
+:func:`point_at_arc_length` the point at a distance along it. Numpy (and
+one compiled loop, :func:`sample_poses`), without Drake.
 """
 
 from __future__ import annotations
@@ -26,7 +26,27 @@ from functools import cached_property
 
 import numpy as np
 
-__all__ = ["PathProjection", "ReferencePath", "point_at_arc_length", "project_onto_path"]
+from ikap_drake._compiled_kinematics import compiled
+
+__all__ = ["PathProjection", "ReferencePath", "point_at_arc_length", "project_onto_path",
+           "sample_poses"]
+
+
+@compiled
+def sample_poses(X_WP: np.ndarray, start_time: float, dt: float,
+                 times: np.ndarray) -> np.ndarray:
+    """:meth:`ReferencePath.sample` (K, 3) of the poses X_WP (N >= 1, 3) at
+    finite times (K,), in one compiled loop."""
+    N = X_WP.shape[0]
+    X = np.empty((times.shape[0], 3))
+    for k in range(times.shape[0]):
+        s = min(max((times[k] - start_time) / dt, 0.0), N - 1)
+        i = min(int(math.floor(s)), max(N - 2, 0))
+        a = s - i
+        j = min(i + 1, N - 1)
+        for c in range(3):
+            X[k, c] = (1 - a) * X_WP[i, c] + a * X_WP[j, c]
+    return X
 
 
 @dataclass(frozen=True, eq=False)
@@ -83,11 +103,11 @@ class ReferencePath:
         if self.is_empty:
             raise ValueError("ReferencePath.sample: the path is empty")
         times = np.asarray(times, dtype=np.float64)
-        s = np.clip((times - self.start_time) / self.dt, 0.0, self.num_poses - 1)
-        i = np.minimum(np.floor(s).astype(np.int64), max(self.num_poses - 2, 0))
-        a = (s - i)[..., None]
-        j = np.minimum(i + 1, self.num_poses - 1)
-        return (1 - a) * self.X_WP[i] + a * self.X_WP[j]
+        if not np.isfinite(times).all():
+            raise ValueError(f"ReferencePath.sample: times must be finite seconds, got "
+                             f"{times[~np.isfinite(times)].ravel()[0]}")
+        return sample_poses(self.X_WP, self.start_time, self.dt,
+                            times.ravel()).reshape(times.shape + (3,))
 
     def __copy__(self):
         return self

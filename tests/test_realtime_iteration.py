@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 import torch
 
-from ikap_drake._compiled_kinematics import rollout, rollout_jacobian, twists
+from ikap_drake._compiled_kinematics import (BICYCLE, DUBINS, compiled_model, rollout,
+                                             rollout_jacobian, twists)
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.systems import MpcTracker, MpcTrackerConfig, ReferencePath, relative_poses
-from ikap_drake.systems._realtime_iteration import GaussNewtonStep
+from ikap_drake.systems._realtime_iteration import (GaussNewtonStep, reference_in_body,
+                                                    shifted_inputs)
 
 T, DT = 15, 0.1
 MODELS = {"bicycle": KinematicBicycle.from_turning_radius(1.46, max_speed=1.5),
@@ -53,6 +55,62 @@ def test_step_equals_the_torch_gauss_newton_iteration(name):
 
 class _OtherModel(DubinsCar):
     """A model the compiled twists do not know: its own torch code serves."""
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_one_compiled_call_equals_the_step_in_parts_bit_for_bit(name):
+    """The step in one compiled call (the Dubins car and the bicycle) gives
+    the very floats of the step in parts (compiled pieces and numpy glue,
+    the path of any other model): steps taken, refused and below the
+    tolerance alike."""
+    model, rng = MODELS[name], np.random.default_rng(4)
+    mpc = TrackingMPC(model, DT)
+    whole, parts = step_for(model, mpc), step_for(model, mpc)
+    parts._compiled_model = None
+    problems = [random_problem(rng) for _ in range(40)]
+    reference, u = problems[0]
+    for _ in range(30):  # near the optimum: steps below the tolerance
+        u = parts(reference, u)
+    problems.append((reference, u))
+    outcomes = set()
+    for reference, u in problems:
+        expected = parts(reference, u)
+        np.testing.assert_array_equal(whole(reference, u), expected)
+        outcomes.add(np.array_equal(expected, u))
+    assert outcomes == {True, False}
+
+
+def test_compiled_model_describes_the_two_models_only():
+    kind, parameters = compiled_model(DubinsCar(turning_radius=1.5))
+    assert kind == DUBINS and parameters.tolist() == [1.5, 0.0, 0.0]
+    kind, parameters = compiled_model(KinematicBicycle(0.4, 0.5, max_speed=2.0))
+    assert kind == BICYCLE and parameters.tolist() == [0.4, 0.5, 2.0]
+    assert compiled_model(_OtherModel(turning_radius=1.0)) is None
+
+
+@pytest.mark.parametrize("num_poses", [1, 2, 26])
+def test_reference_in_body_equals_sampling_then_relative_poses(num_poses):
+    """The tracker's compiled reference equals ReferencePath.sample followed
+    by relative_poses bit for bit, before, inside and after the path."""
+    rng = np.random.default_rng(num_poses)
+    for _ in range(50):
+        X_WP = np.cumsum(rng.normal(0, 1, (num_poses, 3)), axis=0)
+        path = ReferencePath(X_WP, rng.uniform(-1, 5), rng.uniform(0.05, 0.3))
+        times = path.start_time + rng.uniform(-1, 3) + np.arange(T + 1) * DT
+        X_WB = rng.normal(0, 3, 3)
+        np.testing.assert_array_equal(
+            reference_in_body(path.X_WP, path.start_time, path.dt, times, X_WB),
+            relative_poses(X_WB, path.sample(times)))
+
+
+def test_shifted_inputs_equal_np_interp():
+    rng = np.random.default_rng(5)
+    knots = np.arange(T)
+    for shift in [0.0, 0.2, 1.0, 2.7, T + 3.0, *rng.uniform(0, 3, 20)]:
+        inputs = rng.normal(0, 1, (T, 2))
+        expected = np.stack([np.interp(knots + shift, knots, inputs[:, i]) for i in range(2)],
+                            -1)
+        np.testing.assert_array_equal(shifted_inputs(inputs, shift), expected)
 
 
 @pytest.mark.parametrize("model", [*MODELS.values(), KinematicBicycle(0.4, 0.5),

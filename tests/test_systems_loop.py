@@ -75,6 +75,19 @@ def test_reference_path_samples_interpolates_and_holds():
         ReferencePath([[0, 0, 0]], dt=0.0)
     with pytest.raises(ValueError, match="empty"):
         ReferencePath.empty().sample(0.0)
+    with pytest.raises(ValueError, match="finite seconds, got nan"):
+        path.sample([2.0, math.nan])
+
+
+def test_reference_path_sample_equals_np_interp_per_coordinate_in_any_shape():
+    rng = np.random.default_rng(0)
+    for num_poses in (1, 2, 26):
+        path = ReferencePath(np.cumsum(rng.normal(0, 1, (num_poses, 3)), 0), 1.5, 0.1)
+        times = rng.uniform(0.0, 5.0, (4, 7))
+        expected = np.stack([np.interp(times, path.times(), path.X_WP[:, c])
+                             for c in range(3)], -1)
+        np.testing.assert_allclose(path.sample(times), expected, rtol=0, atol=1e-12)
+        assert path.sample(2.0).shape == (3,)
 
 
 def test_projection_onto_polyline_hand_cases():
@@ -147,6 +160,26 @@ def test_plant_twist_is_the_models(plant):
         got = plant.twist(u)
         assert got == pytest.approx((v, omega), rel=1e-14, abs=1e-300)
         assert math.copysign(1.0, got[0]) == math.copysign(1.0, v)
+
+
+@pytest.mark.parametrize("make", [lambda: DubinsPlant(R_MIN, max_speed=1.5),
+                                  lambda: BicyclePlant.from_turning_radius(R_MIN)],
+                         ids=["dubins", "bicycle"])
+def test_plant_rates_in_one_compiled_call_equal_the_python_expressions(make):
+    """The compiled pose rates of the two models are the floats of the
+    twist-then-trigonometry path that serves any other model."""
+    compiled, generic = make(), make()
+    generic._compiled_model = None
+    rng = np.random.default_rng(2)
+    contexts = [plant.CreateDefaultContext() for plant in (compiled, generic)]
+    for _ in range(50):
+        X, u = rng.normal(size=3) * 3, rng.normal(size=2) * 2
+        rates = []
+        for plant, context in zip((compiled, generic), contexts):
+            plant.set_pose(context, X)
+            plant.get_actuation_input_port().FixValue(context, u)
+            rates.append(plant.EvalTimeDerivatives(context).CopyToVector())
+        np.testing.assert_array_equal(*rates)
 
 
 def test_plant_integrates_the_exact_arc():

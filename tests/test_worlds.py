@@ -109,6 +109,13 @@ def test_esdf_distance_is_bilinear_and_clamps_at_the_border():
     np.testing.assert_allclose(esdf.distance(points), expected, atol=1e-5)
     far = np.array([[100.0, -100.0]])
     np.testing.assert_allclose(esdf.distance(far), esdf.values[0, -1], atol=1e-6)
+    # Any leading shape; one point gives a scalar.
+    assert esdf.distance(points.reshape(10, 20, 2)).shape == (10, 20)
+    assert esdf.distance(points[0]).shape == ()
+    with pytest.raises(ValueError, match="finite"):
+        esdf.distance([2.0, math.nan])
+    with pytest.raises(ValueError, match=r"\(\.\.\., 2\).*\(3,\)"):
+        esdf.distance([1.0, 2.0, 3.0])
 
 
 def _cylinder_points(centre, rng, shape):

@@ -32,8 +32,9 @@ from ikap_drake.configs import Config
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.paths import ReferencePath, point_at_arc_length, project_onto_path
-from ikap_drake.poses import relative, wrap
-from ikap_drake.systems._realtime_iteration import GaussNewtonStep
+from ikap_drake.poses import wrap
+from ikap_drake.systems._realtime_iteration import (GaussNewtonStep, reference_in_body,
+                                                    shifted_inputs)
 from ikap_drake.systems._timing import WallTimer
 
 __all__ = ["MpcTracker", "MpcTrackerConfig", "PidTracker", "PidTrackerConfig"]
@@ -260,8 +261,8 @@ class MpcTracker(_Tracker):
 
     Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
     solution, shifted by the elapsed time (linear interpolation, last input
-    held), warm-starts ``iterations_per_step`` Gauss-Newton steps (numpy,
-    one sample) or Newton steps (:class:`~ikap_drake.mpc.TrackingMPC`), each
+    held), warm-starts ``iterations_per_step`` Gauss-Newton steps (compiled,
+    one sample: :mod:`~ikap_drake.systems._realtime_iteration`) or Newton steps (:class:`~ikap_drake.mpc.TrackingMPC`), each
     with its line search, so the cost never rises. The iterates converge over consecutive updates while
     the reference moves slowly, and their fixed point is the MPC's optimum.
     The first update of an episode (and any whose inputs are not finite)
@@ -296,18 +297,15 @@ class MpcTracker(_Tracker):
             model, config.dt, self.mpc.Q.numpy(), self.mpc.R.numpy(),
             self.mpc.Q_terminal.numpy(), T, config.tolerance)
         self._steps = np.arange(T + 1) * config.dt
-        self._knots = np.arange(T)
         self.cold_solves = 0
 
     def _control(self, time, X_WB, reference, memory):
         T = self.config.horizon
-        X_BP = relative(X_WB, reference.sample(time + self._steps))
+        X_BP = reference_in_body(reference.X_WP, reference.start_time, reference.dt,
+                                 time + self._steps, X_WB)
         inputs = None
         if not math.isnan(memory[0]):
-            previous = memory[1:].reshape(T, 2)
-            shifted = self._knots + (time - memory[0]) / self.config.dt
-            inputs = np.stack([np.interp(shifted, self._knots, previous[:, i])
-                               for i in range(2)], axis=-1)
+            inputs = shifted_inputs(memory[1:].reshape(T, 2), (time - memory[0]) / self.config.dt)
             inputs = self._warm_step(X_BP, inputs)
             if not np.isfinite(inputs).all():
                 inputs = None

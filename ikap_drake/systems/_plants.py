@@ -19,8 +19,9 @@ is :math:`\delta_{\max}\tanh(u_\delta/\delta_{\max})`, so
 curves tighter than :math:`R_{\min}`.
 
 The plant evaluates the twist with the compiled formulas of
-:mod:`~ikap_drake._compiled_kinematics` (the model's torch code for
-other models) at every derivative evaluation.
+:mod:`~ikap_drake._compiled_kinematics` at every derivative evaluation, the
+twist and the pose rates in one compiled call for the Dubins car and the
+bicycle (the model's torch code for other models).
 """
 
 from __future__ import annotations
@@ -30,10 +31,19 @@ import math
 import numpy as np
 from pydrake.systems.framework import LeafSystem
 
+from ikap_drake._compiled_kinematics import compiled, compiled_model, model_twists, twists
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
-from ikap_drake._compiled_kinematics import twists
 
 __all__ = ["BicyclePlant", "DubinsPlant", "VehiclePlant"]
+
+
+@compiled
+def _pose_rates(kind: int, parameters: np.ndarray, u: np.ndarray, yaw: float) -> np.ndarray:
+    """(x', y', yaw') (3,) of input u (2,) at heading yaw for a
+    :func:`~ikap_drake._compiled_kinematics.compiled_model`, in one compiled
+    call with the Python expressions' operations."""
+    v, omega, _ = model_twists(kind, parameters, u.reshape(1, 2))
+    return np.array([v[0] * math.cos(yaw), v[0] * math.sin(yaw), omega[0]])
 
 
 class VehiclePlant(LeafSystem):
@@ -63,6 +73,7 @@ class VehiclePlant(LeafSystem):
         if not isinstance(model, VehicleModel):
             raise ValueError(f"VehiclePlant needs a VehicleModel, got {type(model).__name__}")
         self.model = model
+        self._compiled_model = compiled_model(model)
         self._actuation_port = self.DeclareVectorInputPort("actuation", 2)
         state_index = self.DeclareContinuousState(3)
         self._state_port = self.DeclareStateOutputPort("state", state_index)
@@ -93,8 +104,14 @@ class VehiclePlant(LeafSystem):
         return float(v), float(omega)
 
     def DoCalcTimeDerivatives(self, context, derivatives):
-        v, omega = self.twist(self._actuation_port.Eval(context))
+        u = self._actuation_port.Eval(context)
         yaw = context.get_continuous_state_vector().GetAtIndex(2)
+        if self._compiled_model is not None:
+            derivatives.get_mutable_vector().SetFromVector(
+                _pose_rates(*self._compiled_model, np.ascontiguousarray(u, dtype=np.float64),
+                            yaw))
+            return
+        v, omega = self.twist(u)
         derivatives.get_mutable_vector().SetFromVector(
             np.array([v * math.cos(yaw), v * math.sin(yaw), omega]))
 

@@ -16,9 +16,15 @@ Gauss-Newton system
     = -(\mathbf{S}^\top\mathbf{Q}\,\tilde{\mathbf{x}} + \mathbf{R}\mathbf{u}),
 
 its Cholesky solve and the costs of the line search over the same step
-fractions are compiled (numba, cached on disk after the first call). It
-reproduces ``TrackingMPC(..., hessian="gauss-newton", max_iterations=1)``
-from the same warm start to rounding (``tests/test_realtime_iteration.py``).
+fractions are compiled (numba, cached on disk after the first call). For
+the Dubins car and the bicycle the whole step is one compiled call, and so
+are the tracker's reference in the vehicle frame and its shifted warm start
+(:func:`reference_in_body`, :func:`shifted_inputs`): the same floats as the
+step in parts (the path of any other model) and the numpy code, bit for
+bit, at a quarter of the time per update (39 against 148 us, one bicycle
+update of ``MpcTracker``). It reproduces ``TrackingMPC(...,
+hessian="gauss-newton", max_iterations=1)`` from the same warm start to
+rounding (``tests/test_realtime_iteration.py``).
 """
 
 from __future__ import annotations
@@ -27,12 +33,14 @@ import math
 
 import numpy as np
 
-from ikap_drake._compiled_kinematics import compiled, rollout, rollout_jacobian, twists
+from ikap_drake._compiled_kinematics import (compiled, compiled_model, model_twists, rollout,
+                                             rollout_jacobian, twists)
 from ikap_drake._compiled_mpc import _cost, _error
 from ikap_drake.kinematics import VehicleModel
 from ikap_drake.mpc import _LINE_SEARCH_STEPS
+from ikap_drake.paths import sample_poses
 
-__all__ = ["GaussNewtonStep"]
+__all__ = ["GaussNewtonStep", "reference_in_body", "shifted_inputs"]
 
 
 @compiled
@@ -113,6 +121,66 @@ def _costs(v: np.ndarray, omega: np.ndarray, inputs: np.ndarray, reference: np.n
     return costs
 
 
+@compiled
+def reference_in_body(X_WP: np.ndarray, start_time: float, dt: float, times: np.ndarray,
+                      X_WB: np.ndarray) -> np.ndarray:
+    """``relative(X_WB, ReferencePath(X_WP, start_time, dt).sample(times))``
+    (K, 3) for finite times (K,) and the vehicle pose X_WB (3,): the
+    reference the tracker follows, in the vehicle frame, in one compiled
+    call with the numpy code's operations."""
+    X_WR = sample_poses(X_WP, start_time, dt, times)
+    cos, sin = math.cos(X_WB[2]), math.sin(X_WB[2])
+    X_BR = np.empty_like(X_WR)
+    for k in range(X_WR.shape[0]):
+        dx, dy = X_WR[k, 0] - X_WB[0], X_WR[k, 1] - X_WB[1]
+        X_BR[k, 0] = cos * dx + sin * dy
+        X_BR[k, 1] = -sin * dx + cos * dy
+        X_BR[k, 2] = X_WR[k, 2] - X_WB[2]
+    return X_BR
+
+
+@compiled
+def shifted_inputs(inputs: np.ndarray, shift: float) -> np.ndarray:
+    """Inputs (T, 2) of knots 0..T-1 read at knots + shift, as ``np.interp``
+    does (linear between knots, the ends held)."""
+    knots = np.arange(inputs.shape[0]).astype(np.float64)
+    shifted = np.empty_like(inputs)
+    for i in range(2):
+        shifted[:, i] = np.interp(knots + shift, knots, inputs[:, i])
+    return shifted
+
+
+@compiled
+def _step(kind: int, parameters: np.ndarray, reference: np.ndarray, u: np.ndarray,
+          Q: np.ndarray, R: np.ndarray, dt: float, steps: np.ndarray, tolerance: float):
+    """:meth:`GaussNewtonStep.__call__` in one compiled call for a
+    :func:`~ikap_drake._compiled_kinematics.compiled_model`: (inputs, True),
+    or (u, False) where H is not positive definite (the caller solves)."""
+    T = u.shape[0]
+    v, omega, J = model_twists(kind, parameters, u)
+    X = rollout(v, omega, dt)
+    H, g = _normal_equations(X, v, omega, J, u, reference, Q, R, dt)
+    step, positive_definite = _cholesky_solve(H, g)
+    if not positive_definite:
+        return u, False
+    du = -step.reshape(T, 2)
+    small = True  # every |du| <= tolerance (False for NaN, as numpy's max)
+    for value in du.ravel():
+        small = small and abs(value) <= tolerance
+    if small:
+        return u, True
+    candidates = np.empty((steps.shape[0], T, 2))
+    for k in range(steps.shape[0]):
+        candidates[k] = u + steps[k] * du
+    v_c, omega_c, _ = model_twists(kind, parameters, candidates.reshape(-1, 2))
+    costs = _costs(v_c.reshape(-1, T), omega_c.reshape(-1, T), candidates, reference, Q, R,
+                   dt)
+    best = np.argmin(costs)
+    if costs[best] < _cost(X, u, reference, Q, R):
+        return candidates[best].copy(), True
+    return u, True
+
+
 class GaussNewtonStep:
     """An undamped Gauss-Newton step with line search, from x_0 = 0.
 
@@ -132,7 +200,8 @@ class GaussNewtonStep:
         self._Q = np.ascontiguousarray(np.concatenate(
             (np.broadcast_to(Q, (T, 3, 3)), np.asarray(Q_terminal)[None])), dtype=np.float64)
         self._R = np.ascontiguousarray(R, dtype=np.float64)
-        self._steps = np.asarray(_LINE_SEARCH_STEPS)
+        self._steps = np.asarray(_LINE_SEARCH_STEPS, dtype=np.float64)
+        self._compiled_model = compiled_model(model)
 
     def twist(self, u: np.ndarray):
         """Body twists v, omega (...) of inputs u (..., 2) (:func:`twists`)."""
@@ -145,6 +214,11 @@ class GaussNewtonStep:
         T = self.T
         reference = np.ascontiguousarray(reference, dtype=np.float64)
         u = np.ascontiguousarray(u, dtype=np.float64)
+        if self._compiled_model is not None:
+            stepped, solved = _step(*self._compiled_model, reference, u, self._Q, self._R,
+                                    self.dt, self._steps, self.tolerance)
+            if solved:
+                return stepped
         v, omega, J = twists(self.model, u)
         X = rollout(v, omega, self.dt)
         H, g = _normal_equations(X, v, omega, J, u, reference, self._Q, self._R, self.dt)

@@ -22,6 +22,7 @@ import io
 import json
 import os
 import time
+from pathlib import Path
 
 import torch
 import torch.distributed as dist

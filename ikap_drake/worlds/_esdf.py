@@ -29,11 +29,29 @@ import torch
 import torch.nn.functional as F
 from scipy import ndimage
 
+from ikap_drake._compiled_kinematics import compiled
 from ikap_drake.worlds._world import World
 
 __all__ = ["DEFAULT_ESDF_RESOLUTION", "Esdf", "compute_esdf", "crop_esdf", "sample_esdf"]
 
 DEFAULT_ESDF_RESOLUTION = 0.05
+
+
+@compiled
+def _bilinear(values: np.ndarray, origin_W: np.ndarray, resolution: float,
+              p_W: np.ndarray) -> np.ndarray:
+    """:meth:`Esdf.distance` (K,) at finite points p_W (K, 2), in one compiled
+    loop."""
+    h, w = values.shape
+    distances = np.empty(p_W.shape[0])
+    for k in range(p_W.shape[0]):
+        u = min(max((p_W[k, 0] - origin_W[0]) / resolution, 0.0), w - 1)
+        v = min(max((p_W[k, 1] - origin_W[1]) / resolution, 0.0), h - 1)
+        j, i = min(int(math.floor(u)), w - 2), min(int(math.floor(v)), h - 2)
+        a, b = u - j, v - i
+        distances[k] = ((1 - a) * (1 - b) * values[i, j] + a * (1 - b) * values[i, j + 1]
+                        + (1 - a) * b * values[i + 1, j] + a * b * values[i + 1, j + 1])
+    return distances
 
 
 @dataclass(frozen=True, eq=False)
@@ -71,18 +89,17 @@ class Esdf:
         return self.origin_W + self.resolution * np.stack((jj, ii), axis=-1)
 
     def distance(self, p_W: np.ndarray) -> np.ndarray:
-        """Bilinear interpolation at points (..., 2), meters; points outside
-        the grid take the value at the nearest border (as ``sample_esdf``)."""
+        """Bilinear interpolation at finite points (..., 2), meters (float64
+        (...)); points outside the grid take the value at the nearest border
+        (as ``sample_esdf``)."""
         p_W = np.asarray(p_W, dtype=np.float64)
-        h, w = self.shape
-        u = np.clip((p_W[..., 0] - self.origin_W[0]) / self.resolution, 0, w - 1)
-        v = np.clip((p_W[..., 1] - self.origin_W[1]) / self.resolution, 0, h - 1)
-        j0 = np.minimum(np.floor(u).astype(np.int64), w - 2)
-        i0 = np.minimum(np.floor(v).astype(np.int64), h - 2)
-        a, b = u - j0, v - i0
-        f = self.values
-        return ((1 - a) * (1 - b) * f[i0, j0] + a * (1 - b) * f[i0, j0 + 1]
-                + (1 - a) * b * f[i0 + 1, j0] + a * b * f[i0 + 1, j0 + 1])
+        if p_W.ndim == 0 or p_W.shape[-1] != 2:
+            raise ValueError(f"Esdf.distance: points must have shape (..., 2), meters, got "
+                             f"{p_W.shape}")
+        if not np.isfinite(p_W).all():
+            raise ValueError("Esdf.distance: points must be finite, got NaN or inf")
+        return _bilinear(self.values, self.origin_W, self.resolution,
+                         p_W.reshape(-1, 2)).reshape(p_W.shape[:-1])
 
 
 def compute_esdf(world: World, *, resolution: float = DEFAULT_ESDF_RESOLUTION,
