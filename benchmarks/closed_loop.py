@@ -9,7 +9,9 @@ are switched off so that every episode runs the full simulated time (the
 untrained planner collides within seconds, and drives on through the
 obstacles); each row reports the simulated seconds it ran. The baseline row per controller replaces the planner by the
 network-free ScriptedPlanner (no rendering, no network), which isolates the
-cost of the controller and of Drake.
+cost of the controller and of Drake. Before and after the rows the same
+planner plans alone (a constant depth image, 200 calls, median), so the
+network's cost in the loop compares with its cost alone in the same run.
 
 Wall time is split into rendering (evaluating the camera inside the planner
 update), network (``Planner.plan``), controller (its updates) and the rest
@@ -30,6 +32,7 @@ import argparse
 import json
 import statistics
 import sys
+import time
 
 import numpy as np
 import torch
@@ -98,6 +101,20 @@ def time_row(loop, start_goal, duration, repeats, label):
             "ms_per_call": {name: statistics.median(v) for name, v in calls.items()}}
 
 
+def planner_alone_ms(planner: Planner, camera: DepthCameraConfig, calls: int = 200) -> float:
+    """Median ms of ``Planner.plan`` on a constant 3 m depth image of the
+    camera's size, after 20 untimed calls."""
+    depth, goal = np.full((1, camera.height, camera.width), 3.0, np.float32), [[5.0, 1.0]]
+    for _ in range(20):
+        planner.plan(depth, goal)
+    times = []
+    for _ in range(calls):
+        start = time.perf_counter()
+        planner.plan(depth, goal)
+        times.append(1e3 * (time.perf_counter() - start))
+    return statistics.median(times)
+
+
 def main(argv=None):
     args = parse_args(argv)
     torch.set_num_threads(args.threads)
@@ -109,13 +126,14 @@ def main(argv=None):
     # No end conditions, no collision check: every episode simulates the full duration.
     monitor = MonitorConfig(goal_tolerance=None, deadlock_window=None,
                             untrackable_duration=None)
+    camera = DepthCameraConfig(width=width, height=height, render_engine=args.render_engine)
+    alone = [planner_alone_ms(planner, camera)]
     rows = {}
     for controller in args.controllers:
         mpc = MpcTrackerConfig(hessian="newton" if controller == "mpc-newton" else "gauss-newton")
         config = ClosedLoopConfig(controller=controller.removesuffix("-newton"),
                                   plant=PlantConfig("bicycle"), mpc=mpc,
-                                  camera=DepthCameraConfig(width=width, height=height,
-                                                           render_engine=args.render_engine),
+                                  camera=camera,
                                   monitor=monitor, collision_check="none")
         for name, block in ((f"{controller} + scripted planner (baseline)",
                              ScriptedPlanner(path_W=start_goal.path_W)),
@@ -137,10 +155,13 @@ def main(argv=None):
         print(f"| {name} | {row['realtime_factor']:.1f}x | " +
               " | ".join(f"{ms[p]:.1f}" for p in PARTS) + f" | {per_call} |")
     print("(render, network, controller, other: wall ms per simulated second)")
+    alone.append(planner_alone_ms(planner, camera))
+    print(f"The planner alone, same process: {alone[0]:.2f} ms per plan before the rows, "
+          f"{alone[1]:.2f} ms after (median of 200)")
     summary = {"benchmark": "closed_loop", "world": args.world, "world_size": args.world_size,
                "seed": args.seed, "duration": args.duration, "repeats": args.repeats,
                "camera": [width, height], "threads": args.threads,
-               "render_engine": args.render_engine, "rows": rows}
+               "render_engine": args.render_engine, "planner_alone_ms": alone, "rows": rows}
     print(json.dumps(summary))
 
 
