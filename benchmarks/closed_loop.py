@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
-import time
 
 import numpy as np
 import torch
@@ -44,6 +44,7 @@ from ikap_drake.planning import Planner, PlannerNetwork, preset
 from ikap_drake.systems import (RENDER_ENGINES, DepthCameraConfig, MonitorConfig,
                                 MpcTrackerConfig, ScriptedPlanner)
 from ikap_drake.worlds import WORLD_FAMILIES, make_world, sample_start_goal
+from planner import time_plan  # this folder's planner latency benchmark
 
 PARTS = ("render", "network", "controller", "other")
 
@@ -101,18 +102,12 @@ def time_row(loop, start_goal, duration, repeats, label):
             "ms_per_call": {name: statistics.median(v) for name, v in calls.items()}}
 
 
-def planner_alone_ms(planner: Planner, camera: DepthCameraConfig, calls: int = 200) -> float:
-    """Median ms of ``Planner.plan`` on a constant 3 m depth image of the
-    camera's size, after 20 untimed calls."""
-    depth, goal = np.full((1, camera.height, camera.width), 3.0, np.float32), [[5.0, 1.0]]
-    for _ in range(20):
-        planner.plan(depth, goal)
-    times = []
-    for _ in range(calls):
-        start = time.perf_counter()
-        planner.plan(depth, goal)
-        times.append(1e3 * (time.perf_counter() - start))
-    return statistics.median(times)
+def planner_alone_ms(planner: Planner, camera: DepthCameraConfig) -> float:
+    """Median ms of 200 ``Planner.plan`` calls on a constant 3 m depth image of
+    the camera's size, after 20 untimed ones (``planner.py``'s timing)."""
+    depth = torch.full((1, camera.height, camera.width), 3.0)
+    return statistics.median(time_plan(planner, depth, torch.tensor([[5.0, 1.0]]), 20, 200,
+                                       math.inf, torch.device("cpu"), "planner alone"))
 
 
 def main(argv=None):

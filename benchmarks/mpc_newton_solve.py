@@ -3,9 +3,9 @@
 Times ``TrackingMPC(newton_solve=...)`` for "condensed" (Cholesky of the
 2T x 2T system) and "riccati" (a recursion over time) on the same
 references, one solve plus the backward pass of a random linear loss, the
-two alternating within each round (best of ``--repeats`` per round, median
-over rounds), on the hostile set (:func:`ikap_drake.hostile.hostile_references`,
-seed 0; Dubins car, R_min = 1.46 m, dt = 0.1 s, float32, default weights).
+two alternating within each round (best of ``--repeats`` per round after a
+warm-up call, median over rounds), on the hostile set
+(:func:`ikap_drake.hostile.hostile_references`, seed 0; Dubins car, R_min = 1.46 m, dt = 0.1 s, float32, default weights).
 Prints the ratio condensed / riccati per (B, T), the largest difference of
 the two solutions' inputs and gradients (float32: on samples that do not
 converge within the cap, rounding can send the two iterations apart), the
@@ -22,7 +22,6 @@ import argparse
 import json
 import math
 import statistics
-import time
 
 import torch
 
@@ -31,6 +30,7 @@ from ikap_drake.hostile import hostile_references
 from ikap_drake.kinematics import DubinsCar
 from ikap_drake.mpc import TrackingMPC
 from ikap_drake.profile import DEFAULT_PROFILE
+from mpc import timed  # this folder's MPC benchmark
 
 DT = 0.1
 SOLVES = ("condensed", "riccati")
@@ -42,15 +42,6 @@ def solve_and_differentiate(mpc, reference, w_states, w_inputs):
     solution = mpc(reference)
     ((solution.states * w_states).sum() + (solution.inputs * w_inputs).sum()).backward()
     return solution.inputs.detach(), reference.grad, solution.converged
-
-
-def best_time(function, repeats):
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        function()
-        best = min(best, time.perf_counter() - start)
-    return best
 
 
 def main():
@@ -84,8 +75,8 @@ def main():
             times = {solve: [] for solve in SOLVES}
             for _ in range(args.rounds):
                 for solve, mpc in mpcs.items():
-                    times[solve].append(best_time(lambda: solve_and_differentiate(
-                        mpc, reference, w_states, w_inputs), args.repeats))
+                    times[solve].append(timed(lambda: solve_and_differentiate(
+                        mpc, reference, w_states, w_inputs), args.repeats)[0])
             ms = {solve: 1e3 * statistics.median(times[solve]) for solve in SOLVES}
             (u_c, grad_c, conv_c), (u_r, grad_r, conv_r) = (results[solve] for solve in SOLVES)
             both = conv_c & conv_r
