@@ -7,9 +7,10 @@ that of a trained one) at 10 Hz, each controller (PID, MPC) at 50 Hz, the
 bicycle plant and the monitors. The end conditions and the collision check
 are switched off so that every episode runs the full simulated time (the
 untrained planner collides within seconds, and drives on through the
-obstacles); each row reports the simulated seconds it ran. The baseline row per controller replaces the planner by the
-network-free ScriptedPlanner (no rendering, no network), which isolates the
-cost of the controller and of Drake. Before and after the rows the same
+obstacles); each row reports the simulated seconds it ran. The baseline
+row per controller replaces the planner by the network-free
+ScriptedPlanner (no rendering, no network), which isolates the cost of the
+controller and of Drake. Before and after the rows the same
 planner plans alone (a constant depth image, 200 calls, median), so the
 network's cost in the loop compares with its cost alone in the same run.
 

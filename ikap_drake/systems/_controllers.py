@@ -212,8 +212,9 @@ class MpcTrackerConfig(Config):
         hessian: the Hessian of those warm-started steps:
             ``"gauss-newton"`` (the real-time iteration's usual choice,
             compiled: :mod:`~ikap_drake.systems._realtime_iteration`) or
-            ``"newton"`` (the batched torch solver's exact Newton step); the cold first solve is always Newton. Both share
-            the MPC's optimum as their fixed point.
+            ``"newton"`` (the batched torch solver's exact Newton step);
+            the cold first solve is always Newton. Both share the MPC's
+            optimum as their fixed point.
         first_solve_iterations: iteration cap of the cold first solve.
         tolerance: the first solve's convergence tolerance, input units.
     """
@@ -262,9 +263,11 @@ class MpcTracker(_Tracker):
     Real-time iteration (Diehl, Bock and Schloeder 2005): the previous
     solution, shifted by the elapsed time (linear interpolation, last input
     held), warm-starts ``iterations_per_step`` Gauss-Newton steps (compiled,
-    one sample: :mod:`~ikap_drake.systems._realtime_iteration`) or Newton steps (:class:`~ikap_drake.mpc.TrackingMPC`), each
-    with its line search, so the cost never rises. The iterates converge over consecutive updates while
-    the reference moves slowly, and their fixed point is the MPC's optimum.
+    one sample: :mod:`~ikap_drake.systems._realtime_iteration`) or Newton
+    steps (:class:`~ikap_drake.mpc.TrackingMPC`), each with its line search,
+    so the cost never rises. The iterates converge over consecutive updates
+    while the reference moves slowly, and their fixed point is the MPC's
+    optimum.
     The first update of an episode (and any whose inputs are not finite)
     solves cold, up to ``first_solve_iterations``.
 
