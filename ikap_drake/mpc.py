@@ -731,20 +731,19 @@ class TrackingMPC(torch.nn.Module):
         with ``start``), by :func:`ikap_drake._compiled_mpc.solve` in float64."""
         B, T = u.shape[:2]
         kind, parameters = compiled_model(self.model)
+        closed_loop = self.line_search == "closed-loop"
 
         def array(tensor):
             return np.ascontiguousarray(tensor.detach().cpu().numpy(), dtype=np.float64)
 
         u_solved = array(u)
         states, cost, converged, iterations, *record = _compiled_mpc.solve(
-            kind, parameters,
-            array(reference), array(x_init), u_solved, array(self.Q), array(self.Q_terminal),
-            array(self.R), self.dt, self.hessian == "newton", self.max_iterations,
-            self.tolerance, _COST_ROUNDING * torch.finfo(reference.dtype).eps,
-            _DAMPING_CONVERGED, _DAMPING_MAX, np.asarray(
-                _CLOSED_LOOP_STEPS if self.line_search == "closed-loop" else _LINE_SEARCH_STEPS),
-            self.line_search == "closed-loop",
-            _CLOSED_LOOP_ACCEPT if self.line_search == "closed-loop" else math.inf,
+            kind, parameters, array(reference), array(x_init), u_solved, array(self.Q),
+            array(self.Q_terminal), array(self.R), self.dt, self.hessian == "newton",
+            self.max_iterations, self.tolerance, _COST_ROUNDING * torch.finfo(reference.dtype).eps,
+            _DAMPING_CONVERGED, _DAMPING_MAX,
+            np.asarray(_CLOSED_LOOP_STEPS if closed_loop else _LINE_SEARCH_STEPS), closed_loop,
+            _CLOSED_LOOP_ACCEPT if closed_loop else math.inf,
             np.asarray(_START_STEPS if start else (), dtype=np.float64), need_gradient,
             threads=torch.get_num_threads())
         if need_gradient:  # the record of _riccati_step: A, B, K, Q_uu^-1
