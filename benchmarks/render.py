@@ -9,8 +9,11 @@ along a diagonal through the world, interleaved in rounds so that load on
 the machine hits both alike; medians over rounds are reported with the
 ratio, the ground-only frame as the floor, and the depth agreement of the
 two (99th percentile of |difference| where both hit, and the share of
-pixels where one hits and the other does not). Prints a table and a final
-JSON line.
+pixels where one hits and the other does not). A third renderer sees the
+same meshes moved 1 km away, beyond the camera's range: every triangle is
+still drawn, none lands in the image (its frames must equal the ground-only
+ones), which separates the cost of the triangles in view from that of the
+triangles registered. Prints a table and a final JSON line.
 
 Example:
     python benchmarks/render.py
@@ -20,6 +23,7 @@ Example:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import statistics
 import time
@@ -27,7 +31,7 @@ import time
 import numpy as np
 from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import WORLD_FAMILIES, make_world
+from ikap_drake.worlds import WORLD_FAMILIES, World, make_world
 
 
 def add_world_arguments(parser: argparse.ArgumentParser, frames_help: str) -> None:
@@ -59,6 +63,13 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
+def moved_away(world: World, distance: float = 1000.0) -> World:
+    """``world`` with every obstacle moved ``distance`` meters along x."""
+    return dataclasses.replace(world, obstacles=tuple(
+        dataclasses.replace(o, center=(o.center[0] + distance, o.center[1]))
+        for o in world.obstacles))
+
+
 def ms_per_frame(renderer: DepthRenderer, poses) -> tuple[float, np.ndarray]:
     start = time.perf_counter()
     images = [renderer.render(X_WB) for X_WB in poses]
@@ -69,7 +80,8 @@ def time_world(family: str, args, camera: DepthCameraConfig) -> dict:
     world = make_world(family, args.seed, size=args.world_size)
     renderers = {"meshes": DepthRenderer(world, camera),
                  "primitives": DepthRenderer(world, camera, merge_obstacles=False),
-                 "ground": DepthRenderer(None, camera)}
+                 "ground": DepthRenderer(None, camera),
+                 "beyond range": DepthRenderer(moved_away(world), camera)}
     poses = diagonal_poses(args.world_size, args.frames)
     for renderer in renderers.values():  # VTK's first frames are slow
         renderer.render(poses[0])
@@ -89,7 +101,9 @@ def time_world(family: str, args, camera: DepthCameraConfig) -> dict:
             "speedup": median["primitives"] / median["meshes"],
             "depth_p99_difference_m": float(np.percentile(np.abs(a[both] - b[both]), 99))
             if both.any() else 0.0,
-            "hit_mismatch_share": float((hit_a != hit_b).mean())}
+            "hit_mismatch_share": float((hit_a != hit_b).mean()),
+            "beyond_range_is_ground": images["beyond range"].tobytes()
+            == images["ground"].tobytes()}
 
 
 def main(argv=None):
@@ -100,12 +114,13 @@ def main(argv=None):
     print(f"\nDepth frame {width}x{height}, worlds {args.world_size:g} m (seed {args.seed}), "
           f"{args.frames} poses x {args.rounds} interleaved rounds; medians")
     print("| world | obstacles | primitives ms | meshes ms | speedup | ground only ms "
-          "| depth p99 diff | hit mismatch |")
-    print("|" + "---|" * 8)
+          "| meshes beyond range ms | depth p99 diff | hit mismatch |")
+    print("|" + "---|" * 9)
     for family, row in rows.items():
         ms = row["ms_per_frame"]
         print(f"| {family} | {row['obstacles']} | {ms['primitives']:.2f} | {ms['meshes']:.2f} "
-              f"| {row['speedup']:.2f}x | {ms['ground']:.2f} "
+              f"| {row['speedup']:.2f}x | {ms['ground']:.2f} | {ms['beyond range']:.2f}"
+              f"{'' if row['beyond_range_is_ground'] else ' (not the ground image)'} "
               f"| {1e3 * row['depth_p99_difference_m']:.1f} mm "
               f"| {100 * row['hit_mismatch_share']:.3f} % |")
     print(json.dumps({"benchmark": "render", "camera": [width, height],
