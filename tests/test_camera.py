@@ -232,6 +232,32 @@ def _gl_in_child(display, images_file, lp_num_threads=None):
     return done.stdout.splitlines()
 
 
+_VTK_IN_CHILD = """
+import hashlib, os, sys
+from ikap_drake.systems import DepthCameraConfig, DepthRenderer
+from ikap_drake.worlds import make_world
+camera = DepthCameraConfig(width=int(sys.argv[1]), height=int(sys.argv[2]))
+depth = DepthRenderer(make_world("forest", 0, size=12.0), camera).render([0.0, 0.0, 0.3])
+print(os.environ.get("LP_NUM_THREADS"), hashlib.sha256(depth.tobytes()).hexdigest())
+"""
+
+
+def test_a_small_vtk_frame_draws_in_the_calling_thread_with_the_pools_images():
+    def child(width, height, lp_num_threads=None):
+        env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
+        if lp_num_threads is not None:
+            env["LP_NUM_THREADS"] = lp_num_threads
+        done = subprocess.run([sys.executable, "-c", _VTK_IN_CHILD, str(width), str(height)],
+                              env=env, capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr
+        return done.stdout.split()
+
+    threads, image = child(160, 90)
+    pool_threads, pool_image = child(160, 90, lp_num_threads="2")
+    assert (threads, pool_threads) == ("0", "2") and image == pool_image
+    assert child(640, 360)[0] == "None"  # a larger frame keeps llvmpipe's pool
+
+
 def test_the_gl_engine_renders_the_analytic_ray_cast_and_vtk_depth(x_display, tmp_path):
     camera = DepthCameraConfig(width=160, height=90)
     cylinders = [((4.0, 0.6), 0.5, 2.0), ((6.5, -1.5), 0.3, 1.0)]
@@ -265,7 +291,6 @@ def test_the_gl_engine_needs_a_display_and_no_other_engine_in_the_process(monkey
                                          "DISPLAY is not set"):
         DepthRenderer(None, DepthCameraConfig(render_engine="gl"))
     DepthRenderer(None, DepthCameraConfig())  # this process runs RenderEngineVtk
-    assert "LP_NUM_THREADS" not in os.environ  # VTK leaves llvmpipe's threads alone
     monkeypatch.setenv("DISPLAY", ":0")
     with pytest.raises(ValueError, match="render_engine='gl' in a process that already "
                                          "started render_engine='vtk'"):

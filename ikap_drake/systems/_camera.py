@@ -38,9 +38,11 @@ after a RenderEngineVtk, so a process uses one engine kind:
 
 llvmpipe spreads each frame over a pool of one thread per CPU unless
 ``LP_NUM_THREADS`` says otherwise, and reads the variable once per
-process. For GL frames up to :data:`SMALL_FRAME_PIXELS` drawing in the
-calling thread (``0``) was 1.06-1.67x faster than the pool, the same
-images; for VTK the two were level. So when a ``"gl"`` camera of at most
+process. Drawing in the calling thread (``0``) gives the same images; for
+frames up to :data:`SMALL_FRAME_PIXELS` it was faster with GL (1.06-1.67x
+per frame) and in the closed loop with VTK (1.03-1.39x per frame in 8 of 8
+alternating runs of ``benchmarks/closed_loop.py``; level in VTK's render
+benchmark), and slower only with GL at 640x360. So when a camera of at most
 that many pixels starts the process's first engine, the camera sets
 ``LP_NUM_THREADS=0`` unless it is already set. GPU drivers ignore it.
 """
@@ -75,8 +77,8 @@ RENDER_ENGINES = ("vtk", "gl")
 """The values of :attr:`DepthCameraConfig.render_engine`."""
 
 SMALL_FRAME_PIXELS = 320 * 180
-"""The largest frame (width x height) for which a ``"gl"`` camera has
-llvmpipe draw in the calling thread (module docstring)."""
+"""The largest frame (width x height) for which a camera has llvmpipe draw
+in the calling thread (module docstring)."""
 
 
 @dataclass(frozen=True)
@@ -220,9 +222,9 @@ _started_engines: set[str] = set()
 
 
 def _make_render_engine(camera: DepthCameraConfig):
-    """The render engine ``camera.render_engine`` names; for a small GL
-    frame, llvmpipe draws in the calling thread unless ``LP_NUM_THREADS``
-    says otherwise (module docstring). Mesa reads the variable once, when
+    """The render engine ``camera.render_engine`` names; for a small frame,
+    llvmpipe draws in the calling thread unless ``LP_NUM_THREADS`` says
+    otherwise (module docstring). Mesa reads the variable once, when
     the process's first engine starts it.
 
     Raises:
@@ -240,7 +242,7 @@ def _make_render_engine(camera: DepthCameraConfig):
                          f"already started render_engine={other!r}: Mesa aborts a process "
                          f"that mixes RenderEngineVtk and RenderEngineGl; use one kind per "
                          f"process (e.g. one process per kind)")
-    if kind == "gl" and camera.width * camera.height <= SMALL_FRAME_PIXELS:
+    if camera.width * camera.height <= SMALL_FRAME_PIXELS:
         os.environ.setdefault("LP_NUM_THREADS", "0")
     engine = (MakeRenderEngineGl(RenderEngineGlParams()) if kind == "gl"
               else MakeRenderEngineVtk(RenderEngineVtkParams()))

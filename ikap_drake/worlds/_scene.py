@@ -4,8 +4,8 @@ Every obstacle is its own geometry for collision queries (proximity) and
 visualisers (illustration). Cameras (perception) see the same shapes merged
 into one triangle mesh per obstacle tag: RenderEngineVtk's cost grows with
 the number of geometries it draws, and a forest of 123 obstacles renders a
-160x90 depth frame 1.4-1.6x faster as three meshes than as 123 primitives
-(1.15-2.5x over the four families in two runs, ``benchmarks/render.py``).
+160x90 depth frame 1.4-1.8x faster as three meshes than as 123 primitives
+(1.15-2.5x over the four families in three runs, ``benchmarks/render.py``).
 Cylinders become prisms of :data:`CYLINDER_SIDES` sides, the ring
 RenderEngineVtk draws for a ``Cylinder``, so the depth images agree with
 the primitives' to a few mm.
