@@ -219,17 +219,25 @@ except ValueError as error:
 """
 
 
-def _gl_in_child(display, images_file, lp_num_threads=None):
-    """Renders the two-cylinder scene with RenderEngineGl in a fresh process;
-    returns (its stdout lines)."""
+def _render_in_child(code, *args, lp_num_threads=None, display=None):
+    """Runs ``code`` with ``args`` in a fresh process (``LP_NUM_THREADS`` and
+    ``DISPLAY`` as given, else unset and inherited); returns its stdout lines."""
     env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
-    env["DISPLAY"] = display
+    if display is not None:
+        env["DISPLAY"] = display
     if lp_num_threads is not None:
         env["LP_NUM_THREADS"] = lp_num_threads
-    done = subprocess.run([sys.executable, "-c", _GL_IN_CHILD, str(images_file)], env=env,
+    done = subprocess.run([sys.executable, "-c", code, *map(str, args)], env=env,
                           capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
     return done.stdout.splitlines()
+
+
+def _gl_in_child(display, images_file, lp_num_threads=None):
+    """Renders the two-cylinder scene with RenderEngineGl in a fresh process;
+    returns (its stdout lines)."""
+    return _render_in_child(_GL_IN_CHILD, images_file, lp_num_threads=lp_num_threads,
+                            display=display)
 
 
 _VTK_IN_CHILD = """
@@ -244,13 +252,8 @@ print(os.environ.get("LP_NUM_THREADS"), hashlib.sha256(depth.tobytes()).hexdiges
 
 def test_a_small_vtk_frame_draws_in_the_calling_thread_with_the_pools_images():
     def child(width, height, lp_num_threads=None):
-        env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
-        if lp_num_threads is not None:
-            env["LP_NUM_THREADS"] = lp_num_threads
-        done = subprocess.run([sys.executable, "-c", _VTK_IN_CHILD, str(width), str(height)],
-                              env=env, capture_output=True, text=True, timeout=120)
-        assert done.returncode == 0, done.stderr
-        return done.stdout.split()
+        return _render_in_child(_VTK_IN_CHILD, width, height,
+                                lp_num_threads=lp_num_threads)[0].split()
 
     threads, image = child(160, 90)
     pool_threads, pool_image = child(160, 90, lp_num_threads="2")
