@@ -72,8 +72,8 @@ def parse_args(argv=None):
     parser.add_argument("--threads", type=positive_int, default=1,
                         help="torch threads (default 1)")
     parser.add_argument("--render-engine", choices=RENDER_ENGINES, default="vtk",
-                        help="the camera's renderer (default vtk; gl needs an X display, "
-                             "e.g. xvfb-run -a python benchmarks/closed_loop.py ...)")
+                        help="the camera's renderer (default vtk; gl draws through DISPLAY "
+                             "or a private Xvfb, Debian package xvfb)")
     return parser.parse_args(argv)
 
 
@@ -164,5 +164,5 @@ def main(argv=None):
 if __name__ == "__main__":
     try:
         main()
-    except ValueError as error:  # e.g. --render-engine gl without an X display
+    except ValueError as error:  # e.g. --render-engine gl without a display or Xvfb
         sys.exit(f"closed_loop.py: {error}")

@@ -17,9 +17,9 @@ rendered the first setting's bytes, and, on the frames where the camera is
 outside every obstacle (the diagonal crosses some; inside one the engines
 differ by design), the 99th percentile of the depth difference where both
 hit and the share of pixels where one hits and the other does not compare
-its images with the first's. The ``gl`` engine needs
-an X display (e.g. ``xvfb-run -a python benchmarks/render_settings.py
-...``). Prints a table and a final JSON line.
+its images with the first's. The ``gl`` engine draws through ``DISPLAY``
+or, where it is not set, a private Xvfb per child (Debian package
+``xvfb``). Prints a table and a final JSON line.
 
 Example:
     python benchmarks/render_settings.py
@@ -138,7 +138,7 @@ def main(argv=None):
     if args.child:
         try:
             print(json.dumps(child(args)))
-        except ValueError as error:  # e.g. a gl setting without an X display
+        except ValueError as error:  # e.g. a gl setting without a display or Xvfb
             sys.exit(str(error))
         return None
     names = [f"{engine}:{threads}" for engine, threads in args.settings]

@@ -2,6 +2,7 @@ import math
 import os
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -220,10 +221,13 @@ except ValueError as error:
 
 
 def _render_in_child(code, *args, lp_num_threads=None, display=None):
-    """Runs ``code`` with ``args`` in a fresh process (``LP_NUM_THREADS`` and
-    ``DISPLAY`` as given, else unset and inherited); returns its stdout lines."""
+    """Runs ``code`` with ``args`` in a fresh process (``LP_NUM_THREADS`` as
+    given, else unset; ``DISPLAY`` as given, ``""`` unset, None inherited);
+    returns its stdout lines."""
     env = {k: v for k, v in os.environ.items() if k != "LP_NUM_THREADS"}
-    if display is not None:
+    if display == "":
+        env.pop("DISPLAY", None)
+    elif display is not None:
         env["DISPLAY"] = display
     if lp_num_threads is not None:
         env["LP_NUM_THREADS"] = lp_num_threads
@@ -287,12 +291,58 @@ def test_the_gl_engine_renders_the_analytic_ray_cast_and_vtk_depth(x_display, tm
     assert np.abs(gl[both] - vtk[both]).max() < 1e-4
 
 
+_GL_ON_PRIVATE_XVFB = """
+import hashlib, os, sys
+from ikap_drake.systems import DepthCameraConfig, DepthRenderer
+from ikap_drake.systems import _x_display
+from ikap_drake.worlds import Cylinder, World
+cylinders = [((4.0, 0.6), 0.5, 2.0), ((6.5, -1.5), 0.3, 1.0)]
+world = World("test", 0, (-10.0, -10.0, 10.0, 10.0), tuple(Cylinder(c, r, h) for c, r, h in cylinders))
+depth = DepthRenderer(world, DepthCameraConfig(render_engine="gl")).render([0.2, -0.1, 0.05])
+print(os.environ["DISPLAY"], _x_display._private_server[1].pid,
+      hashlib.sha256(depth.tobytes()).hexdigest(), flush=True)
+os._exit(0)  # no interpreter shutdown: the server must end with the connection
+"""
+
+
+def _has_exited(pid: int) -> bool:
+    """True once process ``pid`` is gone or a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as stat:
+            return stat.read().rsplit(")", 1)[1].split()[0] == "Z"
+    except FileNotFoundError:
+        return True
+
+
+def test_a_gl_camera_without_display_starts_a_private_xvfb_that_ends_with_it(x_display,
+                                                                             tmp_path):
+    expected = _gl_in_child(x_display, tmp_path / "gl.npy")[0].split()[1]
+    display, pid, image = _render_in_child(_GL_ON_PRIVATE_XVFB, display="")[0].split()
+    assert display.startswith(":") and image == expected
+    deadline = time.monotonic() + 10
+    while not _has_exited(int(pid)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _has_exited(int(pid)), "the private Xvfb outlived the process drawing on it"
+
+
+_GL_WITHOUT_XVFB = """
+import os
+from ikap_drake.systems import DepthCameraConfig, DepthRenderer
+os.environ["PATH"] = ""  # no Xvfb to start
+try:
+    DepthRenderer(None, DepthCameraConfig(render_engine="gl"))
+except ValueError as error:
+    print(error)
+print(os.environ.get("DISPLAY"))
+"""
+
+
 def test_the_gl_engine_needs_a_display_and_no_other_engine_in_the_process(monkeypatch):
-    monkeypatch.delenv("DISPLAY", raising=False)
+    error, display = _render_in_child(_GL_WITHOUT_XVFB, display="")
+    assert error.startswith("DepthCameraConfig: render_engine='gl': RenderEngineGl draws "
+                            "through an X display: DISPLAY is not set and Xvfb")
+    assert "apt-get install xvfb" in error and display == "None"
     monkeypatch.delenv("LP_NUM_THREADS", raising=False)
-    with pytest.raises(ValueError, match="render_engine='gl' draws through an X display and "
-                                         "DISPLAY is not set"):
-        DepthRenderer(None, DepthCameraConfig(render_engine="gl"))
     DepthRenderer(None, DepthCameraConfig())  # this process runs RenderEngineVtk
     monkeypatch.setenv("DISPLAY", ":0")
     with pytest.raises(ValueError, match="render_engine='gl' in a process that already "

@@ -1,5 +1,5 @@
 r"""A depth camera on a planar vehicle, rendered headless by RenderEngineVtk
-or, where an X display is, by RenderEngineGl.
+or by RenderEngineGl (an X display, or a private Xvfb).
 
 Depth values (``RgbdSensor``'s ``depth_image_32f``, float32 meters) are
 Z-depths: the distance along the optical axis, not along the ray. Drake sets
@@ -26,8 +26,10 @@ so a positive pitch tilts the optical axis down.
 
 ``render_engine="vtk"`` (the default) renders with RenderEngineVtk,
 headless through EGL. ``render_engine="gl"`` renders with RenderEngineGl,
-which needs an X display (a virtual one serves: ``xvfb-run -a python ...``,
-Debian package ``xvfb``). Where no GPU is, both draw on Mesa's software
+which draws through an X display: ``DISPLAY``, or where it is not set a
+private virtual one that the first GL camera of a process starts
+(:func:`~ikap_drake.systems._x_display.x_display`; Debian package
+``xvfb``). Where no GPU is, both draw on Mesa's software
 rasteriser, llvmpipe; there GL rendered the project's worlds at 160x90
 2.7-5.0x faster than VTK, and at 640x360 2.2-2.8x, with depth equal to
 VTK's to 5e-6 m (99th percentile) wherever the camera is outside every
@@ -65,6 +67,7 @@ from pydrake.systems.sensors import CameraInfo, RgbdSensor
 
 from ikap_drake.configs import Config
 from ikap_drake.systems._pose_source import VehiclePoseSource
+from ikap_drake.systems._x_display import x_display
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, World, WorldGeometry,
                                perception_instances, register_world)
 
@@ -97,8 +100,8 @@ class DepthCameraConfig(Config):
         pitch_deg: downward tilt of the optical axis, degrees.
         renderer_name: the SceneGraph renderer to use (added if missing).
         render_engine: the kind of renderer added: ``"vtk"``
-            (RenderEngineVtk, headless) or ``"gl"`` (RenderEngineGl: needs an X
-            display; module docstring).
+            (RenderEngineVtk, headless) or ``"gl"`` (RenderEngineGl: draws
+            through ``DISPLAY`` or a private Xvfb; module docstring).
     """
 
     width: int = 160
@@ -228,20 +231,21 @@ def _make_render_engine(camera: DepthCameraConfig):
     the process's first engine starts it.
 
     Raises:
-        ValueError: ``"gl"`` without an X display, or an engine kind other
-            than the one this process already started.
+        ValueError: an engine kind other than the one this process already
+            started, or ``"gl"`` without an X display (:func:`x_display`).
     """
     kind = camera.render_engine
-    if kind == "gl" and not os.environ.get("DISPLAY"):
-        raise ValueError("DepthCameraConfig: render_engine='gl' draws through an X display and "
-                         "DISPLAY is not set; run under a virtual display (xvfb-run -a python "
-                         "...; Debian package xvfb) or use render_engine='vtk'")
     other = next(iter(_started_engines - {kind}), None)
     if other is not None:
         raise ValueError(f"DepthCameraConfig: render_engine={kind!r} in a process that "
                          f"already started render_engine={other!r}: Mesa aborts a process "
                          f"that mixes RenderEngineVtk and RenderEngineGl; use one kind per "
                          f"process (e.g. one process per kind)")
+    if kind == "gl":
+        try:
+            x_display()
+        except ValueError as error:
+            raise ValueError(f"DepthCameraConfig: render_engine='gl': {error}") from None
     if camera.width * camera.height <= SMALL_FRAME_PIXELS:
         os.environ.setdefault("LP_NUM_THREADS", "0")
     engine = (MakeRenderEngineGl(RenderEngineGlParams()) if kind == "gl"
