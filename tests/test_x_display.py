@@ -28,7 +28,7 @@ def test_an_xvfb_that_fails_to_start_is_a_clear_error(monkeypatch, tmp_path):
 
 @pytest.mark.skipif(shutil.which("Xvfb") is None, reason="no Xvfb (Debian: apt-get install xvfb)")
 def test_the_private_server_is_started_once_and_again_when_it_has_exited(monkeypatch):
-    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.setenv("DISPLAY", "")  # unset for x_display; restored afterwards
     monkeypatch.setattr(_x_display, "_private_server", None)
     servers = []
     try:
@@ -42,6 +42,12 @@ def test_the_private_server_is_started_once_and_again_when_it_has_exited(monkeyp
         servers.append(_x_display._private_server[1])
         assert servers[1] is not servers[0] and servers[1].poll() is None
         assert os.environ["DISPLAY"] == second
+        # A process forked from the starter uses its server as it finds it.
+        servers[1].kill()
+        servers[1].wait()
+        monkeypatch.setattr(_x_display, "_private_server",
+                            (second, servers[1], os.getpid() + 1))
+        assert x_display() == second and _x_display._private_server[1] is servers[1]
     finally:
         for server in servers:
             server.kill()

@@ -17,12 +17,14 @@ import os
 import select
 import shutil
 import subprocess
+import threading
 
 __all__ = ["start_xvfb", "x_display"]
 
 _STARTUP_TIMEOUT_S = 10.0
-# The private server this process started (None: none yet).
-_private_server: tuple[str, subprocess.Popen] | None = None
+# The private server started here: (display, process, pid of the starter).
+_private_server: tuple[str, subprocess.Popen, int] | None = None
+_lock = threading.Lock()
 
 
 def start_xvfb(*, exit_with_last_client: bool = True,
@@ -61,20 +63,27 @@ def start_xvfb(*, exit_with_last_client: bool = True,
     return f":{number}", server
 
 
+def _has_exited(server: tuple[str, subprocess.Popen, int] | None, display: str) -> bool:
+    """Whether ``display`` is a private server this process started (not a
+    parent it was forked from) that has exited."""
+    return (server is not None and server[0] == display and server[2] == os.getpid()
+            and server[1].poll() is not None)
+
+
 def x_display() -> str:
     """``DISPLAY`` if set (and not a private server of this process that has
     exited); else starts a private Xvfb (module docstring), sets ``DISPLAY``
-    and returns it.
+    and returns it. Thread-safe: concurrent first calls start one server.
 
     Raises:
         ValueError: no ``DISPLAY`` and no Xvfb that starts.
     """
     global _private_server
-    display = os.environ.get("DISPLAY")
-    if display and not (_private_server is not None and display == _private_server[0]
-                        and _private_server[1].poll() is not None):
+    with _lock:
+        display = os.environ.get("DISPLAY")
+        if display and not _has_exited(_private_server, display):
+            return display
+        display, server = start_xvfb()
+        _private_server = display, server, os.getpid()
+        os.environ["DISPLAY"] = display
         return display
-    display, server = start_xvfb()
-    _private_server = display, server
-    os.environ["DISPLAY"] = display
-    return display
