@@ -38,10 +38,11 @@ class TrainConfig(Config):
     data: str | None = None
     """Dataset directory (``python -m ikap_drake.data generate``); None: the
     embedded default, generated once into the cache (see ``data_*``)."""
-    data_frames_per_env: int = 3000
+    data_frames_per_env: int = 6000
     """Frames per world family of the embedded default dataset."""
-    data_worlds_per_env: int = 4
-    """Worlds per family of the embedded default dataset (validation splits by world)."""
+    data_worlds_per_env: int = 16
+    """Worlds per family of the embedded default dataset (validation splits by
+    world: 12 train and 4 validate per family by default)."""
     data_seed: int = 0
     """Base world seed of the embedded default dataset."""
     data_free_goal_fov_deg: float = 360.0
@@ -55,8 +56,9 @@ class TrainConfig(Config):
 
     out: str | None = None
     """Run directory; None: ``runs/<planner>__<preset>__s<seed>``."""
-    epochs: int = 10
-    """Passes over the training items."""
+    epochs: int = 5
+    """Passes over the training items (the default: 2,810 steps of 64 on the
+    default dataset)."""
     max_steps: int | None = None
     """Stop after this many optimiser steps in all (None: no limit)."""
     batch_size: int = 64
