@@ -59,9 +59,10 @@ __all__ = ["OraclePlanner", "PlannerSystem", "RecoveryConfig", "ScriptedPlanner"
 class RecoveryConfig(Config):
     """What a planner does while it predicts a collision (module docstring).
 
-    The threshold was chosen on dev worlds (Table II pairs, 5 per env): with
-    0.7 the shipped iKap reached 15/20 goals, with 0.9 and with no recovery
-    17/20 (iPlanner 4/20 either way).
+    The threshold was chosen on dev worlds (Table II pairs, 5 per env) with
+    the planners shipped then (trained on 4 worlds per env): with 0.7 iKap
+    reached 15/20 goals, with 0.9 and with no recovery 17/20 (iPlanner 4/20
+    either way).
 
     Args:
         threshold: collision probability above which the robot slows down.
