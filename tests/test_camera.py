@@ -1,3 +1,4 @@
+import dataclasses
 import math
 import os
 import subprocess
@@ -12,7 +13,7 @@ from pydrake.systems.framework import DiagramBuilder
 
 from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, VehiclePoseSource,
                                 add_world_and_depth_camera)
-from ikap_drake.worlds import Box, Cylinder, World, make_world
+from ikap_drake.worlds import CYLINDER_SIDES, Box, Cylinder, World, make_world
 
 BOUNDS = (-10.0, -10.0, 10.0, 10.0)
 
@@ -178,10 +179,10 @@ def test_set_world_swaps_obstacles_exactly():
 
 
 def test_merged_perception_meshes_render_as_the_primitives():
-    """The camera sees a world's obstacles as one prism mesh per tag; a
-    forest rendered that way matches the same obstacles registered as Drake
-    Box / Cylinder primitives."""
-    world = make_world("forest", 0, size=30.0)
+    """The camera sees a world's obstacles as one prism mesh per tag; boxes
+    (a garage) render as the same obstacles registered as Drake Box
+    primitives, to float rounding."""
+    world = make_world("garage", 0, size=30.0)
     camera = DepthCameraConfig()
     merged = DepthRenderer(world, camera)
     primitives = DepthRenderer(world, camera, merge_obstacles=False)
@@ -191,17 +192,45 @@ def test_merged_perception_meshes_render_as_the_primitives():
         inspector = scene_graph.get_query_output_port().Eval(
             scene_graph.GetMyContextFromRoot(renderer._context)).inspector()
         assert inspector.NumGeometriesWithRole(Role.kPerception) == 1 + seen
-    a, b = [], []
-    for x in np.linspace(-10.0, 10.0, 12):
-        X_WB = [x, 0.3 * x, 0.3 * x]
-        a.append(merged.render(X_WB))
-        b.append(primitives.render(X_WB))
-    a, b = np.stack(a), np.stack(b)
+    poses = [[x, 0.3 * x, 0.3 * x] for x in np.linspace(-10.0, 10.0, 12)]
+    a = np.stack([merged.render(X_WB) for X_WB in poses])
+    b = np.stack([primitives.render(X_WB) for X_WB in poses])
     hit_a, hit_b = np.isfinite(a) & (a > 0), np.isfinite(b) & (b > 0)
-    assert (hit_a != hit_b).mean() < 1e-3  # silhouette pixels only
+    assert (hit_a != hit_b).mean() < 1e-4
     both = hit_a & hit_b
     assert both.mean() > 0.3
-    assert np.percentile(np.abs(a[both] - b[both]), 99) < 0.005  # m
+    assert np.abs(a[both] - b[both]).max() < 1e-3  # m
+
+
+def test_a_cylinders_prism_has_its_footprint_area():
+    from ikap_drake.worlds._scene import _footprint
+    for radius in (0.1, 0.6):
+        ring = _footprint(Cylinder((1.0, -2.0), radius, 2.0)) - (1.0, -2.0)
+        x, y = ring.T
+        area = 0.5 * (x @ np.roll(y, -1) - y @ np.roll(x, -1))  # shoelace, counter-clockwise
+        assert len(ring) == CYLINDER_SIDES
+        assert area == pytest.approx(math.pi * radius ** 2, rel=1e-12)
+
+
+def test_a_forests_cylinders_render_as_an_analytic_ray_cast():
+    """The trees and rocks of a forest, seen as prisms of CYLINDER_SIDES
+    sides, match an analytic ray cast of the true cylinders: within 12 mm
+    (p99) off their silhouettes, on nearly every pixel."""
+    forest = make_world("forest", 0, size=30.0)
+    world = dataclasses.replace(forest, obstacles=tuple(
+        o for o in forest.obstacles if isinstance(o, Cylinder)))
+    cylinders = [(o.center, o.radius, o.height) for o in world.obstacles]
+    camera = DepthCameraConfig()
+    renderer = DepthRenderer(world, camera)
+    poses = [[x, 0.3 * x, 0.3 * x] for x in np.linspace(-10.0, 10.0, 12)]
+    depth = np.stack([renderer.render(X_WB) for X_WB in poses])
+    expected = np.stack([ray_cast(camera, X_WB, cylinders) for X_WB in poses])
+    hit, hit_expected = np.isfinite(depth) & (depth > 0), np.isfinite(expected) & (expected > 0)
+    assert (hit != hit_expected).mean() < 5e-3
+    error = np.abs(depth[hit & hit_expected] - expected[hit & hit_expected])
+    interior = error[error < 0.2]  # the rest: silhouette pixels, another obstacle behind
+    assert len(interior) > 0.99 * len(error) and len(error) > 0.5 * depth.size
+    assert np.percentile(interior, 99) < 0.012  # m
 
 
 _GL_IN_CHILD = """

@@ -6,9 +6,11 @@ into one triangle mesh per obstacle tag: RenderEngineVtk's cost grows with
 the number of geometries it draws, and a forest of 123 obstacles renders a
 160x90 depth frame 1.4-1.8x faster as three meshes than as 123 primitives
 (1.15-2.5x over the four families in three runs, ``benchmarks/render.py``).
-Cylinders become prisms of :data:`CYLINDER_SIDES` sides, the ring
-RenderEngineVtk draws for a ``Cylinder``, so the depth images agree with
-the primitives' to a few mm.
+Cylinders become prisms of :data:`CYLINDER_SIDES` sides with the
+cylinder's footprint area (vertices 1.3 % beyond the radius, the middle of
+each side 0.6 % inside it): VTK's cost is the triangles in view, and in a
+forest 16 sides render 1.9x faster than the 50 of a VTK ``Cylinder`` while
+the depth stays within 1 cm (p99) of an analytic ray cast of the cylinders.
 """
 
 from __future__ import annotations
@@ -28,8 +30,12 @@ from ikap_drake.worlds._world import Box, Primitive, World
 __all__ = ["CYLINDER_SIDES", "WorldGeometry", "obstacle_instances", "perception_instances",
            "register_world"]
 
-CYLINDER_SIDES = 50
+CYLINDER_SIDES = 16
 """Sides of the prism that stands for a cylinder in the perception meshes."""
+
+_EQUAL_AREA_RADIUS = float(np.sqrt(2 * np.pi / (CYLINDER_SIDES
+                                                 * np.sin(2 * np.pi / CYLINDER_SIDES))))
+"""Vertex radius of a regular prism with a unit circle's area, per unit radius."""
 
 _COLOURS = {
     "tree": (0.35, 0.25, 0.15), "rock": (0.5, 0.5, 0.5), "log": (0.45, 0.3, 0.2),
@@ -104,14 +110,15 @@ def _primitive_instance(obstacle: Primitive, index: int) -> GeometryInstance:
 
 
 def _footprint(obstacle: Primitive) -> np.ndarray:
-    """The obstacle's outline on the ground, counter-clockwise: (n, 2) in W."""
+    """The obstacle's outline on the ground, counter-clockwise: (n, 2) in W;
+    a cylinder's is the regular polygon of its footprint area."""
     if isinstance(obstacle, Box):
         hx, hy = 0.5 * obstacle.size[0], 0.5 * obstacle.size[1]
         corners = np.array([(hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy)])
         c, s = np.cos(obstacle.yaw), np.sin(obstacle.yaw)
         return np.asarray(obstacle.center) + corners @ np.array([[c, s], [-s, c]])
     angles = 2 * np.pi * np.arange(CYLINDER_SIDES) / CYLINDER_SIDES
-    return np.asarray(obstacle.center) + obstacle.radius * np.stack(
+    return np.asarray(obstacle.center) + _EQUAL_AREA_RADIUS * obstacle.radius * np.stack(
         (np.cos(angles), np.sin(angles)), -1)
 
 
