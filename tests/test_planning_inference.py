@@ -104,3 +104,17 @@ def test_conv2d_is_a_drop_in_nn_conv2d():
     with torch.inference_mode():
         torch.testing.assert_close(conv(x), plain(x), rtol=0, atol=1e-6)
     assert list(conv.state_dict()) == ["weight", "bias"]
+
+
+def test_plan_goals_encodes_one_image_for_many_goals(planner):
+    depth = random_depth(1)
+    goals = torch.tensor([[3.0, 0.0], [2.0, 2.5], [-1.0, -3.0], [9.0, 1.0]])
+    many = planner.plan_goals(depth[0, 0], goals)
+    for k in range(len(goals)):
+        one = planner.plan(depth, goals[k:k + 1])
+        for a, b in zip(many, one):
+            torch.testing.assert_close(a[k:k + 1], b, rtol=0, atol=1e-5)
+    with pytest.raises(ValueError, match="one depth image"):
+        planner.plan_goals(random_depth(2), goals[:2])
+    with pytest.raises(ValueError, match="goal must be a float tensor of shape"):
+        planner.plan_goals(depth, goals[0])

@@ -1,11 +1,14 @@
 """Speed limits and the collision-aware recovery in the closed loop."""
 
+import math
+
 import numpy as np
 import pytest
 import torch
 
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
-from ikap_drake.planning import Planner, PlannerNetwork, preset
+from ikap_drake.planning import (Planner, PlannerNetwork, PlanResult, keypoints_to_reference,
+                                 preset)
 from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import Outcome, RecoveryConfig, ScriptedPlanner, reverse_arc
 from ikap_drake.worlds import Box, World
@@ -75,6 +78,59 @@ def test_recovery_config_is_validated():
         RecoveryConfig(threshold=1.5)
     with pytest.raises(ValueError, match="reverse_speed must be a number > 0 m/s"):
         RecoveryConfig(reverse_speed=0.0)
+    for angles in ((60.0, 30.0), (0.0,), (180.0,), ("30",)):
+        with pytest.raises(ValueError, match="detour_angles_deg must be increasing angles"):
+            RecoveryConfig(detour_angles_deg=angles)
+    with pytest.raises(ValueError, match="detour_threshold must be a number in \\(0, 1\\)"):
+        RecoveryConfig(detour_threshold=1.0)
+    assert RecoveryConfig(detour_angles_deg=[30, 60]).detour_angles_deg == (30.0, 60.0)
+
+
+class BearingPlanner(Planner):
+    """Plans the straight segment to the goal; its collision probability is
+    high for goals within 50 degrees of straight ahead (a wall there)."""
+
+    def _result(self, goals):
+        goals = self.profile.local_goal(torch.as_tensor(goals, dtype=torch.float32))
+        keypoints = goals[:, None, :] * torch.linspace(0.2, 1.0, 5)[None, :, None]
+        logit = 10.0 * (math.radians(50.0) - torch.atan2(goals[:, 1], goals[:, 0]).abs())
+        return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
+                          torch.sigmoid(logit), logit, goals)
+
+    def plan(self, depth, goal):
+        return self._result(goal)
+
+    def plan_goals(self, depth, goals):
+        self.detour_calls += 1
+        return self._result(goals)
+
+
+def _first_plan(world, recovery):
+    planner = BearingPlanner(PlannerNetwork(preset("cpu")))
+    planner.detour_calls = 0
+    loop = build_closed_loop(world=world, planner=planner,
+                             config=ClosedLoopConfig(recovery=recovery))
+    run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[6.0, 0.0], max_time=0.05)
+    context = loop.planner.GetMyContextFromRoot(loop.simulator.get_context())
+    path = loop.planner.get_reference_path_output_port().Eval(context)
+    probability = loop.planner.get_collision_probability_output_port().Eval(context)[0]
+    return path.X_WP[-1], probability, planner.detour_calls
+
+
+def test_a_blocked_goal_is_turned_toward_the_freer_side_by_the_first_clear_angle():
+    detours = RecoveryConfig()  # angles 30, 60, 90, threshold 0.5
+    assert detours.detour_angles_deg == (30.0, 60.0, 90.0) and detours.detour_threshold == 0.5
+    end, probability, calls = _first_plan(BLOCKED, RecoveryConfig(detour_angles_deg=()))
+    assert abs(end[1]) < 1e-6 and probability > 0.99 and calls == 0  # at the goal, blocked
+    end, probability, calls = _first_plan(BLOCKED, detours)
+    assert calls == 1 and probability < 0.5
+    # 60 degrees (30 is still blocked), to the left: the wall is open there.
+    assert math.degrees(math.atan2(end[1], end[0])) == pytest.approx(60.0, abs=0.5)
+    mirrored = World("mirrored", 0, BLOCKED.bounds, (Box((2.3, 2.5), 0.0, (0.4, 6.0, 1.5), "wall"),))
+    end, _, _ = _first_plan(mirrored, detours)
+    assert math.degrees(math.atan2(end[1], end[0])) == pytest.approx(-60.0, abs=0.5)
+    end, probability, _ = _first_plan(BLOCKED, RecoveryConfig(detour_angles_deg=(10.0, 20.0)))
+    assert abs(end[1]) < 1e-6 and probability > 0.99  # no clear angle: the plan to the goal
 
 
 def test_speeds_skip_the_sliver_step_of_a_final_pose():

@@ -225,7 +225,8 @@ def _parser() -> argparse.ArgumentParser:
              "(default 1.25)")
     add("--pid", action="store_true", help="navigation: also run the PID")
     add("--no-recovery", action="store_true",
-        help="closed-loop experiments without the planners' collision-aware recovery")
+        help="closed-loop experiments without the planners' collision-aware recovery "
+             "(and its detours)")
     add("--restart", action="store_true",
         help="ignore the episodes cached in OUT/episodes.jsonl and start afresh")
     add("--runs", nargs="+", type=_run_folder, metavar="LABEL=DIR",

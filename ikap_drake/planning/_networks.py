@@ -221,9 +221,16 @@ class PlannerNetwork(nn.Module):
         """
         depth = check_depth(depth)
         check_goal(goal, depth.shape[0])
-        dtype = self.head.goal_encoder.weight.dtype
+        return self.head(self._encode(depth), goal.to(self.head.goal_encoder.weight.dtype))
+
+    def encode(self, depth: torch.Tensor) -> torch.Tensor:
+        """Raw depth (B, 1, H, W) or (B, H, W), meters -> the feature map
+        (B, C, h, w) that :attr:`head` takes with goals."""
+        return self._encode(check_depth(depth))
+
+    def _encode(self, depth: torch.Tensor) -> torch.Tensor:
         config = self.config
-        image = preprocess_depth(depth.to(dtype), (config.input_height, config.input_width),
-                                 config.max_depth, config.resize, config.normalize_depth,
-                                 config.input_channels)
-        return self.head(self.perception(image), goal.to(dtype))
+        image = preprocess_depth(depth.to(self.head.goal_encoder.weight.dtype),
+                                 (config.input_height, config.input_width), config.max_depth,
+                                 config.resize, config.normalize_depth, config.input_channels)
+        return self.perception(image)

@@ -144,6 +144,36 @@ class Planner(nn.Module):
                              f"and goal an array (B, 2) of meters: {error}") from None
         return self(depth, goal)
 
+    @torch.inference_mode()
+    def plan_goals(self, depth, goals) -> PlanResult:
+        """:meth:`plan` for one depth image and K goals, the image encoded once.
+
+        Args:
+            depth: raw depth (1, 1, H, W), (1, H, W) or (H, W), meters.
+            goals: (K, 2) goal positions in the robot frame, meters.
+
+        Returns:
+            the :class:`PlanResult` of batch K, goal k's plan at index k.
+        """
+        weight = self.network.head.goal_encoder.weight
+        try:
+            depth = torch.as_tensor(depth, device=weight.device)
+            goals = torch.as_tensor(goals, dtype=weight.dtype, device=weight.device)
+        except (TypeError, ValueError, RuntimeError) as error:
+            raise ValueError(f"Planner.plan_goals: depth must be an array of meters "
+                             f"([1, [1,]] H, W) and goals an array (K, 2) of meters: "
+                             f"{error}") from None
+        if depth.dim() == 2:
+            depth = depth[None]
+        if depth.dim() not in (3, 4) or depth.shape[0] != 1:
+            raise ValueError(f"Planner.plan_goals takes one depth image ((H, W), (1, H, W) "
+                             f"or (1, 1, H, W)), got shape {tuple(depth.shape)}")
+        goals = self.profile.local_goal(check_goal(goals, goals.shape[0] if goals.dim() else 0))
+        features = self.network.encode(depth)
+        keypoints, logit = self.network.head(features.expand(len(goals), -1, -1, -1), goals)
+        return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
+                          torch.sigmoid(logit), logit, goals)
+
 
 def _unwrap(network_or_planner) -> tuple[PlannerNetwork, int, RobotProfile | None]:
     module = getattr(network_or_planner, "module", network_or_planner)  # DDP

@@ -28,6 +28,14 @@ whose depth is larger (the freer half of the image). Then it replans. The
 bookkeeping lives in the Context (discrete state): a reused loop repeats an
 episode exactly. A robot that stays blocked goes on trying; the episode
 monitor's deadlock window decides when it counts as a deadlock.
+
+**Detours** (``RecoveryConfig.detour_angles_deg``, learned planners only):
+when the plan to the goal has a collision probability above
+``detour_threshold``, the network also plans, from the same image, to the
+goal turned about the robot by each detour angle, the freer image half's
+side first at each angle, and the first of those plans at or below the
+threshold replaces it (none: the plan to the goal stays, and the recovery
+above acts on it).
 """
 
 from __future__ import annotations
@@ -62,7 +70,11 @@ class RecoveryConfig(Config):
     The threshold was chosen on dev worlds (Table II pairs, 5 per env) with
     the planners shipped then (trained on 4 worlds per env): with 0.7 iKap
     reached 15/20 goals, with 0.9 and with no recovery 17/20 (iPlanner 4/20
-    either way).
+    either way). The detours were chosen on dev worlds (protocol v2, 25
+    pairs per env) with the shipped seed-0 planners, by a rule fixed before
+    the runs: with angles 30, 60, 90 and threshold 0.5 iKap reached 94/100
+    (indoor 20/25) against 89/100 (15/25) without detours, 93/100 with six
+    angles 20-120 or with threshold 0.3; iPlanner 37/100 against 28/100.
 
     Args:
         threshold: collision probability above which the robot slows down.
@@ -70,6 +82,11 @@ class RecoveryConfig(Config):
         trigger_duration: seconds above the threshold before backing away.
         reverse_distance: how far to back away, meters.
         reverse_speed: backing speed, m/s.
+        detour_angles_deg: angles (degrees, increasing, in (0, 180)) by which
+            a blocked goal is turned to either side to look for a detour;
+            empty: no detours.
+        detour_threshold: collision probability above which a plan counts
+            as blocked for detours, in (0, 1).
     """
 
     threshold: float = 0.9
@@ -77,9 +94,22 @@ class RecoveryConfig(Config):
     trigger_duration: float = 1.0
     reverse_distance: float = 1.0
     reverse_speed: float = 0.5
+    detour_angles_deg: tuple[float, ...] = (30.0, 60.0, 90.0)
+    detour_threshold: float = 0.5
 
     def __post_init__(self):
         owner = type(self).__name__
+        angles = self.detour_angles_deg
+        if not isinstance(angles, (tuple, list)) or not all(
+                isinstance(a, (int, float)) and not isinstance(a, bool) and 0 < a < 180
+                for a in angles) or any(b <= a for a, b in zip(angles, angles[1:])):
+            raise ValueError(f"{owner}: detour_angles_deg must be increasing angles in "
+                             f"(0, 180) degrees (empty: no detours), got {angles!r}")
+        object.__setattr__(self, "detour_angles_deg", tuple(float(a) for a in angles))
+        if isinstance(self.detour_threshold, bool) or not isinstance(
+                self.detour_threshold, (int, float)) or not 0 < self.detour_threshold < 1:
+            raise ValueError(f"{owner}: detour_threshold must be a number in (0, 1), "
+                             f"got {self.detour_threshold!r}")
         checks = {"threshold": 0 < self.threshold < 1, "slow_factor": 0 < self.slow_factor <= 1,
                   "trigger_duration": self.trigger_duration >= 0,
                   "reverse_distance": self.reverse_distance > 0,
@@ -270,9 +300,28 @@ class PlannerSystem(_PlannerBase):
         p_BG = torch.tensor(relative(X_WB, np.append(p_WG, 0.0))[None, :2])  # the goal in B, m
         with self.network_timer:
             result = self.planner.plan(depth[None], p_BG)
-            X_BP = result.reference[0].to("cpu", torch.float64).numpy()
-            probability = float(result.collision_probability[0])
-        return compose(X_WB, X_BP), probability
+            reference, probability = result.reference[0], float(result.collision_probability[0])
+            r = self.recovery
+            if r is not None and r.detour_angles_deg and probability > r.detour_threshold:
+                reference, probability = self._detour(
+                    context, depth, p_BG[0], r, reference, probability)
+        return compose(X_WB, reference.to("cpu", torch.float64).numpy()), probability
+
+    def _detour(self, context, depth, p_BG, r: RecoveryConfig, reference, probability):
+        """The first plan at or below ``r.detour_threshold`` to the goal
+        p_BG (2,) turned by the detour angles (module docstring), else the
+        given ``reference`` and ``probability``."""
+        side = 1.0 if self._free_side_is_left(context) else -1.0  # + turns left
+        angles = torch.tensor([sign * side * a for a in r.detour_angles_deg for sign in (1, -1)],
+                              dtype=torch.float64).deg2rad()
+        c, s = torch.cos(angles), torch.sin(angles)
+        x, y = p_BG.to(torch.float64)
+        detours = self.planner.plan_goals(depth, torch.stack((c * x - s * y, s * x + c * y), -1))
+        clear = (detours.collision_probability <= r.detour_threshold).nonzero()
+        if len(clear) == 0:
+            return reference, probability
+        k = int(clear[0, 0])
+        return detours.reference[k], float(detours.collision_probability[k])
 
     def _free_side_is_left(self, context) -> bool:
         depth = np.array(self._depth(context), dtype=np.float64)
