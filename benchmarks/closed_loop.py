@@ -2,12 +2,16 @@
 
 One episode per row in a seeded forest world with the full loop of
 ``ikap_drake.diagrams.build_closed_loop``: RgbdSensor depth rendered at the
-planner rate, the ``cpu`` planner network (untrained weights: the latency is
-that of a trained one) at 10 Hz, each controller (PID, MPC) at 50 Hz, the
-bicycle plant and the monitors. The end conditions and the collision check
-are switched off so that every episode runs the full simulated time (the
-untrained planner collides within seconds, and drives on through the
-obstacles); each row reports the simulated seconds it ran. The baseline
+planner rate, the shipped ``cpu`` iKap planner (``--planner``: another
+planner file, or ``untrained`` for the cpu network's initial weights) at
+10 Hz with the default recovery and its detours (``--no-detours``: without
+them; a detour plans to six more goals from the same image, and how often
+that happens depends on the network's collision probability, so a trained
+planner times the loop as deployed), each controller (PID, MPC) at 50 Hz,
+the bicycle plant and the monitors. The end conditions and the collision
+check are switched off so that every episode runs the full simulated time
+(a planner that collides drives on through the obstacles); each row
+reports the simulated seconds it ran. The baseline
 row per controller replaces the planner by the network-free
 ScriptedPlanner (no rendering, no network), which isolates the cost of the
 controller and of Drake. Before and after the rows the same
@@ -25,6 +29,7 @@ table and a final JSON line.
 Example:
     python benchmarks/closed_loop.py
     python benchmarks/closed_loop.py --repeats 5 --duration 30 --camera 640x360
+    python benchmarks/closed_loop.py --controllers mpc --planner untrained --no-detours
 """
 
 from __future__ import annotations
@@ -41,9 +46,10 @@ from tqdm import tqdm
 
 from ikap_drake.cli_types import non_negative_int, positive_float, positive_int, resolution
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
-from ikap_drake.planning import Planner, PlannerNetwork, preset
+from ikap_drake.evaluation import CHECKPOINT_DIR
+from ikap_drake.planning import Planner, PlannerNetwork, load_planner, preset
 from ikap_drake.systems import (RENDER_ENGINES, DepthCameraConfig, MonitorConfig,
-                                MpcTrackerConfig, ScriptedPlanner)
+                                MpcTrackerConfig, RecoveryConfig, ScriptedPlanner)
 from ikap_drake.worlds import WORLD_FAMILIES, make_world, sample_start_goal
 from planner import time_plan  # this folder's planner latency benchmark
 
@@ -71,6 +77,11 @@ def parse_args(argv=None):
                              "preset's input)")
     parser.add_argument("--threads", type=positive_int, default=1,
                         help="torch threads (default 1)")
+    parser.add_argument("--planner", default=str(CHECKPOINT_DIR / "ikap_cpu.pt"),
+                        help="planner file, or 'untrained' for the cpu network's initial "
+                             "weights (default the shipped ikap_cpu.pt)")
+    parser.add_argument("--no-detours", action="store_true",
+                        help="the recovery without its detours")
     parser.add_argument("--render-engine", choices=RENDER_ENGINES, default="vtk",
                         help="the camera's renderer (default vtk; gl draws through DISPLAY "
                              "or a private Xvfb, Debian package xvfb)")
@@ -117,7 +128,9 @@ def main(argv=None):
     torch.manual_seed(args.seed)
     world = make_world(args.world, args.seed, size=args.world_size)
     start_goal = sample_start_goal(world, np.random.default_rng(args.seed), min_distance=10.0)[0]
-    planner = Planner(PlannerNetwork(preset("cpu")))
+    planner = (Planner(PlannerNetwork(preset("cpu"))) if args.planner == "untrained"
+               else load_planner(args.planner))
+    recovery = RecoveryConfig(detour_angles_deg=()) if args.no_detours else RecoveryConfig()
     width, height = args.camera
     # No end conditions, no collision check: every episode simulates the full duration.
     monitor = MonitorConfig(goal_tolerance=None, deadlock_window=None,
@@ -130,7 +143,8 @@ def main(argv=None):
         config = ClosedLoopConfig(controller=controller.removesuffix("-newton"),
                                   plant=PlantConfig("bicycle"), mpc=mpc,
                                   camera=camera,
-                                  monitor=monitor, collision_check="none")
+                                  monitor=monitor, recovery=recovery,
+                                  collision_check="none")
         for name, block in ((f"{controller} + scripted planner (baseline)",
                              ScriptedPlanner(path_W=start_goal.path_W)),
                             (f"{controller} + cpu planner + depth", planner)):
@@ -139,7 +153,8 @@ def main(argv=None):
 
     print(f"\nClosed loop, {args.world} world {args.world_size:g} m (seed {args.seed}), "
           f"{args.duration:g} s simulated x {args.repeats}, camera {width}x{height}, "
-          f"{args.threads} torch thread(s), render engine {args.render_engine}; medians")
+          f"{args.threads} torch thread(s), render engine {args.render_engine}, planner "
+          f"{args.planner}, detours {'off' if args.no_detours else 'on'}; medians")
     header = ("| loop | sim s / wall s | render | network | controller | other "
               "| ms per call (render / network / controller) |")
     print(header)
@@ -157,12 +172,13 @@ def main(argv=None):
     summary = {"benchmark": "closed_loop", "world": args.world, "world_size": args.world_size,
                "seed": args.seed, "duration": args.duration, "repeats": args.repeats,
                "camera": [width, height], "threads": args.threads,
-               "render_engine": args.render_engine, "planner_alone_ms": alone, "rows": rows}
+               "render_engine": args.render_engine, "planner": args.planner,
+               "detours": not args.no_detours, "planner_alone_ms": alone, "rows": rows}
     print(json.dumps(summary))
 
 
 if __name__ == "__main__":
     try:
         main()
-    except ValueError as error:  # e.g. --render-engine gl without a display or Xvfb
+    except (ValueError, OSError) as error:  # gl without a display; a missing planner file
         sys.exit(f"closed_loop.py: {error}")

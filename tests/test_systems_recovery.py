@@ -100,8 +100,11 @@ class BearingPlanner(Planner):
     def plan(self, depth, goal):
         return self._result(goal)
 
-    def plan_goals(self, depth, goals):
-        self.detour_calls += 1
+    def encode(self, depth):
+        return torch.zeros(1, 1, 1, 1)
+
+    def plan_encoded(self, features, goals):
+        self.detour_calls += len(goals) > 1
         return self._result(goals)
 
 

@@ -146,7 +146,8 @@ class Planner(nn.Module):
 
     @torch.inference_mode()
     def plan_goals(self, depth, goals) -> PlanResult:
-        """:meth:`plan` for one depth image and K goals, the image encoded once.
+        """:meth:`plan` for one depth image and K goals, the image encoded once
+        (:meth:`encode`, then :meth:`plan_encoded`).
 
         Args:
             depth: raw depth (1, 1, H, W), (1, H, W) or (H, W), meters.
@@ -155,21 +156,37 @@ class Planner(nn.Module):
         Returns:
             the :class:`PlanResult` of batch K, goal k's plan at index k.
         """
+        return self.plan_encoded(self.encode(depth), goals)
+
+    @torch.inference_mode()
+    def encode(self, depth) -> torch.Tensor:
+        """The feature map (1, C, h, w) of one raw depth image (1, 1, H, W),
+        (1, H, W) or (H, W), meters, for :meth:`plan_encoded`."""
         weight = self.network.head.goal_encoder.weight
         try:
             depth = torch.as_tensor(depth, device=weight.device)
-            goals = torch.as_tensor(goals, dtype=weight.dtype, device=weight.device)
         except (TypeError, ValueError, RuntimeError) as error:
-            raise ValueError(f"Planner.plan_goals: depth must be an array of meters "
-                             f"([1, [1,]] H, W) and goals an array (K, 2) of meters: "
-                             f"{error}") from None
+            raise ValueError(f"Planner.encode: depth must be an array of meters "
+                             f"([1, [1,]] H, W): {error}") from None
         if depth.dim() == 2:
             depth = depth[None]
         if depth.dim() not in (3, 4) or depth.shape[0] != 1:
-            raise ValueError(f"Planner.plan_goals takes one depth image ((H, W), (1, H, W) "
+            raise ValueError(f"Planner.encode takes one depth image ((H, W), (1, H, W) "
                              f"or (1, 1, H, W)), got shape {tuple(depth.shape)}")
+        return self.network.encode(depth)
+
+    @torch.inference_mode()
+    def plan_encoded(self, features: torch.Tensor, goals) -> PlanResult:
+        """The plans from one image's feature map (1, C, h, w) (:meth:`encode`)
+        to K goals (K, 2) in the robot frame, meters: a :class:`PlanResult` of
+        batch K."""
+        weight = self.network.head.goal_encoder.weight
+        try:
+            goals = torch.as_tensor(goals, dtype=weight.dtype, device=weight.device)
+        except (TypeError, ValueError, RuntimeError) as error:
+            raise ValueError(f"Planner.plan_encoded: goals must be an array (K, 2) of "
+                             f"meters: {error}") from None
         goals = self.profile.local_goal(check_goal(goals, goals.shape[0] if goals.dim() else 0))
-        features = self.network.encode(depth)
         keypoints, logit = self.network.head(features.expand(len(goals), -1, -1, -1), goals)
         return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
                           torch.sigmoid(logit), logit, goals)

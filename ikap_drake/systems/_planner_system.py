@@ -298,25 +298,30 @@ class PlannerSystem(_PlannerBase):
         with self.render_timer:
             depth = torch.tensor(self._depth(context))  # a copy: the cache is reused
         p_BG = torch.tensor(relative(X_WB, np.append(p_WG, 0.0))[None, :2])  # the goal in B, m
+        r = self.recovery
         with self.network_timer:
-            result = self.planner.plan(depth[None], p_BG)
+            if r is None or not r.detour_angles_deg:
+                result = self.planner.plan(depth[None], p_BG)
+            else:  # the image's features serve the detours too
+                features = self.planner.encode(depth)
+                result = self.planner.plan_encoded(features, p_BG)
             reference, probability = result.reference[0], float(result.collision_probability[0])
-            r = self.recovery
             if r is not None and r.detour_angles_deg and probability > r.detour_threshold:
                 reference, probability = self._detour(
-                    context, depth, p_BG[0], r, reference, probability)
+                    context, features, p_BG[0], r, reference, probability)
         return compose(X_WB, reference.to("cpu", torch.float64).numpy()), probability
 
-    def _detour(self, context, depth, p_BG, r: RecoveryConfig, reference, probability):
-        """The first plan at or below ``r.detour_threshold`` to the goal
-        p_BG (2,) turned by the detour angles (module docstring), else the
-        given ``reference`` and ``probability``."""
+    def _detour(self, context, features, p_BG, r: RecoveryConfig, reference, probability):
+        """The first plan at or below ``r.detour_threshold`` from the image's
+        ``features`` to the goal p_BG (2,) turned by the detour angles
+        (module docstring), else the given ``reference`` and ``probability``."""
         side = 1.0 if self._free_side_is_left(context) else -1.0  # + turns left
         angles = torch.tensor([sign * side * a for a in r.detour_angles_deg for sign in (1, -1)],
                               dtype=torch.float64).deg2rad()
         c, s = torch.cos(angles), torch.sin(angles)
         x, y = p_BG.to(torch.float64)
-        detours = self.planner.plan_goals(depth, torch.stack((c * x - s * y, s * x + c * y), -1))
+        detours = self.planner.plan_encoded(features,
+                                            torch.stack((c * x - s * y, s * x + c * y), -1))
         clear = (detours.collision_probability <= r.detour_threshold).nonzero()
         if len(clear) == 0:
             return reference, probability
