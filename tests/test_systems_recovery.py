@@ -97,9 +97,6 @@ class BearingPlanner(Planner):
         return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
                           torch.sigmoid(logit), logit, goals)
 
-    def plan(self, depth, goal):
-        return self._result(goal)
-
     def encode(self, depth):
         return torch.zeros(1, 1, 1, 1)
 

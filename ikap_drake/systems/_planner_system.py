@@ -300,11 +300,8 @@ class PlannerSystem(_PlannerBase):
         p_BG = torch.tensor(relative(X_WB, np.append(p_WG, 0.0))[None, :2])  # the goal in B, m
         r = self.recovery
         with self.network_timer:
-            if r is None or not r.detour_angles_deg:
-                result = self.planner.plan(depth[None], p_BG)
-            else:  # the image's features serve the detours too
-                features = self.planner.encode(depth)
-                result = self.planner.plan_encoded(features, p_BG)
+            features = self.planner.encode(depth)  # the detours reuse them
+            result = self.planner.plan_encoded(features, p_BG)
             reference, probability = result.reference[0], float(result.collision_probability[0])
             if r is not None and r.detour_angles_deg and probability > r.detour_threshold:
                 reference, probability = self._detour(
