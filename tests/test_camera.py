@@ -71,6 +71,22 @@ def test_camera_config_validates_and_round_trips():
         DepthCameraConfig.from_dict({"colour": True})
 
 
+
+@pytest.mark.parametrize("depth_max", [4.0, 10.0])
+def test_depth_reads_true_up_to_depth_max_and_inf_beyond(depth_max):
+    # A long wall seen at an angle: its depth grows smoothly across the image.
+    camera = DepthCameraConfig(depth_max=depth_max)
+    wall_x = 0.4 * depth_max
+    wall = Box((wall_x + 0.1, 0.0), 0.0, (0.2, 80.0, 3.0), "wall")
+    X_WB = [0.0, 0.0, 0.9]
+    depth = DepthRenderer(World("test", 0, BOUNDS, (wall,)), camera).render(X_WB)
+    unclipped = ray_cast(dataclasses.replace(camera, depth_max=1e6), X_WB, wall_x=wall_x)
+    inside = unclipped < 0.995 * depth_max
+    beyond = unclipped > 1.005 * depth_max
+    assert (inside & (unclipped > 0.9 * depth_max)).sum() > 50 and beyond.sum() > 50
+    np.testing.assert_allclose(depth[inside], unclipped[inside], rtol=2e-3)
+    assert np.isinf(depth[beyond]).all()
+
 def test_pose_source_outputs_the_vehicle_frame_pose():
     frame_id = FrameId.get_new_id()
     system = VehiclePoseSource(frame_id)

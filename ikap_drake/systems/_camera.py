@@ -10,7 +10,10 @@ Z-depths: the distance along the optical axis, not along the ray. Drake sets
 
 and the true depth otherwise. Surfaces closer than the near clipping plane
 (``0.01`` m, or half of ``depth_min`` if smaller) are cut away by the
-renderer; a robot can only get that close by colliding. These values are
+renderer; a robot can only get that close by colliding. The far clipping
+plane lies at ``depth_max``: what lies beyond it would read ``+inf`` anyway,
+and llvmpipe spends its time on the triangles inside the clipping range,
+seen or not. These values are
 stored faithfully; mapping them to what a network wants is the network's
 preprocessing.
 
@@ -173,7 +176,7 @@ class DepthCameraConfig(Config):
     def depth_render_camera(self) -> DepthRenderCamera:
         near = min(_NEAR_CLIP, self.depth_min / 2)
         core = RenderCameraCore(self.renderer_name, self._render_camera_info(),
-                                ClippingRange(near, 1.5 * self.depth_max), RigidTransform())
+                                ClippingRange(near, self.depth_max), RigidTransform())
         return DepthRenderCamera(core, DepthRange(self.depth_min, self.depth_max))
 
     def describe(self) -> dict:
