@@ -136,12 +136,10 @@ class Planner(nn.Module):
         """:meth:`forward` without autograd; array inputs are converted and
         moved to the planner's device and dtype."""
         weight = self.network.head.goal_encoder.weight
-        try:
-            depth = torch.as_tensor(depth, device=weight.device)
-            goal = torch.as_tensor(goal, dtype=weight.dtype, device=weight.device)
-        except (TypeError, ValueError, RuntimeError) as error:
-            raise ValueError(f"Planner.plan: depth must be an array of meters (B, [1,] H, W) "
-                             f"and goal an array (B, 2) of meters: {error}") from None
+        problem = ("Planner.plan: depth must be an array of meters (B, [1,] H, W) and goal an "
+                   "array (B, 2) of meters")
+        depth = _as_tensor(depth, problem, device=weight.device)
+        goal = _as_tensor(goal, problem, dtype=weight.dtype, device=weight.device)
         return self(depth, goal)
 
     @torch.inference_mode()
@@ -162,12 +160,8 @@ class Planner(nn.Module):
     def encode(self, depth) -> torch.Tensor:
         """The feature map (1, C, h, w) of one raw depth image (1, 1, H, W),
         (1, H, W) or (H, W), meters, for :meth:`plan_encoded`."""
-        weight = self.network.head.goal_encoder.weight
-        try:
-            depth = torch.as_tensor(depth, device=weight.device)
-        except (TypeError, ValueError, RuntimeError) as error:
-            raise ValueError(f"Planner.encode: depth must be an array of meters "
-                             f"([1, [1,]] H, W): {error}") from None
+        depth = _as_tensor(depth, "Planner.encode: depth must be an array of meters "
+                           "([1, [1,]] H, W)", device=self.network.head.goal_encoder.weight.device)
         if depth.dim() == 2:
             depth = depth[None]
         if depth.dim() not in (3, 4) or depth.shape[0] != 1:
@@ -181,15 +175,21 @@ class Planner(nn.Module):
         to K goals (K, 2) in the robot frame, meters: a :class:`PlanResult` of
         batch K."""
         weight = self.network.head.goal_encoder.weight
-        try:
-            goals = torch.as_tensor(goals, dtype=weight.dtype, device=weight.device)
-        except (TypeError, ValueError, RuntimeError) as error:
-            raise ValueError(f"Planner.plan_encoded: goals must be an array (K, 2) of "
-                             f"meters: {error}") from None
+        goals = _as_tensor(goals, "Planner.plan_encoded: goals must be an array (K, 2) of meters",
+                           dtype=weight.dtype, device=weight.device)
         goals = self.profile.local_goal(check_goal(goals, goals.shape[0] if goals.dim() else 0))
         keypoints, logit = self.network.head(features.expand(len(goals), -1, -1, -1), goals)
         return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
                           torch.sigmoid(logit), logit, goals)
+
+
+def _as_tensor(value, problem: str, **kwargs) -> torch.Tensor:
+    """``torch.as_tensor(value, **kwargs)``; where that fails, a ValueError
+    of ``problem`` and the reason."""
+    try:
+        return torch.as_tensor(value, **kwargs)
+    except (TypeError, ValueError, RuntimeError) as error:
+        raise ValueError(f"{problem}: {error}") from None
 
 
 def _unwrap(network_or_planner) -> tuple[PlannerNetwork, int, RobotProfile | None]:
