@@ -33,3 +33,22 @@ def x_display():
     finally:
         server.terminate()
         server.wait(timeout=10)
+
+
+def pytest_terminal_summary(terminalreporter):
+    """The damaged-file tests' tally by file kind (``tests/_damage.py``)."""
+    from _damage import OUTCOMES, TALLY
+
+    if not TALLY:
+        return
+    header = ("file kind", "variants", *OUTCOMES)
+    rows = [(kind, *(str(TALLY[kind][column]) for column in ("variants", *OUTCOMES)))
+            for kind in sorted(TALLY)]
+    totals = ("all", *(str(sum(TALLY[kind][column] for kind in TALLY))
+                       for column in ("variants", *OUTCOMES)))
+    widths = [max(len(row[i]) for row in (header, *rows, totals)) for i in range(len(header))]
+    terminalreporter.section("damaged files")
+    for row in (header, *rows, totals):
+        terminalreporter.write_line("  ".join(cell.rjust(width) if i else cell.ljust(width)
+                                              for i, (cell, width) in
+                                              enumerate(zip(row, widths))))
