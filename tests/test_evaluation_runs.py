@@ -180,9 +180,12 @@ def test_the_cache_resumes_and_survives_a_cut_line(planner_files, tmp_path):
     assert both[0] == first[0]
     with Runner(cache=cache, progress=False) as runner:
         assert runner.run(episodes) == both and runner.stats.run == 0
-    with Runner(cache=cache, resume=False, progress=False) as runner:
+    with Runner(cache=cache, restart=True, progress=False) as runner:
         runner.run(episodes[:1])
+        assert runner.run(episodes[:1]) == runner.run(episodes[:1])  # run once, then served
         assert runner.stats.run == 1
+    with Runner(cache=cache, progress=False) as runner:  # the rerun's record, the other kept
+        assert runner.run(episodes)[1] == both[1] and runner.stats.run == 0
 
 
 def test_all_quick_writes_every_result_as_strict_json(quick_run):

@@ -36,7 +36,9 @@ commands:
 
 Each command writes OUT/<command>/ (results.json, table.md, PNGs) and keeps
 every finished episode in OUT/episodes.jsonl: the same command again resumes
-(and commands and seeds share episodes); --restart starts afresh. Planners
+(and commands and seeds share episodes); --restart runs this command's
+episodes again and keeps the others' (one evaluation at a time writes into a
+folder: a second one is refused while the first runs). Planners
 default to the shipped ikap_drake/checkpoints/{iplanner,ikap}_cpu.pt
 (training seed 0; --seeds picks others, *_cpu_seed<s>.pt); --planners takes
 NAME=PATH (or PATH) items to evaluate your own. Worlds come from
@@ -66,7 +68,7 @@ from pathlib import Path
 import torch
 
 import ikap_drake
-from ikap_drake._files import write_atomic
+from ikap_drake._files import FolderInUse, lock_folder, write_atomic
 from ikap_drake.cli_types import (env_names, non_negative_int, output_dir, positive_float,
                                   positive_int)
 from ikap_drake.evaluation import _plots, _report
@@ -175,8 +177,13 @@ def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace, command_li
     except ValueError as error:
         parser.error(str(error))
     folder = args.out / "seeds"
-    _write_json(folder / "results.json", summary)
-    write_atomic(folder / "table.md", _report.seeds_markdown(summary).encode())
+    try:
+        with lock_folder(args.out, "evaluation"):
+            _write_json(folder / "results.json", summary)
+            write_atomic(folder / "table.md", _report.seeds_markdown(summary).encode())
+    except FolderInUse as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
     print(json.dumps({"out": str(folder), "runs": list(runs)}))
     return 0
 
@@ -228,7 +235,8 @@ def _parser() -> argparse.ArgumentParser:
         help="closed-loop experiments without the planners' collision-aware recovery "
              "(and its detours)")
     add("--restart", action="store_true",
-        help="ignore the episodes cached in OUT/episodes.jsonl and start afresh")
+        help="run this command's episodes again (of the planners and seeds given), though "
+             "OUT/episodes.jsonl holds them; the other cached episodes are kept")
     add("--runs", nargs="+", type=_run_folder, metavar="LABEL=DIR",
         help="seeds: the evaluation folders of the seeds, e.g. s0=results/evaluation")
     add("--quiet", action="store_true", help="no progress bars")
@@ -342,6 +350,17 @@ def main(argv: list[str] | None = None) -> int:
         _check_out(args.out)
     except ValueError as error:
         parser.error(str(error))
+    try:
+        with lock_folder(args.out, "evaluation"):
+            return _evaluate(args, evaluations, configs, command_line)
+    except FolderInUse as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+
+
+def _evaluate(args: argparse.Namespace, evaluations: list[tuple], configs: dict,
+              command_line: str) -> int:
+    """Runs the evaluations into ``args.out`` (whose lock the caller holds)."""
     environment = {"ikap_drake": ikap_drake.__version__, "git_commit": _git_commit(),
                    "torch": torch.__version__, "drake": importlib.metadata.version("drake"),
                    "python": sys.version.split()[0]}
@@ -350,7 +369,7 @@ def main(argv: list[str] | None = None) -> int:
     start = time.perf_counter()
     try:
         with Runner(workers=args.workers, cache=args.out / "episodes.jsonl",
-                    resume=not args.restart, progress=not args.quiet) as runner:
+                    restart=args.restart, progress=not args.quiet) as runner:
             for label, root, commands, planners, learned, baseline in evaluations:
                 seed_began, seed_run = time.perf_counter(), runner.stats.run
                 seed_cached = runner.stats.cached

@@ -13,7 +13,11 @@ integrator, so each episode is bit-identical to one run on a fresh loop (the
 worker count and the grouping do not change any number).
 
 The cache is a JSON-lines file appended (and fsynced) after each job; a
-line cut short by a kill is ignored when it is read back.
+line cut short by a kill, or one that does not hold a valid record, is
+ignored when it is read back, and where a key appears twice the later line
+holds. A runner made with ``restart=True`` runs again every episode it is
+asked for and appends the new records; the other episodes of the cache (other
+commands, seeds or planners) stay as they are.
 
 An episode's key also holds :func:`code_fingerprint`, so a change of code
 that could change what an episode returns runs it again. The fingerprint is
@@ -218,13 +222,14 @@ class Runner:
         workers: processes (1: everything in this process; more: spawned
             workers, each building its own Diagrams).
         cache: the JSON-lines cache file, or None for none.
-        resume: read the existing cache (False: start it afresh).
+        restart: run every episode asked for again, though it is cached
+            (other cached episodes are kept and still served).
         progress: show tqdm bars.
 
     Use as a context manager (the pool is closed on exit).
     """
 
-    def __init__(self, *, workers: int = 1, cache: Path | None = None, resume: bool = True,
+    def __init__(self, *, workers: int = 1, cache: Path | None = None, restart: bool = False,
                  progress: bool = True):
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
@@ -232,16 +237,15 @@ class Runner:
         self.cache = None if cache is None else Path(cache)
         self.records: dict[str, Record] = {}
         self.stats = RunStats()
+        self._restart = restart
+        self._fresh: set[str] = set()  # the keys run by this runner
         self._pool = WorkerPool(workers, f"{__name__}:_init_worker",
                                 jobs_per_worker=JOBS_PER_WORKER)
         if self.cache is not None and self.cache.exists():
             if not self.cache.is_file():
                 raise ValueError(f"the episode cache {self.cache} is not a file")
-            if resume:
-                self.records = _read_cache(self.cache)
-                _end_with_newline(self.cache)
-            else:
-                self.cache.unlink()
+            self.records = _read_cache(self.cache)
+            _end_with_newline(self.cache)
 
     def __enter__(self):
         return self
@@ -269,7 +273,8 @@ class Runner:
         groups: dict[str, list] = {}
         seen = set()
         for episode, key in zip(episodes, keys):
-            if key in self.records or key in seen:
+            if key in seen or (key in self.records
+                               and (not self._restart or key in self._fresh)):
                 continue
             seen.add(key)
             groups.setdefault(episode.group(), []).append((key, episode))
@@ -294,6 +299,7 @@ class Runner:
         lines = []
         for (key, task), (_, record) in zip(job.tasks, records):
             self.records[key] = record
+            self._fresh.add(key)
             self.stats.run += 1
             self.stats.episode_wall_time += record.wall_time
             self.stats.by_kind[task.kind].append(record.wall_time)
