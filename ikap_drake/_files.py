@@ -1,8 +1,11 @@
-"""Atomic file writes and safe torch loads, shared by every module that
-saves results or reads checkpoints."""
+"""Atomic file writes, run-folder locks and safe torch loads, shared by every
+module that saves results or reads checkpoints."""
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import fcntl
 import hashlib
 import os
 import tempfile
@@ -10,7 +13,11 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["load_weights_only", "remove_stale_temporaries", "tensor_digest", "write_atomic"]
+__all__ = ["LOCK_NAME", "FolderInUse", "load_weights_only", "lock_folder",
+           "remove_stale_temporaries", "tensor_digest", "write_atomic"]
+
+LOCK_NAME = ".ikap_drake.lock"
+"""The lock file a command holds in the folder it writes (see :func:`lock_folder`)."""
 
 # Where torch's weights-only errors say what is wrong, and the paragraphs that
 # only advise (one advises weights_only=False, which is not for untrusted files).
@@ -67,6 +74,68 @@ def remove_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
             continue
         removed.append(Path(entry.path))
     return removed
+
+
+class FolderInUse(ValueError):
+    """Another live process holds the folder's lock."""
+
+
+@contextlib.contextmanager
+def lock_folder(folder: str | os.PathLike, what: str = "command"):
+    """Holds ``folder``'s exclusive lock for the ``with`` block: creates the
+    folder and its :data:`LOCK_NAME` file, locks it (``flock``), writes this
+    process's pid and ``what`` into it, and removes it at the end. The kernel drops the
+    lock of a process that dies (kill -9 included), so a lock file left by a
+    dead owner is taken over, never obeyed.
+
+    Args:
+        folder: the run folder.
+        what: what holds it, for another's message (e.g. ``"training"``).
+
+    Raises:
+        FolderInUse: a live process holds the lock (the message names its pid).
+        ValueError: the folder or its lock file cannot be created.
+    """
+    folder = Path(folder)
+    path = folder / LOCK_NAME
+    while True:
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            descriptor = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as error:
+            raise ValueError(f"cannot write the folder {folder}: "
+                             f"{error.strerror or error}") from None
+        try:
+            fcntl.flock(descriptor, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as error:
+            os.close(descriptor)
+            if error.errno not in (errno.EAGAIN, errno.EACCES):
+                raise ValueError(f"cannot lock the folder {folder}: {error.strerror}") from None
+            raise FolderInUse(f"{folder} is in use: {_lock_owner(path)} holds its lock file "
+                              f"{path}; wait for it to end or choose another folder") from None
+        try:
+            same = os.fstat(descriptor).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:  # its last holder removed it as we opened it
+            same = False
+        if same:
+            break
+        os.close(descriptor)
+    try:
+        os.ftruncate(descriptor, 0)
+        os.write(descriptor, f"{os.getpid()} {what}\n".encode())
+        yield path
+    finally:
+        path.unlink(missing_ok=True)
+        os.close(descriptor)
+
+
+def _lock_owner(path: Path) -> str:
+    """Who holds a lock, from its file: ``"process 12 (training)"``."""
+    try:
+        pid, _, what = path.read_text().strip().partition(" ")
+    except OSError:
+        pid = what = ""
+    return f"process {pid} ({what})" if pid.isdigit() and what else "another process"
 
 
 def _process_exists(pid: int) -> bool:

@@ -17,6 +17,8 @@ Run directory layout (all files written atomically, temp + rename)::
 
 from __future__ import annotations
 
+import argparse
+import contextlib
 import csv
 import io
 import json
@@ -29,7 +31,8 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader
 from tqdm import tqdm
 
-from ikap_drake._files import remove_stale_temporaries, write_atomic
+from ikap_drake._files import lock_folder, remove_stale_temporaries, write_atomic
+from ikap_drake.cli_types import torch_device
 from ikap_drake.mpc import MAX_REFERENCE
 from ikap_drake.data import ExplorationConfig, NavigationDataset, generate, split_by_world
 from ikap_drake.planning import Planner, save_planner
@@ -347,11 +350,22 @@ def train(config: TrainConfig, *, resume: bool = False, progress: bool = True,
             checkpoint (:class:`CheckpointError`) or dataset.
         TrainingDiverged: a NaN/inf loss (the last good checkpoint stays).
     """
+    try:
+        torch_device(config.device)
+    except argparse.ArgumentTypeError as error:
+        raise ValueError(f"TrainConfig: {error}") from None
     ddp = _Distributed(config.device)
     try:
-        return _train(config, ddp, resume, progress and ddp.master, command)
+        with _run_lock(config.run_dir, ddp):
+            return _train(config, ddp, resume, progress and ddp.master, command)
     finally:
         ddp.close()
+
+
+def _run_lock(run_dir: Path, ddp: _Distributed):
+    """The run directory's lock (held by the master): a second training into
+    a directory in use is refused (:class:`~ikap_drake._files.FolderInUse`)."""
+    return lock_folder(run_dir, "training") if ddp.master else contextlib.nullcontext()
 
 
 def _train(config, ddp, resume, progress, command):
