@@ -20,6 +20,7 @@ import numpy as np
 
 from ikap_drake.diagrams import run_episode
 from ikap_drake.evaluation._metrics import TrackingError, tracking_error
+from ikap_drake.systems import Outcome
 
 __all__ = ["Leg", "NavigateRecord", "NavigateTask", "SequenceRecord", "SequenceTask",
            "TrackRecord", "TrackTask", "record_from_dict"]
@@ -72,12 +73,50 @@ def _as_dict(record, **changes) -> dict:
 
 
 def _checked(cls, data: dict, derived: tuple[str, ...] = ()) -> dict:
-    """``data`` if it holds exactly the fields of ``cls``'s ``to_dict()``."""
+    """``data`` if it holds exactly the fields of ``cls``'s ``to_dict()``, each
+    of the kind ``cls.FIELDS`` names (see :func:`_check_field`)."""
     names = [f.name for f in fields(cls)] + list(derived)
     if not isinstance(data, dict) or set(data) != set(names):
         found = sorted(data) if isinstance(data, dict) else type(data).__name__
         raise ValueError(f"{cls.__name__}: a record needs the fields {names}, got {found}")
+    for name, kind in cls.FIELDS.items():
+        _check_field(cls.__name__, name, data[name], kind)
     return data
+
+
+def _is_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) \
+        and math.isfinite(value)
+
+
+def _is_rows(value, width: int) -> bool:
+    return isinstance(value, list) and all(
+        isinstance(row, list) and len(row) == width and all(map(_is_number, row))
+        for row in value)
+
+
+_KINDS = {
+    "number": ("a finite number", _is_number),
+    "length": ("a finite number >= 0", lambda v: _is_number(v) and v >= 0),
+    "probability": ("a number in [0, 1]", lambda v: _is_number(v) and 0 <= v <= 1),
+    "count": ("an integer >= 0",
+              lambda v: isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+    "text": ("a string", lambda v: isinstance(v, str)),
+    "outcome": ("an episode outcome", lambda v: v in _OUTCOMES),
+    "point": ("2 finite numbers", lambda v: _is_rows([v], 2)),
+    "poses": ("rows of 3 finite numbers", lambda v: _is_rows(v, 3)),
+    "points": ("rows of 2 finite numbers", lambda v: _is_rows(v, 2)),
+    "timings": ("a mapping of names to seconds >= 0", lambda v: isinstance(v, dict) and all(
+        isinstance(key, str) and _is_number(t) and t >= 0 for key, t in v.items())),
+}
+_OUTCOMES = frozenset(outcome.value for outcome in Outcome if outcome is not Outcome.RUNNING)
+
+
+def _check_field(owner: str, name: str, value, kind: str) -> None:
+    """ValueError unless ``value`` is of the record field kind ``kind``."""
+    what, valid = _KINDS[kind]
+    if not valid(value):
+        raise ValueError(f"{owner}: {name} must be {what}, got {str(value)[:80]}")
 
 
 @dataclass(frozen=True)
@@ -103,6 +142,10 @@ class TrackRecord:
     collision_probability: float
     peak_speed: float
     wall_time: float
+    FIELDS: ClassVar[dict] = {"plan": "poses", "executed": "points", "plan_length": "length",
+                              "plan_clearance": "number", "executed_clearance": "number",
+                              "collision_probability": "probability", "peak_speed": "length",
+                              "wall_time": "length"}
 
     def to_dict(self) -> dict:
         return {"error": self.error.to_dict(), "plan": _lists(self.plan),
@@ -115,7 +158,13 @@ class TrackRecord:
     @classmethod
     def from_dict(cls, data: dict) -> "TrackRecord":
         data = _checked(cls, data)
-        return cls(**{**data, "error": TrackingError(**data["error"]),
+        error = data["error"]
+        names = [f.name for f in fields(TrackingError)]
+        if not isinstance(error, dict) or sorted(error) != sorted(names):
+            raise ValueError(f"TrackRecord: error must hold {names}, got {str(error)[:80]}")
+        for name in names:
+            _check_field("TrackRecord", f"error.{name}", error[name], "length")
+        return cls(**{**data, "error": TrackingError(**error),
                       "plan": _tuples(data["plan"]), "executed": _tuples(data["executed"])})
 
 
@@ -145,6 +194,11 @@ class NavigateRecord:
     recoveries: int
     timings: dict
     path: Rows
+    FIELDS: ClassVar[dict] = {"outcome": "outcome", "reason": "text", "time": "length",
+                              "wall_time": "length", "path_length": "length",
+                              "goal_distance": "length", "num_plans": "count",
+                              "peak_speed": "length", "mean_speed": "length",
+                              "recoveries": "count", "timings": "timings", "path": "points"}
 
     def to_dict(self) -> dict:
         return _as_dict(self, timings=dict(self.timings), path=_lists(self.path))
@@ -171,6 +225,9 @@ class Leg:
     path_length: float
     peak_speed: float
     recoveries: int
+    FIELDS: ClassVar[dict] = {"goal": "point", "outcome": "outcome", "reason": "text",
+                              "time": "length", "path_length": "length",
+                              "peak_speed": "length", "recoveries": "count"}
 
     def to_dict(self) -> dict:
         return _as_dict(self, goal=list(self.goal))
@@ -195,6 +252,7 @@ class SequenceRecord:
     path: Rows
     plans: tuple[Rows, ...]
     wall_time: float
+    FIELDS: ClassVar[dict] = {"path": "points", "wall_time": "length"}
 
     @property
     def reached(self) -> int:
@@ -209,6 +267,10 @@ class SequenceRecord:
     @classmethod
     def from_dict(cls, data: dict) -> "SequenceRecord":
         data = _checked(cls, data, ("reached",))
+        if not (isinstance(data["legs"], list) and data["legs"] and isinstance(data["plans"], list)
+                and all(_is_rows(plan, 2) for plan in data["plans"])):
+            raise ValueError("SequenceRecord: legs must be a non-empty list of legs and plans "
+                             "a list of rows of 2 finite numbers")
         record = cls(tuple(Leg.from_dict(leg) for leg in data["legs"]), _tuples(data["path"]),
                      tuple(_tuples(plan) for plan in data["plans"]), data["wall_time"])
         if record.reached != data["reached"]:
