@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import re
 import types
@@ -37,7 +38,7 @@ import yaml
 
 from ikap_drake._files import write_atomic
 
-__all__ = ["Config", "read_data"]
+__all__ = ["MAX_NESTING", "Config", "parse_data", "read_data"]
 
 
 class _Loader(yaml.SafeLoader):
@@ -50,6 +51,10 @@ _Loader.add_implicit_resolver(
     list("-+.0123456789"))
 
 
+MAX_NESTING = 32
+"""The deepest nesting of lists and mappings a config file may hold."""
+
+
 def read_data(path: str | os.PathLike):
     """The plain data of a JSON file (``.json``) or a YAML file (any other
     name); ValueError naming the file and the problem if it cannot be read."""
@@ -59,15 +64,44 @@ def read_data(path: str | os.PathLike):
     except (OSError, UnicodeDecodeError) as error:
         raise ValueError(f"cannot read config file {path}: "
                          f"{getattr(error, 'strerror', None) or error}") from None
+    return parse_data(text, f"config file {path}", json_only=path.suffix.lower() == ".json")
+
+
+def parse_data(text: str, source: str, *, json_only: bool = False):
+    """The plain data of a JSON or YAML text (``yaml.safe_load`` rules, see
+    :class:`Config`); ValueError naming ``source`` (e.g. ``"config file
+    x.yaml"``) for text that is not valid, or nests lists and mappings deeper
+    than :data:`MAX_NESTING` levels (a self-referencing YAML alias included)."""
     try:
-        if path.suffix.lower() == ".json":
-            return json.loads(text)
-        return yaml.load(text, Loader=_Loader)
+        data = json.loads(text) if json_only else yaml.load(text, Loader=_Loader)
     except json.JSONDecodeError as error:
-        raise ValueError(f"config file {path} is not valid JSON: {error}") from None
+        raise ValueError(f"{source} is not valid JSON: {error}") from None
     except yaml.YAMLError as error:
-        raise ValueError(f"config file {path} is not valid YAML: "
+        raise ValueError(f"{source} is not valid YAML: "
                          f"{' '.join(str(error).split())}") from None
+    except RecursionError:
+        data = None
+        depth = math.inf
+    else:
+        depth = _nesting(data)
+    if depth > MAX_NESTING:
+        raise ValueError(f"{source} nests lists and mappings more than {MAX_NESTING} levels "
+                         f"deep (or refers to itself); a config is a mapping of fields")
+    return data
+
+
+def _nesting(data) -> float:
+    """How deep lists and mappings nest in ``data`` (inf past :data:`MAX_NESTING`)."""
+    deepest, stack = 0, [(data, 0)]
+    while stack:
+        value, depth = stack.pop()
+        if depth > MAX_NESTING:
+            return math.inf
+        deepest = max(deepest, depth)
+        items = value.values() if isinstance(value, dict) else value if isinstance(
+            value, list) else ()
+        stack.extend((item, depth + 1) for item in items)
+    return deepest
 
 
 def _plain(value):

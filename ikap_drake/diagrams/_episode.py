@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -217,7 +218,8 @@ def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,
                          f"got {X_WB_start!r}")
     if p_WG.shape != (2,) or not np.isfinite(p_WG).all():
         raise ValueError(f"run_episode: p_WG must be a finite (x, y), got {p_WG!r}")
-    if not (math.isfinite(max_time) and max_time > 0):
+    if not (isinstance(max_time, numbers.Real) and not isinstance(max_time, bool)
+            and math.isfinite(max_time) and max_time > 0):
         raise ValueError(f"run_episode: max_time must be positive seconds, got {max_time!r}")
     if record and loop.visualizer is None:
         raise ValueError("run_episode: record=True needs a loop built with meshcat")

@@ -41,7 +41,7 @@ import typing
 
 from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
                                   torch_device)
-from ikap_drake.configs import read_data
+from ikap_drake.configs import parse_data, read_data
 from ikap_drake.planning import PRESETS, PlannerConfig
 from ikap_drake.training._config import PLANNERS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
@@ -197,13 +197,7 @@ def _config(text: str) -> TrainConfig:
     """``--config``: a JSON or YAML file, or a JSON object given inline."""
     inline = text.lstrip().startswith("{")
     try:
-        if inline:
-            try:
-                data = json.loads(text)
-            except json.JSONDecodeError as error:
-                raise ValueError(f"the inline config is not valid JSON: {error}") from None
-        else:
-            data = read_data(text)
+        data = parse_data(text, "the inline config", json_only=True) if inline else read_data(text)
         if isinstance(data, dict) and not isinstance(data.get("network", {}), dict):
             raise ValueError(f"network must be an object of PlannerConfig fields, got "
                              f"{data['network']!r}")
@@ -271,6 +265,13 @@ def _field_list() -> str:
     return "\n\n".join(blocks)
 
 
+def _how_to_continue(config: TrainConfig, resumed: bool, command: str) -> str:
+    """What to run after an interrupt: ``--resume`` once a checkpoint exists."""
+    if not (config.run_dir / "checkpoint.pt").is_file():
+        return f"no checkpoint was written yet; start again with: {command}"
+    return f"continue with: {command}{'' if resumed else ' --resume'}"
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = _parser()
     args = parser.parse_args(argv)
@@ -287,7 +288,8 @@ def main(argv: list[str] | None = None) -> None:
     except ValueError as error:
         sys.exit(f"error: {error}")
     except KeyboardInterrupt:
-        sys.exit(f"interrupted; continue with: {command} --resume")
+        print(f"interrupted; {_how_to_continue(config, args.resume, command)}", file=sys.stderr)
+        sys.exit(130)
     final = summary["final"]
     if final is None:
         print(f"stopped after {summary['steps']} steps, before the first epoch ended; "

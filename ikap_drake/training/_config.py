@@ -6,6 +6,8 @@ import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import torch
+
 from ikap_drake._validation import (check_choice, check_count, check_non_negative,
                                     check_positive, fail)
 from ikap_drake.configs import Config
@@ -152,7 +154,17 @@ class TrainConfig(Config):
         owner = "TrainConfig"
         check_choice(owner, "planner", self.planner, PLANNERS)
         check_choice(owner, "preset", self.preset, tuple(PRESETS))
+        if not isinstance(self.network, dict):
+            fail(owner, f"network must be a mapping of PlannerConfig fields, got "
+                        f"{self.network!r}")
         preset(self.preset, **self.network)  # validates the overrides
+        for name in ("data", "out"):
+            if not (getattr(self, name) is None or isinstance(getattr(self, name), str)
+                    and getattr(self, name).strip()):
+                fail(owner, f"{name} must be a folder path or None, got {getattr(self, name)!r}")
+        check_count(owner, minimum=0, seed=self.seed, data_seed=self.data_seed,
+                    workers=self.workers, warmup_steps=self.warmup_steps)
+        _check_device(owner, self.device)
         check_count(owner, epochs=self.epochs, batch_size=self.batch_size, horizon=self.horizon,
                     mpc_iterations=self.mpc_iterations, val_items=self.val_items,
                     data_frames_per_env=self.data_frames_per_env,
@@ -166,8 +178,7 @@ class TrainConfig(Config):
         check_non_negative(owner, weight_decay=self.weight_decay, grad_clip=self.grad_clip,
                            alpha=self.alpha, beta=self.beta, gamma=self.gamma,
                            gamma_goal=self.gamma_goal, gamma_straight=self.gamma_straight,
-                           gamma_tracking=self.gamma_tracking, warmup_steps=self.warmup_steps,
-                           workers=self.workers)
+                           gamma_tracking=self.gamma_tracking)
         if not 0 < self.val_fraction < 1:
             fail(owner, f"val_fraction must lie in (0, 1), got {self.val_fraction!r}")
         check_choice(owner, "goal_term", self.goal_term, GOAL_TERMS)
@@ -205,6 +216,18 @@ class TrainConfig(Config):
     def run_dir(self) -> Path:
         return Path(self.out if self.out is not None
                     else Path("runs") / f"{self.planner}__{self.preset}__s{self.seed}")
+
+
+def _check_device(owner: str, device) -> None:
+    """``device`` names a torch device type (cpu, cuda, cuda:N, mps); whether
+    this machine has it is checked when training starts."""
+    try:
+        kind = torch.device(device).type if isinstance(device, str) else None
+    except (RuntimeError, TypeError, ValueError):
+        kind = None
+    if kind not in ("cpu", "cuda", "mps"):
+        fail(owner, f"device must be a torch device such as cpu, cuda, cuda:1 or mps, got "
+                    f"{device!r}")
 
 
 def default_data_dir(config: TrainConfig) -> Path:
