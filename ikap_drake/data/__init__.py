@@ -16,8 +16,9 @@ from ikap_drake.data._dataset import NavigationDataset, split_by_world
 from ikap_drake.data._exploration import (GOAL_FREE_SPACE, GOAL_TRAJECTORY, ExplorationConfig,
                                           FramePlan, drive_paths, plan_frames)
 from ikap_drake.data._format import (DEPTH_NO_RETURN, DEPTH_TOO_CLOSE, DatasetError,
-                                     decode_depth, encode_depth, read_manifest, world_seed)
+                                     decode_depth, encode_depth, world_seed)
 from ikap_drake.data._generate import DEFAULT_ENVS, GenerationSettings, generate
+from ikap_drake.data._manifest import read_manifest
 
 __all__ = [
     "DEFAULT_ENVS", "DEPTH_NO_RETURN", "DEPTH_TOO_CLOSE", "DatasetError", "ExplorationConfig",

@@ -9,8 +9,13 @@
 car (turning radius 1 m, 1 m/s) through each, renders a depth frame every
 0.5 m with a Drake RgbdSensor and stores frames, poses, goals, world files and
 ESDF maps (format: docs/worlds-and-data.md, "On disk"). --frames counts frames PER ENV. An
-interrupted run resumes when the same command is run again; finished shards
-are kept.
+interrupted run resumes when the same command is run again: finished files
+are kept, and missing, corrupted or foreign ones are made again.
+
+`info` checks every file against the manifest (present, SHA-256, identity),
+lists each one that is not finished and verified, and exits with status 0
+for a complete dataset, 1 for an incomplete or damaged one and 2 for a
+manifest it cannot use.
 """
 
 from __future__ import annotations
@@ -24,8 +29,9 @@ from pathlib import Path
 
 from ikap_drake.cli_types import (env_names, float_in, int_in, non_negative_int, positive_int,
                                   resolution)
-from ikap_drake.data._format import read_manifest
 from ikap_drake.data._generate import DEFAULT_ENVS, MAX_FRAMES_PER_ENV, generate
+from ikap_drake.data._manifest import (file_problem, file_records, open_manifest,
+                                       settings_digest, unverifiable_warning)
 from ikap_drake.systems import DepthCameraConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE
 
@@ -61,7 +67,15 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _summary(root: Path, manifest: dict) -> dict:
+def _problems(root: Path, manifest: dict, settings) -> dict[str, str]:
+    """{file: problem} of every file that is not finished and verified."""
+    digest = settings_digest(settings)
+    problems = {record.file: file_problem(root, manifest, record, digest)
+                for record in file_records(manifest)}
+    return {file: problem for file, problem in problems.items() if problem}
+
+
+def _summary(root: Path, manifest: dict, problems: dict[str, str]) -> dict:
     settings = manifest["settings"]
     worlds = Counter(w["env"] for w in manifest["worlds"])
     frames = Counter()
@@ -69,15 +83,16 @@ def _summary(root: Path, manifest: dict) -> dict:
     for shard in manifest["shards"]:
         env = manifest["worlds"][shard["world_id"]]["env"]
         frames[env] += shard["num_frames"]
-        done[env] += shard["num_frames"] if shard["sha256"] else 0
+        done[env] += 0 if shard["file"] in problems else shard["num_frames"]
     size = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     camera = settings["camera"]
-    return {"dir": str(root), "complete": sum(done.values()) == manifest["num_frames"],
+    return {"dir": str(root), "complete": not problems,
             "frames": manifest["num_frames"], "frames_done": sum(done.values()),
             "bytes": size, "resolution": f"{camera['width']}x{camera['height']}",
             "seed": settings["seed"],
             "envs": {env: {"worlds": worlds[env], "frames": frames[env],
-                           "frames_done": done[env]} for env in settings["envs"]}}
+                           "frames_done": done[env]} for env in settings["envs"]},
+            "problems": problems}
 
 
 def _print_summary(summary: dict) -> None:
@@ -87,6 +102,20 @@ def _print_summary(summary: dict) -> None:
     print("| env | worlds | frames | done |\n| --- | ---: | ---: | ---: |")
     for env, row in summary["envs"].items():
         print(f"| {env} | {row['worlds']} | {row['frames']} | {row['frames_done']} |")
+    for file, problem in summary["problems"].items():
+        print(f"{file}: {problem}")
+
+
+def _info(root: Path, json_only: bool) -> int:
+    manifest, settings = open_manifest(root)
+    warning = unverifiable_warning(root, manifest)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
+    summary = _summary(root, manifest, _problems(root, manifest, settings))
+    if not json_only:
+        _print_summary(summary)
+    print(json.dumps(summary))
+    return 0 if summary["complete"] else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -94,11 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         if args.command == "info":
-            summary = _summary(args.dir, read_manifest(args.dir))
-            if not args.json:
-                _print_summary(summary)
-            print(json.dumps(summary))
-            return 0
+            return _info(args.dir, args.json)
         width, height = args.resolution
         start = time.perf_counter()
         manifest = generate(args.out, envs=args.envs, frames_per_env=args.frames,
@@ -113,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         print("interrupted; run the same command again to resume", file=sys.stderr)
         return 130
     seconds = time.perf_counter() - start
-    summary = _summary(args.out, manifest)
+    summary = _summary(args.out, manifest, {})
     summary["seconds"] = round(seconds, 3)
     _print_summary(summary)
     print(json.dumps(summary))

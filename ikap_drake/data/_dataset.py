@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,9 @@ import torch
 from torch.utils.data import Dataset
 
 from ikap_drake.data._exploration import GOAL_FREE_SPACE, GOAL_TRAJECTORY
-from ikap_drake.data._format import (SHARD_ARRAYS, DatasetError, decode_depth, load_npz,
-                                     read_manifest)
+from ikap_drake.data._format import SHARD_ARRAYS, DatasetError, decode_depth, npz_arrays
+from ikap_drake.data._manifest import (file_problem, file_records, open_manifest,
+                                       problem_message, settings_digest, unverifiable_warning)
 from ikap_drake.systems import DepthCameraConfig
 from ikap_drake.worlds import Esdf, World, crop_esdf, load_world
 
@@ -41,8 +43,10 @@ class NavigationDataset(Dataset):
     item["esdf_origin_W"], item["esdf_resolution"], p_W)`` after default
     collation; the whole map of a world is :meth:`esdf`.
 
-    All shards are verified (SHA-256) and held in memory as uint16
-    (``frames * H * W * 2`` bytes).
+    Every world, ESDF and shard file is verified (SHA-256 and, for format
+    version 2, its identity: see ``ikap_drake.data._manifest``), each shard
+    against its manifest entry (frames, image size, world id); the shards
+    are held in memory as uint16 (``frames * H * W * 2`` bytes).
 
     Args:
         root: the dataset directory.
@@ -63,30 +67,45 @@ class NavigationDataset(Dataset):
             raise ValueError(f"need esdf_resolution > 0 and esdf_extent >= 2 cells, got "
                              f"{esdf_extent} m at {esdf_resolution} m")
         self.root = Path(root)
-        self.manifest = read_manifest(self.root)
+        self.manifest, settings = open_manifest(self.root)
+        warning = unverifiable_warning(self.root, self.manifest)
+        if warning:
+            warnings.warn(warning, stacklevel=2)
         missing = [s["file"] for s in self.manifest["shards"] if s["sha256"] is None]
         if missing:
             raise DatasetError(f"{self.root} is incomplete ({len(missing)} of "
                                f"{len(self.manifest['shards'])} shards missing); re-run the "
                                "same `python -m ikap_drake.data generate` command to finish it")
-        self.camera = DepthCameraConfig.from_dict(self.manifest["settings"]["camera"])
+        self.camera = settings.camera
         self.esdf_extent, self.esdf_resolution = float(esdf_extent), float(esdf_resolution)
+        digest = settings_digest(settings)
         parts = {name: [] for name in SHARD_ARRAYS}
-        for shard in self.manifest["shards"]:
-            arrays = load_npz(self.root / shard["file"], SHARD_ARRAYS, shard["sha256"])
-            for name in SHARD_ARRAYS:
-                parts[name].append(arrays[name])
+        self._esdf = {}
+        for record in file_records(self.manifest):
+            world = self.manifest["worlds"][record.entry["world_id"]]
+            path = self.root / record.file
+            try:
+                data = path.read_bytes()
+            except OSError:
+                data = None
+            problem = file_problem(self.root, self.manifest, record, digest, data)
+            if problem:
+                raise DatasetError(problem_message(path, problem, world))
+            if record.fields[0] == "file":
+                arrays = npz_arrays(path, data, SHARD_ARRAYS)
+                _check_shard(path, arrays, record.entry, self.camera)
+                for name in SHARD_ARRAYS:
+                    parts[name].append(arrays[name])
+            elif record.fields[0] == "esdf_file":
+                arrays = npz_arrays(path, data, ("values", "origin_W", "resolution"))
+                self._esdf[world["world_id"]] = Esdf(arrays["origin_W"],
+                                                     float(arrays["resolution"]),
+                                                     arrays["values"])
         data = {name: np.concatenate(parts[name]) for name in SHARD_ARRAYS}
         self._depth, self._X_WB = data["depth"], data["X_WB"]
         self._goals_B, self._goal_kind = data["goals_B"], data["goal_kind"]
         self._frame_world = data["world_id"]
         self.trajectory_ids = data["trajectory_id"]
-        self._esdf = {}
-        for world in self.manifest["worlds"]:
-            arrays = load_npz(self.root / world["esdf_file"], ("values", "origin_W", "resolution"),
-                              world["esdf_sha256"])
-            self._esdf[world["world_id"]] = Esdf(arrays["origin_W"], float(arrays["resolution"]),
-                                                 arrays["values"])
         kind = _GOAL_FILTERS[goals]
         frame, slot = np.nonzero(np.ones_like(self._goal_kind, dtype=bool) if kind is None
                                  else self._goal_kind == kind)
@@ -130,6 +149,27 @@ class NavigationDataset(Dataset):
             "esdf_resolution": torch.tensor(crop.resolution, dtype=torch.float32),
             "world_id": world_id,
         }
+
+
+def _check_shard(path: Path, arrays: dict, shard: dict, camera: DepthCameraConfig) -> None:
+    """Checks a shard's arrays against its manifest entry and the camera."""
+    n = shard["num_frames"]
+    expected = {"depth": ((n, camera.height, camera.width), np.uint16),
+                "X_WB": ((n, 3), np.float64), "world_id": ((n,), np.int32),
+                "trajectory_id": ((n,), np.int32)}
+    for name, (shape, dtype) in expected.items():
+        if arrays[name].shape != shape or arrays[name].dtype != dtype:
+            raise DatasetError(f"{path}: array {name} must be {np.dtype(dtype)} of shape "
+                               f"{shape}, got {arrays[name].dtype} {arrays[name].shape}; re-run "
+                               "`python -m ikap_drake.data generate` to regenerate it")
+    goals = arrays["goals_B"].shape
+    if arrays["goal_kind"].shape != goals[:2] or goals[:1] != (n,) or goals[2:] != (2,):
+        raise DatasetError(f"{path}: arrays goals_B {goals} and goal_kind "
+                           f"{arrays['goal_kind'].shape} must be ({n}, G, 2) and ({n}, G)")
+    if (arrays["world_id"] != shard["world_id"]).any():
+        raise DatasetError(f"{path}: array world_id must be {shard['world_id']} (the "
+                           "manifest's world of this shard); re-run `python -m "
+                           "ikap_drake.data generate` to regenerate it")
 
 
 def split_by_world(dataset: NavigationDataset, *, val_fraction: float = 0.25,

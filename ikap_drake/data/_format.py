@@ -17,9 +17,9 @@ Depth encoding (uint16): ``round(depth / 1 mm)`` clipped to [1, 65534];
 ``0`` = closer than the camera's ``depth_min`` (Drake's 0), ``65535`` = no
 return: beyond ``depth_max`` or nothing hit (Drake's +inf).
 
-The manifest records a SHA-256 for every finished file (``null`` until it is
-written), so that a re-run resumes where it stopped and a loader detects
-corruption. npz files are written with fixed zip timestamps and no absolute
+The manifest records a SHA-256 and an identity for every finished file
+(``null`` until it is written), so that a re-run resumes where it stopped and
+a reader detects damaged, missing and foreign files (``_manifest``). npz files are written with fixed zip timestamps and no absolute
 paths, so the same settings give the same bytes.
 """
 
@@ -39,7 +39,6 @@ __all__ = ["DEPTH_NO_RETURN", "DEPTH_TOO_CLOSE", "DatasetError", "decode_depth",
            "encode_depth", "world_seed"]
 
 DATASET_FORMAT = "ikap_drake.dataset"
-DATASET_FORMAT_VERSION = 1
 MANIFEST = "manifest.json"
 DEPTH_TOO_CLOSE = 0
 DEPTH_NO_RETURN = 65535
@@ -104,14 +103,6 @@ def sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def file_sha256(path: Path) -> str | None:
-    """SHA-256 of a file's bytes, or None if it cannot be read."""
-    try:
-        return sha256(path.read_bytes())
-    except OSError:
-        return None
-
-
 def write_file(path: Path, data: bytes) -> str:
     """Writes atomically and returns the SHA-256 of ``data``."""
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -119,17 +110,9 @@ def write_file(path: Path, data: bytes) -> str:
     return sha256(data)
 
 
-def load_npz(path: Path, names, expected_sha256: str | None = None) -> dict[str, np.ndarray]:
-    """Reads the arrays ``names`` of an npz file, checking its SHA-256 (if
-    given) and the zip CRCs; DatasetError naming the file if anything is off."""
-    try:
-        data = path.read_bytes()
-    except OSError as error:
-        raise DatasetError(f"cannot read {path}: {error}") from error
-    if expected_sha256 is not None and sha256(data) != expected_sha256:
-        raise DatasetError(f"{path} is corrupted (SHA-256 differs from the manifest); "
-                           "re-run the same `python -m ikap_drake.data generate` command to "
-                           "regenerate it")
+def npz_arrays(path: Path, data: bytes, names) -> dict[str, np.ndarray]:
+    """The arrays ``names`` of the npz file ``path`` read as ``data``, checking
+    the zip CRCs; DatasetError naming the file if anything is off."""
     try:
         with np.load(io.BytesIO(data), allow_pickle=False) as archive:
             return {name: archive[name] for name in names}
@@ -141,22 +124,3 @@ def load_npz(path: Path, names, expected_sha256: str | None = None) -> dict[str,
 def write_manifest(root: Path, manifest: dict) -> None:
     write_atomic(root / MANIFEST, (json.dumps(manifest, indent=1, sort_keys=True)
                                    + "\n").encode())
-
-
-def read_manifest(root: str | Path) -> dict:
-    """The manifest of the dataset at ``root``; DatasetError if there is none
-    or it is not an ikap_drake dataset of a readable version."""
-    path = Path(root) / MANIFEST
-    try:
-        manifest = json.loads(path.read_text())
-    except FileNotFoundError as error:
-        raise DatasetError(f"{root} is not an ikap_drake dataset (no {MANIFEST}); create one "
-                           "with `python -m ikap_drake.data generate --out DIR`") from error
-    except (OSError, json.JSONDecodeError) as error:
-        raise DatasetError(f"cannot read {path}: {error}") from error
-    if not isinstance(manifest, dict) or manifest.get("format") != DATASET_FORMAT:
-        raise DatasetError(f"{path} is not an {DATASET_FORMAT} manifest")
-    if manifest.get("version") != DATASET_FORMAT_VERSION:
-        raise DatasetError(f"{path} has format version {manifest.get('version')!r}; this code "
-                           f"reads version {DATASET_FORMAT_VERSION}")
-    return manifest
