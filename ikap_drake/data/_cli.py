@@ -106,16 +106,30 @@ def _print_summary(summary: dict) -> None:
         print(f"{file}: {problem}")
 
 
-def _info(root: Path, json_only: bool) -> int:
+def summarize(root: Path) -> dict:
+    """What ``data info`` reports: the dataset at ``root`` with every file
+    checked (``summary["problems"]``: {file: "unfinished" | "missing" |
+    "corrupted" | "foreign"}); DatasetError for a manifest it cannot use."""
     manifest, settings = open_manifest(root)
     warning = unverifiable_warning(root, manifest)
     if warning:
         print(f"warning: {warning}", file=sys.stderr)
-    summary = _summary(root, manifest, _problems(root, manifest, settings))
+    return _summary(root, manifest, _problems(root, manifest, settings))
+
+
+def _info(root: Path, json_only: bool) -> int:
+    summary = summarize(root)
     if not json_only:
         _print_summary(summary)
     print(json.dumps(summary))
-    return 0 if summary["complete"] else 1
+    problems = summary["problems"]
+    if not problems:
+        return 0
+    listed = ", ".join(f"{file} {problem}" for file, problem in list(problems.items())[:3])
+    print(f"{root}: {len(problems)} file(s) not finished and verified ({listed}"
+          f"{', ...' if len(problems) > 3 else ''}); re-run the same `python -m ikap_drake.data "
+          "generate` command to make them", file=sys.stderr)
+    return 1
 
 
 def main(argv: list[str] | None = None) -> int:
