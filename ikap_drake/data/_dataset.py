@@ -91,12 +91,12 @@ class NavigationDataset(Dataset):
             problem = file_problem(self.root, self.manifest, record, digest, data)
             if problem:
                 raise DatasetError(problem_message(path, problem, world))
-            if record.fields[0] == "file":
+            if record.kind == "shard":
                 arrays = npz_arrays(path, data, SHARD_ARRAYS)
                 _check_shard(path, arrays, record.entry, self.camera)
                 for name in SHARD_ARRAYS:
                     parts[name].append(arrays[name])
-            elif record.fields[0] == "esdf_file":
+            elif record.kind == "esdf":
                 arrays = npz_arrays(path, data, ("values", "origin_W", "resolution"))
                 self._esdf[world["world_id"]] = Esdf(arrays["origin_W"],
                                                      float(arrays["resolution"]),
@@ -165,7 +165,8 @@ def _check_shard(path: Path, arrays: dict, shard: dict, camera: DepthCameraConfi
     goals = arrays["goals_B"].shape
     if arrays["goal_kind"].shape != goals[:2] or goals[:1] != (n,) or goals[2:] != (2,):
         raise DatasetError(f"{path}: arrays goals_B {goals} and goal_kind "
-                           f"{arrays['goal_kind'].shape} must be ({n}, G, 2) and ({n}, G)")
+                           f"{arrays['goal_kind'].shape} must be ({n}, G, 2) and ({n}, G); "
+                           "re-run `python -m ikap_drake.data generate` to regenerate it")
     if (arrays["world_id"] != shard["world_id"]).any():
         raise DatasetError(f"{path}: array world_id must be {shard['world_id']} (the "
                            "manifest's world of this shard); re-run `python -m "

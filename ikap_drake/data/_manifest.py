@@ -161,6 +161,11 @@ class FileRecord:
     seed: int  # of the file's world
 
     @property
+    def kind(self) -> str:
+        """"world", "esdf" or "shard"."""
+        return {"world_file": "world", "esdf_file": "esdf", "file": "shard"}[self.fields[0]]
+
+    @property
     def file(self) -> str:
         return self.entry[self.fields[0]]
 
