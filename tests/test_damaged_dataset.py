@@ -15,6 +15,7 @@ from _damage import bit_flipped, expect_cli_error, expect_error, expect_result, 
 from ikap_drake.data import DatasetError, NavigationDataset, generate, main
 from ikap_drake.data._cli import summarize
 from ikap_drake.systems import DepthCameraConfig
+from ikap_drake.training import TrainConfig, train
 
 KIND = "dataset"
 # The smallest dataset the CLI makes, with two shards: 1 world, 2 frames, 16x9 depth.
@@ -241,6 +242,18 @@ def test_a_foreign_shard_with_its_own_sha256_is_refused_and_replaced(clean, othe
         NavigationDataset(root)
     generate(root, **SMALL)
     assert (root / SHARD1).read_bytes() == (clean / SHARD1).read_bytes()
+
+
+@pytest.mark.parametrize("name", ["foreign shard with its SHA-256", "shard deleted"])
+def test_training_gets_the_loaders_errors(name, clean, other, tmp_path):
+    damage, problems, says = FILE_VARIANTS[name]
+    root = tmp_path / "data"
+    shutil.copytree(clean, root)
+    damage(root, other)
+    config = TrainConfig(data=str(root), out=str(tmp_path / "run"), batch_size=2, epochs=1,
+                         val_items=2, threads=1)
+    expect_error(KIND, lambda: train(config, progress=False), *problems, says,
+                 errors=(DatasetError,), guard=[root])
 
 
 def test_an_unfinished_shard_is_incomplete_and_resumed(clean, tmp_path):
