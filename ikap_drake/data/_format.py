@@ -19,8 +19,9 @@ return: beyond ``depth_max`` or nothing hit (Drake's +inf).
 
 The manifest records a SHA-256 and an identity for every finished file
 (``null`` until it is written), so that a re-run resumes where it stopped and
-a reader detects damaged, missing and foreign files (``_manifest``). npz files are written with fixed zip timestamps and no absolute
-paths, so the same settings give the same bytes.
+a reader detects damaged, missing and foreign files (``_manifest``). npz
+files are written with fixed zip timestamps and no absolute paths, so the
+same settings give the same bytes.
 """
 
 from __future__ import annotations
