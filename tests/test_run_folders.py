@@ -1,5 +1,6 @@
-"""Run folders: one writer at a time (locks), --restart that keeps other
-commands' episodes, damaged episode-cache lines, and training's interrupts."""
+"""Run folders: one writer at a time (locks of training, evaluation and data
+generate), --restart that keeps other commands' episodes, damaged
+episode-cache lines, and training's interrupts."""
 
 import json
 import os
@@ -12,6 +13,7 @@ import pytest
 
 from _damage import expect_result
 from ikap_drake._files import LOCK_NAME, FolderInUse, lock_folder
+from ikap_drake.data import DatasetError, generate
 from ikap_drake.evaluation import main
 from ikap_drake.evaluation._runner import _read_cache
 from ikap_drake.evaluation._tasks import record_from_dict
@@ -88,6 +90,19 @@ def test_an_evaluation_into_a_folder_in_use_exits_1_and_writes_nothing(tmp_path,
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and error[0].startswith(f"error: {out} is in use: process "
                                                    f"{holder.pid} (evaluation) holds")
+    assert sorted(path.name for path in out.iterdir()) == [LOCK_NAME]
+
+
+def test_a_second_generate_into_a_dataset_in_use_is_refused(tmp_path):
+    out = tmp_path / "data"
+    holder = _holder(out, "data generate")
+    try:
+        with pytest.raises(DatasetError, match=f"{out} is in use: process {holder.pid} "
+                                               f"\\(data generate\\)"):
+            generate(out, envs=("forest",), frames_per_env=10, worlds_per_env=1, progress=False)
+    finally:
+        holder.kill()
+        holder.wait()
     assert sorted(path.name for path in out.iterdir()) == [LOCK_NAME]
 
 

@@ -11,6 +11,7 @@ single byte. The parent process owns the manifest and rewrites it
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import multiprocessing
 import os
@@ -24,7 +25,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake._files import remove_stale_temporaries
+from ikap_drake._files import LOCK_NAME, lock_folder, remove_stale_temporaries
 from ikap_drake._workers import WorkerPool, exit_if_orphaned
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (MANIFEST, DatasetError, encode_depth, npz_bytes,
@@ -54,21 +55,13 @@ class _WorldTask:
 
 def _open_directory(root: Path, settings: GenerationSettings) -> dict | None:
     """Checks ``root`` and returns its checked manifest (None for a new dataset)."""
-    if root.exists() and not root.is_dir():
-        raise DatasetError(f"output {root} exists and is not a directory")
-    try:
-        root.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=root, prefix=f".write_test.{os.getpid()}.",
-                                         suffix=".tmp"):
-            pass
-    except OSError as error:
-        raise DatasetError(f"cannot write to output directory {root}: {error}") from error
     # The temporary files of writes cut short by a kill -9.
     for folder in (root, root / "shards", root / "worlds"):
         remove_stale_temporaries(folder)
     if not (root / MANIFEST).exists():
         # Leftovers of an atomic write killed before the first manifest are ours.
-        if any(not (p.name.startswith(".") and p.name.endswith(".tmp")) for p in root.iterdir()):
+        if any(not (p.name.startswith(".") and p.name.endswith(".tmp") or p.name == LOCK_NAME)
+               for p in root.iterdir()):
             raise DatasetError(f"output directory {root} is not empty and holds no "
                                f"ikap_drake dataset ({MANIFEST}); use an empty or new directory")
         return None
@@ -222,6 +215,30 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
     if not (isinstance(workers, (int, np.integer)) and workers >= 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     root = Path(out)
+    _check_writable(root)
+    with contextlib.ExitStack() as lock:
+        try:
+            lock.enter_context(lock_folder(root, "data generate"))
+        except ValueError as error:  # in use, or cannot be locked
+            raise DatasetError(str(error)) from None
+        return _generate(root, settings, workers, progress)
+
+
+def _check_writable(root: Path) -> None:
+    """Makes ``root`` and checks that files can be written into it."""
+    if root.exists() and not root.is_dir():
+        raise DatasetError(f"output {root} exists and is not a directory")
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=root, prefix=f".write_test.{os.getpid()}.",
+                                         suffix=".tmp"):
+            pass
+    except OSError as error:
+        raise DatasetError(f"cannot write to output directory {root}: {error}") from error
+
+
+def _generate(root: Path, settings: GenerationSettings, workers: int, progress: bool) -> dict:
+    """:func:`generate` into ``root``, whose lock the caller holds."""
     stored = _open_directory(root, settings)
     digest = settings_digest(settings)
     manifest = _resumed_manifest(root, stored, settings, digest)
