@@ -31,11 +31,15 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-from ikap_drake._compiled_kinematics import (BICYCLE, DUBINS, _saturate_derivatives, compiled,
-                                             wrap)
+from ikap_drake._compiled_kinematics import BICYCLE, DUBINS, _saturate_derivatives, wrap
 from ikap_drake.kinematics import _EPSILON_SPEED, _SERIES_THRESHOLD
 
 __all__ = ["BICYCLE", "DUBINS", "solve"]
+
+compiled = numba.njit(cache=True, nogil=True, error_model="numpy")
+"""numba's ``njit``, cached on disk, dividing as numpy and torch do: by zero
+to inf or NaN, which the solver's fallbacks (a singular Q_uu, gains that are
+not finite) then catch, rather than raising ZeroDivisionError."""
 
 
 @compiled
@@ -119,7 +123,7 @@ def _twist_only(kind: int, parameters: np.ndarray, u0: float, u1: float):
 
 
 # inlined: as a call per step the open-loop solve measured 1.1x slower
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True, error_model="numpy", inline="always")
 def _advance(kind: int, parameters: np.ndarray, u0: float, u1: float, dt: float,
              X: np.ndarray, t: int, cos: float, sin: float):
     """Writes X[t + 1] (3,), the step of the input (u0, u1) from X[t], whose
