@@ -115,7 +115,9 @@ import torch
 
 from ikap_drake import _compiled_mpc
 from ikap_drake._compiled_kinematics import compiled_model
-from ikap_drake.kinematics import _DTYPES, _MAX_VALUE, VehicleModel, _trusted, wrap_angle
+from ikap_drake._validation import fail
+from ikap_drake.kinematics import (_DTYPES, _MAX_VALUE, _PARAMETER_RANGE, VehicleModel, _trusted,
+                                   wrap_angle)
 
 __all__ = [
     "MpcSolution",
@@ -154,6 +156,9 @@ _DAMPING_MAX = 1e3
 # robot-frame reference 1,000 km away is no plan, and beyond this bound the
 # float32 cost and its curvature would overflow.
 MAX_REFERENCE = 1e6
+# The most Newton iterations a solve may take (the compiled solver counts
+# them in 64-bit integers).
+_MAX_ITERATIONS = 10 ** 9
 
 
 class _StockVehicleSystem(pp.module.NLS):
@@ -233,6 +238,22 @@ def warm_start_inputs(model: VehicleModel, reference: torch.Tensor, dt: float) -
                                  (dyaw / dt).clamp(-_MAX_VALUE, _MAX_VALUE))
 
 
+def _real(value) -> float | None:
+    """``value`` as a float where it is a real number (not a bool) that a
+    float holds, else None."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        return None
+    try:
+        return float(value)
+    except OverflowError:
+        return None
+
+
+def _largest(tensor: torch.Tensor) -> float:
+    """The largest magnitude in ``tensor``; 0 where it is empty."""
+    return tensor.abs().max().item() if tensor.numel() else 0.0
+
+
 def _symmetric_sqrt(weight: torch.Tensor) -> torch.Tensor:
     values, vectors = torch.linalg.eigh(weight)
     return vectors @ torch.diag(values.clamp_min(0).sqrt()) @ vectors.mT
@@ -249,7 +270,11 @@ def _as_weight(value, size: int, name: str) -> torch.Tensor:
     if weight.shape != (size, size) or not torch.isfinite(weight).all():
         raise ValueError(f"TrackingMPC: {name} must be a finite ({size},) diagonal or "
                          f"({size}, {size}) matrix, got shape {tuple(weight.shape)}")
-    weight = 0.5 * (weight + weight.mT)
+    symmetric = 0.5 * (weight + weight.mT)
+    if not torch.isfinite(symmetric).all():
+        fail("TrackingMPC", f"{name}'s symmetric part (W + W^T)/2 overflows float64, got "
+                            f"entries up to {_largest(weight):g}")
+    weight = symmetric
     if torch.linalg.eigvalsh(weight).min() < -1e-12:
         raise ValueError(f"TrackingMPC: {name} must be positive semi-definite")
     return weight
@@ -350,11 +375,12 @@ class TrackingMPC(torch.nn.Module):
 
     Args:
         model: vehicle model, e.g. ``DubinsCar(turning_radius=1.0)``.
-        dt: time between reference poses, seconds.
+        dt: time between reference poses, seconds, in [1e-6, 1e6].
         Q: (3,) or (3, 3) state weight (x, y, yaw), positive semi-definite.
         R: (2,) or (2, 2) input weight, positive definite.
-        Q_terminal: weight of the final state error; default ``Q``.
-        max_iterations: Newton iteration cap per solve.
+        Q_terminal: weight of the final state error; default ``Q``. The
+            weights' entries must lie within the reference dtype's range.
+        max_iterations: Newton iteration cap per solve, in [1, 1e9].
         tolerance: a sample has converged when its (undamped) Newton step
             changes no input by more than this, in input units.
         solver: ``"batched"`` (torch), ``"compiled"`` (the batched solver's
@@ -413,9 +439,9 @@ class TrackingMPC(torch.nn.Module):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
-        if not (isinstance(dt, numbers.Real) and not isinstance(dt, bool) and 0 < dt <= 1e6):
-            raise ValueError(f"TrackingMPC: dt must be positive seconds (at most 1e6), "
-                             f"got {dt!r}")
+        low, high = _PARAMETER_RANGE  # the models' range of time steps
+        if not (_real(dt) is not None and low <= dt <= high):
+            fail("TrackingMPC", f"dt must be positive seconds in [{low:g}, {high:g}], got {dt!r}")
         if solver not in ("batched", "compiled", "pypose"):
             raise ValueError(f"TrackingMPC: solver must be 'batched', 'compiled' or 'pypose', "
                              f"got {solver!r}")
@@ -440,12 +466,12 @@ class TrackingMPC(torch.nn.Module):
             raise ValueError(f"TrackingMPC: compile=True compiles the batched solver's "
                              f"linearisation, got solver={solver!r}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, numbers.Integral) \
-                or max_iterations < 1:
-            raise ValueError(f"TrackingMPC: max_iterations must be an integer >= 1, "
-                             f"got {max_iterations!r}")
-        if not (isinstance(tolerance, numbers.Real) and tolerance >= 0):
-            raise ValueError(f"TrackingMPC: tolerance must be a non-negative number of input "
-                             f"units, got {tolerance!r}")
+                or not 1 <= max_iterations <= _MAX_ITERATIONS:
+            fail("TrackingMPC", f"max_iterations must be an integer in [1, {_MAX_ITERATIONS}], "
+                                f"got {max_iterations!r}")
+        if not (_real(tolerance) is not None and tolerance >= 0):
+            fail("TrackingMPC", f"tolerance must be a non-negative number of input units, "
+                                f"got {tolerance!r}")
         self.model, self.dt, self.solver, self.hessian = model, float(dt), solver, hessian
         self.line_search, self.warm_start, self.newton_solve = line_search, warm_start, newton_solve
         self.max_iterations, self.tolerance = int(max_iterations), float(tolerance)
@@ -514,10 +540,14 @@ class TrackingMPC(torch.nn.Module):
                              f"{reference.dtype} (half precision cannot hold the cost)")
         if not torch.isfinite(reference).all():
             raise ValueError("TrackingMPC: reference contains NaN or inf")
-        if reference.abs().max() > MAX_REFERENCE:
+        if _largest(reference) > MAX_REFERENCE:
             raise ValueError(f"TrackingMPC: reference values must lie within "
-                             f"+-{MAX_REFERENCE:g} (m, rad), got "
-                             f"{reference.abs().max().item():g}")
+                             f"+-{MAX_REFERENCE:g} (m, rad), got {_largest(reference):g}")
+        largest = torch.finfo(reference.dtype).max  # the solvers compute in this dtype
+        for name, weight in (("Q", self.Q), ("R", self.R), ("Q_terminal", self.Q_terminal)):
+            if _largest(weight) > largest:
+                fail("TrackingMPC", f"{name}'s entries must lie within +-{largest:g} for "
+                                    f"{reference.dtype} references, got {_largest(weight):g}")
         B, T = reference.shape[0], reference.shape[1] - 1
         if x_init is None:
             x_init = reference.new_zeros(B, 3)
