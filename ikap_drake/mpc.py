@@ -364,6 +364,16 @@ def _riccati_gains(stage, curved, dynamics, terminal, damping):
     return gains, inverses
 
 
+def _empty_solution(reference: torch.Tensor) -> MpcSolution:
+    """The solution for a reference (0, T+1, 3) of no samples: states
+    (0, T+1, 3) and inputs (0, T, 2) in the reference's autograd graph (their
+    gradient is empty), cost, converged and iterations (0,)."""
+    states = 0 * reference
+    flags = torch.zeros(0, dtype=torch.bool, device=reference.device)
+    return MpcSolution(states, states[:, 1:, :2], reference.new_zeros(0), flags,
+                       torch.zeros(0, dtype=torch.long, device=reference.device))
+
+
 def _tracking_error(states, reference):
     e = states - reference
     return torch.cat((e[..., :2], wrap_angle(e[..., 2:])), dim=-1)
@@ -499,7 +509,8 @@ class TrackingMPC(torch.nn.Module):
 
         Args:
             reference: (B, T+1, 3) poses (x, y, yaw) at times ``t * dt``,
-                usually in the robot frame at the planning instant.
+                usually in the robot frame at the planning instant; B = 0
+                gives empty results.
             x_init: (B, 3) or (3,) initial state; default zeros.
             u_init: optional (B, T, 2) initial inputs; default the
                 ``warm_start``.
@@ -510,6 +521,8 @@ class TrackingMPC(torch.nn.Module):
         """
         start = u_init is None and self.warm_start == "reference-lqr"
         reference, x_init, u_init = self._check(reference, x_init, u_init)
+        if reference.shape[0] == 0:
+            return _empty_solution(reference)
         if self.solver == "pypose":
             if start:
                 with torch.no_grad():
@@ -560,7 +573,7 @@ class TrackingMPC(torch.nn.Module):
         if x_init.shape == (3,):
             x_init = x_init.expand(B, 3)
         if x_init.shape != (B, 3) or not torch.isfinite(x_init).all() \
-                or x_init.abs().max() > MAX_REFERENCE:
+                or _largest(x_init) > MAX_REFERENCE:
             raise ValueError(f"TrackingMPC: x_init must be finite with shape (3,) or "
                              f"({B}, 3) and values within +-{MAX_REFERENCE:g}, got "
                              f"{tuple(x_init.shape)}")
@@ -569,7 +582,7 @@ class TrackingMPC(torch.nn.Module):
                 u_init = warm_start_inputs(self.model, reference.detach(), self.dt)
         elif not (torch.is_tensor(u_init) and u_init.is_floating_point()) \
                 or u_init.shape != (B, T, 2) or not torch.isfinite(u_init).all() \
-                or u_init.abs().max() > _MAX_VALUE:
+                or _largest(u_init) > _MAX_VALUE:
             shape = tuple(u_init.shape) if torch.is_tensor(u_init) else type(u_init).__name__
             raise ValueError(f"TrackingMPC: u_init must be finite with shape ({B}, {T}, 2) "
                              f"and values within +-{_MAX_VALUE:g}, got {shape}")
