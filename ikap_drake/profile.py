@@ -22,13 +22,20 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ikap_drake._validation import check_choice, check_count, check_positive
+from ikap_drake._validation import check_choice, check_count, check_positive, fail
 from ikap_drake.configs import Config
-from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
+from ikap_drake.kinematics import _PARAMETER_RANGE, DubinsCar, KinematicBicycle, VehicleModel
 
-__all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MODELS", "RobotProfile"]
+__all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MAX_HORIZON", "MODELS", "RobotProfile"]
 
 MODELS = ("dubins", "bicycle")
+MAX_HORIZON = 10_000
+"""The longest plan a profile allows, steps: 400 times the default 25 (1,000 s
+at 0.1 s), far beyond any receding-horizon use, and short enough that
+planning's allocations stay small: a reference of T + 1 poses is 120 kB per
+plan at this cap, and the MPC's storage grows linearly in T."""
+_UNITS = {"turning_radius": "meters", "wheelbase": "meters", "max_speed": "m/s",
+          "radius": "meters", "dt": "seconds"}
 
 
 @dataclass(frozen=True)
@@ -44,8 +51,12 @@ class RobotProfile(Config):
             planner files).
         radius: the robot's footprint radius, meters: closer to an
             obstacle than this is a collision.
-        horizon: T, plan and MPC steps (a plan has T + 1 poses).
+        horizon: T, plan and MPC steps (a plan has T + 1 poses), at most
+            :data:`MAX_HORIZON`.
         dt: time between plan poses, seconds.
+
+    Lengths, the speed limit and ``dt`` lie in [1e-6, 1e6], the range the
+    vehicle models (:mod:`ikap_drake.kinematics`) accept.
     """
 
     model: str = "dubins"
@@ -63,9 +74,17 @@ class RobotProfile(Config):
                        radius=self.radius, dt=self.dt)
         check_positive(owner, optional=True, max_speed=self.max_speed)
         check_count(owner, horizon=self.horizon)
-        for name in ("turning_radius", "wheelbase", "max_speed", "radius", "dt"):
-            if getattr(self, name) is not None:
-                object.__setattr__(self, name, float(getattr(self, name)))
+        if self.horizon > MAX_HORIZON:
+            fail(owner, f"horizon must be an integer in [1, {MAX_HORIZON}] steps, "
+                        f"got {self.horizon!r}")
+        low, high = _PARAMETER_RANGE
+        for name, unit in _UNITS.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if not low <= value <= high:
+                fail(owner, f"{name} must lie in [{low:g}, {high:g}] {unit}, got {value!r}")
+            object.__setattr__(self, name, float(value))
 
     @property
     def reach(self) -> float:

@@ -9,10 +9,11 @@ import torch
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop
 from ikap_drake.evaluation import default_configs, parse_planner_specs
 from ikap_drake.evaluation._experiments import plant_mismatches
-from ikap_drake.kinematics import DubinsCar, KinematicBicycle
+from ikap_drake.kinematics import _PARAMETER_RANGE, DubinsCar, KinematicBicycle
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
-from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.profile import DEFAULT_PROFILE, MAX_HORIZON, RobotProfile
 from ikap_drake.training import TrainConfig, UpperLevelObjective
+from ikap_drake.training._cli import config_from_args
 from ikap_drake.worlds import DEFAULT_ROBOT_RADIUS, World
 
 
@@ -32,10 +33,38 @@ def test_defaults_and_reach():
     ({"radius": "0.3"}, "radius must be a positive"),
     ({"horizon": 2.5}, "horizon must be an integer >= 1"),
     ({"dt": -0.1}, "dt must be a positive"),
+    ({"turning_radius": 1e-7}, r"turning_radius must lie in \[1e-06, 1e\+06\] meters"),
+    ({"wheelbase": 2e6}, r"wheelbase must lie in \[1e-06, 1e\+06\] meters"),
+    ({"max_speed": 1e7}, r"max_speed must lie in \[1e-06, 1e\+06\] m/s"),
+    ({"radius": 1e-9}, r"radius must lie in \[1e-06, 1e\+06\] meters"),
+    ({"dt": 1e-300}, r"dt must lie in \[1e-06, 1e\+06\] seconds, got 1e-300"),
+    ({"horizon": 10**9}, r"horizon must be an integer in \[1, 10000\] steps, got 1000000000"),
 ])
 def test_invalid_profiles_are_refused(changes, message):
     with pytest.raises(ValueError, match=message):
         DEFAULT_PROFILE.replace(**changes)
+
+
+def test_range_limits_are_accepted_and_the_longest_horizon_plans():
+    low, high = _PARAMETER_RANGE
+    for name in ("turning_radius", "wheelbase", "max_speed", "radius", "dt"):
+        for value in (low, high):  # the models take the profile's range
+            profile = DEFAULT_PROFILE.replace(**{name: value})
+            assert getattr(profile, name) == value
+            profile.make_model("dubins"), profile.make_model("bicycle")
+    longest = DEFAULT_PROFILE.replace(horizon=MAX_HORIZON)
+    result = Planner(PlannerNetwork(preset("cpu")), profile=longest).plan(
+        torch.full((1, 90, 160), 4.0), torch.tensor([[2.0, 0.0]]))
+    assert result.reference.shape == (1, MAX_HORIZON + 1, 3)
+
+
+def test_training_refuses_a_profile_out_of_range(capsys):
+    with pytest.raises(ValueError, match=r"TrainConfig: RobotProfile: dt must lie in \[1e-06"):
+        TrainConfig(dt=1e-300)
+    with pytest.raises(SystemExit) as exit_:
+        config_from_args(["--set", "dt=1e-300"])
+    message = capsys.readouterr().err.strip().splitlines()[-1]
+    assert exit_.value.code == 2 and "dt must lie in [1e-06, 1e+06] seconds" in message
 
 
 def test_dict_round_trip_and_unknown_fields():
