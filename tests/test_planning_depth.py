@@ -87,13 +87,19 @@ def test_channels_repeat_and_dtype_follows_input():
 @pytest.mark.parametrize("bad, message", [
     (torch.zeros(8, 12), r"\(B, 1, H, W\) or \(B, H, W\)"),
     (torch.zeros(1, 2, 8, 12), r"got \(1, 2, 8, 12\)"),
-    (torch.zeros(0, 8, 12), "B >= 1"),
+    (torch.zeros(1, 0, 12), "H >= 1 and W >= 1"),
     (torch.zeros(1, 8, 12, dtype=torch.int32), "floating-point"),
     (np.zeros((1, 8, 12), dtype=np.float32), "torch.Tensor"),
 ])
 def test_bad_depth_raises_clear_error(bad, message):
     with pytest.raises(ValueError, match=message):
         preprocess_depth(bad, (8, 12))
+
+
+@pytest.mark.parametrize("resize", ["valid_min", "nearest"])
+def test_an_empty_batch_gives_an_empty_input(resize):
+    out = preprocess_depth(torch.zeros(0, 1, 16, 30), (8, 12), resize=resize, channels=3)
+    assert out.shape == (0, 3, 8, 12)
 
 
 def test_unknown_resize_mode_raises():

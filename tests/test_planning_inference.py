@@ -118,3 +118,24 @@ def test_plan_goals_encodes_one_image_for_many_goals(planner):
         planner.plan_goals(random_depth(2), goals[:2])
     with pytest.raises(ValueError, match="goal must be a float tensor of shape"):
         planner.plan_goals(depth, goals[0])
+
+
+def test_empty_batches_give_empty_results(planner):
+    n, poses = planner.config.num_keypoints, planner.num_poses
+    shapes = [(0, n, 2), (0, poses, 3), (0,), (0,), (0, 2)]
+    image = random_depth(1)
+    features = planner.encode(image)
+    empty_features = planner.encode(image[:0])
+    assert empty_features.shape == (0, *features.shape[1:])
+    results = {"plan": planner.plan(image[:0], torch.zeros(0, 2)),
+               "plan (B, H, W)": planner.plan(image[:0, 0], torch.zeros(0, 2)),
+               "forward": planner(image[:0], torch.zeros(0, 2)),
+               "plan_goals": planner.plan_goals(image, torch.zeros(0, 2)),
+               "plan_encoded": planner.plan_encoded(features, torch.zeros(0, 2)),
+               "plan_encoded of none": planner.plan_encoded(empty_features, torch.zeros(0, 2))}
+    for name, result in results.items():
+        assert [tuple(value.shape) for value in result] == shapes, name
+    with pytest.raises(ValueError, match=r"feature map \(1, 128, 6, 10\) of one image"):
+        planner.plan_encoded(empty_features, torch.zeros(2, 2))
+    with pytest.raises(ValueError, match=r"feature map .* got \(2, 128, 6, 10\)"):
+        planner.plan_encoded(features.expand(2, -1, -1, -1), torch.zeros(2, 2))

@@ -29,7 +29,8 @@ __all__ = ["preprocess_depth"]
 
 
 def check_depth(depth: torch.Tensor) -> torch.Tensor:
-    """Returns raw depth as (B, 1, H, W), or raises ValueError naming the shape."""
+    """Returns raw depth as (B, 1, H, W), B >= 0, or raises ValueError naming
+    the shape."""
     if not isinstance(depth, torch.Tensor):
         raise ValueError(f"depth must be a torch.Tensor of shape (B, 1, H, W) or "
                          f"(B, H, W) in meters, got {type(depth).__name__}")
@@ -39,9 +40,9 @@ def check_depth(depth: torch.Tensor) -> torch.Tensor:
                          "with depth.float() / 1000)")
     if depth.dim() == 3:
         depth = depth.unsqueeze(1)
-    if depth.dim() != 4 or depth.shape[1] != 1 or min(depth.shape) == 0:
+    if depth.dim() != 4 or depth.shape[1] != 1 or min(depth.shape[2:]) == 0:
         raise ValueError(f"depth must have shape (B, 1, H, W) or (B, H, W) with "
-                         f"B >= 1, H >= 1 and W >= 1, got {tuple(depth.shape)}")
+                         f"H >= 1 and W >= 1, got {tuple(depth.shape)}")
     return depth
 
 

@@ -106,7 +106,7 @@ def check_goal(goal, batch: int) -> torch.Tensor:
             goal, torch.Tensor) else type(goal).__name__)
         raise ValueError(f"goal must be a float tensor of shape ({batch}, 2) "
                          f"(batch of depth, x/y in meters), got {described}")
-    if not goal.abs().amax() <= MAX_GOAL_DISTANCE:  # False for NaN and inf too
+    if goal.numel() and not goal.abs().amax() <= MAX_GOAL_DISTANCE:  # False for NaN, inf
         bad = ~torch.isfinite(goal) | (goal.abs() > MAX_GOAL_DISTANCE)
         raise ValueError(f"goal must be finite and within {MAX_GOAL_DISTANCE:g} m of the "
                          f"robot in x and y, got {goal[bad][0].item():g}")

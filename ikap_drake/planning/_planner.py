@@ -149,7 +149,7 @@ class Planner(nn.Module):
 
         Args:
             depth: raw depth (1, 1, H, W), (1, H, W) or (H, W), meters.
-            goals: (K, 2) goal positions in the robot frame, meters.
+            goals: (K, 2) goal positions in the robot frame, meters; K >= 0.
 
         Returns:
             the :class:`PlanResult` of batch K, goal k's plan at index k.
@@ -159,12 +159,13 @@ class Planner(nn.Module):
     @torch.inference_mode()
     def encode(self, depth) -> torch.Tensor:
         """The feature map (1, C, h, w) of one raw depth image (1, 1, H, W),
-        (1, H, W) or (H, W), meters, for :meth:`plan_encoded`."""
+        (1, H, W) or (H, W), meters, for :meth:`plan_encoded`; of an empty
+        batch (0, 1, H, W) or (0, H, W), the empty map (0, C, h, w)."""
         depth = _as_tensor(depth, "Planner.encode: depth must be an array of meters "
                            "([1, [1,]] H, W)", device=self.network.head.goal_encoder.weight.device)
         if depth.dim() == 2:
             depth = depth[None]
-        if depth.dim() not in (3, 4) or depth.shape[0] != 1:
+        if depth.dim() not in (3, 4) or depth.shape[0] > 1:
             raise ValueError(f"Planner.encode takes one depth image ((H, W), (1, H, W) "
                              f"or (1, 1, H, W)), got shape {tuple(depth.shape)}")
         return self.network.encode(depth)
@@ -173,11 +174,18 @@ class Planner(nn.Module):
     def plan_encoded(self, features: torch.Tensor, goals) -> PlanResult:
         """The plans from one image's feature map (1, C, h, w) (:meth:`encode`)
         to K goals (K, 2) in the robot frame, meters: a :class:`PlanResult` of
-        batch K."""
+        batch K (K = 0 also from the empty map (0, C, h, w))."""
         weight = self.network.head.goal_encoder.weight
         goals = _as_tensor(goals, "Planner.plan_encoded: goals must be an array (K, 2) of meters",
                            dtype=weight.dtype, device=weight.device)
         goals = self.profile.local_goal(check_goal(goals, goals.shape[0] if goals.dim() else 0))
+        shape = (1, *self.network.config.feature_map_shape)
+        if not (isinstance(features, torch.Tensor) and features.shape[1:] == shape[1:]
+                and (features.shape[0] == 1 or features.shape[0] == len(goals) == 0)):
+            described = (tuple(features.shape) if isinstance(features, torch.Tensor)
+                         else type(features).__name__)
+            raise ValueError(f"Planner.plan_encoded takes the feature map {shape} of one "
+                             f"image (Planner.encode), got {described}")
         keypoints, logit = self.network.head(features.expand(len(goals), -1, -1, -1), goals)
         return PlanResult(keypoints, keypoints_to_reference(keypoints, self.num_poses),
                           torch.sigmoid(logit), logit, goals)
