@@ -3,6 +3,7 @@ import math
 import pytest
 import torch
 
+from ikap_drake._files import tensor_digest
 from ikap_drake.planning import (FILE_FORMAT, Planner, PlannerFileError, PlannerNetwork,
                                  load_planner, preset, save_planner)
 from ikap_drake.profile import DEFAULT_PROFILE, LEGACY_PROFILE
@@ -80,15 +81,17 @@ def test_not_a_planner_file(tmp_path, payload):
 
 
 def edit(path, **changes):
+    """Changes entries of a planner file and records the checksum that fits."""
     payload = torch.load(path, weights_only=True)
     payload.update(changes)
-    torch.save(payload, path)
+    del payload["sha256"]
+    torch.save({**payload, "sha256": tensor_digest(payload)}, path)
     return payload
 
 
 def test_wrong_version(saved):
-    edit(saved, version=3)
-    with pytest.raises(PlannerFileError, match="version 3; this code reads versions 1, 2"):
+    edit(saved, version=4)
+    with pytest.raises(PlannerFileError, match="version 4; this code reads versions 1, 2, 3"):
         load_planner(saved)
 
 
@@ -102,7 +105,7 @@ def test_profile_round_trips(tmp_path, network):
 
 def test_version_1_file_loads_with_the_implied_profile_and_a_warning(saved, network):
     payload = torch.load(saved, weights_only=True)
-    for key in ("profile", "state_sha256"):
+    for key in ("profile", "sha256"):
         del payload[key]
     payload["version"] = 1
     torch.save(payload, saved)
@@ -119,7 +122,7 @@ def test_damaged_weights_are_refused(saved):
     name = next(iter(payload["state_dict"]))
     payload["state_dict"][name].view(-1)[:8] += 1.0  # flipped bits in one tensor
     torch.save(payload, saved)
-    with pytest.raises(PlannerFileError, match="damaged: its weights do not match"):
+    with pytest.raises(PlannerFileError, match="damaged: its contents do not match"):
         load_planner(saved)
 
 
@@ -158,7 +161,9 @@ def test_missing_entry(saved):
 def test_weights_that_do_not_fit_the_config(saved):
     config = torch.load(saved, weights_only=True)["config"]
     edit(saved, config={**config, "goal_channels": 8})
-    with pytest.raises(PlannerFileError, match="weights do not match its config"):
+    with pytest.raises(PlannerFileError, match="'head.goal_encoder.weight' does not match "
+                                               r"the config: shape \(16, 2\), the config "
+                                               r"gives \(8, 2\)"):
         load_planner(saved)
 
 

@@ -31,8 +31,8 @@ from torch import nn
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._depth import check_depth, preprocess_depth
 
-__all__ = ["MAX_GOAL_DISTANCE", "Conv2d", "NetworkOutput", "check_goal", "PerceptionNetwork",
-           "PlannerNetwork", "PlanningHead"]
+__all__ = ["MAX_GOAL_DISTANCE", "Conv2d", "NetworkOutput", "check_goal", "check_weights",
+           "PerceptionNetwork", "PlannerNetwork", "PlanningHead"]
 
 MAX_GOAL_DISTANCE = 1e4
 """The largest |x| or |y| of a goal the networks accept, meters: a local
@@ -111,6 +111,37 @@ def check_goal(goal, batch: int) -> torch.Tensor:
         raise ValueError(f"goal must be finite and within {MAX_GOAL_DISTANCE:g} m of the "
                          f"robot in x and y, got {goal[bad][0].item():g}")
     return goal
+
+
+def check_weights(state_dict, network: nn.Module) -> None:
+    """Checks that ``state_dict`` holds exactly the entries of ``network``'s,
+    each a finite floating-point tensor of the same shape; else a ValueError
+    naming the first entry that does not."""
+    if not isinstance(state_dict, dict):
+        raise ValueError(f"state_dict must be a mapping of names to tensors, got "
+                         f"{type(state_dict).__name__}")
+    expected = network.state_dict()
+    missing = [name for name in expected if name not in state_dict]
+    unexpected = [name for name in state_dict if name not in expected]
+    if missing or unexpected:
+        names = ", ".join(map(repr, (missing or unexpected)[:3]))
+        raise ValueError(f"state_dict does not match the config: "
+                         f"{'it lacks' if missing else 'unexpected entries'} {names}"
+                         f"{' ...' if len(missing or unexpected) > 3 else ''}")
+    for name, tensor in state_dict.items():
+        if not (isinstance(tensor, torch.Tensor) and tensor.layout == torch.strided
+                and tensor.is_floating_point()):
+            described = (tensor.dtype if isinstance(tensor, torch.Tensor)
+                         else type(tensor).__name__)
+            raise ValueError(f"state_dict entry {name!r} must be a dense floating-point "
+                             f"tensor, got {described}")
+        if tensor.shape != expected[name].shape:
+            raise ValueError(f"state_dict entry {name!r} does not match the config: shape "
+                             f"{tuple(tensor.shape)}, the config gives "
+                             f"{tuple(expected[name].shape)}")
+        if not torch.isfinite(tensor).all():
+            raise ValueError(f"state_dict entry {name!r} holds NaN or infinite values; "
+                             f"weights must be finite")
 
 
 class PerceptionNetwork(nn.Module):

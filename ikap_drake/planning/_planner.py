@@ -4,17 +4,25 @@ A planner file is written by :func:`save_planner` with ``torch.save`` and read
 by :func:`load_planner` with ``torch.load(weights_only=True)``; it holds only
 plain types and tensors, no pickled code::
 
-    {"format": "ikap_drake.planner", "version": 2,
+    {"format": "ikap_drake.planner", "version": 3,
      "kind": "ikap" | "iplanner" | ...,     # how it was trained (free-form)
      "config": PlannerConfig.to_dict(),     # num_poses is the planner's horizon
      "profile": RobotProfile.to_dict(),     # the robot it was trained for
      "state_dict": PlannerNetwork.state_dict(),
-     "state_sha256": "...",                 # SHA-256 of the tensors, checked on load
-     "metadata": {...}}                     # JSON-serialisable, e.g. seed, data
+     "metadata": {...},                     # JSON-serialisable, e.g. seed, data
+     "sha256": "..."}                       # tensor_digest of all the rest
 
-Version-1 files (no profile, no checksum) still load, with the profile they
-imply (:data:`~ikap_drake.profile.LEGACY_PROFILE`: no speed limit) and a
-one-line warning.
+:func:`load_planner` checks a file in one pass and refuses it, naming the
+file and the entry, at the first problem: unreadable, foreign, of another
+version, missing or unknown entries, a checksum that does not fit, a kind
+that is not a string, metadata that is not a JSON mapping, a config or
+profile its class refuses (values and ranges), a horizon other than the
+config's, weights that are not finite tensors of the shapes the config gives.
+
+Version-2 files, whose checksum ``state_sha256`` covers the tensors only,
+load as written. Version-1 files (no profile, no checksum) still load, with
+the profile they imply (:data:`~ikap_drake.profile.LEGACY_PROFILE`: no speed
+limit) and a one-line warning.
 """
 
 from __future__ import annotations
@@ -29,19 +37,23 @@ from typing import NamedTuple
 import torch
 from torch import nn
 
-from ikap_drake._files import load_weights_only, write_atomic
+from ikap_drake._files import load_weights_only, tensor_digest, write_atomic
 from ikap_drake.profile import DEFAULT_PROFILE, LEGACY_PROFILE, RobotProfile
 from ikap_drake.planning._config import PlannerConfig
 from ikap_drake.planning._depth import check_depth
-from ikap_drake.planning._networks import PlannerNetwork, check_goal
+from ikap_drake.planning._networks import PlannerNetwork, check_goal, check_weights
 from ikap_drake.planning._reference import keypoints_to_reference
 
 __all__ = ["FILE_FORMAT", "FILE_VERSION", "PlanResult", "Planner", "PlannerFileError",
            "load_planner", "save_planner"]
 
 FILE_FORMAT = "ikap_drake.planner"
-FILE_VERSION = 2
-_READABLE_VERSIONS = (1, 2)
+FILE_VERSION = 3
+_READABLE_VERSIONS = (1, 2, 3)
+# The entries of a planner file of each version besides format and version.
+_ENTRIES = {1: ("kind", "config", "state_dict", "metadata"),
+            2: ("kind", "config", "profile", "state_dict", "state_sha256", "metadata"),
+            3: ("kind", "config", "profile", "state_dict", "metadata", "sha256")}
 
 
 class PlannerFileError(ValueError):
@@ -212,7 +224,7 @@ def _unwrap(network_or_planner) -> tuple[PlannerNetwork, int, RobotProfile | Non
 
 def _state_sha256(state_dict: dict) -> str:
     """SHA-256 over the tensors of a state dict: names, dtypes, shapes and
-    bytes, in name order."""
+    bytes, in name order (the checksum of version-2 files)."""
     digest = hashlib.sha256()
     for name in sorted(state_dict):
         tensor = state_dict[name]
@@ -246,27 +258,45 @@ def save_planner(path, network_or_planner, kind: str, metadata: dict | None = No
     if not isinstance(profile, RobotProfile) or profile.num_poses != num_poses:
         raise ValueError(f"save_planner: profile must be a RobotProfile with horizon "
                          f"{num_poses - 1} (the planner's num_poses - 1), got {profile!r}")
-    if not isinstance(kind, str) or not kind:
-        raise ValueError(f"kind must be a non-empty string, got {kind!r}")
+    _check_kind(kind)
     metadata = {} if metadata is None else metadata
-    if not isinstance(metadata, dict):
-        raise ValueError(f"metadata must be a dict, got {type(metadata).__name__}")
-    try:  # JSON-able values are exactly what weights_only loading accepts back
-        json.dumps(metadata)
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"metadata must be a JSON-serialisable dict: {error}") from None
+    _check_metadata(metadata)
     config = {**network.config.to_dict(), "num_poses": num_poses}
     state_dict = {name: tensor.detach().cpu() for name, tensor in network.state_dict().items()}
     payload = {"format": FILE_FORMAT, "version": FILE_VERSION, "kind": kind,
                "config": config, "profile": profile.to_dict(), "state_dict": state_dict,
-               "state_sha256": _state_sha256(state_dict), "metadata": metadata}
+               "metadata": metadata}
     buffer = io.BytesIO()
-    torch.save(payload, buffer)
+    torch.save({**payload, "sha256": tensor_digest(payload)}, buffer)
     return write_atomic(path, buffer.getvalue())
 
 
+def _check_kind(kind) -> None:
+    if not isinstance(kind, str) or not kind:
+        raise ValueError(f"kind must be a non-empty string (how the planner was trained, "
+                         f"e.g. 'ikap'), got {_shown(kind)}")
+
+
+def _check_metadata(metadata) -> None:
+    if not isinstance(metadata, dict):
+        raise ValueError(f"metadata must be a dict (a JSON object), got "
+                         f"{type(metadata).__name__}")
+    try:  # JSON-able values are exactly what weights_only loading accepts back
+        json.dumps(metadata)
+    except (TypeError, ValueError, RecursionError) as error:
+        raise ValueError(f"metadata must be a JSON-serialisable dict: {error}") from None
+
+
+def _shown(value) -> str:
+    """A value read from a file in one short line: the repr of a short plain
+    value, else its type's name."""
+    text = repr(value) if isinstance(value, (str, int, float, type(None))) else ""
+    return text if 0 < len(text) <= 60 else type(value).__name__
+
+
 def load_planner(path, device="cpu") -> Planner:
-    """Reads a planner file written by :func:`save_planner`.
+    """Reads a planner file written by :func:`save_planner`, checked as the
+    module docstring says.
 
     Args:
         path: the planner file.
@@ -274,59 +304,100 @@ def load_planner(path, device="cpu") -> Planner:
 
     Raises:
         FileNotFoundError: no such file.
-        PlannerFileError: the file is truncated or corrupted (its tensors
-            do not match their checksum), not a planner file, of another
-            version, or its config, profile or weights do not fit.
+        PlannerFileError: the path cannot be read (a directory, no
+            permission), the file is truncated or damaged (its contents do
+            not match their checksum), not a planner file, of another
+            version, or an entry is missing or invalid: one line naming the
+            file and the entry.
     """
     path = Path(path)
+    payload = _read(path)
+    version = _check_entries(path, payload)
+    _check_checksum(path, payload, version)
     try:
-        payload = load_weights_only(path)
+        _check_kind(payload["kind"])
+        _check_metadata(payload["metadata"])
     except ValueError as error:
-        raise PlannerFileError(f"{path} is not a readable torch file (truncated, "
-                               f"corrupted or holding pickled code): {error}") from None
-    if not isinstance(payload, dict) or payload.get("format") != FILE_FORMAT:
-        found = payload.get("format") if isinstance(payload, dict) else type(payload)
-        raise PlannerFileError(f"{path} is not a planner file: expected format "
-                               f"{FILE_FORMAT!r}, found {found!r}")
-    version = payload.get("version")
-    if version not in _READABLE_VERSIONS:
-        raise PlannerFileError(f"{path} has planner file version {version!r}; this code "
-                               f"reads versions {', '.join(map(str, _READABLE_VERSIONS))}")
-    required = {"kind", "config", "state_dict", "metadata"}
-    if version >= 2:
-        required |= {"profile", "state_sha256"}
-    missing = required - set(payload)
-    if missing:
-        raise PlannerFileError(f"{path} lacks the entries {sorted(missing)}")
+        raise PlannerFileError(f"{path}: {error}") from None
     try:
         config = PlannerConfig.from_dict(payload["config"])
     except (TypeError, ValueError) as error:
         raise PlannerFileError(f"{path} has an invalid config: {error}") from None
-    if version >= 2:
-        try:
-            digest = _state_sha256(payload["state_dict"])
-        except (TypeError, AttributeError, RuntimeError) as error:
-            raise PlannerFileError(f"{path}: the weights are not a tensor dict: "
-                                   f"{error}") from None
-        if digest != payload["state_sha256"]:
-            raise PlannerFileError(f"{path} is damaged: its weights do not match the "
-                                   f"checksum recorded when it was written")
-        try:
-            profile = RobotProfile.from_dict(payload["profile"])
-        except (TypeError, ValueError) as error:
-            raise PlannerFileError(f"{path} has an invalid robot profile: {error}") from None
-    else:
-        profile = LEGACY_PROFILE.replace(horizon=config.num_poses - 1)
+    try:
+        profile = (LEGACY_PROFILE.replace(horizon=config.num_poses - 1) if version == 1
+                   else RobotProfile.from_dict(payload["profile"]))
+    except (TypeError, ValueError) as error:
+        raise PlannerFileError(f"{path} has an invalid robot profile: {error}") from None
+    if profile.num_poses != config.num_poses:
+        raise PlannerFileError(f"{path}: the profile's horizon {profile.horizon} does not "
+                               f"match the config's num_poses {config.num_poses} (num_poses "
+                               f"must be horizon + 1)")
+    if version == 1:
         warnings.warn(f"{path} is a version-1 planner file without a robot profile; "
                       f"assuming {profile.describe()}", stacklevel=2)
     network = PlannerNetwork(config)
     try:
-        network.load_state_dict(payload["state_dict"])
-    except (RuntimeError, TypeError, AttributeError) as error:
-        raise PlannerFileError(f"{path}: the weights do not match its config: "
-                               f"{error}") from None
-    try:
-        return Planner(network.to(device), kind=payload["kind"],
-                       metadata=payload["metadata"], profile=profile)
+        check_weights(payload["state_dict"], network)
     except ValueError as error:
         raise PlannerFileError(f"{path}: {error}") from None
+    network.load_state_dict(payload["state_dict"])
+    return Planner(network.to(device), kind=payload["kind"], metadata=payload["metadata"],
+                   profile=profile)
+
+
+def _read(path: Path):
+    """The object of the torch file ``path`` (FileNotFoundError where none is)."""
+    try:
+        return load_weights_only(path)
+    except FileNotFoundError:
+        raise
+    except OSError as error:
+        raise PlannerFileError(f"cannot read the planner file {path}: "
+                               f"{error.strerror or error}") from None
+    except ValueError as error:
+        raise PlannerFileError(f"{path} is not a readable torch file (truncated, "
+                               f"corrupted or holding pickled code): {error}") from None
+
+
+def _check_entries(path: Path, payload) -> int:
+    """The version of a planner file's ``payload`` after checking its format,
+    version and entries."""
+    found = payload.get("format") if isinstance(payload, dict) else payload
+    if not isinstance(payload, dict) or not (isinstance(found, str) and found == FILE_FORMAT):
+        raise PlannerFileError(f"{path} is not a planner file: expected format "
+                               f"{FILE_FORMAT!r}, found {_shown(found)}")
+    version = payload.get("version")
+    if not isinstance(version, int) or isinstance(version, bool) \
+            or version not in _READABLE_VERSIONS:
+        raise PlannerFileError(f"{path} has planner file version {_shown(version)}; this "
+                               f"code reads versions {', '.join(map(str, _READABLE_VERSIONS))}")
+    missing = set(_ENTRIES[version]) - set(payload)
+    if missing:
+        raise PlannerFileError(f"{path} lacks the entries {sorted(missing)}")
+    unknown = set(payload) - {"format", "version", *_ENTRIES[version]}
+    if version == FILE_VERSION and unknown:
+        raise PlannerFileError(f"{path} has unknown entries {sorted(map(str, unknown))}; "
+                               f"a planner file holds format, version, "
+                               f"{', '.join(_ENTRIES[version])}")
+    return version
+
+
+def _check_checksum(path: Path, payload: dict, version: int) -> None:
+    """Checks the checksum of a planner file: over everything but itself
+    (version 3), over the tensors (version 2), none (version 1)."""
+    if version == 1:
+        return
+    try:
+        if version == 2:
+            stored, digest = payload["state_sha256"], _state_sha256(payload["state_dict"])
+        else:
+            stored = payload["sha256"]
+            digest = tensor_digest({key: value for key, value in payload.items()
+                                    if key != "sha256"})
+    except (TypeError, AttributeError, RuntimeError, RecursionError) as error:
+        raise PlannerFileError(f"{path}: cannot compute its checksum ({error}); the "
+                               f"state_dict must be a dict of dense tensors") from None
+    if not (isinstance(stored, str) and stored == digest):
+        covered = "weights do" if version == 2 else "contents do"
+        raise PlannerFileError(f"{path} is damaged: its {covered} not match the checksum "
+                               f"recorded when it was written")
