@@ -199,7 +199,7 @@ ERRORS = [
     ("inf weights, valid checksum", set_weight("head.fear_mlp.2.bias", with_inf),
      ["'head.fear_mlp.2.bias'", "NaN or infinite"]),
     ("weights of another shape", set_weight("perception.stem.weight", lambda t: t[:4]),
-     [STEM, "shape (4, 1, 5, 5)", "the config gives (8, 1, 5, 5)"]),
+     [STEM, "shape (4, 1, 5, 5)", "the network's config gives (8, 1, 5, 5)"]),
     ("weights of an int dtype", set_weight("perception.stem.weight", torch.Tensor.int),
      [STEM, "floating-point", "torch.int32"]),
     ("a weight not a tensor", set_weight("perception.stem.weight", lambda t: t.tolist()),

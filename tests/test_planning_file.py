@@ -161,9 +161,9 @@ def test_missing_entry(saved):
 def test_weights_that_do_not_fit_the_config(saved):
     config = torch.load(saved, weights_only=True)["config"]
     edit(saved, config={**config, "goal_channels": 8})
-    with pytest.raises(PlannerFileError, match="'head.goal_encoder.weight' does not match "
-                                               r"the config: shape \(16, 2\), the config "
-                                               r"gives \(8, 2\)"):
+    with pytest.raises(PlannerFileError, match=r"'head.goal_encoder.weight' has shape "
+                                               r"\(16, 2\), the network's config gives "
+                                               r"\(8, 2\)"):
         load_planner(saved)
 
 

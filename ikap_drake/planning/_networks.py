@@ -125,7 +125,7 @@ def check_weights(state_dict, network: nn.Module) -> None:
     unexpected = [name for name in state_dict if name not in expected]
     if missing or unexpected:
         names = ", ".join(map(repr, (missing or unexpected)[:3]))
-        raise ValueError(f"state_dict does not match the config: "
+        raise ValueError(f"state_dict does not match the network's config: "
                          f"{'it lacks' if missing else 'unexpected entries'} {names}"
                          f"{' ...' if len(missing or unexpected) > 3 else ''}")
     for name, tensor in state_dict.items():
@@ -136,9 +136,8 @@ def check_weights(state_dict, network: nn.Module) -> None:
             raise ValueError(f"state_dict entry {name!r} must be a dense floating-point "
                              f"tensor, got {described}")
         if tensor.shape != expected[name].shape:
-            raise ValueError(f"state_dict entry {name!r} does not match the config: shape "
-                             f"{tuple(tensor.shape)}, the config gives "
-                             f"{tuple(expected[name].shape)}")
+            raise ValueError(f"state_dict entry {name!r} has shape {tuple(tensor.shape)}, "
+                             f"the network's config gives {tuple(expected[name].shape)}")
         if not torch.isfinite(tensor).all():
             raise ValueError(f"state_dict entry {name!r} holds NaN or infinite values; "
                              f"weights must be finite")

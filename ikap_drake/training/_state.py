@@ -7,9 +7,12 @@ PlannerConfig as a dict), ``state_dict``, ``optimizer``, ``scheduler``,
 ``step``, ``epoch``, ``batch_in_epoch``, ``epoch_sums``, ``best_val``,
 ``history``, ``elapsed`` and ``sha256``, the
 :func:`~ikap_drake._files.tensor_digest` of all the rest, checked on load
-(version 1 files, from before the digest, load unchecked). Resuming rebuilds
-the network from ``model_args``, loads the weights and continues with the
-same item order.
+(version 1 files, from before the digest, load without it). Loading then
+checks every entry: ``config`` and ``model_args`` by their Config classes,
+the weights (finite tensors of the shapes ``model_args`` gives), the AdamW
+state (one finite moment of each parameter's shape), the schedule, counters
+and sums. Resuming rebuilds the network from ``model_args``, loads the
+weights and continues with the same item order.
 """
 
 from __future__ import annotations
@@ -24,7 +27,9 @@ from pathlib import Path
 import torch
 
 from ikap_drake._files import load_weights_only, tensor_digest, write_atomic
+from ikap_drake._validation import _is_number, check_count, check_non_negative, fail
 from ikap_drake.planning import PlannerConfig, PlannerNetwork
+from ikap_drake.planning._networks import check_weights
 from ikap_drake.training._config import TrainConfig
 from ikap_drake.training._objective import TERMS
 
@@ -131,10 +136,12 @@ class RunState:
 
 
 def load_checkpoint(path: str | os.PathLike) -> dict:
-    """Reads a training checkpoint (``weights_only=True``) and checks its format.
+    """Reads a training checkpoint (``weights_only=True``) and checks it (see
+    the module docstring).
 
     Raises:
-        CheckpointError: missing, truncated, corrupted or foreign files.
+        CheckpointError: missing, unreadable, truncated, corrupted or foreign
+            files, and invalid entries: one line naming the file and the entry.
     """
     path = Path(path)
     try:
@@ -163,7 +170,94 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     missing = set(CHECKPOINT_KEYS) - set(checkpoint)
     if missing:
         raise CheckpointError(f"{path} lacks {', '.join(sorted(missing))}")
+    unknown = set(checkpoint) - {"format", "version", *CHECKPOINT_KEYS}
+    if unknown:
+        raise CheckpointError(f"{path} has unknown entries {sorted(map(str, unknown))}; a "
+                              f"checkpoint holds format, version, {', '.join(CHECKPOINT_KEYS)}"
+                              f" and sha256")
+    try:
+        _check_entries(str(path), checkpoint)
+    except ValueError as error:
+        raise CheckpointError(str(error)) from None
     return checkpoint
+
+
+def _check_entries(owner: str, checkpoint: dict) -> None:
+    """Checks the entries of a checkpoint; ValueError("<owner>: ...") at the
+    first that is invalid."""
+    configs = {}
+    for name, cls in (("config", TrainConfig), ("model_args", PlannerConfig)):
+        try:
+            configs[name] = cls.from_dict(checkpoint[name])
+        except (TypeError, ValueError) as error:
+            fail(owner, f"{name} is invalid: {error}")
+    with torch.random.fork_rng(devices=[]):  # for the shapes: the RNG stays as it was
+        network = PlannerNetwork(configs["model_args"])
+    try:
+        check_weights(checkpoint["state_dict"], network)
+        _check_optimizer(checkpoint["optimizer"], [p.shape for p in network.parameters()])
+    except ValueError as error:
+        fail(owner, str(error))
+    scheduler, groups = checkpoint["scheduler"], len(checkpoint["optimizer"]["param_groups"])
+    if not (isinstance(scheduler, dict) and _is_count(scheduler.get("last_epoch"))
+            and _are_numbers(scheduler.get("base_lrs"), groups)):
+        fail(owner, f"scheduler must be a LambdaLR state_dict (last_epoch an integer >= 0, "
+                    f"base_lrs {groups} finite learning rate(s))")
+    check_count(owner, minimum=0, step=checkpoint["step"], epoch=checkpoint["epoch"],
+                batch_in_epoch=checkpoint["batch_in_epoch"])
+    sums = checkpoint["epoch_sums"]
+    if not (isinstance(sums, dict) and set(sums) == set(TERMS)
+            and _are_numbers(list(sums.values()), len(TERMS))):
+        fail(owner, f"epoch_sums must map each of {', '.join(TERMS)} to a finite number")
+    best = checkpoint["best_val"]
+    if not (_is_number(best) or (isinstance(best, float) and best == math.inf)):
+        fail(owner, f"best_val must be a finite number or inf, got {best!r}")
+    history = checkpoint["history"]
+    if not (isinstance(history, list) and all(isinstance(row, dict) for row in history)):
+        fail(owner, "history must be a list of metrics rows (dicts)")
+    check_non_negative(owner, elapsed=checkpoint["elapsed"])
+
+
+def _check_optimizer(optimizer, shapes: list) -> None:
+    """Checks an AdamW state_dict for parameters of ``shapes``: the groups list
+    them all, each state holds finite tensors of its parameter's shape (the
+    step count a scalar); else a ValueError naming the entry."""
+    groups = optimizer.get("param_groups") if isinstance(optimizer, dict) else None
+    if not (isinstance(groups, list) and all(isinstance(group, dict) for group in groups)
+            and isinstance(optimizer.get("state"), dict)):
+        raise ValueError("optimizer must be an AdamW state_dict (state, param_groups)")
+    indices = [index for group in groups for index in group.get("params", ())]
+    if indices != list(range(len(shapes))):
+        raise ValueError(f"optimizer: param_groups must list the network's {len(shapes)} "
+                         f"parameters in order, got {len(indices)}")
+    for group in groups:
+        if not (_are_numbers([group.get(key) for key in ("lr", "eps", "weight_decay")], 3)
+                and _are_numbers(list(group.get("betas", ())), 2)):
+            raise ValueError("optimizer: each param_group needs finite lr, eps, weight_decay "
+                             "and two betas")
+    for index, state in optimizer["state"].items():
+        if not (_is_count(index) and index < len(shapes) and isinstance(state, dict)):
+            raise ValueError(f"optimizer: state {index!r} is not of a parameter "
+                             f"(0 to {len(shapes) - 1}) or not a dict")
+        for key, value in state.items():
+            shape = () if key == "step" else shapes[index]
+            if not (isinstance(value, torch.Tensor) and value.is_floating_point()
+                    and value.shape == shape):
+                raise ValueError(f"optimizer: state {index} {key!r} must be a floating-point "
+                                 f"tensor of shape {tuple(shape)}")
+            if not torch.isfinite(value).all():
+                raise ValueError(f"optimizer: state {index} {key!r} holds NaN or infinite "
+                                 f"values")
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def _are_numbers(values, count: int) -> bool:
+    """Whether ``values`` is a list or tuple of ``count`` finite numbers."""
+    return (isinstance(values, (list, tuple)) and len(values) == count
+            and all(map(_is_number, values)))
 
 
 def check_resume(checkpoint: dict, config: TrainConfig) -> None:
