@@ -157,6 +157,8 @@ ERRORS = [
     ("optimizer groups without params",
      edited(setting("optimizer", "param_groups", 0, "params", [0, 1])),
      ["param_groups must list the network's"]),
+    ("optimizer params an int", edited(setting("optimizer", "param_groups", 0, "params", 3)),
+     ["optimizer must be an AdamW"]),
     ("optimizer lr a string", edited(setting("optimizer", "param_groups", 0, "lr", "fast")),
      ["param_group needs finite lr"]),
     ("scheduler a list", edited(setting("scheduler", [])), ["scheduler must be a LambdaLR"]),

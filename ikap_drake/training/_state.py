@@ -223,10 +223,12 @@ def _check_optimizer(optimizer, shapes: list) -> None:
     them all, each state holds finite tensors of its parameter's shape (the
     step count a scalar); else a ValueError naming the entry."""
     groups = optimizer.get("param_groups") if isinstance(optimizer, dict) else None
-    if not (isinstance(groups, list) and all(isinstance(group, dict) for group in groups)
-            and isinstance(optimizer.get("state"), dict)):
-        raise ValueError("optimizer must be an AdamW state_dict (state, param_groups)")
-    indices = [index for group in groups for index in group.get("params", ())]
+    if not (isinstance(groups, list) and isinstance(optimizer.get("state"), dict)
+            and all(isinstance(group, dict) and isinstance(group.get("params"), list)
+                    for group in groups)):
+        raise ValueError("optimizer must be an AdamW state_dict (state, param_groups with "
+                         "params)")
+    indices = [index for group in groups for index in group["params"]]
     if indices != list(range(len(shapes))):
         raise ValueError(f"optimizer: param_groups must list the network's {len(shapes)} "
                          f"parameters in order, got {len(indices)}")
