@@ -205,6 +205,8 @@ ERRORS = [
     ("a weight not a tensor", set_weight("perception.stem.weight", lambda t: t.tolist()),
      [STEM, "floating-point tensor", "list"]),
     ("a weight missing", edited(drop_weight), ["lacks 'head.goal_encoder.bias'"]),
+    ("a sparse weight", set_weight("perception.stem.weight", torch.Tensor.to_sparse, seal=None),
+     ["cannot compute its checksum", "dense tensors"]),
     ("state_dict a list", set_entry("state_dict", [1.0]), ["state_dict must be a mapping"]),
     ("checksum a tensor", edited(lambda payload: payload.update(sha256=torch.zeros(4)),
                                  seal=None), ["damaged", "checksum"]),

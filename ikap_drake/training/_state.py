@@ -154,16 +154,22 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
     except ValueError as error:
         raise CheckpointError(f"{path} is not a readable training checkpoint (truncated or "
                               f"corrupted?): {error}") from None
-    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+    if not (isinstance(checkpoint, dict) and isinstance(checkpoint.get("format"), str)
+            and checkpoint["format"] == CHECKPOINT_FORMAT):
         raise CheckpointError(f"{path} is not an ikap_drake training checkpoint")
     version = checkpoint.get("version")
-    if version not in (CHECKPOINT_VERSION, *_UNCHECKED_VERSIONS):
-        raise CheckpointError(f"{path} has checkpoint version {version!r}; this ikap_drake "
+    if not _is_count(version) or version not in (CHECKPOINT_VERSION, *_UNCHECKED_VERSIONS):
+        shown = repr(version) if _is_count(version) else type(version).__name__
+        raise CheckpointError(f"{path} has checkpoint version {shown}; this ikap_drake "
                               f"reads versions {CHECKPOINT_VERSION} and "
                               f"{', '.join(map(str, _UNCHECKED_VERSIONS))}")
     if version == CHECKPOINT_VERSION:
         stored = checkpoint.pop("sha256", None)
-        if stored != tensor_digest(checkpoint):
+        try:
+            digest = tensor_digest(checkpoint)
+        except (TypeError, RuntimeError, RecursionError):  # tensors it cannot read
+            digest = None
+        if not (isinstance(stored, str) and stored == digest):
             raise CheckpointError(f"{path} is damaged: its contents do not match the "
                                   f"SHA-256 digest stored in it (resume from a backup or "
                                   f"start afresh with another --out)")
