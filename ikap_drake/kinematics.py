@@ -49,6 +49,7 @@ from dataclasses import dataclass
 import torch
 
 __all__ = [
+    "PARAMETER_RANGE",
     "DubinsCar",
     "KinematicBicycle",
     "RolloutLinearization",
@@ -74,9 +75,9 @@ _EPSILON_SPEED = 1e-3
 # The dtypes the models compute in; half precision overflows at 65504 and
 # lacks the resolution of the small-angle series.
 _DTYPES = (torch.float32, torch.float64)
-# Lengths (m), speeds (m/s) and time steps (s) the models accept: a range
-# wide enough for any vehicle in which no product of the formulas overflows.
-_PARAMETER_RANGE = (1e-6, 1e6)
+PARAMETER_RANGE = (1e-6, 1e6)
+"""The lengths (m), speeds (m/s) and time steps (s) the models accept: a range
+wide enough for any vehicle in which no product of the formulas overflows."""
 # The largest |value| of a state (m, rad) or input a model accepts: beyond
 # it, products in the formulas below (v * v, v * dt**3) overflow float32.
 _MAX_VALUE = 1e9
@@ -612,7 +613,7 @@ def _is_real(value) -> bool:
 
 
 def _check_positive(owner: str, **values):
-    low, high = _PARAMETER_RANGE
+    low, high = PARAMETER_RANGE
     for name, value in values.items():
         if value is not None and not (_is_real(value) and low <= value <= high):
             raise ValueError(f"{owner}: {name} must be a positive finite number in "
@@ -621,7 +622,7 @@ def _check_positive(owner: str, **values):
 
 def _check_dt(model: VehicleModel, dt) -> float:
     """``dt`` as a float, or a ValueError naming the valid range."""
-    low, high = _PARAMETER_RANGE
+    low, high = PARAMETER_RANGE
     if not (_is_real(dt) and low <= dt <= high):
         raise ValueError(f"{type(model).__name__}: dt must be a number of seconds in "
                          f"[{low:g}, {high:g}], got {dt!r}")

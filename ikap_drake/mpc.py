@@ -116,7 +116,7 @@ import torch
 from ikap_drake import _compiled_mpc
 from ikap_drake._compiled_kinematics import compiled_model
 from ikap_drake._validation import fail
-from ikap_drake.kinematics import (_DTYPES, _MAX_VALUE, _PARAMETER_RANGE, VehicleModel, _trusted,
+from ikap_drake.kinematics import (_DTYPES, _MAX_VALUE, PARAMETER_RANGE, VehicleModel, _trusted,
                                    wrap_angle)
 
 __all__ = [
@@ -449,7 +449,7 @@ class TrackingMPC(torch.nn.Module):
         super().__init__()
         if not isinstance(model, VehicleModel):
             raise ValueError(f"TrackingMPC: model must be a VehicleModel, got {model!r}")
-        low, high = _PARAMETER_RANGE  # the models' range of time steps
+        low, high = PARAMETER_RANGE  # the models' range of time steps
         if not (_real(dt) is not None and low <= dt <= high):
             fail("TrackingMPC", f"dt must be positive seconds in [{low:g}, {high:g}], got {dt!r}")
         if solver not in ("batched", "compiled", "pypose"):

@@ -24,7 +24,7 @@ import torch
 
 from ikap_drake._validation import check_choice, check_count, check_positive, fail
 from ikap_drake.configs import Config
-from ikap_drake.kinematics import _PARAMETER_RANGE, DubinsCar, KinematicBicycle, VehicleModel
+from ikap_drake.kinematics import PARAMETER_RANGE, DubinsCar, KinematicBicycle, VehicleModel
 
 __all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MAX_HORIZON", "MODELS", "RobotProfile"]
 
@@ -77,7 +77,7 @@ class RobotProfile(Config):
         if self.horizon > MAX_HORIZON:
             fail(owner, f"horizon must be an integer in [1, {MAX_HORIZON}] steps, "
                         f"got {self.horizon!r}")
-        low, high = _PARAMETER_RANGE
+        low, high = PARAMETER_RANGE
         for name, unit in _UNITS.items():
             value = getattr(self, name)
             if value is None:

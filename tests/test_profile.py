@@ -9,7 +9,7 @@ import torch
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop
 from ikap_drake.evaluation import default_configs, parse_planner_specs
 from ikap_drake.evaluation._experiments import plant_mismatches
-from ikap_drake.kinematics import _PARAMETER_RANGE, DubinsCar, KinematicBicycle
+from ikap_drake.kinematics import PARAMETER_RANGE, DubinsCar, KinematicBicycle
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
 from ikap_drake.profile import DEFAULT_PROFILE, MAX_HORIZON, RobotProfile
 from ikap_drake.training import TrainConfig, UpperLevelObjective
@@ -46,7 +46,7 @@ def test_invalid_profiles_are_refused(changes, message):
 
 
 def test_range_limits_are_accepted_and_the_longest_horizon_plans():
-    low, high = _PARAMETER_RANGE
+    low, high = PARAMETER_RANGE
     for name in ("turning_radius", "wheelbase", "max_speed", "radius", "dt"):
         for value in (low, high):  # the models take the profile's range
             profile = DEFAULT_PROFILE.replace(**{name: value})
