@@ -28,7 +28,7 @@ import numpy as np
 from ikap_drake import _threads
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.paths import ReferencePath, project_onto_path
-from ikap_drake.systems import MpcTracker, Outcome
+from ikap_drake.systems import Outcome
 
 __all__ = ["EpisodeResult", "plan_deviation", "run_episode"]
 
@@ -172,17 +172,14 @@ class EpisodeResult:
 
 
 def _reset_profiling(loop: ClosedLoop) -> list:
-    """Zeroes the wall timers of the planner and the controller and the MPC's
-    cold-solve count: profiling kept on the systems, not simulation state.
-    Returns the render, network and controller timers (None: none)."""
-    timers = [getattr(loop.planner, "render_timer", None),
-              getattr(loop.planner, "network_timer", None), loop.controller.timer]
-    for timer in timers:
-        if timer is not None:
-            timer.reset()
-    if isinstance(loop.controller, MpcTracker):
-        loop.controller.cold_solves = 0
-    return timers
+    """Calls the planner's and the controller's ``reset_profiling()`` where
+    they have one (the profiling hook of :data:`~ikap_drake.systems.TRACKER`):
+    profiling kept on the systems, not simulation state. Returns the render,
+    network and controller timers (None: none)."""
+    for block in (loop.planner, loop.controller):
+        getattr(block, "reset_profiling", lambda: None)()
+    return [getattr(loop.planner, "render_timer", None),
+            getattr(loop.planner, "network_timer", None), getattr(loop.controller, "timer", None)]
 
 
 def run_episode(loop: ClosedLoop, *, X_WB_start, p_WG, max_time: float = 60.0,

@@ -12,6 +12,8 @@
   in the world frame.
 - :class:`PidTracker`, :class:`MpcTracker`: fixed-rate trackers with the
   same ports.
+- :data:`PLANNER`, :data:`TRACKER` (:class:`PortContract`): the ports a
+  planner and a tracker block must have; :func:`update_period`.
 - :class:`EpisodeMonitor` (:class:`MonitorConfig`, :class:`Outcome`) and
   :class:`ReferencePathLogger` (its :class:`ReferencePathLog` lives in the
   Context): how an episode ends and what it planned;
@@ -26,6 +28,7 @@ from ikap_drake.poses import compose as compose_poses
 from ikap_drake.poses import relative as relative_poses
 from ikap_drake.systems._camera import (RENDER_ENGINES, SMALL_FRAME_PIXELS, DepthCameraConfig,
                                         DepthCameraRig, DepthRenderer, add_world_and_depth_camera)
+from ikap_drake.systems._contracts import PLANNER, TRACKER, PortContract, update_period
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
                                              PidTrackerConfig)
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
@@ -56,20 +59,24 @@ __all__ = [
     "MpcTrackerConfig",
     "OraclePlanner",
     "Outcome",
+    "PLANNER",
     "PathProjection",
     "PidTracker",
     "PidTrackerConfig",
     "PlannerSystem",
+    "PortContract",
     "RecoveryConfig",
     "ReferencePath",
     "ReferencePathLog",
     "ReferencePathLogger",
     "ReferencePathVisualizer",
     "ScriptedPlanner",
+    "TRACKER",
     "VehiclePlant",
     "WallTimer",
     "compose_poses",
     "point_at_arc_length",
     "project_onto_path",
     "relative_poses",
+    "update_period",
 ]

@@ -14,7 +14,9 @@ any :class:`~ikap_drake.kinematics.VehicleModel`:
   :class:`~ikap_drake.mpc.TrackingMPC`, whose model saturates exactly as the
   plant does.
 
-With an empty reference (no plan yet) both output zero actuation.
+With an empty reference (no plan yet) both output zero actuation. Both are
+implementations of the tracker contract (:data:`~ikap_drake.systems.TRACKER`):
+a user's block with the same ports replaces them.
 """
 
 from __future__ import annotations
@@ -61,6 +63,10 @@ class _Tracker(LeafSystem):
         self.timer = WallTimer()
         """Wall time spent in the control updates: profiling on the system,
         not simulation state (cumulative; ``run_episode`` zeroes it)."""
+
+    def reset_profiling(self) -> None:
+        """Zeroes the profiling (the profiling hook of ``_contracts``)."""
+        self.timer.reset()
 
     def get_state_input_port(self):
         return self._state_port
@@ -300,6 +306,10 @@ class MpcTracker(_Tracker):
             model, config.dt, self.mpc.Q.numpy(), self.mpc.R.numpy(),
             self.mpc.Q_terminal.numpy(), T, config.tolerance)
         self._steps = np.arange(T + 1) * config.dt
+        self.cold_solves = 0
+
+    def reset_profiling(self) -> None:
+        super().reset_profiling()
         self.cold_solves = 0
 
     def _control(self, time, X_WB, reference, memory):

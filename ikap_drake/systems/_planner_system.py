@@ -288,6 +288,11 @@ class PlannerSystem(_PlannerBase):
         self.depth_override = depth_override
         self.render_timer, self.network_timer = WallTimer(), WallTimer()
 
+    def reset_profiling(self) -> None:
+        """Zeroes the render and network timers (the profiling hook of ``_contracts``)."""
+        self.render_timer.reset()
+        self.network_timer.reset()
+
     def _depth(self, context) -> np.ndarray:
         """The (H, W) float32 depth the network sees (a view: copy to keep)."""
         if self.depth_override is not None:
