@@ -1,9 +1,13 @@
 """Closed-loop Diagrams: build, run an episode, look at it.
 
-- :class:`ClosedLoopConfig` (:class:`PlantConfig`): plant, controller, rates,
-  camera and end conditions of a loop, JSON round-trippable.
+- :class:`ClosedLoopConfig` (:class:`PlantConfig`): plant, controller (a
+  built-in one of :data:`CONTROLLERS` or a tracker factory's import path,
+  :func:`is_controller_name`, :func:`controller_label`), rates, camera and end conditions of a loop,
+  JSON round-trippable.
 - :func:`build_closed_loop` -> :class:`ClosedLoop`: world + camera + planner
-  + controller + plant + monitor + loggers (+ Meshcat).
+  + controller + plant + monitor + loggers (+ Meshcat); the planner and the
+  controller may be a user's blocks with the ports of
+  :data:`~ikap_drake.systems.PLANNER` and :data:`~ikap_drake.systems.TRACKER`.
 - :func:`run_episode` -> :class:`EpisodeResult` (outcome, time, path, plans,
   inputs, timings); :func:`plan_deviation` for tracking errors.
 - :func:`plot_episode` (top-down PNG, drawn with :func:`draw_world`) and
@@ -11,7 +15,9 @@
 """
 
 from ikap_drake.diagrams._closed_loop import ClosedLoop, build_closed_loop
-from ikap_drake.diagrams._config import CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig
+from ikap_drake.diagrams._config import (CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig,
+                                        controller_factory, controller_label,
+                                        is_controller_name)
 from ikap_drake.diagrams._episode import EpisodeResult, plan_deviation, run_episode
 from ikap_drake.diagrams._output import (draw_world, plot_episode, replay_camera,
                                          save_meshcat_replay, write_bytes_atomic)
@@ -24,7 +30,10 @@ __all__ = [
     "PLANTS",
     "PlantConfig",
     "build_closed_loop",
+    "controller_factory",
+    "controller_label",
     "draw_world",
+    "is_controller_name",
     "plan_deviation",
     "plot_episode",
     "run_episode",

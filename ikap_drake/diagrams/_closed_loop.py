@@ -24,21 +24,18 @@ from dataclasses import dataclass
 
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem
+from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, System
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
-from ikap_drake.diagrams._config import ClosedLoopConfig
+from ikap_drake.diagrams._config import ClosedLoopConfig, build_tracker
 from ikap_drake.planning import Planner
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
-from ikap_drake.systems import (DepthCameraRig, EpisodeMonitor, PlannerSystem,
+from ikap_drake.systems import (PLANNER, TRACKER, DepthCameraRig, EpisodeMonitor, PlannerSystem,
                                 ReferencePathLogger, ReferencePathVisualizer, ScriptedPlanner,
-                                VehiclePlant, add_world_and_depth_camera)
+                                VehiclePlant, add_world_and_depth_camera, update_period)
 from ikap_drake.worlds import Esdf, World, compute_esdf
 
 __all__ = ["ClosedLoop", "build_closed_loop"]
-
-_PLANNER_PORTS = ("depth_image", "state", "goal")
-
 
 @dataclass(frozen=True)
 class ClosedLoop:
@@ -67,8 +64,8 @@ class ClosedLoop:
     esdf: Esdf
     rig: DepthCameraRig
     plant: VehiclePlant
-    controller: LeafSystem
-    planner: LeafSystem
+    controller: System
+    planner: System
     monitor: EpisodeMonitor
     reference_logger: ReferencePathLogger
     state_logger: VectorLogSink
@@ -88,18 +85,25 @@ def _planner_block(planner, config: ClosedLoopConfig) -> LeafSystem:
     if isinstance(planner, Planner):
         return PlannerSystem(planner, period=config.planner_period,
                              reference_dt=config.reference_dt, recovery=config.recovery)
-    if isinstance(planner, LeafSystem):
-        names = {planner.get_input_port(i).get_name() for i in range(planner.num_input_ports())}
-        missing = [name for name in _PLANNER_PORTS if name not in names]
-        if missing:
-            raise ValueError(f"build_closed_loop: the planner system lacks the input ports "
-                             f"{missing} (needs {list(_PLANNER_PORTS)})")
-        return planner
-    raise ValueError("build_closed_loop: planner must be a Planner, a planner LeafSystem "
-                     f"(PlannerSystem, ScriptedPlanner) or None, got {type(planner).__name__}")
+    if isinstance(planner, System):
+        return PLANNER.check(planner)
+    raise ValueError("build_closed_loop: planner must be a Planner, a planner block with the "
+                     f"ports of PLANNER ({PLANNER.describe()}) or None, got "
+                     f"{type(planner).__name__}")
 
 
-def build_closed_loop(*, world: World, planner=None,
+def _controller_block(controller, config: ClosedLoopConfig, plant: VehiclePlant) -> System:
+    if controller is None:
+        return config.make_controller(plant.model)
+    if isinstance(controller, System):
+        return TRACKER.check(controller)
+    if not callable(controller):
+        raise ValueError(f"build_closed_loop: controller must be a tracker block, a factory "
+                         f"model -> block or None, got {type(controller).__name__}")
+    return build_tracker(controller, plant.model)
+
+
+def build_closed_loop(*, world: World, planner=None, controller=None,
                       config: ClosedLoopConfig = ClosedLoopConfig(),
                       esdf: Esdf | None = None, meshcat: Meshcat | None = None) -> ClosedLoop:
     """Builds the closed loop of the module docstring.
@@ -111,6 +115,10 @@ def build_closed_loop(*, world: World, planner=None,
             ``config.planner_period``), a planner LeafSystem with the same
             ports (e.g. :class:`~ikap_drake.systems.ScriptedPlanner`), or None
             for a straight-line ScriptedPlanner.
+        controller: a tracker block with the ports of
+            :data:`~ikap_drake.systems.TRACKER`, a factory ``model -> block``
+            called with the plant's :class:`~ikap_drake.kinematics.VehicleModel`,
+            or None for ``config.controller``.
         config: plant, controller, rates, camera and monitor.
         esdf: the world's ESDF (computed if None).
         meshcat: if given, a MeshcatVisualizer (illustration role) and the
@@ -138,20 +146,21 @@ def build_closed_loop(*, world: World, planner=None,
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
                                      robot_radius=config.monitor.robot_radius)
     plant = builder.AddNamedSystem("plant", config.plant_for(profile).make_plant())
-    controller = builder.AddNamedSystem("controller", config.make_controller(plant.model))
+    controller = builder.AddNamedSystem("controller", _controller_block(controller, config, plant))
     planner = builder.AddNamedSystem("planner", _planner_block(planner, config))
     monitor = builder.AddNamedSystem("monitor", EpisodeMonitor(
         config.monitor, esdf if config.collision_check in ("esdf", "both") else None))
     reference_logger = builder.AddNamedSystem("reference_logger", ReferencePathLogger())
 
     state = plant.get_state_output_port()
-    for port in (rig.get_X_WB_input_port(), controller.get_state_input_port(),
+    actuation = controller.GetOutputPort("actuation")
+    for port in (rig.get_X_WB_input_port(), controller.GetInputPort("state"),
                  planner.GetInputPort("state"), monitor.get_state_input_port()):
         builder.Connect(state, port)
-    builder.Connect(controller.get_actuation_output_port(), plant.get_actuation_input_port())
+    builder.Connect(actuation, plant.get_actuation_input_port())
     builder.Connect(rig.get_depth_image_output_port(), planner.GetInputPort("depth_image"))
     reference_path = planner.GetOutputPort("reference_path")
-    for port in (controller.get_reference_path_input_port(),
+    for port in (controller.GetInputPort("reference_path"),
                  monitor.get_reference_path_input_port(),
                  reference_logger.get_reference_path_input_port()):
         builder.Connect(reference_path, port)
@@ -165,8 +174,9 @@ def build_closed_loop(*, world: World, planner=None,
 
     state_logger = LogVectorOutput(state, builder, publish_period=config.log_period)
     state_logger.set_name("state_logger")
-    actuation_logger = LogVectorOutput(controller.get_actuation_output_port(), builder,
-                                       publish_period=config.control_period)
+    actuation_logger = LogVectorOutput(actuation, builder,
+                                       publish_period=update_period(controller)
+                                       or config.log_period)
     actuation_logger.set_name("actuation_logger")
     visualizer = None
     if meshcat is not None:
@@ -178,7 +188,7 @@ def build_closed_loop(*, world: World, planner=None,
         builder.Connect(reference_path, drawer.get_reference_path_input_port())
 
     builder.ExportOutput(state, "state")
-    builder.ExportOutput(controller.get_actuation_output_port(), "actuation")
+    builder.ExportOutput(actuation, "actuation")
     builder.ExportOutput(reference_path, "reference_path")
     builder.ExportOutput(planner.GetOutputPort("collision_probability"),
                          "collision_probability")

@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
+import importlib
+import re
 from dataclasses import dataclass, field, replace
 
-from ikap_drake._validation import check_choice, check_positive
+from ikap_drake._validation import check_choice, check_positive, fail
 from ikap_drake.configs import Config
 from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
-from ikap_drake.systems import (DepthCameraConfig, MonitorConfig, MpcTracker, MpcTrackerConfig,
-                                PidTracker, PidTrackerConfig, RecoveryConfig, VehiclePlant)
+from ikap_drake.systems import (TRACKER, DepthCameraConfig, MonitorConfig, MpcTracker,
+                                MpcTrackerConfig, PidTracker, PidTrackerConfig, RecoveryConfig,
+                                VehiclePlant)
 
-__all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig"]
+__all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig", "build_tracker",
+           "controller_factory", "controller_label", "is_controller_name"]
 
 PLANTS = ("dubins", "bicycle")
 CONTROLLERS = ("pid", "mpc")
+"""The built-in controllers; any other is named by its factory's import path."""
+_IMPORT_PATH = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
 COLLISION_CHECKS = ("esdf", "scene_graph", "both", "none")
 
 
@@ -82,7 +88,11 @@ class ClosedLoopConfig(Config):
     """Everything that fixes a closed loop except the world and the planner.
 
     Args:
-        controller: ``"pid"`` or ``"mpc"``.
+        controller: ``"pid"``, ``"mpc"`` or the import path
+            ``"package.module:name"`` of a factory ``model -> tracker``
+            (e.g. a LeafSystem class whose constructor takes the plant's
+            :class:`~ikap_drake.kinematics.VehicleModel`) whose block has the
+            ports of :data:`~ikap_drake.systems.TRACKER`.
         plant: the vehicle; None: the planner's robot profile
             (:meth:`PlantConfig.from_profile`; the default profile without
             a network planner).
@@ -114,21 +124,27 @@ class ClosedLoopConfig(Config):
 
     def __post_init__(self):
         owner = "ClosedLoopConfig"
-        check_choice(owner, "controller", self.controller, CONTROLLERS)
+        if not is_controller_name(self.controller):
+            fail(owner, f"controller must be one of {', '.join(CONTROLLERS)} or the import path "
+                        f"of a tracker factory, e.g. mypkg.trackers:PurePursuit; got "
+                        f"{self.controller!r}")
         check_choice(owner, "collision_check", self.collision_check, COLLISION_CHECKS)
         check_positive(owner, log_period=self.log_period)
         check_positive(owner, optional=True, reference_dt=self.reference_dt,
                        planner_period=self.planner_period)
 
     def make_controller(self, model: VehicleModel):
-        """The configured tracker for the plant ``model``."""
+        """The configured tracker for the plant ``model``, its ports checked.
+
+        Raises:
+            ValueError: the factory cannot be imported, fails, or makes a
+                block without the tracker's ports.
+        """
         if self.controller == "pid":
             return PidTracker(model, self.pid)
-        return MpcTracker(model, self.mpc)
-
-    @property
-    def control_period(self) -> float:
-        return self.pid.period if self.controller == "pid" else self.mpc.period
+        if self.controller == "mpc":
+            return MpcTracker(model, self.mpc)
+        return build_tracker(controller_factory(self.controller), model, self.controller)
 
     def with_controller(self, controller: str) -> "ClosedLoopConfig":
         """This config with another controller (everything else unchanged)."""
@@ -137,3 +153,47 @@ class ClosedLoopConfig(Config):
     def plant_for(self, profile: RobotProfile) -> PlantConfig:
         """The plant this loop drives for a planner of ``profile``."""
         return PlantConfig.from_profile(profile) if self.plant is None else self.plant
+
+
+def is_controller_name(name) -> bool:
+    """``name`` is a built-in controller or a ``module:name`` import path."""
+    return isinstance(name, str) and (name in CONTROLLERS or bool(_IMPORT_PATH.fullmatch(name)))
+
+
+def controller_label(name: str) -> str:
+    """How tables and plots name a controller: ``PID``, ``MPC``, or the
+    factory's name of an import path (``mypkg.trackers:PurePursuit`` ->
+    ``PurePursuit``)."""
+    return name.upper() if name in CONTROLLERS else name.rpartition(":")[2].rpartition(".")[2]
+
+
+def controller_factory(path: str):
+    """The object at the import path ``"package.module:name"`` (a tracker
+    factory); ValueError naming what could not be imported."""
+    module_name, _, attribute = path.partition(":")
+    try:
+        target = importlib.import_module(module_name)
+    except Exception as error:  # noqa: BLE001 - the user's module: one line, not a traceback
+        raise ValueError(f"controller {path!r}: cannot import {module_name}: "
+                         f"{type(error).__name__}: {error}") from None
+    for part in attribute.split("."):
+        if not hasattr(target, part):
+            raise ValueError(f"controller {path!r}: {module_name} has no {attribute}")
+        target = getattr(target, part)
+    if not callable(target):
+        raise ValueError(f"controller {path!r} is not callable: a tracker factory takes the "
+                         f"plant's VehicleModel and returns the block")
+    return target
+
+
+def build_tracker(factory, model: VehicleModel, name: str | None = None):
+    """``factory(model)``, checked for the ports of
+    :data:`~ikap_drake.systems.TRACKER`; ValueError naming the factory
+    (``name``) where it fails or its block lacks a port."""
+    name = name or getattr(factory, "__qualname__", type(factory).__name__)
+    try:
+        block = factory(model)
+    except Exception as error:  # noqa: BLE001 - the user's code: one line, not a traceback
+        raise ValueError(f"controller {name!r} failed to build for the "
+                         f"{type(model).__name__}: {type(error).__name__}: {error}") from None
+    return TRACKER.check(block, name)
