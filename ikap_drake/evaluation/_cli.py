@@ -71,6 +71,7 @@ import ikap_drake
 from ikap_drake._files import FolderInUse, lock_folder, write_atomic
 from ikap_drake.cli_types import (env_names, non_negative_int, output_dir, positive_float,
                                   positive_int)
+from ikap_drake.diagrams import CONTROLLERS, controller_factory, is_controller_name
 from ikap_drake.evaluation import _plots, _report
 from ikap_drake.evaluation._config import ENVS, default_configs
 from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
@@ -127,6 +128,21 @@ def _navigation_pairs(text: str) -> dict[str, int]:
                 f"{', '.join(ENVS)}, e.g. forest=17,garage=23; got {text!r}")
         pairs[env] = positive_int(count)
     return pairs
+
+
+def _controller(text: str) -> str:
+    """``--controllers`` item: a built-in controller or an importable factory."""
+    name = text.strip()
+    if not is_controller_name(name):
+        raise argparse.ArgumentTypeError(f"controllers are {', '.join(CONTROLLERS)} or a tracker "
+                                         f"factory's import path package.module:name, got "
+                                         f"{text!r}")
+    if name not in CONTROLLERS:
+        try:
+            controller_factory(name)
+        except ValueError as error:
+            raise argparse.ArgumentTypeError(str(error)) from None
+    return name
 
 
 def _max_detour(text: str) -> float | None:
@@ -231,6 +247,11 @@ def _parser() -> argparse.ArgumentParser:
         help="navigation-v2: the cap on grid path / straight line, >= 1 or 'none' "
              "(default 1.25)")
     add("--pid", action="store_true", help="navigation: also run the PID")
+    add("--controllers", nargs="+", type=_controller, metavar="CONTROLLER",
+        help="the controllers of every experiment: pid, mpc or a tracker factory's import "
+             "path, e.g. mypkg.trackers:PurePursuit (a LeafSystem class taking the plant's "
+             "VehicleModel; see docs/systems-and-diagrams.md) (default: pid and mpc, "
+             "navigation mpc and with --pid also pid)")
     add("--no-recovery", action="store_true",
         help="closed-loop experiments without the planners' collision-aware recovery "
              "(and its detours)")
@@ -343,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
                                   turning_radii=args.radii,
                                   navigation_pairs=args.navigation_pairs,
                                   max_time=args.max_time, navigation_pid=args.pid,
+                                  controllers=args.controllers,
                                   recovery=not args.no_recovery,
                                   profile=robot.robot_profile, v2_pairs=args.v2_pairs,
                                   **({} if args.max_detour is _UNSET else

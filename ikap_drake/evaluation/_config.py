@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 
 from ikap_drake._validation import check_choice, check_count, check_positive, fail
 from ikap_drake.configs import Config
-from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig
+from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, PlantConfig, is_controller_name
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
@@ -24,8 +24,6 @@ __all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "PROTOCOLS", "PROTOCOL_V2"
 
 ENVS = ("forest", "garage", "indoor", "campus")
 """The paper's four environments, in its column order (campus = Matterport)."""
-
-CONTROLLERS = ("pid", "mpc")
 
 # Open-loop tracking: no end condition, the plan is tracked to its end.
 _OPEN_LOOP_MONITOR = MonitorConfig(goal_tolerance=None, deadlock_window=None,
@@ -59,10 +57,10 @@ def _check_envs(owner: str, envs) -> tuple[str, ...]:
 
 def _check_controllers(owner: str, controllers) -> tuple[str, ...]:
     controllers = tuple(controllers)
-    if not controllers or any(c not in CONTROLLERS for c in controllers) \
+    if not controllers or not all(map(is_controller_name, controllers)) \
             or len(set(controllers)) != len(controllers):
-        fail(owner, f"controllers must be distinct names among {list(CONTROLLERS)}, got "
-                    f"{list(controllers)}")
+        fail(owner, f"controllers must be distinct names among {list(CONTROLLERS)} or tracker "
+                    f"factories' import paths (package.module:name), got {list(controllers)}")
     return controllers
 
 
@@ -372,7 +370,7 @@ class TransferConfig(Config):
 
     @property
     def controllers(self) -> tuple[str, ...]:
-        return CONTROLLERS
+        return self.tracking.controllers
 
 
 @dataclass(frozen=True)
@@ -420,7 +418,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
                     turning_radii=None, navigation_pairs=None, max_time: float | None = None,
                     navigation_pid: bool = False, recovery: bool = True,
                     profile: RobotProfile = DEFAULT_PROFILE, v2_pairs: int | None = None,
-                    max_detour=_DEFAULT) -> dict:
+                    max_detour=_DEFAULT, controllers=None) -> dict:
     """The configs of every command (keys ``tracking``, ``radius``,
     ``navigation`` (protocol v1), ``navigation-v2`` (:data:`PROTOCOL_V2`),
     ``transfer``, ``qualitative``).
@@ -443,6 +441,10 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
             bicycle of every experiment takes (the planners').
         v2_pairs: navigation-v2 pairs per env (default 25; quick 1).
         max_detour: navigation-v2's detour cap (default 1.25; None: no cap).
+        controllers: the controllers of every experiment (built-in names or
+            tracker factories' import paths); None: both built-ins for
+            tracking, radius, transfer and qualitative, the MPC (and the PID
+            with ``navigation_pid``) for navigation.
     """
     robot = dict(turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
                  max_speed=profile.max_speed)
@@ -458,7 +460,11 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
     pairs = TrackingPairsConfig(envs=envs, pairs_per_env=per_env,
                                 worlds_per_env=1 if quick else min(5, per_env),
                                 frames_per_world=10 if quick else 100)
-    tracking = TrackingConfig(pairs=pairs, **robot)
+    if controllers is not None:
+        controllers = _check_controllers("default_configs", controllers)
+    navigating = controllers or (CONTROLLERS if navigation_pid else ("mpc",))
+    chosen = {} if controllers is None else {"controllers": controllers}
+    tracking = TrackingConfig(pairs=pairs, **robot, **chosen)
     if turning_radii is None:
         turning_radii = {profile.turning_radius, 3.0} if quick else \
             {0.5, 0.75, 1.0, profile.turning_radius, 2.0, 3.0}
@@ -472,7 +478,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         worlds_per_env=1 if quick else NavigationConfig.worlds_per_env,
         distance=(2.5, 5.0) if quick else NavigationConfig.distance,
         max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
-        controllers=CONTROLLERS if navigation_pid else ("mpc",), **closed_loop)
+        controllers=navigating, **closed_loop)
     v2 = PROTOCOL_V2
     if v2_pairs is None:
         v2_pairs = 1 if quick else v2["pairs_per_env"]
@@ -483,15 +489,15 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         max_detour=v2["max_detour"] if max_detour is _DEFAULT else max_detour,
         max_time=8.0 if quick else v2["max_time"],
         time_base=2.0 if quick else v2["time_base"], time_factor=v2["time_factor"],
-        controllers=CONTROLLERS if navigation_pid else ("mpc",), protocol="v2",
+        controllers=navigating, protocol="v2",
         **closed_loop)
     transfer = TransferConfig(tracking=tracking, navigation=navigation,
                               tracking_pairs_per_env=min(per_env, 1 if quick else 25),
                               navigation_pairs_per_env=min(
                                   1 if quick else 5, min(dict(navigation_pairs).values())))
     qualitative = (QualitativeConfig(star_radius=2.5, uturn_distance=3.0, max_time=3.0,
-                                     controllers=("pid",), **closed_loop) if quick
-                   else QualitativeConfig(**closed_loop))
+                                     **{"controllers": ("pid",), **chosen}, **closed_loop)
+                   if quick else QualitativeConfig(**chosen, **closed_loop))
     return {"tracking": tracking, "radius": radius, "navigation": navigation,
             "navigation-v2": navigation_v2, "transfer": transfer, "qualitative": qualitative}
 

@@ -7,6 +7,7 @@ import functools
 import math
 from pathlib import Path
 
+from ikap_drake.diagrams import controller_label
 from ikap_drake.evaluation._experiments import OUTCOMES
 from ikap_drake.profile import RobotProfile
 
@@ -151,7 +152,7 @@ def tracking_markdown(result: dict) -> str:
     text += (f"\nPlans (over all pairs): mean length, share of plans or executed paths "
              f"that come closer than the robot radius ({_robot_radius(result):g} m) to an "
              f"obstacle, and the highest executed speed:\n\n")
-    rows = [[c.upper(), name, _f(v["plan_length"], 2), f"{100 * v['plan_collides']:.1f} %",
+    rows = [[controller_label(c), name, _f(v["plan_length"], 2), f"{100 * v['plan_collides']:.1f} %",
              f"{100 * v['executed_collides']:.1f} %", _f(v["peak_speed"], 2)]
             for c in controllers for name, v in result["paths"][c].items()]
     text += _table(["controller", "planner", "plan length (m)", "plans in collision",
@@ -167,7 +168,7 @@ def radius_markdown(result: dict) -> str:
     for env in [*result["envs"], "overall"]:
         for controller in result["controllers"]:
             for name in _names(result):
-                rows.append([env, controller.upper(), name,
+                rows.append([env, controller_label(controller), name,
                              *[_f(v) for v in result["curves"][controller][name][env]]])
     per_env = len(result["pairs"]) // len(result["envs"])
     text = ("### Tracking error (m) against the minimum turning radius\n\n"
@@ -177,7 +178,7 @@ def radius_markdown(result: dict) -> str:
             f"loop as in Table I.\n\n" + _table(header, rows, "lll" + "r" * len(radii)))
     if result["reductions"]:
         text += f"\nRelative change against **{result['baseline']}** (all envs):\n\n"
-        rows = [[controller.upper(), name, *[_pct(v) for v in values["overall"]]]
+        rows = [[controller_label(controller), name, *[_pct(v) for v in values["overall"]]]
                 for controller, by_name in result["reductions"].items()
                 for name, values in by_name.items()]
         text += _table(["controller", "planner", *[f"{r:g} m" for r in radii]], rows,
@@ -221,7 +222,7 @@ def navigation_markdown(result: dict) -> str:
             f"segment to the goal, `blind-*` is that planner fed an empty world's depth, "
             f"`oracle` follows the cheapest grid path on the map, all at the speed limit "
             f"with the same tracker and plant.\n\n")
-    rows = [[name, controller.upper(),
+    rows = [[name, controller_label(controller),
              *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]]]
             for controller in result["controllers"] for name in _names(result)]
     text += _table(["planner", "controller", *envs, "overall"], rows, "ll" + "r" * (len(envs) + 1))
@@ -232,7 +233,7 @@ def navigation_markdown(result: dict) -> str:
             for env in ["overall", *envs]:
                 cell = result["success"][controller][name][env]
                 low_ci, high_ci = cell["success_ci95"]
-                rows.append([name, controller.upper(), env,
+                rows.append([name, controller_label(controller), env,
                              *[cell["outcomes"][o] for o in OUTCOMES],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
                              _f(cell.get("spl"), 3), _f(cell.get("driven_over_grid"), 2),
@@ -242,7 +243,7 @@ def navigation_markdown(result: dict) -> str:
                    "lll" + "r" * (len(OUTCOMES) + 4))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
-    rows = [[name, controller.upper(), env, _f(cell["peak_speed_max"], 2),
+    rows = [[name, controller_label(controller), env, _f(cell["peak_speed_max"], 2),
              _f(cell["peak_speed_median"], 2), _f(cell["mean_speed"], 2), cell["recoveries"]]
             for controller in result["controllers"] for name in _names(result)
             for env in ["overall", *envs]
@@ -252,7 +253,7 @@ def navigation_markdown(result: dict) -> str:
     text += ("\nSuccess by detour (grid path length / straight-line distance; above ~1.25 "
              "the goal lies around walls, and the planner has no map):\n\n")
     bins = list(next(iter(next(iter(result["success_by_detour"].values())).values())))
-    rows = [[name, controller.upper(),
+    rows = [[name, controller_label(controller),
              *[f"{cell['successes']}/{cell['episodes']}" for cell in
                result["success_by_detour"][controller][name].values()]]
             for controller in result["controllers"] for name in _names(result)]
@@ -261,7 +262,7 @@ def navigation_markdown(result: dict) -> str:
     if "success_by_distance" in result:
         text += "\nSuccess by straight-line distance (m):\n\n"
         bins = list(next(iter(next(iter(result["success_by_distance"].values())).values())))
-        rows = [[name, controller.upper(),
+        rows = [[name, controller_label(controller),
                  *[f"{cell['successes']}/{cell['episodes']}" for cell in
                    result["success_by_distance"][controller][name].values()]]
                 for controller in result["controllers"] for name in _names(result)]
@@ -286,7 +287,7 @@ def transfer_markdown(result: dict) -> str:
             f"drive the same set of paths (curvature at most 1/R_min); they differ in their "
             f"inputs (turn rate vs steering angle) and how those saturate, which is what the "
             f"controllers see.\n\n")
-    rows = [[r["planner"], r["plant"], r["controller"].upper(),
+    rows = [[r["planner"], r["plant"], controller_label(r["controller"]),
              _f(r["tracking_error"]["overall"]), _f(r["tracking_error_closest"]),
              _rate(r["success"])] for r in result["rows"]]
     text += _table(["planner", "plant", "controller", "tracking error e_time (m)",
@@ -300,7 +301,7 @@ def qualitative_markdown(result: dict) -> str:
     for scene in result["scenes"]:
         for run in scene["runs"]:
             legs = ", ".join(f"{leg['outcome']} ({leg['time']:.1f} s)" for leg in run["legs"])
-            rows.append([scene["scene"]["name"], run["planner"], run["controller"].upper(),
+            rows.append([scene["scene"]["name"], run["planner"], controller_label(run["controller"]),
                          f"{run['reached']}/{len(run['legs'])}", legs])
     text += _table(["scene", "planner", "controller", "goals reached", "legs"], rows, "lllrl")
     text += "\n" + "\n".join(f"![{s['scene']['name']}]({s['scene']['name']}.png)"
@@ -325,7 +326,7 @@ def seeds_markdown(summary: dict) -> str:
         for controller, planners in summary["tracking"].items():
             for planner, cell in planners.items():
                 spread = cell["overall"]
-                rows.append([controller.upper(), planner,
+                rows.append([controller_label(controller), planner,
                              *[_pct(cell["per_seed"][label]) for label in labels],
                              f"{spread['mean']:+.2f} [{spread['min']:+.2f}, "
                              f"{spread['max']:+.2f}] %",
@@ -348,7 +349,7 @@ def seeds_markdown(summary: dict) -> str:
                 once = cell.get("same_in_every_run", False)
                 if once and planner not in same:
                     same.append(planner)
-                rows.append([controller.upper(), planner,
+                rows.append([controller_label(controller), planner,
                              *["{}/{}".format(*cell["per_seed"][label]) for label in labels],
                              f"{100 * rates['mean']:.1f} [{100 * rates['min']:.0f}, "
                              f"{100 * rates['max']:.0f}] %",
@@ -386,9 +387,9 @@ def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
         for row in ("iPlanner", "iKap"):
             ours = means[by_row[row]]
             paper = PAPER_TRACKING[controller][row]
-            text_rows.append([controller.upper(), f"{row} (ours: {by_row[row]})",
+            text_rows.append([controller_label(controller), f"{row} (ours: {by_row[row]})",
                               *[_f(ours[env]) for env in envs], _f(ours["overall"])])
-            text_rows.append([controller.upper(), f"{row} (paper)",
+            text_rows.append([controller_label(controller), f"{row} (paper)",
                               *[_f(paper[env]) for env in envs],
                               _f(sum(paper[env] for env in envs) / len(envs))])
         ikap, base = means[by_row["iKap"]], means[by_row["iPlanner"]]
@@ -398,7 +399,7 @@ def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
         overall = change["overall"] if change else None
         ci = change["overall_ci95"] if change else None
         claims.append(
-            f"{controller.upper()}: iKap's error is lower in {len(lower)} of {len(envs)} envs "
+            f"{controller_label(controller)}: iKap's error is lower in {len(lower)} of {len(envs)} envs "
             f"({', '.join(lower) or 'none'}); overall change {_pct(overall)} "
             + (f"(95 % CI [{ci[0]:+.1f}, {ci[1]:+.1f}] %) " if ci else "")
             + f"against the paper's {PAPER_REDUCTION[controller]:+.2f} %: "
@@ -519,7 +520,7 @@ def seeds_claims(summary: dict) -> list[str]:
         cell = planners["iKap"]
         spread = cell["overall"]
         baseline = set(cell["baseline"].values())
-        claims.append(f"Seeds, Table I {controller.upper()}: iKap's error is lower "
+        claims.append(f"Seeds, Table I {controller_label(controller)}: iKap's error is lower "
                       f"than {' / '.join(sorted(baseline))}'s in {cell['envs_lower_every_seed']} "
                       f"of {cell['envs']} envs in every seed (overall change, mean over seeds "
                       f"{spread['mean']:+.2f} % [{spread['min']:+.2f}, {spread['max']:+.2f}]); "

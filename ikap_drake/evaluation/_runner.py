@@ -34,6 +34,10 @@ the SHA-256 of
 - the versions of drake (its distribution's), torch, numpy and numba (it
   compiles the closed loop's kinematics).
 
+A user controller (an import path, see
+:class:`~ikap_drake.diagrams.ClosedLoopConfig`) adds the SHA-256 of its
+module's source file (:func:`controller_fingerprint`).
+
 Not fingerprinted: the other libraries (scipy, ...), the Python version
 (beyond its ast dump, which may differ from one Python to the next), files
 other than ``*.py``, the planner files (the key holds each file's SHA-256)
@@ -45,6 +49,7 @@ from __future__ import annotations
 import ast
 import functools
 import hashlib
+import importlib
 import importlib.metadata
 import json
 import os
@@ -57,14 +62,15 @@ import torch
 from tqdm import tqdm
 
 from ikap_drake._workers import WorkerPool
-from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop
+from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, build_closed_loop
 from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
 from ikap_drake.evaluation._tasks import (NavigateTask, Record, SequenceTask, TrackTask,
                                           record_from_dict)
 from ikap_drake.worlds import compute_esdf
 
-__all__ = ["Episode", "JOBS_PER_WORKER", "NOT_FINGERPRINTED", "Runner", "code_fingerprint"]
+__all__ = ["Episode", "JOBS_PER_WORKER", "NOT_FINGERPRINTED", "Runner", "code_fingerprint",
+           "controller_fingerprint"]
 
 _PACKAGE = Path(__file__).resolve().parents[1]
 NOT_FINGERPRINTED = frozenset({
@@ -104,9 +110,11 @@ class Episode:
     task: Task
 
     def _identity(self) -> dict:
-        return {"code": code_fingerprint(), "world": self.world.to_dict(),
-                "planner": self.planner.identity(),
-                "loop": self.loop.to_dict()}
+        identity = {"code": code_fingerprint(), "world": self.world.to_dict(),
+                    "planner": self.planner.identity(), "loop": self.loop.to_dict()}
+        if self.loop.controller not in CONTROLLERS:
+            identity["controller_code"] = controller_fingerprint(self.loop.controller)
+        return identity
 
     def group(self) -> str:
         """Episodes with the same group share a loop."""
@@ -146,6 +154,18 @@ def code_fingerprint() -> str:
                 "numpy": np.__version__, "numba": importlib.metadata.version("numba")}
     digest.update(json.dumps(versions, sort_keys=True).encode())
     return digest.hexdigest()
+
+
+@functools.cache
+def controller_fingerprint(path: str) -> str:
+    """SHA-256 hex of the source file of a user controller's module (the
+    import path's ``package.module``), so a change of its code runs its
+    episodes again."""
+    module = importlib.import_module(path.partition(":")[0])
+    source = getattr(module, "__file__", None)
+    if source is None:
+        raise ValueError(f"controller {path!r}: its module has no source file to fingerprint")
+    return hashlib.sha256(Path(source).read_bytes()).hexdigest()
 
 
 @dataclass(frozen=True)
