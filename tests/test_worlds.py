@@ -1,3 +1,4 @@
+import hashlib
 import math
 
 import numpy as np
@@ -6,12 +7,65 @@ import torch
 from pydrake.geometry import Role, SceneGraph
 from scipy.sparse import csgraph
 
+from ikap_drake.data import world_seed
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, WORLD_FAMILIES, Box, Cylinder, Esdf, World,
                                astar, compute_esdf, crop_esdf, load_world, make_planning_grid,
                                make_world, register_world, sample_esdf, sample_start_goal,
                                save_world)
 
 FAMILIES = sorted(WORLD_FAMILIES)
+
+
+def _fingerprint(family: str, seeds, size: float) -> str:
+    """SHA-256 of the newline-joined SHA-256 (hex) of each seed's World.to_json()."""
+    return hashlib.sha256("\n".join(
+        hashlib.sha256(make_world(family, seed, size=size).to_json().encode()).hexdigest()
+        for seed in seeds).encode()).hexdigest()
+
+
+def _reference_seeds(family: str) -> list[int]:
+    """The seeds of the committed evaluation's worlds (splits eval and dev,
+    base seed 0) and of the first four training worlds."""
+    return [world_seed(0, family, k, split=split)
+            for split, count in (("eval", 5), ("dev", 5), ("train", 4)) for k in range(count)]
+
+
+# _fingerprint over seeds 0-149 at 30 m and 14 m and over _reference_seeds at
+# 30 m, computed with the generators before a door that fills its wall was
+# centred (commit 5a6885a), where the seeds in CRASHED raised numpy's
+# "ValueError: high - low < 0" and are left out.
+CRASHED = {("indoor", 30.0): (10, 18, 23, 40, 89),
+           ("indoor", 14.0): (28, 50, 59, 61, 70, 82, 138)}
+FINGERPRINTS = {
+    ("campus", 30.0): "f03114896c68bda892ba12e8c1cb4ff944b414b6f9ec1d093cd6fc535c195ea2",
+    ("forest", 30.0): "67630e094c037fcebdf61ec25362e2ea89b5af9c94d93afa7f035732fbb72086",
+    ("garage", 30.0): "4ed719e81e4839ff7b5860147f688105be92b05085e6517f7d033d17cd719cb0",
+    ("indoor", 30.0): "9eb4bbb01e7061650f11b74155aecd17ffe5d9e870b6a1d8b342d9b85a2901d7",
+    ("campus", 14.0): "5e33e56be4064bd99d92100d24d9d40aa3702b45694ef939e10132da1d7c412e",
+    ("forest", 14.0): "5db07c916c44b4c9b5a24053b63bda522ffd328c10c82c30679e182e5a309ea8",
+    ("garage", 14.0): "bcadf5553ee660fe4fc4ae88b019d9869f54e796ce1b941ec8a6d00c4c3c2844",
+    ("indoor", 14.0): "0fa88d1a41a63826fc79c292fd465271444e0f9ffca03f5006adc637a9e56f87",
+}
+REFERENCE_FINGERPRINTS = {
+    "campus": "b3b73d52bc02f9490ad72724eb1a2dbb27e41f90cf4b7c30ce1b353020cc986b",
+    "forest": "a7fbff41b8f134304ec3404e9f01afd2ae352f0fa0fcb3b2f21a98f80050b7ed",
+    "garage": "a5632975d1aa641e68f4a722cd714e53596cccc3bb3178c1ce227f53b100bd4b",
+    "indoor": "50f39e330b6fe9986d5e322e6dc0ed4ab921dea01b8b326507f9bf1999507844",
+}
+
+
+@pytest.mark.parametrize("family, size", sorted(FINGERPRINTS))
+def test_worlds_that_built_before_are_unchanged_and_the_rest_build(family, size):
+    crashed = CRASHED.get((family, size), ())
+    kept = [seed for seed in range(150) if seed not in crashed]
+    assert _fingerprint(family, kept, size) == FINGERPRINTS[family, size]
+    for seed in crashed:
+        assert make_world(family, seed, size=size).obstacles
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_the_evaluation_and_training_worlds_are_unchanged(family):
+    assert _fingerprint(family, _reference_seeds(family), 30.0) == REFERENCE_FINGERPRINTS[family]
 
 
 def box_signed_distance(p, center, yaw, size_xy):

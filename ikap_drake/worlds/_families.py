@@ -211,8 +211,13 @@ def indoor(seed: int, *, size: float = DEFAULT_WORLD_SIZE) -> World:
                 rows.append((x0, y0, x1, y1, y0 if open_low else y1))
 
     def door_in(lo: float, hi: float) -> tuple[float, float]:
+        """A door (from, to) 1.2-1.6 m wide, at least 0.3 m from both ends of
+        the wall from ``lo`` to ``hi``; one that fills the wall is centred."""
         width = min(float(rng.uniform(1.2, 1.6)), hi - lo - 0.6)
-        centre = float(rng.uniform(lo + 0.3 + width / 2, hi - 0.3 - width / 2))
+        low = lo + 0.3 + width / 2
+        # A door that fills the wall leaves no room to move: its range of
+        # centres is one point, whose two ends may round an ulp apart.
+        centre = float(rng.uniform(low, max(low, hi - 0.3 - width / 2)))
         return (centre - width / 2, centre + width / 2)
 
     for x0, y0, x1, y1, door_y in rows:
