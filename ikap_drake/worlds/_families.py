@@ -30,15 +30,30 @@ _MIN_WORLD_SIZE = 8.0
 MAX_WORLD_SIZE = 200.0
 """The largest world side, meters: its 5 cm ESDF holds 16 M cells (64 MB)."""
 _WALL_THICKNESS = 0.2
+_INDEX_CELL = 4.0  # side of the cells that index placed footprints, meters
+_INDEX_SLACK = 1e-6  # grows the searched cells beyond the clearance by rounding's worth, m
 
 
 class _Layout:
-    """Obstacles placed so far, with an axis-aligned clearance test."""
+    """Obstacles placed so far, with an axis-aligned clearance test.
+
+    The placed footprints are indexed by the square cells of side
+    ``_INDEX_CELL`` meters that they overlap, so a test looks only at the
+    footprints near the candidate; it gives the same answer as a test against
+    every footprint."""
 
     def __init__(self, size: float):
         self.half = size / 2
         self.obstacles: list[Primitive] = []
         self._aabbs: list[tuple[float, float, float, float]] = []
+        self._index: dict[tuple[int, int], list[int]] = {}
+
+    @staticmethod
+    def _cells(x0: float, y0: float, x1: float, y1: float):
+        """The index cells (i, j) that the rectangle (x0, y0, x1, y1) overlaps."""
+        i0, i1 = math.floor(x0 / _INDEX_CELL), math.floor(x1 / _INDEX_CELL)
+        j0, j1 = math.floor(y0 / _INDEX_CELL), math.floor(y1 / _INDEX_CELL)
+        return ((i, j) for i in range(i0, i1 + 1) for j in range(j0, j1 + 1))
 
     def fits(self, obstacle: Primitive, clearance: float, inside: float = 0.0) -> bool:
         """True if ``obstacle`` keeps ``clearance`` meters from every placed one
@@ -47,16 +62,23 @@ class _Layout:
         limit = self.half - inside
         if x0 < -limit or y0 < -limit or x1 > limit or y1 > limit:
             return False
-        for a0, b0, a1, b1 in self._aabbs:
-            gap_x = max(a0 - x1, x0 - a1, 0.0)
-            gap_y = max(b0 - y1, y0 - b1, 0.0)
-            if math.hypot(gap_x, gap_y) < clearance:
-                return False
+        # Every footprint closer than the clearance overlaps this grown rectangle.
+        reach = clearance + _INDEX_SLACK
+        for cell in self._cells(x0 - reach, y0 - reach, x1 + reach, y1 + reach):
+            for index in self._index.get(cell, ()):
+                a0, b0, a1, b1 = self._aabbs[index]
+                gap_x = max(a0 - x1, x0 - a1, 0.0)
+                gap_y = max(b0 - y1, y0 - b1, 0.0)
+                if math.hypot(gap_x, gap_y) < clearance:
+                    return False
         return True
 
     def add(self, obstacle: Primitive) -> None:
+        aabb = obstacle.aabb()
+        for cell in self._cells(*aabb):
+            self._index.setdefault(cell, []).append(len(self._aabbs))
         self.obstacles.append(obstacle)
-        self._aabbs.append(obstacle.aabb())
+        self._aabbs.append(aabb)
 
     def try_add(self, obstacle: Primitive, clearance: float, inside: float = 0.0) -> bool:
         if self.fits(obstacle, clearance, inside):
