@@ -105,8 +105,20 @@ def test_unknown_family_and_bad_arguments_are_clear_errors():
         make_world("moon", 0)
     with pytest.raises(ValueError, match="non-negative"):
         make_world("forest", -1)
-    with pytest.raises(ValueError, match="at least 8"):
-        make_world("forest", 0, size=3.0)
+
+
+@pytest.mark.parametrize("size", [7.9, 200.1, math.nan, math.inf, -1, "30", None, 3.0])
+def test_a_size_outside_8_to_200_m_is_a_clear_error(size):
+    with pytest.raises(ValueError) as error:
+        make_world("indoor", 0, size=size)
+    assert str(error.value) == f"make_world: size must be a number of meters from 8 to 200, " \
+                               f"got {size!r}"
+
+
+@pytest.mark.parametrize("size", [8, 8.0, np.float32(12.5), 200.0])
+def test_the_size_range_includes_its_ends(size):
+    world = make_world("garage", 1, size=size)
+    assert world.bounds == (-size / 2, -size / 2, size / 2, size / 2)
 
 
 def test_world_json_round_trip_is_exact_and_atomic(tmp_path):

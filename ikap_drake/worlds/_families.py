@@ -334,7 +334,8 @@ def make_world(family: str, seed: int, *, size: float = DEFAULT_WORLD_SIZE) -> W
         size: side of the square drivable region, meters (8 to 200).
 
     Raises:
-        ValueError: for an unknown family, a negative seed or a too small size.
+        ValueError: for an unknown family, a negative seed or a size that is
+            not a number from 8 to 200.
     """
     if family not in WORLD_FAMILIES:
         raise ValueError(f"unknown world family {family!r}; valid: "
@@ -343,6 +344,6 @@ def make_world(family: str, seed: int, *, size: float = DEFAULT_WORLD_SIZE) -> W
         raise ValueError(f"world seed must be a non-negative integer, got {seed!r}")
     if not (isinstance(size, (int, float, np.floating, np.integer)) and math.isfinite(size)
             and _MIN_WORLD_SIZE <= size <= MAX_WORLD_SIZE):
-        raise ValueError(f"world size must be at least {_MIN_WORLD_SIZE} m and at most "
-                         f"{MAX_WORLD_SIZE} m, got {size!r}")
+        raise ValueError(f"make_world: size must be a number of meters from "
+                         f"{_MIN_WORLD_SIZE:g} to {MAX_WORLD_SIZE:g}, got {size!r}")
     return WORLD_FAMILIES[family](int(seed), size=float(size))
