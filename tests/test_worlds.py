@@ -121,6 +121,49 @@ def test_the_size_range_includes_its_ends(size):
     assert world.bounds == (-size / 2, -size / 2, size / 2, size / 2)
 
 
+BOX, CYLINDER = Box((1.0, 2.0), 0.3, (1.0, 0.5, 2.0)), Cylinder((-1.0, 0.5), 0.4, 3.0)
+
+
+PYTHON_WORLDS = [
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, math.nan)), "bounds must be 4 finite numbers"),
+    (lambda: World("test", 0, (5.0, -5.0, -5.0, 5.0)), "bounds must be (x_min, y_min"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0)), "bounds must be 4 finite numbers"),
+    (lambda: World("test", 0, (-1e9, -5.0, 5.0, 5.0)), "bounds must lie within 200 m"),
+    (lambda: World("test", -1, (-5.0, -5.0, 5.0, 5.0)), "seed must be a non-negative integer"),
+    (lambda: World("test", 1.5, (-5.0, -5.0, 5.0, 5.0)), "seed must be a non-negative integer"),
+    (lambda: World("", 0, (-5.0, -5.0, 5.0, 5.0)), "family must be a non-empty"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (BOX, "tree")),
+     "obstacles[1] must be a Box or a Cylinder"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (BOX, Cylinder((0.0, 0.0), -0.4, 1.0))),
+     "obstacles[1].radius must be a positive number"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Cylinder((0.0,), 0.4, 1.0),)),
+     "obstacles[0].center must be 2 finite numbers"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Box((0.0, 0.0), 0.0, (1.0, 2.0)),)),
+     "obstacles[0].size must be 3 finite numbers"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Box((0.0, 0.0), math.inf, (1, 2, 3)),)),
+     "obstacles[0].yaw must be a finite number"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Box((0.0, 0.0), 0.0, (1e6, 1, 1)),)),
+     "obstacles[0].size[0] must be a positive number of at most 400 m"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (CYLINDER, Cylinder((199.9, 0), 1, 1))),
+     "obstacles[1] must lie within 200 m of the origin"),
+]
+
+
+@pytest.mark.parametrize("build, names", PYTHON_WORLDS, ids=[names for _, names in PYTHON_WORLDS])
+def test_a_world_built_in_python_checks_its_fields(build, names):
+    with pytest.raises(ValueError) as error:
+        build()
+    assert str(error.value).startswith("World: ") and names in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_a_world_built_in_python_keeps_its_values():
+    """The checks convert nothing: a hand-made world's JSON holds what it was given."""
+    world = World("test", 0, (-5, -5, 5, 5), (Box((0, 1), 0, (1, 2, 3), "car"),))
+    assert world.bounds == (-5, -5, 5, 5) and isinstance(world.bounds[0], int)
+    assert '"yaw": 0\n' in world.to_json()
+
+
 def test_world_json_round_trip_is_exact_and_atomic(tmp_path):
     world = make_world("campus", 3, size=14.0)
     path = tmp_path / "w.json"
