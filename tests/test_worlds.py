@@ -1,3 +1,4 @@
+import hashlib
 import math
 
 import numpy as np
@@ -6,12 +7,65 @@ import torch
 from pydrake.geometry import Role, SceneGraph
 from scipy.sparse import csgraph
 
+from ikap_drake.data import world_seed
 from ikap_drake.worlds import (DEFAULT_ROBOT_RADIUS, WORLD_FAMILIES, Box, Cylinder, Esdf, World,
                                astar, compute_esdf, crop_esdf, load_world, make_planning_grid,
                                make_world, register_world, sample_esdf, sample_start_goal,
                                save_world)
 
 FAMILIES = sorted(WORLD_FAMILIES)
+
+
+def _fingerprint(family: str, seeds, size: float) -> str:
+    """SHA-256 of the newline-joined SHA-256 (hex) of each seed's World.to_json()."""
+    return hashlib.sha256("\n".join(
+        hashlib.sha256(make_world(family, seed, size=size).to_json().encode()).hexdigest()
+        for seed in seeds).encode()).hexdigest()
+
+
+def _reference_seeds(family: str) -> list[int]:
+    """The seeds of the committed evaluation's worlds (splits eval and dev,
+    base seed 0) and of the first four training worlds."""
+    return [world_seed(0, family, k, split=split)
+            for split, count in (("eval", 5), ("dev", 5), ("train", 4)) for k in range(count)]
+
+
+# _fingerprint over seeds 0-149 at 30 m and 14 m and over _reference_seeds at
+# 30 m, computed with the generators before a door that fills its wall was
+# centred (commit 5a6885a), where the seeds in CRASHED raised numpy's
+# "ValueError: high - low < 0" and are left out.
+CRASHED = {("indoor", 30.0): (10, 18, 23, 40, 89),
+           ("indoor", 14.0): (28, 50, 59, 61, 70, 82, 138)}
+FINGERPRINTS = {
+    ("campus", 30.0): "f03114896c68bda892ba12e8c1cb4ff944b414b6f9ec1d093cd6fc535c195ea2",
+    ("forest", 30.0): "67630e094c037fcebdf61ec25362e2ea89b5af9c94d93afa7f035732fbb72086",
+    ("garage", 30.0): "4ed719e81e4839ff7b5860147f688105be92b05085e6517f7d033d17cd719cb0",
+    ("indoor", 30.0): "9eb4bbb01e7061650f11b74155aecd17ffe5d9e870b6a1d8b342d9b85a2901d7",
+    ("campus", 14.0): "5e33e56be4064bd99d92100d24d9d40aa3702b45694ef939e10132da1d7c412e",
+    ("forest", 14.0): "5db07c916c44b4c9b5a24053b63bda522ffd328c10c82c30679e182e5a309ea8",
+    ("garage", 14.0): "bcadf5553ee660fe4fc4ae88b019d9869f54e796ce1b941ec8a6d00c4c3c2844",
+    ("indoor", 14.0): "0fa88d1a41a63826fc79c292fd465271444e0f9ffca03f5006adc637a9e56f87",
+}
+REFERENCE_FINGERPRINTS = {
+    "campus": "b3b73d52bc02f9490ad72724eb1a2dbb27e41f90cf4b7c30ce1b353020cc986b",
+    "forest": "a7fbff41b8f134304ec3404e9f01afd2ae352f0fa0fcb3b2f21a98f80050b7ed",
+    "garage": "a5632975d1aa641e68f4a722cd714e53596cccc3bb3178c1ce227f53b100bd4b",
+    "indoor": "50f39e330b6fe9986d5e322e6dc0ed4ab921dea01b8b326507f9bf1999507844",
+}
+
+
+@pytest.mark.parametrize("family, size", sorted(FINGERPRINTS))
+def test_worlds_that_built_before_are_unchanged_and_the_rest_build(family, size):
+    crashed = CRASHED.get((family, size), ())
+    kept = [seed for seed in range(150) if seed not in crashed]
+    assert _fingerprint(family, kept, size) == FINGERPRINTS[family, size]
+    for seed in crashed:
+        assert make_world(family, seed, size=size).obstacles
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_the_evaluation_and_training_worlds_are_unchanged(family):
+    assert _fingerprint(family, _reference_seeds(family), 30.0) == REFERENCE_FINGERPRINTS[family]
 
 
 def box_signed_distance(p, center, yaw, size_xy):
@@ -51,8 +105,63 @@ def test_unknown_family_and_bad_arguments_are_clear_errors():
         make_world("moon", 0)
     with pytest.raises(ValueError, match="non-negative"):
         make_world("forest", -1)
-    with pytest.raises(ValueError, match="at least 8"):
-        make_world("forest", 0, size=3.0)
+
+
+@pytest.mark.parametrize("size", [7.9, 200.1, math.nan, math.inf, -1, "30", None, 3.0])
+def test_a_size_outside_8_to_200_m_is_a_clear_error(size):
+    with pytest.raises(ValueError) as error:
+        make_world("indoor", 0, size=size)
+    assert str(error.value) == f"make_world: size must be a number of meters from 8 to 200, " \
+                               f"got {size!r}"
+
+
+@pytest.mark.parametrize("size", [8, 8.0, np.float32(12.5), 200.0])
+def test_the_size_range_includes_its_ends(size):
+    world = make_world("garage", 1, size=size)
+    assert world.bounds == (-size / 2, -size / 2, size / 2, size / 2)
+
+
+BOX, CYLINDER = Box((1.0, 2.0), 0.3, (1.0, 0.5, 2.0)), Cylinder((-1.0, 0.5), 0.4, 3.0)
+
+
+PYTHON_WORLDS = [
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, math.nan)), "bounds must be 4 finite numbers"),
+    (lambda: World("test", 0, (5.0, -5.0, -5.0, 5.0)), "bounds must be (x_min, y_min"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0)), "bounds must be 4 finite numbers"),
+    (lambda: World("test", 0, (-1e9, -5.0, 5.0, 5.0)), "bounds must lie within 200 m"),
+    (lambda: World("test", -1, (-5.0, -5.0, 5.0, 5.0)), "seed must be a non-negative integer"),
+    (lambda: World("test", 1.5, (-5.0, -5.0, 5.0, 5.0)), "seed must be a non-negative integer"),
+    (lambda: World("", 0, (-5.0, -5.0, 5.0, 5.0)), "family must be a non-empty"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (BOX, "tree")),
+     "obstacles[1] must be a Box or a Cylinder"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (BOX, Cylinder((0.0, 0.0), -0.4, 1.0))),
+     "obstacles[1].radius must be a positive number"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Cylinder((0.0,), 0.4, 1.0),)),
+     "obstacles[0].center must be 2 finite numbers"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Box((0.0, 0.0), 0.0, (1.0, 2.0)),)),
+     "obstacles[0].size must be 3 finite numbers"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Box((0.0, 0.0), math.inf, (1, 2, 3)),)),
+     "obstacles[0].yaw must be a finite number"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Box((0.0, 0.0), 0.0, (1e6, 1, 1)),)),
+     "obstacles[0].size[0] must be a positive number of at most 400 m"),
+    (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (CYLINDER, Cylinder((199.9, 0), 1, 1))),
+     "obstacles[1] must lie within 200 m of the origin"),
+]
+
+
+@pytest.mark.parametrize("build, names", PYTHON_WORLDS, ids=[names for _, names in PYTHON_WORLDS])
+def test_a_world_built_in_python_checks_its_fields(build, names):
+    with pytest.raises(ValueError) as error:
+        build()
+    assert str(error.value).startswith("World: ") and names in str(error.value)
+    assert "\n" not in str(error.value)
+
+
+def test_a_world_built_in_python_keeps_its_values():
+    """The checks convert nothing: a hand-made world's JSON holds what it was given."""
+    world = World("test", 0, (-5, -5, 5, 5), (Box((0, 1), 0, (1, 2, 3), "car"),))
+    assert world.bounds == (-5, -5, 5, 5) and isinstance(world.bounds[0], int)
+    assert '"yaw": 0\n' in world.to_json()
 
 
 def test_world_json_round_trip_is_exact_and_atomic(tmp_path):
