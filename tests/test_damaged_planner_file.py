@@ -274,14 +274,13 @@ def test_older_and_reordered_planner_files_load_as_saved(tmp_path, good, write, 
                       guard=[tmp_path])
 
 
-def test_a_shipped_version_2_file_resaved_as_version_3_plans_the_same(tmp_path):
-    shipped = load_planner(SHIPPED)
-    stored = torch.load(SHIPPED, weights_only=True)
-    assert stored["version"] == 2 and shipped.profile.to_dict() == stored["profile"]
-    assert all(torch.equal(shipped.network.state_dict()[name], value)
-               for name, value in stored["state_dict"].items())
-    path = save_planner(tmp_path / "resaved.pt", shipped, shipped.kind, shipped.metadata)
-    assert torch.load(path, weights_only=True)["version"] == FILE_VERSION == 3
-    expect_result(KIND, lambda: load_planner(path),
-                  lambda resaved: resaved.profile == shipped.profile
-                  and same_planner(resaved, shipped), guard=[SHIPPED.parent, tmp_path])
+def test_the_shipped_planners_are_version_3_files_that_resave_to_the_same_planner(tmp_path):
+    for shipped_path in sorted(SHIPPED.parent.glob("*.pt")):
+        shipped = load_planner(shipped_path)
+        stored = torch.load(shipped_path, weights_only=True)
+        assert stored["version"] == FILE_VERSION == 3 and shipped.profile.to_dict() == \
+            stored["profile"]
+        path = save_planner(tmp_path / "resaved.pt", shipped, shipped.kind, shipped.metadata)
+        expect_result(KIND, lambda: load_planner(path),
+                      lambda resaved: resaved.profile == shipped.profile
+                      and same_planner(resaved, shipped), guard=[SHIPPED.parent])
