@@ -6,9 +6,10 @@ against the package's PID and MPC with the shipped iKap planner.
 output ``actuation``): nothing of the package is subclassed or edited. The
 evaluation names it by its import path, ``custom_controller:PurePursuit``
 (this file's folder is on ``sys.path`` when it runs), builds it in each
-worker with the plant's vehicle model and runs navigation protocol v2 for
-the three controllers on the same start/goal pairs; the tables, plots and
-results land in ``--out/navigation-v2/`` as for the built-in controllers.
+worker with the plant's vehicle model and runs Table I's open-loop tracking
+(``--out/tracking/``) and navigation protocol v2 (``--out/navigation-v2/``)
+for the three controllers on the same pairs; the tables, plots and results
+are those of the built-in controllers.
 
 Example:
     python examples/custom_controller.py --out runs/custom_controller
@@ -74,10 +75,10 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     sys.path.insert(0, str(Path(__file__).resolve().parent))  # `custom_controller` importable
     ikap = Path(evaluation.__file__).parents[1] / "checkpoints" / "ikap_cpu.pt"
-    return evaluation.main(["navigation-v2", "--planners", f"iKap={ikap}", "--controllers",
-                            "pid", "mpc", "custom_controller:PurePursuit", "--out",
-                            str(args.out), "--workers", str(args.workers),
-                            *(["--quick", "--quiet"] if args.quick else [])])
+    options = ["--planners", f"iKap={ikap}", "--controllers", "pid", "mpc",
+               "custom_controller:PurePursuit", "--out", str(args.out), "--workers",
+               str(args.workers), *(["--quick", "--quiet"] if args.quick else [])]
+    return evaluation.main(["tracking", *options]) or evaluation.main(["navigation-v2", *options])
 
 
 if __name__ == "__main__":

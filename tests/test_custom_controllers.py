@@ -137,3 +137,10 @@ def test_a_user_controllers_code_is_in_its_episodes_key(tmp_path, monkeypatch):
     assert controller_fingerprint("my_tracker:PurePursuit") != before
     assert TRACKER.describe() == ("inputs state (3), reference_path (abstract); output "
                                   "actuation (2)")
+
+
+def test_the_example_runs_at_its_smallest_size(examples, tmp_path):
+    assert examples.main(["--quick", "--out", str(tmp_path), "--workers", "1"]) == 0
+    for command in ("tracking", "navigation-v2"):
+        result = json.loads((tmp_path / command / "results.json").read_text())
+        assert result["config"]["controllers"] == ["pid", "mpc", PURE_PURSUIT]
