@@ -10,8 +10,9 @@ the machine hits both alike; medians over rounds are reported with the
 ratio, the ground-only frame as the floor, and the depth agreement of the
 two (99th percentile of |difference| where both hit, and the share of
 pixels where one hits and the other does not). A third renderer sees the
-same meshes moved 1 km away, beyond the camera's range: every triangle is
-still drawn, none lands in the image (its frames must equal the ground-only
+same meshes moved out of the camera's range (along x by the world's width
+plus twice the range): every triangle is still sent to the renderer, none
+lands in the image (its frames must equal the ground-only
 ones), which separates the cost of the triangles in view from that of the
 triangles registered. Prints a table and a final JSON line.
 
@@ -63,8 +64,11 @@ def parse_args(argv=None):
     return parser.parse_args(argv)
 
 
-def moved_away(world: World, distance: float = 1000.0) -> World:
-    """``world`` with every obstacle moved ``distance`` meters along x."""
+def moved_away(world: World, depth_max: float) -> World:
+    """``world`` with every obstacle moved along x by the world's width plus
+    twice ``depth_max`` (m): out of range from every pose in the world."""
+    x_min, _, x_max, _ = world.bounds
+    distance = x_max - x_min + 2 * depth_max
     return dataclasses.replace(world, obstacles=tuple(
         dataclasses.replace(o, center=(o.center[0] + distance, o.center[1]))
         for o in world.obstacles))
@@ -81,7 +85,7 @@ def time_world(family: str, args, camera: DepthCameraConfig) -> dict:
     renderers = {"meshes": DepthRenderer(world, camera),
                  "primitives": DepthRenderer(world, camera, merge_obstacles=False),
                  "ground": DepthRenderer(None, camera),
-                 "beyond range": DepthRenderer(moved_away(world), camera)}
+                 "beyond range": DepthRenderer(moved_away(world, camera.depth_max), camera)}
     poses = diagonal_poses(args.world_size, args.frames)
     for renderer in renderers.values():  # VTK's first frames are slow
         renderer.render(poses[0])
