@@ -14,6 +14,7 @@ is tallied by file kind; the test session ends with the table (see
 from __future__ import annotations
 
 import hashlib
+import io
 import subprocess
 import sys
 import traceback
@@ -21,7 +22,7 @@ from collections import Counter, defaultdict
 from pathlib import Path
 
 __all__ = ["OUTCOMES", "TALLY", "bit_flipped", "expect_cli_error", "expect_error",
-           "expect_result", "folder_digest", "truncated"]
+           "expect_result", "folder_digest", "raw", "torch_edited", "truncated"]
 
 OUTCOMES = ("clean error", "correct result", "traceback", "silent", "files lost")
 TALLY: dict[str, Counter] = defaultdict(Counter)
@@ -38,6 +39,24 @@ def bit_flipped(data: bytes, offset: int, bit: int = 0) -> bytes:
     flipped = bytearray(data)
     flipped[offset] ^= 1 << bit
     return bytes(flipped)
+
+
+def raw(damage):
+    """A variant writer ``(path, data) -> None`` of the file's bytes ``damage(data)``."""
+    return lambda path, data: Path(path).write_bytes(damage(data))
+
+
+def torch_edited(change, seal=None):
+    """A variant writer ``(path, data) -> None`` of a torch file: loads
+    ``data``, applies ``change`` (edits in place or returns a new object),
+    then ``seal`` (e.g. recomputes a checksum; None: none) and saves."""
+    import torch
+
+    def write(path, data: bytes) -> None:
+        payload = torch.load(io.BytesIO(data), weights_only=True)
+        payload = change(payload) or payload
+        torch.save(seal(payload) if seal else payload, path)
+    return write
 
 
 def folder_digest(*folders: Path | None) -> dict[str, str]:

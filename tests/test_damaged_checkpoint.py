@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _damage import bit_flipped, expect_error, expect_result, truncated
+from _damage import bit_flipped, expect_error, expect_result, raw, torch_edited, truncated
 
 from ikap_drake._files import tensor_digest
 from ikap_drake.training import CheckpointError, TrainConfig, load_checkpoint, train
@@ -53,17 +53,9 @@ def version_1(checkpoint: dict) -> dict:
 
 
 def edited(change, seal=sealed):
-    """A variant that edits the checkpoint (``change(checkpoint)`` edits it in
-    place or returns a new one), then applies ``seal`` (None: none)."""
-    def write(path: Path, data: bytes) -> None:
-        checkpoint = torch.load(io.BytesIO(data), weights_only=True)
-        checkpoint = change(checkpoint) or checkpoint
-        torch.save(seal(checkpoint) if seal else checkpoint, path)
-    return write
-
-
-def raw(damage):
-    return lambda path, data: path.write_bytes(damage(data))
+    """A variant that edits the checkpoint and applies ``seal`` (None: the stored
+    checksum is kept)."""
+    return torch_edited(change, seal)
 
 
 def setting(*keys_and_value):

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 import torch
-from _damage import bit_flipped, expect_error, expect_result, truncated
+from _damage import bit_flipped, expect_error, expect_result, raw, torch_edited, truncated
 
 import ikap_drake
 from ikap_drake._files import tensor_digest
@@ -57,19 +57,9 @@ def version_1(payload: dict) -> dict:
 
 
 def edited(change, seal=sealed):
-    """A variant that edits the payload (``change(payload)`` edits it in place
-    or returns a new one) and then applies ``seal`` (None: the stored checksum
-    is kept)."""
-    def write(path: Path, data: bytes) -> None:
-        payload = torch.load(io.BytesIO(data), weights_only=True)
-        payload = change(payload) or payload
-        torch.save(seal(payload) if seal else payload, path)
-    return write
-
-
-def raw(damage):
-    """A variant of the file's bytes."""
-    return lambda path, data: path.write_bytes(damage(data))
+    """A variant that edits the payload and applies ``seal`` (None: the stored
+    checksum is kept)."""
+    return torch_edited(change, seal)
 
 
 def first_weight(payload: dict) -> torch.Tensor:
