@@ -59,7 +59,7 @@ class _Step:
         self.network = PlannerNetwork(self.config.planner_config)
         if weights is not None:
             self.network.load_state_dict(weights)
-        self.planner = Planner(self.network, num_poses=self.config.horizon + 1)
+        self.planner = Planner(self.network, num_poses=self.config.profile.num_poses)
         self.objective = UpperLevelObjective(self.config)
         self.optimizer = torch.optim.AdamW(self.network.parameters(), lr=self.config.lr)
 

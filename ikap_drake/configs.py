@@ -11,7 +11,8 @@ same four methods, driven by the type hints:
   configs dicts);
 - ``from_dict(data)``: the inverse; lists become tuples where the field is a
   tuple, dicts become nested configs, missing fields take their defaults
-  and an unknown field is an error that names the valid ones;
+  and an unknown field is an error that names the valid ones (a config
+  whose fields moved reads its older files through ``upgrade(data)``);
 - ``load(path)`` / ``save(path)``: a JSON (``.json``) or YAML file, read with
   ``yaml.safe_load`` rules (plus ``3e-4`` read as a number, as JSON does) and
   written atomically.
@@ -158,6 +159,7 @@ class Config:
         if not isinstance(data, dict):
             raise ValueError(f"{where}: expected a mapping of fields, got "
                              f"{type(data).__name__}")
+        data = cls.upgrade(data, where)
         names = [field.name for field in dataclasses.fields(cls) if field.init]
         unknown = sorted(set(data) - set(names))
         if unknown:
@@ -170,6 +172,12 @@ class Config:
             return cls(**values)
         except TypeError as error:  # e.g. a list where a number belongs
             raise ValueError(f"{where}: {error}") from None
+
+    @classmethod
+    def upgrade(cls, data: dict, where: str) -> dict:
+        """The fields of ``data`` as this version names them (a config
+        whose fields moved overrides this; the mapping is not changed)."""
+        return data
 
     @classmethod
     def load(cls, path: str | os.PathLike):

@@ -91,7 +91,7 @@ def test_files_read_numbers_as_json_does(tmp_path):
     (tmp_path / "train.json").write_text('{"lr": 1e-05, "max_speed": null}')
     assert TrainConfig.load(tmp_path / "train.yaml").lr == 3e-4
     loaded = TrainConfig.load(tmp_path / "train.json")
-    assert loaded.lr == 1e-5 and loaded.max_speed is None
+    assert loaded.lr == 1e-5 and loaded.profile.max_speed is None
     (tmp_path / "bad.yaml").write_text("lr: [1\n")
     with pytest.raises(ValueError, match="bad.yaml is not valid YAML"):
         TrainConfig.load(tmp_path / "bad.yaml")

@@ -59,8 +59,8 @@ def test_range_limits_are_accepted_and_the_longest_horizon_plans():
 
 
 def test_training_refuses_a_profile_out_of_range(capsys):
-    with pytest.raises(ValueError, match=r"TrainConfig: RobotProfile: dt must lie in \[1e-06"):
-        TrainConfig(dt=1e-300)
+    with pytest.raises(ValueError, match=r"RobotProfile: dt must lie in \[1e-06"):
+        TrainConfig.from_dict({"dt": 1e-300})
     with pytest.raises(SystemExit) as exit_:
         config_from_args(["--set", "dt=1e-300"])
     message = capsys.readouterr().err.strip().splitlines()[-1]
@@ -95,14 +95,16 @@ def test_models_carry_the_speed_limit():
 
 
 def test_training_config_is_the_profile_and_the_objective_uses_it():
-    config = TrainConfig(turning_radius=2.0, max_speed=1.0, horizon=20)
-    assert config.profile == DEFAULT_PROFILE.replace(turning_radius=2.0, max_speed=1.0,
-                                                     horizon=20)
+    profile = DEFAULT_PROFILE.replace(turning_radius=2.0, max_speed=1.0, horizon=20)
+    config = TrainConfig(profile=profile)
+    assert config.planner_config.num_poses == 21
     mpc_model = UpperLevelObjective(config).mpc.model
     assert mpc_model.turning_radius == 2.0 and mpc_model.max_speed == 1.0
     assert TrainConfig().profile == DEFAULT_PROFILE
     with pytest.raises(ValueError, match="max_speed must be a positive"):
-        TrainConfig(max_speed=-1.0)
+        TrainConfig.from_dict({"max_speed": -1.0})
+    with pytest.raises(ValueError, match="TrainConfig: profile must be a RobotProfile"):
+        TrainConfig(profile={"model": "bicycle"})
 
 
 def test_loop_drives_the_planners_profile_unless_told_otherwise():

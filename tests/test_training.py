@@ -11,7 +11,9 @@ from torch.utils.data import DataLoader
 
 from ikap_drake._files import tensor_digest
 from ikap_drake.data import NavigationDataset, generate
+from ikap_drake.kinematics import KinematicBicycle
 from ikap_drake.planning import Planner, PlannerNetwork, load_planner
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.training import (CheckpointError, TrainConfig, TrainingDiverged,
                                  UpperLevelObjective, load_checkpoint, train)
 from ikap_drake.training import _loop
@@ -39,7 +41,7 @@ def tiny_config(tiny_data, out, **changes):
 
 def make_planner(config, seed=0):
     torch.manual_seed(seed)
-    return Planner(PlannerNetwork(config.planner_config), num_poses=config.horizon + 1)
+    return Planner(PlannerNetwork(config.planner_config), num_poses=config.profile.num_poses)
 
 
 def graph_names(tensor):
@@ -182,6 +184,20 @@ def test_train_writes_the_run_directory(tiny_data, tmp_path):
     assert all(seconds > 0 for seconds in split.values()), split
     assert sum(split.values()) * summary["steps"] < summary["seconds"]
     assert "Wall time per step: data" in (run / "summary.md").read_text()
+
+
+def test_a_bicycle_profile_trains_through_the_bicycles_mpc_and_is_recorded(tiny_data,
+                                                                          tmp_path):
+    profile = DEFAULT_PROFILE.replace(model="bicycle", turning_radius=0.73, wheelbase=0.4)
+    config = tiny_config(tiny_data, tmp_path / "run", profile=profile, max_steps=2)
+    objective = UpperLevelObjective(config)
+    assert isinstance(objective.mpc.model, KinematicBicycle)
+    assert objective.mpc.model.max_steering == pytest.approx(math.atan(0.4 / 0.73))
+    summary = train(config, progress=False)
+    assert summary["steps"] == 2 and summary["step_seconds"]["mpc"] > 0
+    planner = load_planner(tmp_path / "run" / "planner.pt")
+    assert planner.profile == profile
+    assert TrainConfig.from_dict(summary["config"]).profile.model == "bicycle"
 
 
 def test_iplanner_steps_spend_no_time_in_the_mpc(tiny_data, tmp_path):

@@ -8,9 +8,13 @@ import subprocess
 import sys
 import typing
 
+import math
+
 import pytest
 
-from ikap_drake.training import TrainConfig
+from ikap_drake.kinematics import KinematicBicycle
+from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.training import TrainConfig, UpperLevelObjective, default_data_dir
 from ikap_drake.training._cli import _FLAG_FIELDS, _parser, config_from_args, parse_value
 
 
@@ -23,8 +27,8 @@ def test_set_reaches_the_resolved_config():
     config = config_from_args([
         "--threads", "2",
         "--set", "mpc_iterations=3",             # int
-        "--set", "turning_radius=2",             # float
-        "--set", "max_speed=none",               # Optional
+        "--set", "profile.turning_radius=2",     # float, in the profile
+        "--set", "max_speed=none",               # Optional, an older name of a profile field
         "--set", "threads=null",                 # Optional, over the flag
         "--set", "mpc_state_weight=1,1,0.5",     # tuple
         "--set", "network.normalize_depth=no",   # bool
@@ -32,8 +36,9 @@ def test_set_reaches_the_resolved_config():
         "--set", "goal_term=paper",              # str
     ])
     assert config.mpc_iterations == 3
-    assert config.turning_radius == 2.0 and isinstance(config.turning_radius, float)
-    assert config.max_speed is None and config.threads is None
+    assert config.profile.turning_radius == 2.0
+    assert isinstance(config.profile.turning_radius, float)
+    assert config.profile.max_speed is None and config.threads is None
     assert config.mpc_state_weight == (1.0, 1.0, 0.5)
     assert config.network == {"normalize_depth": False, "head_channels": [64, 32]}
     assert config.planner_config.normalize_depth is False
@@ -43,6 +48,42 @@ def test_set_reaches_the_resolved_config():
     whole = config_from_args(["--set", 'network={"num_keypoints": 4}',
                               "--set", "network.keypoint_prior=none"])
     assert whole.network == {"num_keypoints": 4, "keypoint_prior": "none"}
+
+
+def test_set_chooses_the_robot_profile_the_mpc_embeds():
+    config = config_from_args(["--set", "profile.model=bicycle", "--set", "robot_radius=0.35",
+                               "--set", "profile.turning_radius=0.73", "--set", "horizon=20"])
+    assert config.profile == DEFAULT_PROFILE.replace(model="bicycle", turning_radius=0.73,
+                                                     radius=0.35, horizon=20)
+    assert config.planner_config.num_poses == 21
+    model = UpperLevelObjective(config).mpc.model
+    assert isinstance(model, KinematicBicycle)
+    assert model.max_steering == pytest.approx(math.atan(0.5 / 0.73))
+
+
+def test_the_default_datasets_folder_names_a_robot_radius_other_than_the_default():
+    default = default_data_dir(TrainConfig())
+    assert default.name == "data-6000x16-fov360-s0"
+    wider = default_data_dir(TrainConfig(profile=DEFAULT_PROFILE.replace(radius=0.35)))
+    assert wider == default.with_name("data-6000x16-fov360-s0-r0.35")
+    bicycle = DEFAULT_PROFILE.replace(model="bicycle", turning_radius=0.73)
+    assert default_data_dir(TrainConfig(profile=bicycle)) == default
+
+
+def test_older_config_files_read_their_robot_fields_into_the_profile():
+    old = {"planner": "ikap", "horizon": 30, "dt": 0.05, "turning_radius": 2.0,
+           "max_speed": None, "robot_radius": 0.4, "epochs": 2}
+    config = TrainConfig.from_dict(old)
+    assert config.profile == DEFAULT_PROFILE.replace(horizon=30, dt=0.05, turning_radius=2.0,
+                                                     max_speed=None, radius=0.4)
+    assert "turning_radius" not in config.to_dict()
+    assert TrainConfig.from_dict(config.to_dict()) == config
+    mixed = TrainConfig.from_dict({"profile": {"model": "bicycle"}, "turning_radius": 3.0})
+    assert (mixed.profile.model, mixed.profile.turning_radius) == ("bicycle", 3.0)
+    with pytest.raises(ValueError, match="TrainConfig.profile: unknown field"):
+        TrainConfig.from_dict({"profile": {"turn_radius": 3.0}})
+    with pytest.raises(ValueError, match="RobotProfile: model must be one of dubins, bicycle"):
+        TrainConfig.from_dict({"profile": {"model": "tank"}})
 
 
 def test_parse_value_by_annotation():
@@ -73,8 +114,8 @@ def test_precedence_defaults_config_flags_set(tmp_path):
 
 
 def test_json_configs_load_unchanged_and_yaml_configs_load(tmp_path):
-    config = TrainConfig(planner="iplanner", network={"num_keypoints": 4}, max_speed=None,
-                         mpc_state_weight=(2.0, 2.0, 0.5), goal_term="paper")
+    config = TrainConfig(planner="iplanner", network={"num_keypoints": 4},
+                         profile=DEFAULT_PROFILE.replace(max_speed=None), mpc_state_weight=(2.0, 2.0, 0.5), goal_term="paper")
     path = tmp_path / "config.json"
     path.write_text(json.dumps(config.to_dict(), indent=2))
     assert config_from_args(["--config", str(path)]) == config
@@ -87,6 +128,8 @@ def test_json_configs_load_unchanged_and_yaml_configs_load(tmp_path):
 
 BAD_ARGUMENTS = [
     (["--set", "turning_radus=2"], "did you mean turning_radius"),
+    (["--set", "profile.model=tank"], "model must be one of dubins, bicycle"),
+    (["--set", "profile.wheelbase=-1"], "wheelbase must be a positive number"),
     (["--set", "bogus=1"], "valid fields: planner, preset"),
     (["--set", "mpc_iterations=2.5"], "mpc_iterations: expected an integer, got '2.5'"),
     (["--set", "max_speed=fast"], "max_speed: expected a number"),
@@ -119,8 +162,13 @@ def test_list_fields_lists_every_field_with_its_default():
         kind, shown = listed[field.name]
         assert kind == field.type
         assert parse_value(shown, hints[field.name]) == getattr(defaults, field.name), shown
-    assert listed["turning_radius"][1] == str(TrainConfig.turning_radius)
-    assert "Minimum turning radius of the Dubins car" in result.stdout
+    profile = dataclasses.fields(RobotProfile)
+    for field in profile:
+        kind, shown = listed[f"profile.{field.name}"]
+        assert parse_value(shown, typing.get_type_hints(RobotProfile)[field.name]) == \
+            getattr(defaults.profile, field.name), shown
+    assert "minimum turning radius R_min, meters" in result.stdout
+    assert "the bicycle's L, meters" in result.stdout
     assert listed["network.num_keypoints"] == ("int",
                                                str(defaults.planner_config.num_keypoints))
 

@@ -409,7 +409,7 @@ def run_transfer(runner: Runner, planners: list[PlannerSpec], config: TransferCo
             "navigation_pairs": [pair.to_dict() for pair in nav_pairs],
             "worlds": _worlds([*track_pairs, *nav_pairs]), "envs": tracking["envs"],
             "rows": rows, "tracking": tracking, "success": success,
-            "planner_training_radius": {spec.name: spec.training.get("turning_radius")
+            "planner_training_radius": {spec.name: spec.training_summary().get("turning_radius")
                                         for spec in planners}}
 
 

@@ -108,13 +108,19 @@ class PlannerSpec:
         identity = {"name": self.name, "sha256": self.sha256}
         return identity if self.control is None else {**identity, "control": self.control}
 
+    def training_summary(self) -> dict:
+        """What results show of the training config: the planner, preset,
+        robot (read from a nested ``profile`` where the file has one),
+        goal term, epochs, seeds and default-data settings."""
+        robot = self.training.get("profile")
+        training = {**(robot if isinstance(robot, dict) else {}), **self.training}
+        return {key: training[key] for key in
+                ("planner", "preset", "model", "turning_radius", "max_speed", "goal_term",
+                 "epochs", "seed", "data_seed", "data_frames_per_env", "data_worlds_per_env",
+                 "data_free_goal_fov_deg") if key in training}
+
     def to_dict(self) -> dict:
-        training = self.training
-        summary = {key: training.get(key) for key in
-                   ("planner", "preset", "turning_radius", "max_speed", "goal_term", "epochs",
-                    "seed", "data_seed",
-                    "data_frames_per_env", "data_worlds_per_env", "data_free_goal_fov_deg")
-                   if key in training}
+        summary = self.training_summary()
         return {"name": self.name,
                 "path": None if self.path is None else _display_path(self.path),
                 "sha256": self.sha256, "kind": self.kind, "control": self.control,

@@ -9,8 +9,9 @@ writes the run into ``runs/ikap__cpu__s0``: ``checkpoint.pt``, ``planner.pt``,
 
 Settings come from the TrainConfig defaults, then ``--config FILE`` (a JSON or
 YAML object of TrainConfig fields), then the flags, then ``--set FIELD=VALUE``
-(any field, e.g. ``--set turning_radius=2.0``; ``--list-fields`` lists them
-all with their defaults). Interrupt at any time and continue with the same
+(any field, e.g. ``--set profile.turning_radius=2.0``; ``--list-fields``
+lists them all with their defaults). ``--set profile.model=bicycle`` trains
+through the kinematic bicycle's MPC. Interrupt at any time and continue with the same
 command plus ``--resume``. Multi-GPU / multi-node: launch with
 ``torchrun --nproc_per_node N -m ikap_drake.training ...`` (``--batch-size``
 is the global batch).
@@ -19,8 +20,9 @@ examples:
   python -m ikap_drake.training
   python -m ikap_drake.training --planner iplanner
   python -m ikap_drake.training --preset paper --device cuda --data DIR --epochs 50
-  python -m ikap_drake.training --set turning_radius=2.0 --set mpc_state_weight=1,1,0.5
-  python -m ikap_drake.training --config run.yaml --set max_speed=none
+  python -m ikap_drake.training --set profile.turning_radius=2.0 --set mpc_state_weight=1,1,0.5
+  python -m ikap_drake.training --set profile.model=bicycle --set profile.turning_radius=0.73
+  python -m ikap_drake.training --config run.yaml --set profile.max_speed=none
   python -m ikap_drake.training --out runs/mine --resume
   python -m ikap_drake.training --list-fields
 """
@@ -41,9 +43,10 @@ import typing
 
 from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
                                   torch_device)
-from ikap_drake.configs import parse_data, read_data
+from ikap_drake.configs import Config, parse_data, read_data
 from ikap_drake.planning import PRESETS, PlannerConfig
-from ikap_drake.training._config import PLANNERS, TrainConfig
+from ikap_drake.profile import RobotProfile
+from ikap_drake.training._config import PLANNERS, PROFILE_FIELDS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
 
 __all__ = ["config_from_args", "main", "parse_value"]
@@ -112,12 +115,15 @@ def _show(value) -> str:
         return ",".join(map(_show, value))
     if isinstance(value, dict):
         return json.dumps(value)
+    if isinstance(value, Config):
+        return json.dumps(value.to_dict())
     return str(value)
 
 
 def parse_value(text: str, annotation):
     """One command-line string as a value of the type ``annotation`` (int, float,
-    str, bool, dict as JSON, tuples comma-separated, Optional with none/null);
+    str, bool, dict or a Config as JSON, tuples comma-separated, Optional with
+    none/null);
     raises ``argparse.ArgumentTypeError`` saying what is valid."""
     members = typing.get_args(annotation)
     if type(None) in members:
@@ -139,6 +145,12 @@ def parse_value(text: str, annotation):
             raise argparse.ArgumentTypeError(f"expected true/false, yes/no or 1/0, "
                                              f"got {text!r}")
         return _BOOLS[text.strip().lower()]
+    if isinstance(annotation, type) and issubclass(annotation, Config):
+        try:
+            return annotation.from_dict(json.loads(text))
+        except (json.JSONDecodeError, ValueError) as error:
+            raise argparse.ArgumentTypeError(f"expected a JSON object of {annotation.__name__} "
+                                             f"fields ({error}), got {text!r}") from None
     if annotation is dict:
         try:
             value = json.loads(text)
@@ -163,24 +175,29 @@ def _what(kind, plural=False) -> str:
 
 
 def _fields() -> dict:
-    """``--set`` name -> type: TrainConfig's fields and ``network.<PlannerConfig field>``."""
+    """``--set`` name -> type: TrainConfig's fields, ``network.<PlannerConfig
+    field>``, ``profile.<RobotProfile field>`` and the older names of the
+    profile's fields (:data:`~ikap_drake.training.PROFILE_FIELDS`)."""
+    profile = typing.get_type_hints(RobotProfile)
     return {**typing.get_type_hints(TrainConfig),
             **{f"network.{name}": hint
-               for name, hint in typing.get_type_hints(PlannerConfig).items()}}
+               for name, hint in typing.get_type_hints(PlannerConfig).items()},
+            **{f"profile.{name}": hint for name, hint in profile.items()},
+            **{old: profile[new] for old, new in PROFILE_FIELDS.items()}}
 
 
 def _assignment(text: str) -> tuple[str, object]:
     """``--set FIELD=VALUE`` -> (FIELD, value)."""
     name, equals, value_text = text.partition("=")
     if not equals:
-        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, e.g. turning_radius=2.0, "
+        raise argparse.ArgumentTypeError(f"expected FIELD=VALUE, e.g. profile.turning_radius=2, "
                                          f"got {text!r}")
     name, fields = name.strip(), _fields()
     if name not in fields:
         close = difflib.get_close_matches(name, fields, n=3, cutoff=0.6)
         valid = (f"did you mean {' or '.join(close)}?" if close else
                  f"valid fields: {', '.join(typing.get_type_hints(TrainConfig))}, "
-                 f"network.<PlannerConfig field>")
+                 f"network.<PlannerConfig field>, profile.<RobotProfile field>")
         raise argparse.ArgumentTypeError(f"unknown field {name!r}; {valid} (--list-fields "
                                          f"lists them)")
     try:
@@ -215,11 +232,19 @@ def _resolve(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Train
                if getattr(args, name) is not None}
     for name, value in args.set:
         field, _, key = name.partition(".")
-        if key:
+        if field == "network" and key:
             changes["network"] = {**changes.get("network", config.network), key: value}
+        elif field == "profile" and not key:
+            changes["profile"] = value.to_dict()
+        elif key or field in PROFILE_FIELDS:
+            key = key or PROFILE_FIELDS[field]
+            changes["profile"] = {**changes.get("profile", {}), key: value}
         else:
             changes[field] = value
     try:
+        if "profile" in changes:
+            changes["profile"] = RobotProfile.from_dict(
+                {**config.profile.to_dict(), **changes["profile"]})
         return config.replace(**changes)
     except (TypeError, ValueError) as error:
         parser.error(str(error))
@@ -234,24 +259,32 @@ def config_from_args(argv: list[str]) -> TrainConfig:
 
 def _field_docs(cls) -> dict[str, str]:
     """Field -> the first paragraph of its attribute docstring (the string under
-    it in the class body), on one line, without reStructuredText markup."""
+    it in the class body) or of its entry under ``Args:`` in the class
+    docstring, on one line, without reStructuredText markup."""
     body = ast.parse(textwrap.dedent(inspect.getsource(cls))).body[0].body
     docs = {}
     for node, after in zip(body, body[1:]):
         if (isinstance(node, ast.AnnAssign) and isinstance(after, ast.Expr)
                 and isinstance(after.value, ast.Constant)
                 and isinstance(after.value.value, str)):
-            paragraph = inspect.cleandoc(after.value.value).split("\n\n")[0]
-            docs[node.target.id] = " ".join(re.sub(r":\w+:`~?|`", "", paragraph).split())
-    return docs
+            docs[node.target.id] = inspect.cleandoc(after.value.value).split("\n\n")[0]
+    arguments = inspect.getdoc(cls).partition("Args:\n")[2].split("\n\n")[0]
+    for entry in re.split(r"\n(?=    \S)", arguments):
+        names, _, text = entry.strip().partition(": ")
+        for name in names.split(", "):
+            docs.setdefault(name, text)
+    return {name: " ".join(re.sub(r":\w+:`~?|`", "", text).split())
+            for name, text in docs.items()}
 
 
 def _field_list() -> str:
     """``--list-fields``: every field with its type, default and description."""
     defaults = TrainConfig()
     sections = (("TrainConfig fields (--set FIELD=VALUE):", TrainConfig, "", defaults),
+                ("RobotProfile fields (--set profile.FIELD=VALUE):", RobotProfile, "profile.",
+                 defaults.profile),
                 (f"PlannerConfig fields over the {defaults.preset} preset (--set "
-                 f"network.FIELD=VALUE; num_poses is horizon + 1):", PlannerConfig,
+                 f"network.FIELD=VALUE; num_poses is profile.horizon + 1):", PlannerConfig,
                  "network.", defaults.planner_config))
     blocks = []
     for title, cls, prefix, values in sections:

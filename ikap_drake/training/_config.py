@@ -14,18 +14,21 @@ from ikap_drake.configs import Config
 from ikap_drake.planning import PRESETS, PlannerConfig, preset
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 
-__all__ = ["GOAL_TERMS", "PLANNERS", "TrainConfig", "default_data_dir"]
+__all__ = ["GOAL_TERMS", "PLANNERS", "PROFILE_FIELDS", "TrainConfig", "default_data_dir"]
 
 PLANNERS = ("ikap", "iplanner")
 GOAL_TERMS = ("paper", "blocked")
+PROFILE_FIELDS = {"horizon": "horizon", "dt": "dt", "turning_radius": "turning_radius",
+                  "max_speed": "max_speed", "robot_radius": "radius"}
+"""Older TrainConfig fields -> the ``profile`` fields they now are."""
 
 
 @dataclass(frozen=True)
 class TrainConfig(Config):
     """Everything that determines a training run (serialised with its results).
 
-    ``planner="ikap"`` trains through the differentiable MPC (the paper's
-    bi-level problem); ``planner="iplanner"`` is the baseline: the same network,
+    ``planner="ikap"`` trains through the differentiable MPC of the
+    profile's vehicle model (the paper's bi-level problem); ``planner="iplanner"`` is the baseline: the same network,
     data and costs, evaluated on the reference itself, without the kinematic
     model and without the tracking term.
     """
@@ -88,18 +91,18 @@ class TrainConfig(Config):
     checkpoint_seconds: float = 60.0
     """Write a checkpoint at least this often (and after every epoch), seconds."""
 
-    horizon: int = DEFAULT_PROFILE.horizon
-    """T: reference and MPC steps; the reference has T + 1 poses."""
-    dt: float = DEFAULT_PROFILE.dt
-    """Time between reference poses, seconds."""
-    turning_radius: float = DEFAULT_PROFILE.turning_radius
-    """Minimum turning radius of the Dubins car in the MPC, meters."""
-    max_speed: float | None = DEFAULT_PROFILE.max_speed
-    """Speed limit of the robot (MPC model and local goals), m/s; None: none."""
+    profile: RobotProfile = DEFAULT_PROFILE
+    """The robot this run trains for (:class:`~ikap_drake.profile.RobotProfile`):
+    the model the MPC embeds (``dubins`` or ``bicycle``, with its R_min,
+    wheelbase and speed limit), the robot radius of the costs and collision
+    labels, and the horizon T steps of ``dt`` seconds (the reference has
+    T + 1 poses). Older files' ``horizon``, ``dt``, ``turning_radius``,
+    ``max_speed`` and ``robot_radius`` read into it."""
     mpc_state_weight: tuple[float, float, float] = (1.0, 1.0, 0.1)
     """Q: MPC weight of the (x, y, yaw) error."""
     mpc_input_weight: tuple[float, float] = (0.01, 0.01)
-    """R: MPC weight of the (speed, turn rate) inputs."""
+    """R: MPC weight of the model's inputs: (speed, turn rate) for the
+    Dubins car, (speed, steering angle) for the bicycle."""
     mpc_iterations: int = 10
     """Newton iteration cap of the MPC per training step."""
     mpc_tolerance: float = 1e-3
@@ -147,8 +150,6 @@ class TrainConfig(Config):
     """gamma_3: reference-vs-feasible tracking term of C_T (ikap only)."""
     safety_distance: float = 1.0
     """ESDF distance beyond which the environment cost is zero, meters."""
-    robot_radius: float = DEFAULT_PROFILE.radius
-    """A path point closer than this to an obstacle is a collision, meters."""
 
     def __post_init__(self):
         owner = "TrainConfig"
@@ -165,14 +166,16 @@ class TrainConfig(Config):
         check_count(owner, minimum=0, seed=self.seed, data_seed=self.data_seed,
                     workers=self.workers, warmup_steps=self.warmup_steps)
         _check_device(owner, self.device)
-        check_count(owner, epochs=self.epochs, batch_size=self.batch_size, horizon=self.horizon,
+        if not isinstance(self.profile, RobotProfile):
+            fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got "
+                        f"{self.profile!r}")
+        check_count(owner, epochs=self.epochs, batch_size=self.batch_size,
                     mpc_iterations=self.mpc_iterations, val_items=self.val_items,
                     data_frames_per_env=self.data_frames_per_env,
                     data_worlds_per_env=self.data_worlds_per_env)
         check_count(owner, optional=True, max_steps=self.max_steps, threads=self.threads,
                     mpc_threads=self.mpc_threads)
-        check_positive(owner, lr=self.lr, dt=self.dt, turning_radius=self.turning_radius,
-                       safety_distance=self.safety_distance, robot_radius=self.robot_radius,
+        check_positive(owner, lr=self.lr, safety_distance=self.safety_distance,
                        checkpoint_seconds=self.checkpoint_seconds,
                        data_free_goal_fov_deg=self.data_free_goal_fov_deg)
         check_non_negative(owner, weight_decay=self.weight_decay, grad_clip=self.grad_clip,
@@ -185,10 +188,6 @@ class TrainConfig(Config):
         if not (isinstance(self.blocked_goal_scale, (int, float))
                 and 0 <= self.blocked_goal_scale <= 1):
             fail(owner, f"blocked_goal_scale must lie in [0, 1], got {self.blocked_goal_scale!r}")
-        try:
-            self.profile
-        except ValueError as error:
-            fail(owner, str(error))
         check_choice(owner, "mpc_hessian", self.mpc_hessian, ("newton", "gauss-newton"))
         check_choice(owner, "mpc_solver", self.mpc_solver, ("compiled", "batched"))
         check_choice(owner, "mpc_line_search", self.mpc_line_search, ("closed-loop", "open-loop"))
@@ -199,18 +198,26 @@ class TrainConfig(Config):
             fail(owner, "mpc_compile=true compiles the batched solver's linearisation: "
                         "set mpc_solver=batched with it")
 
-    @property
-    def profile(self) -> RobotProfile:
-        """The robot this run trains for: the Dubins car of the MPC, the
-        speed limit, the robot radius and the horizon."""
-        return DEFAULT_PROFILE.replace(model="dubins", turning_radius=self.turning_radius,
-                                       max_speed=self.max_speed, radius=self.robot_radius,
-                                       horizon=self.horizon, dt=self.dt)
+    @classmethod
+    def upgrade(cls, data: dict, where: str) -> dict:
+        """Reads the robot fields of older files (:data:`PROFILE_FIELDS`)
+        into ``profile``; given with ``profile``, they override its values."""
+        moved = {PROFILE_FIELDS[name]: value for name, value in data.items()
+                 if name in PROFILE_FIELDS}
+        if not moved:
+            return data
+        profile = data.get("profile", {})
+        if isinstance(profile, RobotProfile):
+            profile = profile.to_dict()
+        if not isinstance(profile, dict):
+            return data  # __post_init__ names the bad profile
+        rest = {name: value for name, value in data.items() if name not in PROFILE_FIELDS}
+        return {**rest, "profile": {**profile, **moved}}
 
     @property
     def planner_config(self) -> PlannerConfig:
         """The network config: the preset, the overrides and ``num_poses = T + 1``."""
-        return preset(self.preset, **{**self.network, "num_poses": self.horizon + 1})
+        return preset(self.preset, **{**self.network, "num_poses": self.profile.num_poses})
 
     @property
     def run_dir(self) -> Path:
@@ -233,8 +240,12 @@ def _check_device(owner: str, device) -> None:
 def default_data_dir(config: TrainConfig) -> Path:
     """Cache directory of the embedded default dataset for ``config``:
     ``$IKAP_DRAKE_CACHE`` (default ``$XDG_CACHE_HOME/ikap_drake`` or
-    ``~/.cache/ikap_drake``) / ``data-<frames>x<worlds>-fov<deg>-s<seed>``."""
+    ``~/.cache/ikap_drake``) / ``data-<frames>x<worlds>-fov<deg>-s<seed>``,
+    with ``-r<radius>`` for a robot radius other than the default profile's
+    (the exploration keeps that far from obstacles)."""
     root = os.environ.get("IKAP_DRAKE_CACHE") or Path(
         os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "ikap_drake"
+    radius = config.profile.radius
     return Path(root) / (f"data-{config.data_frames_per_env}x{config.data_worlds_per_env}"
-                         f"-fov{config.data_free_goal_fov_deg:g}-s{config.data_seed}")
+                         f"-fov{config.data_free_goal_fov_deg:g}-s{config.data_seed}"
+                         + ("" if radius == DEFAULT_PROFILE.radius else f"-r{radius:g}"))

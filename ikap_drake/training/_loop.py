@@ -147,7 +147,7 @@ def _dataset(config: TrainConfig, ddp: _Distributed, progress: bool) -> Navigati
                  worlds_per_env=config.data_worlds_per_env, seed=config.data_seed,
                  exploration=ExplorationConfig(
                      free_goal_fov_deg=config.data_free_goal_fov_deg,
-                     robot_radius=config.robot_radius),
+                     robot_radius=config.profile.radius),
                  progress=progress)
     ddp.barrier()
     return NavigationDataset(root)

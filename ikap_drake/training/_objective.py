@@ -42,7 +42,7 @@ class UpperLevelObjective:
 
     def __init__(self, config: TrainConfig):
         self.config = config
-        self.mpc = TrackingMPC(config.profile.make_model(), config.dt,
+        self.mpc = TrackingMPC(config.profile.make_model(), config.profile.dt,
                                Q=config.mpc_state_weight, R=config.mpc_input_weight,
                                max_iterations=config.mpc_iterations,
                                tolerance=config.mpc_tolerance, hessian=config.mpc_hessian,
@@ -72,7 +72,7 @@ class UpperLevelObjective:
         fractions = torch.linspace(0.0, 1.0, samples, dtype=goal_B.dtype,
                                    device=goal_B.device)
         points = fractions[None, :, None] * goal_B.detach()[:, None, :]
-        return collision_labels(self.esdf_distance(batch, points), self.config.robot_radius)
+        return collision_labels(self.esdf_distance(batch, points), self.config.profile.radius)
 
     def __call__(self, plan: PlanResult, batch: dict) -> dict[str, torch.Tensor]:
         """Returns the cost terms, each (B,), and ``total`` = U."""
@@ -87,7 +87,7 @@ class UpperLevelObjective:
             path = reference
             tracking = torch.zeros_like(plan.collision_logit)
         path_distance = self.esdf_distance(batch, path[..., 1:, :2])
-        fear = fear_cost(plan.collision_logit, collision_labels(path_distance, c.robot_radius))
+        fear = fear_cost(plan.collision_logit, collision_labels(path_distance, c.profile.radius))
         environment = environment_cost(self.esdf_distance(batch, keypoints), path_distance,
                                        c.safety_distance)
         goal = goal_cost(keypoints[:, -1], plan.goal)
@@ -109,7 +109,7 @@ class UpperLevelObjective:
         the MPC converged."""
         solution = self._solve(plan.reference)
         collides = [collision_labels(self.esdf_distance(batch, p[..., 1:, :2]),
-                                     self.config.robot_radius)
+                                     self.config.profile.radius)
                     for p in (plan.reference, solution.states)]
         goal = plan.goal
         return {
