@@ -141,7 +141,7 @@ def main(argv=None):
     for controller in args.controllers:
         mpc = MpcTrackerConfig(hessian="newton" if controller == "mpc-newton" else "gauss-newton")
         config = ClosedLoopConfig(controller=controller.removesuffix("-newton"),
-                                  plant=PlantConfig("bicycle"), mpc=mpc,
+                                  plant=PlantConfig(), mpc=mpc,
                                   camera=camera,
                                   monitor=monitor, recovery=recovery,
                                   collision_check="none")

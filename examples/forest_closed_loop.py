@@ -109,7 +109,8 @@ def main(argv=None):
                "start": start_goal.X_WS.tolist(), "goal": start_goal.p_WG.tolist(),
                "episodes": {}}
     rows = []
-    base = ClosedLoopConfig(plant=PlantConfig(args.plant, args.turning_radius))
+    base = ClosedLoopConfig(plant=PlantConfig.from_profile(
+        DEFAULT_PROFILE, args.plant, turning_radius=args.turning_radius))
     for controller in tqdm(args.controllers, desc="episodes"):
         config = base.with_controller(controller)
         loop = build_closed_loop(world=world, planner=make_planner(args.planner, start_goal),

@@ -5,6 +5,7 @@ import dataclasses
 import importlib
 import inspect
 import json
+import math
 import pkgutil
 
 import numpy as np
@@ -13,8 +14,10 @@ import pytest
 import ikap_drake
 from ikap_drake.configs import Config
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig
-from ikap_drake.evaluation import NavigationConfig, default_configs
+from ikap_drake.evaluation import NavigationConfig, TrackingConfig, default_configs
+from ikap_drake.evaluation._config import experiment_profile
 from ikap_drake.planning import preset
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import DepthCameraConfig, MpcTrackerConfig
 from ikap_drake.training import TrainConfig
 
@@ -60,7 +63,8 @@ def test_the_experiment_configs_round_trip_with_their_nested_configs(name, tmp_p
 def test_nested_configs_tuples_and_optionals_come_back_typed():
     config = ClosedLoopConfig.from_dict({"plant": {"kind": "dubins", "turning_radius": None},
                                          "mpc": {"Q": [2, 2, 1]}, "recovery": None})
-    assert config.plant == PlantConfig(kind="dubins", turning_radius=None)
+    assert config.plant == PlantConfig(DEFAULT_PROFILE.replace(model="dubins"),
+                                       turning_limit=False)
     assert config.mpc.Q == (2.0, 2.0, 1.0) and config.recovery is None
     train = TrainConfig.from_dict({"mpc_state_weight": [1, 1, 0.5],
                                    "network": {"stage_channels": [8, 16, 32, 64]}})
@@ -127,3 +131,22 @@ def test_the_closed_loop_experiments_build_their_loops():
         assert loop.controller == "pid" and loop.plant.kind == "bicycle"
         assert loop.recovery == configs[name].recovery
     assert configs["navigation"].loop("mpc", plant="dubins").plant.kind == "dubins"
+
+
+def test_older_plant_and_experiment_files_read_their_robot_into_the_profile():
+    plant = PlantConfig.from_dict({"kind": "bicycle", "turning_radius": 0.73, "wheelbase": 0.4,
+                                   "max_speed": 1.0})
+    assert plant == PlantConfig(DEFAULT_PROFILE.replace(model="bicycle", turning_radius=0.73,
+                                                        wheelbase=0.4, max_speed=1.0))
+    assert plant.make_model().max_steering == pytest.approx(math.atan(0.4 / 0.73))
+    assert PlantConfig.from_dict(plant.to_dict()) == plant
+    tracking = TrackingConfig.from_dict({"turning_radius": 2.0, "max_speed": None})
+    assert tracking.profile == DEFAULT_PROFILE.replace(turning_radius=2.0, max_speed=None)
+    assert tracking.plant("dubins", turning_radius=3.0).profile.turning_radius == 3.0
+    navigation = NavigationConfig.from_dict({"wheelbase": 0.4, "protocol": "v2"})
+    assert navigation.profile.wheelbase == 0.4 and navigation.plant().kind == "bicycle"
+    assert experiment_profile({"turning_radius": 2.0, "wheelbase": 0.5, "max_speed": 1.5}) \
+        == experiment_profile(tracking.replace(profile=DEFAULT_PROFILE.replace(
+            turning_radius=2.0)).to_dict())
+    with pytest.raises(ValueError, match="protocol v2 scales the time limit by max_speed"):
+        NavigationConfig.from_dict({"max_speed": None, "protocol": "v2"})

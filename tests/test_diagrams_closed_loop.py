@@ -17,9 +17,12 @@ from ikap_drake.diagrams import (ClosedLoopConfig, EpisodeResult, PlantConfig,
                                  build_closed_loop, plan_deviation, plot_episode, run_episode,
                                  replay_camera, save_meshcat_replay)
 from ikap_drake.planning import Planner, PlannerNetwork, preset
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import (DepthCameraConfig, MonitorConfig, MpcTrackerConfig, Outcome,
                                 ReferencePath, ScriptedPlanner)
 from ikap_drake.worlds import Box, Cylinder, World
+
+UNLIMITED_DUBINS = PlantConfig(DEFAULT_PROFILE.replace(model="dubins"), turning_limit=False)
 
 ROOT = Path(__file__).resolve().parents[1]
 EMPTY = World("empty", 0, (-10.0, -10.0, 10.0, 10.0))
@@ -31,7 +34,8 @@ SMALL_CAMERA = DepthCameraConfig(width=64, height=36)
 @pytest.mark.parametrize("plant", ["dubins", "bicycle"])
 @pytest.mark.parametrize("controller", ["pid", "mpc"])
 def test_obstacle_free_loop_reaches_the_goal(controller, plant):
-    config = ClosedLoopConfig(controller=controller, plant=PlantConfig(plant, 1.46),
+    config = ClosedLoopConfig(controller=controller,
+                              plant=PlantConfig.from_profile(DEFAULT_PROFILE, plant),
                               camera=SMALL_CAMERA)
     loop = build_closed_loop(world=EMPTY, config=config)
     result = run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[6.0, 3.0], max_time=20.0)
@@ -81,7 +85,7 @@ def test_a_reused_loop_repeats_an_episode_bit_for_bit(controller):
 
 @pytest.mark.parametrize("collision_check", ["esdf", "scene_graph"])
 def test_driving_into_a_wall_ends_as_a_collision(collision_check):
-    config = ClosedLoopConfig(controller="pid", plant=PlantConfig("dubins", None),
+    config = ClosedLoopConfig(controller="pid", plant=UNLIMITED_DUBINS,
                               collision_check=collision_check, camera=SMALL_CAMERA)
     loop = build_closed_loop(world=WALL, config=config)
     result = run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[8.0, 0.0], max_time=20.0)
@@ -109,7 +113,7 @@ def test_swapping_the_controller_changes_only_that_block():
     assert connections_by_name(loops["pid"].diagram) == connections_by_name(loops["mpc"].diagram)
     # The plant swaps the same way.
     bicycle = build_closed_loop(world=EMPTY, config=ClosedLoopConfig(
-        controller="pid", plant=PlantConfig("dubins", 1.46)))
+        controller="pid", plant=PlantConfig(DEFAULT_PROFILE)))
     assert connections_by_name(bicycle.diagram) == connections_by_name(loops["pid"].diagram)
 
 
@@ -200,16 +204,17 @@ def test_plan_deviation_hand_cases():
 
 
 def test_config_round_trip_and_bad_arguments():
-    config = ClosedLoopConfig(controller="pid", plant=PlantConfig("dubins", 2.0, max_speed=1.5),
+    config = ClosedLoopConfig(controller="pid", plant=PlantConfig.from_profile(
+        DEFAULT_PROFILE, "dubins", turning_radius=2.0),
                               mpc=MpcTrackerConfig(horizon=12), planner_period=None)
     again = ClosedLoopConfig.from_dict(json.loads(json.dumps(config.to_dict())))
     assert again == config
     with pytest.raises(ValueError, match="controller"):
         ClosedLoopConfig(controller="lqr")
-    with pytest.raises(ValueError, match="kind"):
-        PlantConfig("tank")
-    with pytest.raises(ValueError, match="turning_radius"):
-        PlantConfig("bicycle", None)
+    with pytest.raises(ValueError, match="model must be one of dubins, bicycle"):
+        PlantConfig.from_dict({"kind": "tank"})
+    with pytest.raises(ValueError, match="the bicycle needs its turning radius"):
+        PlantConfig.from_dict({"kind": "bicycle", "turning_radius": None})
     with pytest.raises(ValueError, match=r"unknown field\(s\) controler"):
         ClosedLoopConfig.from_dict({"controler": "pid"})
     with pytest.raises(ValueError, match="mpc"):
@@ -227,7 +232,7 @@ def test_config_round_trip_and_bad_arguments():
 
 @pytest.fixture(scope="module")
 def wall_episode():
-    config = ClosedLoopConfig(controller="pid", plant=PlantConfig("dubins", None),
+    config = ClosedLoopConfig(controller="pid", plant=UNLIMITED_DUBINS,
                               camera=SMALL_CAMERA)
     loop = build_closed_loop(world=WALL, config=config)
     return run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[8.0, 0.0], max_time=20.0)

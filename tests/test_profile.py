@@ -117,7 +117,8 @@ def test_loop_drives_the_planners_profile_unless_told_otherwise():
     assert model.min_turning_radius == pytest.approx(2.5)
     assert loop.profile == profile and loop.planner.reference_dt == profile.dt
     assert loop.controller.mpc.model == model
-    given = ClosedLoopConfig(plant=PlantConfig("dubins", 1.0, max_speed=None))
+    given = ClosedLoopConfig(plant=PlantConfig.from_profile(
+        DEFAULT_PROFILE, "dubins", turning_radius=1.0, max_speed=None))
     assert build_closed_loop(world=world, planner=planner, config=given).plant.model == \
         DubinsCar(1.0)
     config = ClosedLoopConfig.from_dict(ClosedLoopConfig().to_dict())

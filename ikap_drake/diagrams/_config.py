@@ -8,8 +8,8 @@ from dataclasses import dataclass, field, replace
 
 from ikap_drake._validation import check_choice, check_positive, fail
 from ikap_drake.configs import Config
-from ikap_drake.kinematics import DubinsCar, KinematicBicycle, VehicleModel
-from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.kinematics import DubinsCar, VehicleModel
+from ikap_drake.profile import DEFAULT_PROFILE, MODELS, RobotProfile
 from ikap_drake.systems import (TRACKER, DepthCameraConfig, MonitorConfig, MpcTracker,
                                 MpcTrackerConfig, PidTracker, PidTrackerConfig, RecoveryConfig,
                                 VehiclePlant)
@@ -17,7 +17,8 @@ from ikap_drake.systems import (TRACKER, DepthCameraConfig, MonitorConfig, MpcTr
 __all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig", "build_tracker",
            "controller_factory", "controller_label", "is_controller_name"]
 
-PLANTS = ("dubins", "bicycle")
+PLANTS = MODELS
+"""The plants' vehicle models."""
 CONTROLLERS = ("pid", "mpc")
 """The built-in controllers; any other is named by its factory's import path."""
 _IMPORT_PATH = re.compile(r"[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*")
@@ -26,61 +27,93 @@ COLLISION_CHECKS = ("esdf", "scene_graph", "both", "none")
 
 @dataclass(frozen=True)
 class PlantConfig(Config):
-    """Which vehicle the loop drives.
+    """Which vehicle the loop drives: the vehicle model of a robot profile.
 
     Args:
-        kind: ``"dubins"`` (input: speed, turn rate) or ``"bicycle"``
-            (input: speed, steering angle).
-        turning_radius: R_min in meters; for the bicycle it sets
-            ``max_steering = atan(wheelbase / R_min)``; None (Dubins only):
-            no limit.
-        wheelbase: the bicycle's L, meters.
-        max_speed: optional speed limit, m/s.
+        profile: the robot; its ``model`` (``"dubins"``: input speed and
+            turn rate; ``"bicycle"``: speed and steering angle, with
+            ``max_steering = atan(wheelbase / R_min)``), ``turning_radius``,
+            ``wheelbase`` and ``max_speed`` make the plant (its radius,
+            horizon and ``dt`` are the monitor's and the planner's concern).
+        turning_limit: False (the Dubins car only): no turning limit, a
+            plant that turns as fast as it is told.
 
-    The defaults are :data:`~ikap_drake.profile.DEFAULT_PROFILE`'s numbers on
-    the bicycle; :meth:`from_profile` takes a planner's.
+    The default is :data:`~ikap_drake.profile.DEFAULT_PROFILE` on the
+    bicycle; :meth:`from_profile` takes a planner's. Older files' ``kind``,
+    ``turning_radius`` (null: no limit), ``wheelbase`` and ``max_speed``
+    read into ``profile`` (:meth:`upgrade`).
     """
 
-    kind: str = "bicycle"
-    turning_radius: float | None = DEFAULT_PROFILE.turning_radius
-    wheelbase: float = DEFAULT_PROFILE.wheelbase
-    max_speed: float | None = DEFAULT_PROFILE.max_speed
+    profile: RobotProfile = DEFAULT_PROFILE.replace(model="bicycle")
+    turning_limit: bool = True
 
     @classmethod
     def from_profile(cls, profile: RobotProfile, kind: str | None = None,
                      **changes) -> "PlantConfig":
-        """The plant of ``profile`` (its model, or ``kind``), with ``changes``."""
-        values = dict(kind=profile.model if kind is None else kind,
-                      turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
-                      max_speed=profile.max_speed)
-        return cls(**{**values, **changes})
+        """The plant of ``profile`` (on its model, or on ``kind``), with
+        ``changes`` to the profile's fields."""
+        return cls(profile.replace(model=profile.model if kind is None else kind, **changes))
+
+    @classmethod
+    def upgrade(cls, data: dict, where: str) -> dict:
+        """Reads older files' ``kind``, ``turning_radius``, ``wheelbase`` and
+        ``max_speed`` into ``profile`` (the default profile's other fields)."""
+        moved = {name: data[name] for name in _PLANT_FIELDS if name in data}
+        if not moved:
+            return data
+        rest = {name: value for name, value in data.items() if name not in _PLANT_FIELDS}
+        if "kind" in moved:
+            moved["model"] = moved.pop("kind")
+        if "turning_radius" in moved and moved["turning_radius"] is None:
+            del moved["turning_radius"]
+            rest["turning_limit"] = False
+        profile = data.get("profile", cls.profile)
+        profile = profile.to_dict() if isinstance(profile, RobotProfile) else profile
+        if not isinstance(profile, dict):
+            return data  # __post_init__ names the bad profile
+        return {**rest, "profile": {**profile, **moved}}
 
     def differences(self, profile: RobotProfile) -> dict:
         """{field: (plant's value, profile's)} where this plant is not the
         robot ``profile`` describes (model, R_min, wheelbase for the
         bicycle, speed limit)."""
-        mine = {"model": self.kind, "turning_radius": self.turning_radius,
-                "max_speed": self.max_speed}
-        theirs = {"model": profile.model, "turning_radius": profile.turning_radius,
-                  "max_speed": profile.max_speed}
-        if self.kind == "bicycle" and profile.model == "bicycle":
-            mine["wheelbase"], theirs["wheelbase"] = self.wheelbase, profile.wheelbase
-        return {k: (mine[k], theirs[k]) for k in mine if mine[k] != theirs[k]}
+        mine, theirs = self.profile, profile
+        fields = ["model", "turning_radius", "max_speed"]
+        if mine.model == "bicycle" and theirs.model == "bicycle":
+            fields.append("wheelbase")
+        values = {name: (getattr(mine, name), getattr(theirs, name)) for name in fields}
+        if not self.turning_limit:
+            values["turning_radius"] = (None, theirs.turning_radius)
+        return {name: pair for name, pair in values.items() if pair[0] != pair[1]}
 
     def __post_init__(self):
-        check_choice("PlantConfig", "kind", self.kind, PLANTS)
-        if self.kind == "bicycle" and self.turning_radius is None:
-            raise ValueError("PlantConfig: the bicycle needs a turning_radius (meters)")
+        owner = "PlantConfig"
+        if not isinstance(self.profile, RobotProfile):
+            fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got "
+                        f"{self.profile!r}")
+        if not isinstance(self.turning_limit, bool):
+            fail(owner, f"turning_limit must be true or false, got {self.turning_limit!r}")
+        if not self.turning_limit and self.profile.model != "dubins":
+            fail(owner, f"turning_limit=false is for the Dubins car; the "
+                        f"{self.profile.model} needs its turning radius")
         self.make_model()  # the models validate the numbers
 
+    @property
+    def kind(self) -> str:
+        """The vehicle model, ``"dubins"`` or ``"bicycle"``."""
+        return self.profile.model
+
     def make_model(self) -> VehicleModel:
-        if self.kind == "dubins":
-            return DubinsCar(self.turning_radius, self.max_speed)
-        return KinematicBicycle.from_turning_radius(self.turning_radius, self.wheelbase,
-                                                    self.max_speed)
+        if not self.turning_limit:
+            return DubinsCar(None, self.profile.max_speed)
+        return self.profile.make_model()
 
     def make_plant(self) -> VehiclePlant:
         return VehiclePlant(self.make_model())
+
+
+_PLANT_FIELDS = ("kind", "turning_radius", "wheelbase", "max_speed")
+"""Older PlantConfig fields, now the profile's (``kind`` is its ``model``)."""
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,33 @@ def _check_envs(owner: str, envs) -> tuple[str, ...]:
     return envs
 
 
+def _check_profile(owner: str, profile) -> None:
+    if not isinstance(profile, RobotProfile):
+        fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got {profile!r}")
+
+
+def _upgrade_robot(data: dict) -> dict:
+    """Older experiment files' ``turning_radius``, ``wheelbase`` and
+    ``max_speed``, read into ``profile`` (over its given or default fields)."""
+    moved = {name: data[name] for name in ("turning_radius", "wheelbase", "max_speed")
+             if name in data}
+    if not moved:
+        return data
+    profile = data.get("profile", DEFAULT_PROFILE)
+    profile = profile.to_dict() if isinstance(profile, RobotProfile) else profile
+    if not isinstance(profile, dict):
+        return data  # __post_init__ names the bad profile
+    rest = {name: value for name, value in data.items() if name not in moved}
+    return {**rest, "profile": {**profile, **moved}}
+
+
+def experiment_profile(config: dict) -> RobotProfile:
+    """The robot of an experiment's config as a results file stores it
+    (``profile``, or an older file's ``turning_radius``, ``wheelbase`` and
+    ``max_speed``)."""
+    return RobotProfile.from_dict(_upgrade_robot(config).get("profile", DEFAULT_PROFILE.to_dict()))
+
+
 def _check_controllers(owner: str, controllers) -> tuple[str, ...]:
     controllers = tuple(controllers)
     if not controllers or not all(map(is_controller_name, controllers)) \
@@ -128,33 +155,37 @@ class TrackingConfig(Config):
 
     Args:
         pairs: the pairs.
-        turning_radius: the bicycle's R_min, meters.
-        wheelbase: the bicycle's wheelbase, meters.
-        max_speed: the plant's speed limit (and so the PID's), m/s.
+        profile: the robot whose R_min, wheelbase and speed limit (and so
+            the PID's) the plants take, on the bicycle unless told.
         controllers: trackers compared.
         pid, mpc: their settings.
 
-    The plant numbers default to :data:`~ikap_drake.profile.DEFAULT_PROFILE`
+    The profile defaults to :data:`~ikap_drake.profile.DEFAULT_PROFILE`
     (the shipped planners'); :func:`default_configs` takes a planner's.
+    Older files' ``turning_radius``, ``wheelbase`` and ``max_speed`` read
+    into it.
     """
 
     pairs: TrackingPairsConfig = field(default_factory=TrackingPairsConfig)
-    turning_radius: float = DEFAULT_PROFILE.turning_radius
-    wheelbase: float = DEFAULT_PROFILE.wheelbase
-    max_speed: float | None = DEFAULT_PROFILE.max_speed
+    profile: RobotProfile = DEFAULT_PROFILE
     controllers: tuple[str, ...] = CONTROLLERS
     pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
 
     def __post_init__(self):
         owner = type(self).__name__
-        check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase)
-        check_positive(owner, optional=True, max_speed=self.max_speed)
+        _check_profile(owner, self.profile)
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
 
+    @classmethod
+    def upgrade(cls, data: dict, where: str) -> dict:
+        return _upgrade_robot(data)
+
     def plant(self, kind: str = "bicycle", turning_radius: float | None = None) -> PlantConfig:
-        radius = self.turning_radius if turning_radius is None else turning_radius
-        return PlantConfig(kind, radius, self.wheelbase, self.max_speed)
+        """The profile's plant on ``kind``, with R_min ``turning_radius``
+        (None: the profile's), meters."""
+        changes = {} if turning_radius is None else {"turning_radius": turning_radius}
+        return PlantConfig.from_profile(self.profile, kind, **changes)
 
     def loop(self, controller: str, plant: str = "bicycle",
              turning_radius: float | None = None) -> ClosedLoopConfig:
@@ -200,28 +231,31 @@ class _ClosedLoopExperiment(Config):
     rate, the trackers and the planners' recovery.
 
     Args:
-        turning_radius, wheelbase: the bicycle, meters.
-        max_speed: the plant's speed limit, m/s.
+        profile: the robot whose R_min, wheelbase and speed limit the
+            plants take (older files' ``turning_radius``, ``wheelbase`` and
+            ``max_speed`` read into it).
         planner_period: replanning period, seconds (10 Hz).
         pid, mpc: the trackers' settings.
         recovery: the planners' collision-aware recovery (None: off).
     """
 
-    turning_radius: float = DEFAULT_PROFILE.turning_radius
-    wheelbase: float = DEFAULT_PROFILE.wheelbase
-    max_speed: float | None = DEFAULT_PROFILE.max_speed
+    profile: RobotProfile = DEFAULT_PROFILE
     planner_period: float = 0.1
     pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
     recovery: RecoveryConfig | None = field(default_factory=RecoveryConfig)
 
+    @classmethod
+    def upgrade(cls, data: dict, where: str) -> dict:
+        return _upgrade_robot(data)
+
     def _check_loop(self, owner: str) -> None:
-        check_positive(owner, turning_radius=self.turning_radius, wheelbase=self.wheelbase,
-                       planner_period=self.planner_period)
-        check_positive(owner, optional=True, max_speed=self.max_speed)
+        _check_profile(owner, self.profile)
+        check_positive(owner, planner_period=self.planner_period)
 
     def plant(self, kind: str = "bicycle") -> PlantConfig:
-        return PlantConfig(kind, self.turning_radius, self.wheelbase, self.max_speed)
+        """The profile's plant on ``kind``."""
+        return PlantConfig.from_profile(self.profile, kind)
 
     def loop(self, controller: str, plant: str = "bicycle") -> ClosedLoopConfig:
         return ClosedLoopConfig(controller=controller, plant=self.plant(plant), pid=self.pid,
@@ -248,8 +282,8 @@ class NavigationConfig(_ClosedLoopExperiment):
         max_time: time limit per episode, simulated seconds.
         controllers: trackers (the paper's Table II: MPC).
         world_size: side of each world, meters.
-        turning_radius, wheelbase, max_speed, planner_period, pid, mpc,
-            recovery: the bicycle (meters, m/s), the replanning period
+        profile, planner_period, pid, mpc,
+            recovery: the robot of the plants, the replanning period
             (seconds, 10 Hz), the trackers and the planners' collision-aware
             recovery (None: off), as in :class:`QualitativeConfig`.
         protocol: how pairs are drawn: ``"v1"`` (above) or ``"v2"``
@@ -258,6 +292,7 @@ class NavigationConfig(_ClosedLoopExperiment):
             length / straight line) at most ``max_detour``, a free start
             (ESDF >= robot radius + 0.2 m) and a time limit per pair of
             ``time_base + time_factor * path_length / max_speed`` seconds
+            (the profile's speed limit)
             (at most ``max_time``).
         bin_width, max_detour, time_base, time_factor: v2 only.
     """
@@ -284,7 +319,7 @@ class NavigationConfig(_ClosedLoopExperiment):
             if self.max_detour < 1:
                 fail(owner, f"max_detour must be >= 1 (a path is never shorter than the "
                             f"straight line), got {self.max_detour!r}")
-        if self.protocol == "v2" and self.max_speed is None:
+        if self.protocol == "v2" and self.profile.max_speed is None:
             fail(owner, "protocol v2 scales the time limit by max_speed, which is None")
         pairs = tuple((str(env), count) for env, count in dict(self.pairs_per_env).items())
         _check_envs(owner, [env for env, _ in pairs])
@@ -318,7 +353,7 @@ class NavigationConfig(_ClosedLoopExperiment):
         if self.protocol == "v1":
             return self.max_time
         return min(self.max_time, self.time_base + self.time_factor * path_length
-                   / self.max_speed)
+                   / self.profile.max_speed)
 
     def to_dict(self) -> dict:
         """Plain data, with ``pairs_per_env`` as a mapping {env: pairs}."""
@@ -359,8 +394,9 @@ class TransferConfig(Config):
         if self.navigation_pairs_per_env > fewest:
             fail(owner, f"navigation_pairs_per_env ({self.navigation_pairs_per_env}) exceeds "
                         f"the fewest navigation pairs of an env ({fewest})")
-        if (self.tracking.turning_radius, self.tracking.max_speed) != \
-                (self.navigation.turning_radius, self.navigation.max_speed):
+        robots = [(c.profile.turning_radius, c.profile.max_speed)
+                  for c in (self.tracking, self.navigation)]
+        if robots[0] != robots[1]:
             fail(owner, "the tracking and navigation turning radii and speed limits must "
                         "be equal")
         plants = tuple(self.plants)
@@ -392,7 +428,7 @@ class QualitativeConfig(_ClosedLoopExperiment):
         max_time: time limit of each leg, simulated seconds.
         controllers: both by default.
 
-    ``turning_radius``, ``wheelbase``, ``max_speed``, ``planner_period``,
+    ``profile``, ``planner_period``,
     ``pid``, ``mpc`` and ``recovery`` are those of :class:`NavigationConfig`.
     """
 
@@ -437,8 +473,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         navigation_pid: also run navigation with the PID.
         recovery: the planners' collision-aware recovery in the closed-loop
             experiments (navigation, transfer, qualitative).
-        profile: the robot whose R_min, wheelbase and speed limit the
-            bicycle of every experiment takes (the planners').
+        profile: the robot of every experiment's plants (the planners').
         v2_pairs: navigation-v2 pairs per env (default 25; quick 1).
         max_detour: navigation-v2's detour cap (default 1.25; None: no cap).
         controllers: the controllers of every experiment (built-in names or
@@ -446,9 +481,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
             tracking, radius, transfer and qualitative, the MPC (and the PID
             with ``navigation_pid``) for navigation.
     """
-    robot = dict(turning_radius=profile.turning_radius, wheelbase=profile.wheelbase,
-                 max_speed=profile.max_speed)
-    closed_loop = dict(robot, recovery=RecoveryConfig() if recovery else None)
+    closed_loop = dict(profile=profile, recovery=RecoveryConfig() if recovery else None)
     envs = _check_envs("default_configs", envs)
     if tracking_pairs is None:
         tracking_pairs = (1 if quick else 50) * len(envs)
@@ -464,7 +497,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         controllers = _check_controllers("default_configs", controllers)
     navigating = controllers or (CONTROLLERS if navigation_pid else ("mpc",))
     chosen = {} if controllers is None else {"controllers": controllers}
-    tracking = TrackingConfig(pairs=pairs, **robot, **chosen)
+    tracking = TrackingConfig(pairs=pairs, profile=profile, **chosen)
     if turning_radii is None:
         turning_radii = {profile.turning_radius, 3.0} if quick else \
             {0.5, 0.75, 1.0, profile.turning_radius, 2.0, 3.0}

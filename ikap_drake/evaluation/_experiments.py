@@ -184,7 +184,7 @@ def _examples(pairs: list[TrackingPair], records: TrackRecords, planners,
 def run_tracking(runner: Runner, planners: list[PlannerSpec], config: TrackingConfig, *,
                  seed: int, split: str = "eval", baseline: str | None = None) -> dict:
     """Table I: each planner's single plan per pair, tracked open loop by
-    each controller on the bicycle with R_min = ``config.turning_radius``."""
+    each controller on the bicycle of ``config.profile``."""
     pairs = tracking_pairs(config.pairs, seed, split)
     loops = {controller: config.loop(controller) for controller in config.controllers}
     records = _run_grouped(runner, _tracking_episodes(pairs, planners, loops), "tracking")
@@ -219,7 +219,8 @@ def run_radius(runner: Runner, planners: list[PlannerSpec], config: RadiusConfig
             f"{controller}@{radius:g}"][planner][env] for radius in config.turning_radii]
             for env in [*summary["envs"], "overall"]}
             for planner in names if planner != baseline} for controller in tracking.controllers}
-    max_steering = [math.degrees(math.atan(tracking.wheelbase / r)) for r in config.turning_radii]
+    max_steering = [math.degrees(math.atan(tracking.profile.wheelbase / r))
+                    for r in config.turning_radii]
     return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": summary["envs"], "turning_radii": list(config.turning_radii),

@@ -10,6 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from ikap_drake.diagrams import controller_label, draw_world
+from ikap_drake.evaluation._config import experiment_profile
 from ikap_drake.evaluation._experiments import OUTCOMES
 from ikap_drake.worlds import World, make_world
 
@@ -89,7 +90,7 @@ def tracking_figure(result: dict) -> bytes:
                       {name: _colour(names, name) for name in names},
                       "mean tracking error (m)", errors)
         axes.set_title(f"{controller_label(controller)}, bicycle R_min = "
-                       f"{result['config']['turning_radius']:g} m")
+                       f"{experiment_profile(result['config']).turning_radius:g} m")
         axes.legend(fontsize=8)
     return _png(figure)
 

@@ -8,6 +8,7 @@ import math
 from pathlib import Path
 
 from ikap_drake.diagrams import controller_label
+from ikap_drake.evaluation._config import experiment_profile
 from ikap_drake.evaluation._experiments import OUTCOMES
 from ikap_drake.profile import RobotProfile
 
@@ -133,7 +134,7 @@ def tracking_markdown(result: dict) -> str:
     pairs = config["pairs"]
     controllers = config["controllers"]
     text = (f"### Table I: mean tracking error (m), bicycle R_min = "
-            f"{config['turning_radius']:g} m\n\n"
+            f"{experiment_profile(config).turning_radius:g} m\n\n"
             f"{pairs['pairs_per_env'] * len(pairs['envs'])} depth/goal pairs "
             f"({pairs['pairs_per_env']} per env over {pairs['worlds_per_env']} worlds each, "
             f"split `{result['split']}`, seed {result['seed']}); each planner plans once per "
@@ -172,7 +173,7 @@ def radius_markdown(result: dict) -> str:
                              *[_f(v) for v in result["curves"][controller][name][env]]])
     per_env = len(result["pairs"]) // len(result["envs"])
     text = ("### Tracking error (m) against the minimum turning radius\n\n"
-            f"Bicycle with wheelbase {result['config']['tracking']['wheelbase']:g} m; the max "
+            f"Bicycle with wheelbase {experiment_profile(result['config']['tracking']).wheelbase:g} m; the max "
             f"steering angle atan(L / R_min) is given "
             f"in each column; the first {per_env} Table I pairs of each env, tracked open "
             f"loop as in Table I.\n\n" + _table(header, rows, "lll" + "r" * len(radii)))
@@ -214,10 +215,10 @@ def navigation_markdown(result: dict) -> str:
     text = (f"### Table II ({protocol}): navigation success\n\n"
             f"Closed loop in Drake: depth rendered at {1 / config['planner_period']:g} Hz, "
             f"the planner replanning at that rate, the controller at 50 Hz, bicycle R_min = "
-            f"{config['turning_radius']:g} m; {_pairs_protocol(config)} "
+            f"{experiment_profile(config).turning_radius:g} m; {_pairs_protocol(config)} "
             f"(split `{result['split']}`, seed {result['seed']}, "
             f"{config['worlds_per_env']} worlds per env); speed limit "
-            f"{_speed(config.get('max_speed'))}, recovery "
+            f"{_speed(experiment_profile(config).max_speed)}, recovery "
             f"{'on' if config.get('recovery') else 'off'}. Controls: `straight` drives the "
             f"segment to the goal, `blind-*` is that planner fed an empty world's depth, "
             f"`oracle` follows the cheapest grid path on the map, all at the speed limit "
@@ -276,7 +277,7 @@ def navigation_markdown(result: dict) -> str:
 
 def transfer_markdown(result: dict) -> str:
     config = result["config"]
-    radius = config["tracking"]["turning_radius"]
+    radius = experiment_profile(config["tracking"]).turning_radius
     text = (f"### Zero-shot transfer: Dubins plant vs kinematic bicycle (R_min = {radius:g} m "
             f"for both)\n\nPlanners trained with a Dubins car of R_min "
             + ", ".join(f"{name}: {r if r is not None else 'unknown'} m"
