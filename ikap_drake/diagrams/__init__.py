@@ -8,13 +8,21 @@
   + controller + plant + monitor + loggers (+ Meshcat); the planner and the
   controller may be a user's blocks with the ports of
   :data:`~ikap_drake.systems.PLANNER` and :data:`~ikap_drake.systems.TRACKER`.
+- :func:`add_closed_loop` -> :class:`ClosedLoopParts` and
+  :func:`add_camera_and_planner` -> :class:`PlannerParts`: the same loop, or
+  its world + camera + planner, added to a user's own ``DiagramBuilder``
+  (system names: :data:`CLOSED_LOOP_NAMES`, :data:`CAMERA_AND_PLANNER_NAMES`,
+  :data:`MESHCAT_NAMES`).
 - :func:`run_episode` -> :class:`EpisodeResult` (outcome, time, path, plans,
   inputs, timings); :func:`plan_deviation` for tracking errors.
 - :func:`plot_episode` (top-down PNG, drawn with :func:`draw_world`) and
   :func:`save_meshcat_replay` (self-contained HTML).
 """
 
-from ikap_drake.diagrams._closed_loop import ClosedLoop, build_closed_loop
+from ikap_drake.diagrams._closed_loop import (CAMERA_AND_PLANNER_NAMES, CLOSED_LOOP_NAMES,
+                                              MESHCAT_NAMES, ClosedLoop, ClosedLoopParts,
+                                              PlannerParts, add_camera_and_planner,
+                                              add_closed_loop, build_closed_loop)
 from ikap_drake.diagrams._config import (CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig,
                                         controller_factory, controller_label,
                                         is_controller_name)
@@ -23,12 +31,19 @@ from ikap_drake.diagrams._output import (draw_world, plot_episode, replay_camera
                                          save_meshcat_replay, write_bytes_atomic)
 
 __all__ = [
+    "CAMERA_AND_PLANNER_NAMES",
+    "CLOSED_LOOP_NAMES",
     "CONTROLLERS",
     "ClosedLoop",
     "ClosedLoopConfig",
+    "ClosedLoopParts",
     "EpisodeResult",
+    "MESHCAT_NAMES",
     "PLANTS",
+    "PlannerParts",
     "PlantConfig",
+    "add_camera_and_planner",
+    "add_closed_loop",
     "build_closed_loop",
     "controller_factory",
     "controller_label",

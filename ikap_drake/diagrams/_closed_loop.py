@@ -16,15 +16,22 @@ loggers of the state and the actuation, and optionally Meshcat. Every block
 that closes the loop outputs state (plant: continuous; controller: discrete;
 planner: abstract), so there is no algebraic loop; the camera renders only
 when the planner samples it.
+
+:func:`add_closed_loop` adds all of it to a user's ``DiagramBuilder`` and
+:func:`add_camera_and_planner` only the world, the camera and the planner
+(for a user's own plant and controller); both export nothing.
+:func:`build_closed_loop` is :func:`add_closed_loop` in a Diagram of its own
+with the goal input and the loop's outputs exported.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
-from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams
+from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, SceneGraph
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import Diagram, DiagramBuilder, LeafSystem, System
+from pydrake.systems.framework import (Diagram, DiagramBuilder, InputPort, LeafSystem,
+                                       OutputPort, System)
 from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 
 from ikap_drake.diagrams._config import ClosedLoopConfig, build_tracker
@@ -35,7 +42,21 @@ from ikap_drake.systems import (PLANNER, TRACKER, DepthCameraRig, EpisodeMonitor
                                 VehiclePlant, add_world_and_depth_camera, update_period)
 from ikap_drake.worlds import Esdf, World, compute_esdf
 
-__all__ = ["ClosedLoop", "build_closed_loop"]
+__all__ = ["CAMERA_AND_PLANNER_NAMES", "CLOSED_LOOP_NAMES", "ClosedLoop", "ClosedLoopParts",
+           "MESHCAT_NAMES", "PlannerParts", "add_camera_and_planner", "add_closed_loop",
+           "build_closed_loop"]
+
+CAMERA_AND_PLANNER_NAMES = ("scene_graph", "vehicle_pose_source", "vehicle_depth_camera",
+                            "planner")
+"""The systems :func:`add_camera_and_planner` adds (``scene_graph`` only
+where it adds the SceneGraph)."""
+CLOSED_LOOP_NAMES = ("scene_graph", "vehicle_pose_source", "vehicle_depth_camera", "plant",
+                     "controller", "planner", "monitor", "reference_logger", "state_logger",
+                     "actuation_logger")
+"""The systems :func:`add_closed_loop` adds, in the order it adds them."""
+MESHCAT_NAMES = ("meshcat_visualizer(visualizer)", "reference_path_visualizer")
+"""The systems :func:`add_closed_loop` adds besides, given a Meshcat."""
+
 
 @dataclass(frozen=True)
 class ClosedLoop:
@@ -78,7 +99,95 @@ class ClosedLoop:
         return self.diagram.GetInputPort("goal")
 
 
-def _planner_block(planner, config: ClosedLoopConfig) -> LeafSystem:
+@dataclass(frozen=True)
+class PlannerParts:
+    """What :func:`add_camera_and_planner` added to a builder.
+
+    Args:
+        profile: the planner's robot profile (the default one for a
+            scripted planner).
+        world: the world registered in the rig's SceneGraph.
+        rig: the camera rig (SceneGraph, pose source, sensor).
+        planner: the planner block (named ``planner``).
+    """
+
+    profile: RobotProfile
+    world: World
+    rig: DepthCameraRig
+    planner: System
+
+    def get_X_WB_input_port(self) -> InputPort:
+        """The camera's vehicle pose X_WB (3: x, y, yaw in m, rad), to connect."""
+        return self.rig.get_X_WB_input_port()
+
+    def get_state_input_port(self) -> InputPort:
+        """The planner's vehicle pose X_WB (3), to connect."""
+        return self.planner.GetInputPort("state")
+
+    def get_goal_input_port(self) -> InputPort:
+        """The planner's goal p_WG (2, meters), to connect or export."""
+        return self.planner.GetInputPort("goal")
+
+    def get_reference_path_output_port(self) -> OutputPort:
+        """The plan (abstract :class:`~ikap_drake.paths.ReferencePath`, world frame)."""
+        return self.planner.GetOutputPort("reference_path")
+
+    def get_collision_probability_output_port(self) -> OutputPort:
+        """The plan's predicted collision probability (1)."""
+        return self.planner.GetOutputPort("collision_probability")
+
+
+@dataclass(frozen=True)
+class ClosedLoopParts:
+    """What :func:`add_closed_loop` added to a builder: the fields of
+    :class:`ClosedLoop` but the Diagram and the Simulator, and the ports a
+    user connects or exports.
+
+    A Simulator of the Diagram ends episodes as :func:`build_closed_loop`'s
+    does with ``simulator.set_monitor(parts.monitor.simulator_monitor)``;
+    ``parts.plant.set_pose(context, X_WB)`` sets the start pose.
+    """
+
+    config: ClosedLoopConfig
+    profile: RobotProfile
+    world: World
+    esdf: Esdf
+    rig: DepthCameraRig
+    plant: VehiclePlant
+    controller: System
+    planner: System
+    monitor: EpisodeMonitor
+    reference_logger: ReferencePathLogger
+    state_logger: VectorLogSink
+    actuation_logger: VectorLogSink
+    meshcat: Meshcat | None = None
+    visualizer: MeshcatVisualizer | None = None
+
+    def get_goal_input_ports(self) -> tuple[InputPort, InputPort]:
+        """The goal p_WG (2, meters) inputs of the planner and the monitor,
+        to connect to one source (or :meth:`export_goal`)."""
+        return self.planner.GetInputPort("goal"), self.monitor.get_goal_input_port()
+
+    def export_goal(self, builder: DiagramBuilder, name: str = "goal"):
+        """Exports the planner's goal input as the Diagram input ``name``
+        and feeds the monitor's from it; returns the input's index."""
+        planner_goal, monitor_goal = self.get_goal_input_ports()
+        index = builder.ExportInput(planner_goal, name)
+        builder.ConnectInput(name, monitor_goal)
+        return index
+
+    def output_ports(self) -> dict[str, OutputPort]:
+        """{name: port} of what :func:`build_closed_loop` exports: ``state``
+        (3: X_WB), ``actuation`` (2), ``reference_path`` (abstract),
+        ``collision_probability`` (1) and ``outcome`` (2)."""
+        return {"state": self.plant.get_state_output_port(),
+                "actuation": self.controller.GetOutputPort("actuation"),
+                "reference_path": self.planner.GetOutputPort("reference_path"),
+                "collision_probability": self.planner.GetOutputPort("collision_probability"),
+                "outcome": self.monitor.get_outcome_output_port()}
+
+
+def _planner_block(planner, config: ClosedLoopConfig, owner: str) -> LeafSystem:
     if planner is None:
         return ScriptedPlanner(period=config.planner_period,
                                reference_dt=config.reference_dt or DEFAULT_PROFILE.dt)
@@ -87,7 +196,7 @@ def _planner_block(planner, config: ClosedLoopConfig) -> LeafSystem:
                              reference_dt=config.reference_dt, recovery=config.recovery)
     if isinstance(planner, System):
         return PLANNER.check(planner)
-    raise ValueError("build_closed_loop: planner must be a Planner, a planner block with the "
+    raise ValueError(f"{owner}: planner must be a Planner, a planner block with the "
                      f"ports of PLANNER ({PLANNER.describe()}) or None, got "
                      f"{type(planner).__name__}")
 
@@ -98,17 +207,89 @@ def _controller_block(controller, config: ClosedLoopConfig, plant: VehiclePlant)
     if isinstance(controller, System):
         return TRACKER.check(controller)
     if not callable(controller):
-        raise ValueError(f"build_closed_loop: controller must be a tracker block, a factory "
+        raise ValueError(f"add_closed_loop: controller must be a tracker block, a factory "
                          f"model -> block or None, got {type(controller).__name__}")
     return build_tracker(controller, plant.model)
 
 
-def build_closed_loop(*, world: World, planner=None, controller=None,
-                      config: ClosedLoopConfig = ClosedLoopConfig(),
-                      esdf: Esdf | None = None, meshcat: Meshcat | None = None) -> ClosedLoop:
-    """Builds the closed loop of the module docstring.
+def _profile(planner) -> RobotProfile:
+    """The robot profile of a planner argument (the default one without a network)."""
+    if isinstance(planner, Planner):
+        return planner.profile
+    if isinstance(planner, PlannerSystem):
+        return planner.planner.profile
+    return DEFAULT_PROFILE
+
+
+def _check_config(config, owner: str) -> None:
+    if not isinstance(config, ClosedLoopConfig):
+        raise ValueError(f"{owner}: config must be a ClosedLoopConfig, got "
+                         f"{type(config).__name__}")
+
+
+def _check_names_free(builder: DiagramBuilder, names, owner: str) -> None:
+    """ValueError if ``builder`` already holds a system of one of ``names``."""
+    taken = sorted(set(names) & {system.get_name() for system in builder.GetSystems()})
+    if taken:
+        raise ValueError(f"{owner}: the builder already has systems named {', '.join(taken)}; "
+                         f"it adds systems named {', '.join(names)}: rename yours")
+
+
+def _add_planner(builder: DiagramBuilder, rig: DepthCameraRig, block: System) -> System:
+    planner = builder.AddNamedSystem("planner", block)
+    builder.Connect(rig.get_depth_image_output_port(), planner.GetInputPort("depth_image"))
+    return planner
+
+
+def add_camera_and_planner(builder: DiagramBuilder, *, world: World, planner=None,
+                           config: ClosedLoopConfig = ClosedLoopConfig(),
+                           scene_graph: SceneGraph | None = None) -> PlannerParts:
+    """Adds the world, the depth camera rig and the planner to ``builder``,
+    for a user's own plant and controller; exports nothing.
+
+    The camera's depth image feeds the planner; the camera's ``X_WB`` and the
+    planner's ``state`` and ``goal`` inputs are left for the user to connect,
+    and its ``reference_path`` output to use (:class:`PlannerParts`). The
+    systems are named as in :data:`CAMERA_AND_PLANNER_NAMES`.
 
     Args:
+        builder: the user's DiagramBuilder.
+        world: the world (registered into ``scene_graph``).
+        planner: as for :func:`add_closed_loop`.
+        config: the camera, the planning rate, ``reference_dt``, the
+            recovery and ``monitor.robot_radius`` (the vehicle's body).
+        scene_graph: a SceneGraph in ``builder`` (e.g. a MultibodyPlant's);
+            None adds one named ``scene_graph``.
+
+    Raises:
+        ValueError: for a bad planner or config, or a name already taken.
+    """
+    owner = "add_camera_and_planner"
+    _check_config(config, owner)
+    _check_names_free(builder, CAMERA_AND_PLANNER_NAMES[scene_graph is not None:], owner)
+    block = _planner_block(planner, config, owner)
+    rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
+                                     scene_graph=scene_graph,
+                                     robot_radius=config.monitor.robot_radius)
+    return PlannerParts(_profile(planner), world, rig, _add_planner(builder, rig, block))
+
+
+def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, controller=None,
+                    config: ClosedLoopConfig = ClosedLoopConfig(), esdf: Esdf | None = None,
+                    meshcat: Meshcat | None = None) -> ClosedLoopParts:
+    """Adds the closed loop of the module docstring to a user's ``builder``,
+    as Drake's ``MeshcatVisualizer.AddToBuilder`` adds a visualizer; exports
+    nothing.
+
+    Everything inside the loop is connected; the goal inputs of the planner
+    and the monitor are left for the user to connect (or
+    :meth:`ClosedLoopParts.export_goal`), and every output stays available
+    (:meth:`ClosedLoopParts.output_ports`). The systems are named as in
+    :data:`CLOSED_LOOP_NAMES` (and :data:`MESHCAT_NAMES` with Meshcat), so
+    swapping the controller or the plant changes that block only.
+
+    Args:
+        builder: the user's DiagramBuilder.
         world: the world (registered into a new SceneGraph).
         planner: a :class:`~ikap_drake.planning.Planner` (wrapped in a
             :class:`~ikap_drake.systems.PlannerSystem` at
@@ -119,35 +300,27 @@ def build_closed_loop(*, world: World, planner=None, controller=None,
             :data:`~ikap_drake.systems.TRACKER`, a factory ``model -> block``
             called with the plant's :class:`~ikap_drake.kinematics.VehicleModel`,
             or None for ``config.controller``.
-        config: plant, controller, rates, camera and monitor.
+        config: plant, controller, rates, camera and monitor; ``config.plant``
+            None drives the planner's robot profile (that of a PlannerSystem's
+            network; the default profile for a planner without one).
         esdf: the world's ESDF (computed if None).
         meshcat: if given, a MeshcatVisualizer (illustration role) and the
             current plan are drawn there.
 
-    Returns:
-        the :class:`ClosedLoop`; ``config.plant`` None drives the planner's
-        robot profile (that of a PlannerSystem's network; the default profile
-        for a planner without one); the
-        blocks are named ``plant``,
-        ``controller``, ``planner``, ``monitor``, so swapping the controller
-        or the plant changes that block only.
+    Raises:
+        ValueError: for a bad planner, controller or config, or a name
+            already taken in ``builder``.
     """
-    if not isinstance(config, ClosedLoopConfig):
-        raise ValueError(f"build_closed_loop: config must be a ClosedLoopConfig, got "
-                         f"{type(config).__name__}")
+    owner = "add_closed_loop"
+    _check_config(config, owner)
+    _check_names_free(builder, CLOSED_LOOP_NAMES + (MESHCAT_NAMES if meshcat is not None else ()), owner)
     esdf = compute_esdf(world) if esdf is None else esdf
-    if isinstance(planner, Planner):
-        profile = planner.profile
-    elif isinstance(planner, PlannerSystem):
-        profile = planner.planner.profile
-    else:
-        profile = DEFAULT_PROFILE
-    builder = DiagramBuilder()
+    profile = _profile(planner)
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
                                      robot_radius=config.monitor.robot_radius)
     plant = builder.AddNamedSystem("plant", config.plant_for(profile).make_plant())
     controller = builder.AddNamedSystem("controller", _controller_block(controller, config, plant))
-    planner = builder.AddNamedSystem("planner", _planner_block(planner, config))
+    planner = _add_planner(builder, rig, _planner_block(planner, config, owner))
     monitor = builder.AddNamedSystem("monitor", EpisodeMonitor(
         config.monitor, esdf if config.collision_check in ("esdf", "both") else None))
     reference_logger = builder.AddNamedSystem("reference_logger", ReferencePathLogger())
@@ -158,7 +331,6 @@ def build_closed_loop(*, world: World, planner=None, controller=None,
                  planner.GetInputPort("state"), monitor.get_state_input_port()):
         builder.Connect(state, port)
     builder.Connect(actuation, plant.get_actuation_input_port())
-    builder.Connect(rig.get_depth_image_output_port(), planner.GetInputPort("depth_image"))
     reference_path = planner.GetOutputPort("reference_path")
     for port in (controller.GetInputPort("reference_path"),
                  monitor.get_reference_path_input_port(),
@@ -166,8 +338,6 @@ def build_closed_loop(*, world: World, planner=None, controller=None,
         builder.Connect(reference_path, port)
     builder.Connect(planner.GetOutputPort("collision_probability"),
                     reference_logger.get_collision_probability_input_port())
-    builder.ExportInput(planner.GetInputPort("goal"), "goal")
-    builder.ConnectInput("goal", monitor.get_goal_input_port())
     if config.collision_check in ("scene_graph", "both"):
         builder.Connect(rig.scene_graph.get_query_output_port(),
                         monitor.get_geometry_query_input_port())
@@ -186,17 +356,31 @@ def build_closed_loop(*, world: World, planner=None, controller=None,
             meshcat, period=config.planner_period
             or getattr(planner, "reference_dt", DEFAULT_PROFILE.dt)))
         builder.Connect(reference_path, drawer.get_reference_path_input_port())
+    return ClosedLoopParts(config, profile, world, esdf, rig, plant, controller, planner,
+                           monitor, reference_logger, state_logger, actuation_logger, meshcat,
+                           visualizer)
 
-    builder.ExportOutput(state, "state")
-    builder.ExportOutput(actuation, "actuation")
-    builder.ExportOutput(reference_path, "reference_path")
-    builder.ExportOutput(planner.GetOutputPort("collision_probability"),
-                         "collision_probability")
-    builder.ExportOutput(monitor.get_outcome_output_port(), "outcome")
+
+def build_closed_loop(*, world: World, planner=None, controller=None,
+                      config: ClosedLoopConfig = ClosedLoopConfig(),
+                      esdf: Esdf | None = None, meshcat: Meshcat | None = None) -> ClosedLoop:
+    """Builds the closed loop of the module docstring: :func:`add_closed_loop`
+    (same arguments) in a new DiagramBuilder, the goal input exported as
+    ``goal`` and :meth:`ClosedLoopParts.output_ports` as the Diagram's
+    outputs, and a Simulator that the EpisodeMonitor ends.
+
+    Returns:
+        the :class:`ClosedLoop` (the Diagram is named ``closed_loop``).
+    """
+    builder = DiagramBuilder()
+    parts = add_closed_loop(builder, world=world, planner=planner, controller=controller,
+                            config=config, esdf=esdf, meshcat=meshcat)
+    parts.export_goal(builder)
+    for name, port in parts.output_ports().items():
+        builder.ExportOutput(port, name)
     diagram = builder.Build()
     diagram.set_name("closed_loop")
     simulator = Simulator(diagram)
-    simulator.set_monitor(monitor.simulator_monitor)
-    return ClosedLoop(diagram, config, profile, world, esdf, rig, plant, controller, planner,
-                      monitor, reference_logger, state_logger, actuation_logger, simulator, meshcat,
-                      visualizer)
+    simulator.set_monitor(parts.monitor.simulator_monitor)
+    return ClosedLoop(diagram, simulator=simulator, **{
+        field.name: getattr(parts, field.name) for field in fields(parts)})
