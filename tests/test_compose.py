@@ -10,9 +10,9 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, LogVectorOutput
 
 from ikap_drake import _threads
-from ikap_drake.diagrams import (CAMERA_AND_PLANNER_NAMES, CLOSED_LOOP_NAMES, ClosedLoopConfig, PlantConfig,
-                                 add_camera_and_planner, add_closed_loop, build_closed_loop,
-                                 run_episode)
+from ikap_drake.diagrams import (CAMERA_AND_PLANNER_NAMES, CLOSED_LOOP_NAMES, ClosedLoopConfig,
+                                 PlantConfig, add_camera_and_planner, add_closed_loop,
+                                 build_closed_loop, run_episode)
 from ikap_drake.evaluation._planners import CHECKPOINT_DIR
 from ikap_drake.planning import load_planner
 from ikap_drake.profile import DEFAULT_PROFILE

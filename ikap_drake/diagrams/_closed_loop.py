@@ -313,7 +313,8 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
     """
     owner = "add_closed_loop"
     _check_config(config, owner)
-    _check_names_free(builder, CLOSED_LOOP_NAMES + (MESHCAT_NAMES if meshcat is not None else ()), owner)
+    names = CLOSED_LOOP_NAMES + (MESHCAT_NAMES if meshcat is not None else ())
+    _check_names_free(builder, names, owner)
     esdf = compute_esdf(world) if esdf is None else esdf
     profile = _profile(planner)
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
