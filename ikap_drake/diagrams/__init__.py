@@ -17,6 +17,9 @@
   inputs, timings); :func:`plan_deviation` for tracking errors.
 - :func:`plot_episode` (top-down PNG, drawn with :func:`draw_world`) and
   :func:`save_meshcat_replay` (self-contained HTML).
+- :class:`Scenario` (:class:`ScenarioWorld`, :class:`ScenarioEpisode`): one
+  episode in one YAML file; :func:`run_scenario` -> :class:`ScenarioRun`
+  (``write``: PNG, JSON, HTML); ``python -m ikap_drake.diagrams run`` is its CLI.
 """
 
 from ikap_drake.diagrams._closed_loop import (CAMERA_AND_PLANNER_NAMES, CLOSED_LOOP_NAMES,
@@ -29,6 +32,8 @@ from ikap_drake.diagrams._config import (CONTROLLERS, PLANTS, ClosedLoopConfig, 
 from ikap_drake.diagrams._episode import EpisodeResult, plan_deviation, run_episode
 from ikap_drake.diagrams._output import (draw_world, plot_episode, replay_camera,
                                          save_meshcat_replay, write_bytes_atomic)
+from ikap_drake.diagrams._scenario import (SCENARIO_FILES, Scenario, ScenarioEpisode, ScenarioRun,
+                                           ScenarioWorld, run_scenario)
 
 __all__ = [
     "CAMERA_AND_PLANNER_NAMES",
@@ -42,6 +47,11 @@ __all__ = [
     "PLANTS",
     "PlannerParts",
     "PlantConfig",
+    "SCENARIO_FILES",
+    "Scenario",
+    "ScenarioEpisode",
+    "ScenarioRun",
+    "ScenarioWorld",
     "add_camera_and_planner",
     "add_closed_loop",
     "build_closed_loop",
@@ -52,6 +62,7 @@ __all__ = [
     "plan_deviation",
     "plot_episode",
     "run_episode",
+    "run_scenario",
     "replay_camera",
     "save_meshcat_replay",
     "write_bytes_atomic",
