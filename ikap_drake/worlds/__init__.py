@@ -1,11 +1,14 @@
-"""Procedural worlds, their signed distance maps and start/goal sampling.
+"""Procedural worlds and scene files, their signed distance maps and start/goal sampling.
 
-- :class:`World` (with :class:`Box` and :class:`Cylinder` obstacles on a
-  ground plane), JSON :func:`save_world` / :func:`load_world`, and
+- :class:`World` (with :class:`Box` and :class:`Cylinder` prisms and
+  :class:`TriangleMesh` solids on a ground plane, within a height band),
+  JSON :func:`save_world` / :func:`load_world`, and
   :func:`register_world` (or :func:`obstacle_instances` and
   :func:`perception_instances`) into a Drake ``SceneGraph``.
 - :func:`make_world` with the four seeded families of :data:`WORLD_FAMILIES`:
   forest, garage, indoor, campus.
+- :func:`load_scene` (SDFormat, URDF, model directives, read by Drake's
+  parser) and :func:`save_scene_sdf`.
 - :class:`Esdf`, :func:`compute_esdf`, :func:`crop_esdf` (numpy) and
   :func:`sample_esdf` (differentiable torch lookup for training costs).
 - :func:`make_planning_grid`, :func:`astar` and :func:`sample_start_goal` for
@@ -20,12 +23,16 @@ from ikap_drake.worlds._planning import (DEFAULT_ROBOT_RADIUS, PlanningGrid, Sta
                                          make_planning_grid, sample_start_goal)
 from ikap_drake.worlds._scene import (CYLINDER_SIDES, WorldGeometry, obstacle_instances,
                                       perception_instances, register_world)
-from ikap_drake.worlds._world import Box, Cylinder, World, load_world, save_world
+from ikap_drake.worlds._scene_files import (SCENE_CYLINDER_SIDES, SCENE_SUFFIXES, load_scene,
+                                            save_scene_sdf)
+from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, Box, Cylinder, TriangleMesh, World,
+                                      load_world, save_world)
 
 __all__ = [
-    "Box", "CYLINDER_SIDES", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_ROBOT_RADIUS",
-    "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid", "StartGoal", "WORLD_FAMILIES",
-    "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf", "load_world",
+    "Box", "CYLINDER_SIDES", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_HEIGHT_BAND",
+    "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid",
+    "SCENE_CYLINDER_SIDES", "SCENE_SUFFIXES", "StartGoal", "TriangleMesh", "WORLD_FAMILIES",
+    "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf", "load_scene", "load_world",
     "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
-    "register_world", "sample_esdf", "sample_start_goal", "save_world",
+    "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world",
 ]

@@ -13,7 +13,9 @@ world xy of cell (0, 0)'s centre. Distances are in meters, positive in free
 space and negative inside obstacles.
 
 The field is computed from a rasterised occupancy grid (a cell is occupied
-when its centre lies in a footprint) with an exact Euclidean distance
+when an obstacle blocks its centre, :meth:`World.blocks`: the centre lies in
+a prism's footprint, or the vertical segment through it across the world's
+height band meets a mesh) with an exact Euclidean distance
 transform between cell centres, shifted by half a cell so that the zero
 level lies between occupied and free centres. Against the true distance to
 the footprint the error is below one cell (tested).
@@ -104,7 +106,8 @@ class Esdf:
 
 def compute_esdf(world: World, *, resolution: float = DEFAULT_ESDF_RESOLUTION,
                  margin: float = 1.0) -> Esdf:
-    """The signed distance field of ``world``'s obstacle footprints.
+    """The signed distance field of ``world``'s obstacle footprints (within
+    its height band).
 
     Args:
         world: the world.
@@ -130,7 +133,7 @@ def compute_esdf(world: World, *, resolution: float = DEFAULT_ESDF_RESOLUTION,
         i1 = min(int(math.ceil((b1 - origin[1]) / resolution)) + 1, h)
         jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
         p = origin + resolution * np.stack((jj.ravel(), ii.ravel()), axis=-1)
-        occupied[i0:i1, j0:j1] |= obstacle.contains(p).reshape(jj.shape)
+        occupied[i0:i1, j0:j1] |= world.blocks(obstacle, p).reshape(jj.shape)
     if not occupied.any():
         return Esdf(origin, resolution, np.full((h, w), math.hypot(h, w) * resolution))
     outside = ndimage.distance_transform_edt(~occupied)

@@ -11,6 +11,9 @@ cylinder's footprint area (vertices 1.3 % beyond the radius, the middle of
 each side 0.6 % inside it): VTK's cost is the triangles in view, and in a
 forest 16 sides render 1.9x faster than the 50 of a VTK ``Cylinder`` while
 the depth stays within 1 cm (p99) of an analytic ray cast of the cylinders.
+A :class:`TriangleMesh` is its own triangles, in both the cameras' meshes and
+as a Drake ``Mesh`` for collision queries, where Drake uses the mesh's convex
+hull (so a scene loader gives each convex part its own mesh).
 """
 
 from __future__ import annotations
@@ -25,7 +28,7 @@ from pydrake.geometry import (Box as DrakeBox, Cylinder as DrakeCylinder, Geomet
                               SceneGraph, SourceId)
 from pydrake.math import RigidTransform, RotationMatrix
 
-from ikap_drake.worlds._world import Box, Primitive, World
+from ikap_drake.worlds._world import Box, Obstacle, Primitive, TriangleMesh, World
 
 __all__ = ["CYLINDER_SIDES", "WorldGeometry", "obstacle_instances", "perception_instances",
            "register_world"]
@@ -97,8 +100,12 @@ def obstacle_instances(world: World) -> list[GeometryInstance]:
     return instances
 
 
-def _primitive_instance(obstacle: Primitive, index: int) -> GeometryInstance:
-    """The obstacle as a Drake Box / Cylinder at X_WG, named ``<tag>_<index>``."""
+def _primitive_instance(obstacle: Obstacle, index: int) -> GeometryInstance:
+    """The obstacle as a Drake Box / Cylinder at X_WG, or a Drake Mesh in W,
+    named ``<tag>_<index>``."""
+    name = f"{obstacle.tag}_{index}"
+    if isinstance(obstacle, TriangleMesh):
+        return GeometryInstance(RigidTransform(), _obj_mesh([obstacle], name), name)
     if isinstance(obstacle, Box):
         shape = DrakeBox(*obstacle.size)
         rotation = RotationMatrix.MakeZRotation(obstacle.yaw)
@@ -106,7 +113,7 @@ def _primitive_instance(obstacle: Primitive, index: int) -> GeometryInstance:
         shape = DrakeCylinder(obstacle.radius, obstacle.height)
         rotation = RotationMatrix()
     X_WG = RigidTransform(rotation, [*obstacle.center, obstacle.height / 2])
-    return GeometryInstance(X_WG, shape, f"{obstacle.tag}_{index}")
+    return GeometryInstance(X_WG, shape, name)
 
 
 def _footprint(obstacle: Primitive) -> np.ndarray:
@@ -122,13 +129,14 @@ def _footprint(obstacle: Primitive) -> np.ndarray:
         (np.cos(angles), np.sin(angles)), -1)
 
 
-def _prisms_obj(obstacles: list[Primitive]) -> str:
-    """Wavefront OBJ text of the obstacles as upright prisms from z = 0 to
-    their height: the sides and the top (the bottom lies on the ground and
-    is never seen), with outward face normals."""
+def _obstacles_obj(obstacles: list[Obstacle]) -> str:
+    """Wavefront OBJ text of the obstacles: prisms from z = 0 to their
+    height (the sides and the top; the bottom lies on the ground and is never
+    seen) with outward face normals, then meshes with their triangles'
+    normals."""
     vertices, normals, faces = [], [], []
     first, first_normal = 1, 1  # OBJ indices start at 1
-    for obstacle in obstacles:
+    for obstacle in (o for o in obstacles if not isinstance(o, TriangleMesh)):
         ring = _footprint(obstacle)
         n = len(ring)
         vertices += [np.column_stack((ring, np.zeros(n))),
@@ -146,6 +154,14 @@ def _prisms_obj(obstacles: list[Primitive]) -> str:
                                np.full(n - 2, first_normal + n)))
         faces += [sides, top]
         first, first_normal = first + 2 * n, first_normal + n + 1
+    for mesh in (o for o in obstacles if isinstance(o, TriangleMesh)):
+        V, F = np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces)
+        normal = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+        normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-300)
+        vertices.append(V)
+        normals.append(normal)
+        faces.append(np.column_stack((first + F, first_normal + np.arange(len(F)))))
+        first, first_normal = first + len(V), first_normal + len(F)
     a, b, c, m = np.concatenate(faces).T
     return "".join(_format_rows(line, rows) for line, rows in (
         ("v %.6f %.6f %.6f\n", np.concatenate(vertices)),
@@ -156,6 +172,12 @@ def _prisms_obj(obstacles: list[Primitive]) -> str:
 def _format_rows(line: str, rows: np.ndarray) -> str:
     """``line`` %-formatted with each row of ``rows`` (one format call)."""
     return (line * len(rows)) % tuple(rows.ravel().tolist())
+
+
+def _obj_mesh(obstacles: list[Obstacle], name: str) -> Mesh:
+    """A Drake ``Mesh`` of the obstacles' OBJ text (:func:`_obstacles_obj`)."""
+    return Mesh(InMemoryMesh(mesh_file=MemoryFile(_obstacles_obj(obstacles), ".obj",
+                                                  f"{name}.obj")), 1.0)
 
 
 def perception_instances(world: World, *, merge: bool = True) -> list[GeometryInstance]:
@@ -172,14 +194,12 @@ def perception_instances(world: World, *, merge: bool = True) -> list[GeometryIn
                 _perception(_COLOURS.get(obstacle.tag, _DEFAULT_COLOUR), _OBSTACLE_LABEL))
             instances.append(instance)
         return instances
-    by_tag: dict[str, list[Primitive]] = {}
+    by_tag: dict[str, list[Obstacle]] = {}
     for obstacle in world.obstacles:
         by_tag.setdefault(obstacle.tag, []).append(obstacle)
     instances = []
     for tag, obstacles in by_tag.items():
-        mesh = Mesh(InMemoryMesh(mesh_file=MemoryFile(_prisms_obj(obstacles), ".obj",
-                                                      f"{tag}.obj")), 1.0)
-        instance = GeometryInstance(RigidTransform(), mesh, f"{tag}_mesh")
+        instance = GeometryInstance(RigidTransform(), _obj_mesh(obstacles, tag), f"{tag}_mesh")
         instance.set_perception_properties(
             _perception(_COLOURS.get(tag, _DEFAULT_COLOUR), _OBSTACLE_LABEL))
         instances.append(instance)
