@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib import patches
+from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
 from ikap_drake._files import write_atomic as write_bytes_atomic
 from ikap_drake.diagrams._closed_loop import ClosedLoop
 from ikap_drake.diagrams._episode import EpisodeResult
-from ikap_drake.worlds import Box, Cylinder, World
+from ikap_drake.worlds import Box, Cylinder, TriangleMesh, World
 
 __all__ = ["draw_world", "plot_episode", "replay_camera", "save_meshcat_replay",
            "write_bytes_atomic"]
@@ -24,7 +25,8 @@ _OUTCOME_COLOURS = {"reached_goal": "tab:green", "collision": "tab:red",
 
 
 def draw_world(axes, world: World) -> None:
-    """Draws the world's bounds and obstacle footprints on matplotlib ``axes``, top-down."""
+    """Draws the world's bounds and obstacle footprints on matplotlib ``axes``,
+    top-down; a mesh as its triangles' shadow, lighter (overhangs included)."""
     x0, y0, x1, y1 = world.bounds
     axes.add_patch(patches.Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False,
                                      edgecolor="0.6", linestyle="--", linewidth=0.8))
@@ -40,6 +42,10 @@ def draw_world(axes, world: World) -> None:
             axes.add_patch(patches.Rectangle(corner, length, width,
                                              angle=math.degrees(obstacle.yaw), color="0.5",
                                              linewidth=0))
+        elif isinstance(obstacle, TriangleMesh):
+            vertices = np.asarray(obstacle.vertices)[:, :2]
+            axes.add_collection(PolyCollection(vertices[np.asarray(obstacle.faces)],
+                                               facecolor="0.75", edgecolor="none"))
     axes.set_aspect("equal")
 
 

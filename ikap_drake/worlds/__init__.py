@@ -8,7 +8,7 @@
 - :func:`make_world` with the four seeded families of :data:`WORLD_FAMILIES`:
   forest, garage, indoor, campus.
 - :func:`load_scene` (SDFormat, URDF, model directives, read by Drake's
-  parser) and :func:`save_scene_sdf`.
+  parser), :func:`save_scene_sdf` and the shipped scenes of :data:`SCENE_DIR`.
 - :class:`Esdf`, :func:`compute_esdf`, :func:`crop_esdf` (numpy) and
   :func:`sample_esdf` (differentiable torch lookup for training costs).
 - :func:`make_planning_grid`, :func:`astar` and :func:`sample_start_goal` for
@@ -23,16 +23,16 @@ from ikap_drake.worlds._planning import (DEFAULT_ROBOT_RADIUS, PlanningGrid, Sta
                                          make_planning_grid, sample_start_goal)
 from ikap_drake.worlds._scene import (CYLINDER_SIDES, WorldGeometry, obstacle_instances,
                                       perception_instances, register_world)
-from ikap_drake.worlds._scene_files import (SCENE_CYLINDER_SIDES, SCENE_SUFFIXES, load_scene,
-                                            save_scene_sdf)
+from ikap_drake.worlds._scene_files import (SCENE_CYLINDER_SIDES, SCENE_DIR, SCENE_SUFFIXES,
+                                            load_scene, save_scene_sdf)
 from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, Box, Cylinder, TriangleMesh, World,
                                       load_world, save_world)
 
 __all__ = [
     "Box", "CYLINDER_SIDES", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_HEIGHT_BAND",
     "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid",
-    "SCENE_CYLINDER_SIDES", "SCENE_SUFFIXES", "StartGoal", "TriangleMesh", "WORLD_FAMILIES",
-    "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf", "load_scene", "load_world",
-    "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
+    "SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "StartGoal", "TriangleMesh",
+    "WORLD_FAMILIES", "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf", "load_scene",
+    "load_world", "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
     "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world",
 ]

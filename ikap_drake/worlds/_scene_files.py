@@ -47,8 +47,11 @@ from ikap_drake._validation import fail
 from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, MAX_COORDINATE, Box, Cylinder,
                                       TriangleMesh, World)
 
-__all__ = ["SCENE_CYLINDER_SIDES", "SCENE_SUFFIXES", "load_scene", "save_scene_sdf"]
+__all__ = ["SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "load_scene",
+           "save_scene_sdf"]
 
+SCENE_DIR = Path(__file__).parent / "scenes"
+"""Package data: the shipped scenes (``office.sdf`` and its ``chair.obj``)."""
 SCENE_SUFFIXES = (".sdf", ".urdf", ".dmd.yaml", ".yaml")
 """The scene file kinds :func:`load_scene` reads."""
 SCENE_CYLINDER_SIDES = 32
