@@ -133,7 +133,7 @@ PYTHON_WORLDS = [
     (lambda: World("test", 1.5, (-5.0, -5.0, 5.0, 5.0)), "seed must be a non-negative integer"),
     (lambda: World("", 0, (-5.0, -5.0, 5.0, 5.0)), "family must be a non-empty"),
     (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (BOX, "tree")),
-     "obstacles[1] must be a Box or a Cylinder"),
+     "obstacles[1] must be a Box, a Cylinder or a TriangleMesh"),
     (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (BOX, Cylinder((0.0, 0.0), -0.4, 1.0))),
      "obstacles[1].radius must be a positive number"),
     (lambda: World("test", 0, (-5.0, -5.0, 5.0, 5.0), (Cylinder((0.0,), 0.4, 1.0),)),
