@@ -5,11 +5,14 @@ import math
 
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
+from pydrake.geometry import Role, SceneGraph
 
+from ikap_drake.diagrams import draw_world
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
 from ikap_drake.worlds import (DEFAULT_HEIGHT_BAND, SCENE_DIR, Box, Cylinder, TriangleMesh, World,
                                compute_esdf, load_scene, load_world, make_planning_grid,
-                               make_world, save_scene_sdf, save_world)
+                               make_world, register_world, save_scene_sdf, save_world)
 from ikap_drake.worlds._scene_files import _box_mesh, _cylinder_mesh
 
 CELL = 0.05  # the default ESDF resolution, meters
@@ -159,6 +162,26 @@ def test_camera_sees_the_mesh_at_the_analytic_distance(scene):
     h, w = depth.shape
     seen = depth[h // 2 - 1:h // 2 + 1, w // 2 - 1:w // 2 + 1]
     np.testing.assert_allclose(seen, entry - camera.mount_forward, atol=0.02)
+
+
+def test_scene_graph_holds_every_obstacle_and_the_tabletop_above_the_robot(scene):
+    _, world = scene
+    scene_graph = SceneGraph()
+    geometry = register_world(scene_graph, world)
+    inspector = scene_graph.model_inspector()
+    assert inspector.NumGeometriesWithRole(Role.kProximity) == len(world.obstacles)
+    assert len(geometry.perception_ids) == len({o.tag for o in world.obstacles})
+    query = scene_graph.get_query_output_port().Eval(scene_graph.CreateDefaultContext())
+    # 0.3 m above the floor under the tabletop: its underside (0.71 m) is nearest.
+    distances = query.ComputeSignedDistanceToPoint([*TABLE[0], 0.3])
+    assert min(d.distance for d in distances) == pytest.approx(0.41, abs=1e-6)
+
+
+def test_draw_world_shows_each_mesh(scene):
+    _, world = scene
+    axes = Figure().subplots()
+    draw_world(axes, world)
+    assert len(axes.collections) == sum(isinstance(o, TriangleMesh) for o in world.obstacles)
 
 
 def test_world_of_a_scene_round_trips_through_json(scene, tmp_path):
