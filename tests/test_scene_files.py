@@ -1,6 +1,7 @@
 """Scene files as worlds: load_scene (SDFormat, URDF, model directives),
 save_scene_sdf, TriangleMesh obstacles and the height band."""
 
+import json
 import math
 
 import numpy as np
@@ -8,6 +9,8 @@ import pytest
 from matplotlib.figure import Figure
 from pydrake.geometry import Role, SceneGraph
 
+from ikap_drake.data import GenerationSettings
+from ikap_drake.data._cli import main as data_main
 from ikap_drake.diagrams import draw_world
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
 from ikap_drake.worlds import (DEFAULT_HEIGHT_BAND, SCENE_DIR, Box, Cylinder, TriangleMesh, World,
@@ -321,3 +324,31 @@ def test_bad_meshes_and_bands_in_world_files_give_one_line_errors(mesh, says):
     data["obstacles"], data["height_band"] = [], [0.5, 0.1]
     with pytest.raises(ValueError, match=r"^world file w.json: height_band must be"):
         World.from_dict(data, where="world file w.json")
+
+
+def test_data_generation_takes_scene_files(tmp_path):
+    out = tmp_path / "data"
+    assert data_main(["generate", "--scenes", str(SCENE_DIR), "--frames", "4",
+                      "--worlds-per-env", "2", "--shard-size", "2", "--out", str(out),
+                      "--quiet"]) == 0
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [w["env"] for w in manifest["worlds"]] == ["office", "office"]
+    office = load_scene(SCENE_DIR / "office.sdf")
+    assert load_world(out / "worlds" / "office_001.json") == office
+    depth = np.load(out / "shards" / "office_000_000.npz")["depth"]
+    assert depth.shape == (2, 90, 160) and (depth > 0).any()
+    assert data_main(["info", str(out)]) == 0
+
+
+def test_generation_settings_hold_scenes_only_when_given():
+    assert "scenes" not in GenerationSettings().to_dict()  # procedural manifests as they were
+    office = load_scene(SCENE_DIR / "office.sdf")
+    settings = GenerationSettings(envs=(), scenes=(office.to_json(),))
+    assert settings.all_envs == ("office",) and settings.world("office", 7) == office
+    assert GenerationSettings.from_dict(settings.to_dict()) == settings
+    forest = World("forest", 0, office.bounds, office.obstacles, office.height_band)
+    with pytest.raises(ValueError, match=r"env names repeat: \['forest', 'forest'\]"):
+        GenerationSettings(envs=("forest",), scenes=(forest.to_json(),))
+    small = World("closet", 0, (0.0, 0.0, 3.0, 3.0), office.obstacles[:1])
+    with pytest.raises(ValueError, match="scene closet's bounds .* are too small for paths"):
+        GenerationSettings(scenes=(small.to_json(),))

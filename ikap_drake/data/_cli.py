@@ -2,13 +2,15 @@
 
   python -m ikap_drake.data generate --envs forest,garage,indoor,campus \\
       --frames 1000 --seed 0 --out data/ikap [--workers 2] [--worlds-per-env 4] \\
-      [--resolution 160x90]
+      [--resolution 160x90] [--scenes office.sdf scenes/]
   python -m ikap_drake.data info data/ikap [--json]
 
 `generate` builds --worlds-per-env seeded worlds of each env, drives a Dubins
 car (turning radius 1 m, 1 m/s) through each, renders a depth frame every
 0.5 m with a Drake RgbdSensor and stores frames, poses, goals, world files and
-ESDF maps (format: docs/worlds-and-data.md, "On disk"). --frames counts frames PER ENV. An
+ESDF maps (format: docs/worlds-and-data.md, "On disk"). --scenes adds one env per
+scene file (.sdf, .urdf, .dmd.yaml; a folder: each such file in it), named by
+the file, and without --envs the scenes are all the envs. --frames counts frames PER ENV. An
 interrupted run resumes when the same command is run again: finished files
 are kept, and missing, corrupted or foreign ones are made again.
 
@@ -33,7 +35,7 @@ from ikap_drake.data._generate import DEFAULT_ENVS, MAX_FRAMES_PER_ENV, generate
 from ikap_drake.data._manifest import (file_problem, file_records, open_manifest,
                                        settings_digest, unverifiable_warning)
 from ikap_drake.systems import DepthCameraConfig
-from ikap_drake.worlds import DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE
+from ikap_drake.worlds import DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE, SCENE_SUFFIXES, load_scene
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -41,8 +43,10 @@ def _parser() -> argparse.ArgumentParser:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     commands = parser.add_subparsers(dest="command", required=True)
     gen = commands.add_parser("generate", help="generate or resume a dataset")
-    gen.add_argument("--envs", type=env_names, default=DEFAULT_ENVS,
-                     help="comma-separated env names (default: all four)")
+    gen.add_argument("--envs", type=env_names, default=None,
+                     help="comma-separated env names (default: all four; none with --scenes)")
+    gen.add_argument("--scenes", type=Path, nargs="+", default=[],
+                     help="scene files or folders of them, one env each")
     gen.add_argument("--frames", type=int_in(1, MAX_FRAMES_PER_ENV), default=1000,
                      help=f"frames PER ENV, at most {MAX_FRAMES_PER_ENV:,} (default 1000)")
     gen.add_argument("--seed", type=non_negative_int, default=0,
@@ -65,6 +69,16 @@ def _parser() -> argparse.ArgumentParser:
     info.add_argument("dir", type=Path, help="dataset directory")
     info.add_argument("--json", action="store_true", help="print JSON only")
     return parser
+
+
+def _scene_files(paths: list[Path]) -> list[Path]:
+    """The scene files of ``paths``: files as given, folders' scene files sorted."""
+    files = []
+    for path in paths:
+        files += (sorted(p for p in path.iterdir()
+                         if p.is_file() and p.name.endswith(SCENE_SUFFIXES))
+                  if path.is_dir() else [path])
+    return files
 
 
 def _problems(root: Path, manifest: dict, settings) -> dict[str, str]:
@@ -91,7 +105,7 @@ def _summary(root: Path, manifest: dict, problems: dict[str, str]) -> dict:
             "bytes": size, "resolution": f"{camera['width']}x{camera['height']}",
             "seed": settings["seed"],
             "envs": {env: {"worlds": worlds[env], "frames": frames[env],
-                           "frames_done": done[env]} for env in settings["envs"]},
+                           "frames_done": done[env]} for env in worlds},
             "problems": problems}
 
 
@@ -139,8 +153,10 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "info":
             return _info(args.dir, args.json)
         width, height = args.resolution
+        scenes = tuple(load_scene(path) for path in _scene_files(args.scenes))
+        envs = args.envs if args.envs is not None else () if scenes else DEFAULT_ENVS
         start = time.perf_counter()
-        manifest = generate(args.out, envs=args.envs, frames_per_env=args.frames,
+        manifest = generate(args.out, envs=envs, scenes=scenes, frames_per_env=args.frames,
                             seed=args.seed, workers=args.workers,
                             worlds_per_env=args.worlds_per_env,
                             camera=DepthCameraConfig(width=width, height=height),

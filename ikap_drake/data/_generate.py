@@ -34,7 +34,7 @@ from ikap_drake.data._manifest import (DEFAULT_ENVS, MAX_FRAMES_PER_ENV, Generat
                                        file_problem, file_records, mark_finished,
                                        open_manifest, plan_manifest, settings_digest)
 from ikap_drake.systems import DepthCameraConfig, DepthRenderer
-from ikap_drake.worlds import DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, compute_esdf, make_world
+from ikap_drake.worlds import DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, World, compute_esdf
 
 __all__ = ["DEFAULT_ENVS", "MAX_FRAMES_PER_ENV", "GenerationSettings", "generate"]
 
@@ -116,7 +116,7 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
     """Produces a world's files and unfinished shards, reporting each one."""
     root = Path(root)
     settings = task.settings
-    world = make_world(task.env, task.seed, size=settings.world_size)
+    world = settings.world(task.env, task.seed)
     esdf = compute_esdf(world, resolution=settings.esdf_resolution)
     if task.write_world:
         file = f"worlds/{task.name}.json"
@@ -182,7 +182,8 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
              camera: DepthCameraConfig | None = None,
              exploration: ExplorationConfig | None = None,
              world_size: float = DEFAULT_WORLD_SIZE, shard_size: int = 256,
-             esdf_resolution: float = DEFAULT_ESDF_RESOLUTION, progress: bool = True) -> dict:
+             esdf_resolution: float = DEFAULT_ESDF_RESOLUTION, progress: bool = True,
+             scenes: tuple[World, ...] = ()) -> dict:
     """Generates (or resumes) a dataset in directory ``out``.
 
     Args:
@@ -201,6 +202,9 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
         shard_size: frames per shard file.
         esdf_resolution: cell size of the stored ESDFs, meters.
         progress: show a tqdm bar.
+        scenes: worlds of scene files (:func:`~ikap_drake.worlds.load_scene`),
+            one env each after ``envs``, named by its family, with
+            ``worlds_per_env`` worlds (trajectories) each.
 
     Returns:
         the final manifest (a dict, as in ``out/manifest.json``).
@@ -211,7 +215,8 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
     """
     settings = GenerationSettings(tuple(envs), frames_per_env, seed, worlds_per_env, world_size,
                                   shard_size, esdf_resolution, camera or DepthCameraConfig(),
-                                  exploration or ExplorationConfig())
+                                  exploration or ExplorationConfig(),
+                                  tuple(scene.to_json() for scene in scenes))
     if not (isinstance(workers, (int, np.integer)) and workers >= 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
     root = Path(out)

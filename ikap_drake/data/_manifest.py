@@ -28,7 +28,7 @@ from ikap_drake.data._format import (DATASET_FORMAT, DEPTH_NO_RETURN, DEPTH_TOO_
                                      DEPTH_UNIT, MANIFEST, DatasetError, sha256, world_seed)
 from ikap_drake.systems import DepthCameraConfig
 from ikap_drake.worlds import (DEFAULT_ESDF_RESOLUTION, DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE,
-                               WORLD_FAMILIES)
+                               WORLD_FAMILIES, World, make_world)
 
 __all__ = ["GenerationSettings", "MAX_FRAMES_PER_ENV", "read_manifest"]
 
@@ -61,6 +61,10 @@ class GenerationSettings(Config):
         esdf_resolution: cell size of the stored world ESDFs, meters.
         camera: the depth camera.
         exploration: trajectories, frames and goals.
+        scenes: worlds of scene files (canonical JSON,
+            :meth:`World.to_json`), one env each after ``envs``, named by
+            its family; its worlds share the scene and differ in their
+            seeds' trajectories. Left out of the manifest when empty.
     """
 
     envs: tuple[str, ...] = DEFAULT_ENVS
@@ -72,16 +76,26 @@ class GenerationSettings(Config):
     esdf_resolution: float = DEFAULT_ESDF_RESOLUTION
     camera: DepthCameraConfig = field(default_factory=DepthCameraConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
+    scenes: tuple[str, ...] = ()
 
     def __post_init__(self):
         envs = self.envs.split(",") if isinstance(self.envs, str) else self.envs
-        object.__setattr__(self, "envs", tuple(env.strip() for env in envs))
+        object.__setattr__(self, "envs", tuple(env.strip() for env in envs if env.strip()))
         unknown = [env for env in self.envs if env not in WORLD_FAMILIES]
-        if unknown or not self.envs:
+        if unknown or not (self.envs or self.scenes):
             raise ValueError(f"unknown env names {unknown or '(none given)'}; valid: "
                              f"{', '.join(sorted(WORLD_FAMILIES))}")
-        if len(set(self.envs)) != len(self.envs):
-            raise ValueError(f"env names repeat: {list(self.envs)}")
+        object.__setattr__(self, "scenes", tuple(self.scenes))
+        scenes = [World.from_json(text if isinstance(text, str) else "", where=f"scenes[{i}]")
+                  for i, text in enumerate(self.scenes)]
+        if len(set(self.all_envs)) != len(self.all_envs):
+            raise ValueError(f"env names repeat: {list(self.all_envs)}")
+        for scene in scenes:
+            x_min, y_min, x_max, y_max = scene.bounds
+            if max(x_max - x_min, y_max - y_min) - 2 * self.exploration.robot_radius < \
+                    self.exploration.path_distance[0] + 1.0:
+                raise ValueError(f"scene {scene.family}'s bounds {scene.bounds} are too small "
+                                 f"for paths of {self.exploration.path_distance[0]} m")
         if not (isinstance(self.frames_per_env, (int, np.integer))
                 and 1 <= self.frames_per_env <= MAX_FRAMES_PER_ENV):
             raise ValueError(f"frames per env must be an integer in [1, {MAX_FRAMES_PER_ENV}], "
@@ -117,12 +131,34 @@ class GenerationSettings(Config):
             object.__setattr__(self, name, kind(getattr(self, name)))
 
 
+    @property
+    def all_envs(self) -> tuple[str, ...]:
+        """The env names: ``envs``, then each scene's family."""
+        return self.envs + tuple(json.loads(text)["family"] for text in self.scenes)
+
+    def world(self, env: str, seed: int) -> World:
+        """The world of ``env``: its scene's, or the family's world of
+        ``seed`` at ``world_size``."""
+        for text in self.scenes:
+            if json.loads(text)["family"] == env:
+                return World.from_json(text)
+        return make_world(env, seed, size=self.world_size)
+
+    def to_dict(self) -> dict:
+        """:meth:`Config.to_dict`, without ``scenes`` where there are none
+        (the manifests of procedural datasets)."""
+        data = super().to_dict()
+        if not self.scenes:
+            del data["scenes"]
+        return data
+
+
 def plan_manifest(settings: GenerationSettings, version: int = MANIFEST_VERSION) -> dict:
     """The manifest of a fresh dataset of ``settings`` in format ``version``:
     every world and shard, no file finished."""
     worlds, shards = [], []
     first_frame = 0
-    for env in settings.envs:
+    for env in settings.all_envs:
         for index in range(settings.worlds_per_env):
             base, extra = divmod(settings.frames_per_env, settings.worlds_per_env)
             num_frames = base + (index < extra)
