@@ -94,8 +94,9 @@ def main(argv=None):
     write_bytes_atomic(args.out / "results.json",
                        (json.dumps(summary, indent=1) + "\n").encode())
     print(f"{result.outcome.value} after {result.time:.1f} s: {result.reason}")
-    print(f"path {summary['path_length']:.1f} m, {under.mean():.0%} of it under a tabletop "
-          f"(closest obstacle there {summary['min_clearance_under_tabletops']} m)")
+    print(f"path {summary['path_length']:.1f} m, {under.mean():.0%} of it under a tabletop"
+          + (f" (obstacles there at least {clearance[under].min():.2f} m away)"
+             if under.any() else ""))
     print(f"wrote {args.out}/")
 
 

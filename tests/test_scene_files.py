@@ -37,8 +37,11 @@ def _crate_obj() -> str:
     vertices = [(x, y, z) for z in (0.0, h) for x, y in ((-hx, -hy), (hx, -hy), (hx, hy),
                                                          (-hx, hy))]
     quads = [(1, 4, 3, 2), (5, 6, 7, 8), (1, 2, 6, 5), (2, 3, 7, 6), (3, 4, 8, 7), (4, 1, 5, 8)]
+    normals = ["0 0 -1", "0 0 1", "0 -1 0", "1 0 0", "0 1 0", "-1 0 0"]
     return ("".join(f"v {x} {y} {z}\n" for x, y, z in vertices)
-            + "".join("f " + " ".join(f"{k}//1" for k in q) + "\n" for q in quads))
+            + "".join(f"vn {n}\n" for n in normals)
+            + "".join("f " + " ".join(f"{k}//{i + 1}" for k in q) + "\n"
+                      for i, q in enumerate(quads)))
 
 
 def _links() -> list[tuple[str, tuple, str]]:
@@ -60,8 +63,8 @@ def _sdf(links, ground: str = "") -> str:
     body = "".join(f"<link name='{name}'><pose>{x} {y} {z} 0 0 {yaw}</pose><collision "
                    f"name='c'><geometry>{geometry}</geometry></collision></link>\n"
                    for name, (x, y, z, yaw), geometry in links)
-    return (f"<?xml version='1.0'?><sdf version='1.9'><model name='scene'><static>true"
-            f"</static>\n{ground}{body}</model></sdf>\n")
+    return (f"<?xml version='1.0'?><sdf version='1.9' xmlns:drake='http://drake.mit.edu'>"
+            f"<model name='scene'><static>true</static>\n{ground}{body}</model></sdf>\n")
 
 
 def _urdf(links) -> str:
@@ -352,3 +355,27 @@ def test_generation_settings_hold_scenes_only_when_given():
     small = World("closet", 0, (0.0, 0.0, 3.0, 3.0), office.obstacles[:1])
     with pytest.raises(ValueError, match="scene closet's bounds .* are too small for paths"):
         GenerationSettings(scenes=(small.to_json(),))
+
+
+def test_spheres_ellipsoids_convex_hulls_and_lying_cylinders_become_meshes(tmp_path):
+    (tmp_path / "crate.obj").write_text(_crate_obj())
+    links = [("ball", (0.0, 0.0, 0.3, 0.0), "<sphere><radius>0.3</radius></sphere>"),
+             ("egg", (2.0, 0.0, 0.2, 0.0), "<ellipsoid><radii>0.5 0.3 0.2</radii></ellipsoid>"),
+             ("hull", (4.0, 0.0, 0.0, 0.0), "<mesh><uri>crate.obj</uri></mesh>"),
+             ("pipe", (6.0, 0.0, 0.1, 0.0),
+              "<cylinder><radius>0.1</radius><length>2</length></cylinder>")]
+    text = _sdf(links).replace("<uri>", "<drake:declare_convex/><uri>")
+    # Lay the pipe along y: roll it by 90 degrees.
+    text = text.replace("<pose>6.0 0.0 0.1 0 0 0.0</pose>", "<pose>6.0 0.0 0.1 1.5708 0 0</pose>")
+    (tmp_path / "shapes.sdf").write_text(text)
+    world = load_scene(tmp_path / "shapes.sdf")
+    assert all(isinstance(o, TriangleMesh) for o in world.obstacles)
+    aabbs = {o.tag: np.array(o.aabb()) for o in world.obstacles}
+    np.testing.assert_allclose(aabbs["ball"], [-0.3, -0.3, 0.3, 0.3], atol=1e-9)
+    np.testing.assert_allclose(aabbs["egg"], [1.5, -0.3, 2.5, 0.3], atol=1e-9)
+    np.testing.assert_allclose(aabbs["hull"], [3.6, -0.25, 4.4, 0.25], atol=1e-9)
+    np.testing.assert_allclose(aabbs["pipe"][[1, 3]], [-1.0, 1.0], atol=1e-4)
+    esdf = compute_esdf(world)
+    # The pipe lies from z = 0 to 0.2 m: it blocks the band along its length.
+    assert esdf.distance((6.0, 0.9)) < 0 and esdf.distance((6.0, 1.2)) > 0
+    assert esdf.distance((0.0, 0.0)) < -0.2 and esdf.distance((4.0, 0.0)) < -0.2
