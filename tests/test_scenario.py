@@ -16,8 +16,9 @@ from ikap_drake.diagrams import (ClosedLoopConfig, PlantConfig, Scenario, Scenar
                                  ScenarioWorld, run_scenario)
 from ikap_drake.diagrams.__main__ import main
 from ikap_drake.evaluation._planners import CHECKPOINT_DIR
+from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import DepthCameraConfig, Outcome
-from ikap_drake.worlds import make_world, sample_start_goal
+from ikap_drake.worlds import SCENE_DIR, load_scene, make_world, sample_start_goal
 
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "examples" / "scenarios"
@@ -36,7 +37,9 @@ def _write(folder: Path, data: dict) -> Path:
 def test_a_scenario_round_trips_through_yaml(tmp_path, capsys):
     scenario = Scenario(
         world=ScenarioWorld(family="garage", seed=4, size=20.0), planner=None,
-        closed_loop=ClosedLoopConfig(controller="pid", plant=PlantConfig("dubins", 2.0),
+        closed_loop=ClosedLoopConfig(controller="pid",
+                                     plant=PlantConfig.from_profile(DEFAULT_PROFILE, "dubins",
+                                                                    turning_radius=2.0),
                                      camera=DepthCameraConfig(width=80, height=45)),
         episode=ScenarioEpisode(start=(1.0, 2.0, 0.5), goal=(3.0, -4.0), sample=False,
                                 max_time=12.0),
@@ -129,3 +132,9 @@ def test_a_bad_scenario_fails_with_one_line_naming_the_field(tmp_path, capsys, c
     assert error.startswith("python -m ikap_drake.diagrams") and ": error: " in error
     assert expected in error
     assert not (tmp_path / "out" / "episode.json").exists()
+
+
+def test_a_scenarios_world_file_may_be_a_scene_file():
+    world = ScenarioWorld(file="office.sdf").make(SCENE_DIR)
+    assert world == load_scene(SCENE_DIR / "office.sdf")
+    assert any(type(o).__name__ == "TriangleMesh" for o in world.obstacles)

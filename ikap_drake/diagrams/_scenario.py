@@ -44,7 +44,7 @@ from ikap_drake.diagrams._config import CONTROLLERS, ClosedLoopConfig, controlle
 from ikap_drake.diagrams._episode import EpisodeResult, run_episode
 from ikap_drake.diagrams._output import plot_episode, save_meshcat_replay
 from ikap_drake.worlds import (DEFAULT_WORLD_SIZE, WORLD_FAMILIES, World,
-                               compute_esdf, load_world, make_planning_grid, make_world,
+                               compute_esdf, make_planning_grid, make_world, read_world,
                                sample_start_goal)
 
 if TYPE_CHECKING:
@@ -79,7 +79,9 @@ class ScenarioWorld(Config):
             garage, indoor, campus); None with ``file``.
         seed: the family's seed, >= 0.
         size: side of the family's square drivable region, meters (8-200).
-        file: a world file (``save_world`` JSON); None with ``family``.
+        file: a world file (``save_world`` JSON) or a scene file (SDFormat,
+            URDF or model directives, :func:`~ikap_drake.worlds.load_scene`);
+            None with ``family``.
     """
 
     family: str | None = None
@@ -104,7 +106,7 @@ class ScenarioWorld(Config):
         """The world; a relative ``file`` is taken from ``folder``."""
         if self.file is None:
             return make_world(self.family, self.seed, size=self.size)
-        return load_world(_path(folder, self.file))
+        return read_world(_path(folder, self.file))
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,8 @@ from ikap_drake.worlds._planning import (DEFAULT_ROBOT_RADIUS, PlanningGrid, Sta
 from ikap_drake.worlds._scene import (CYLINDER_SIDES, WorldGeometry, obstacle_instances,
                                       perception_instances, register_world)
 from ikap_drake.worlds._scene_files import (SCENE_CYLINDER_SIDES, SCENE_DIR, SCENE_SUFFIXES,
-                                            load_scene, save_scene_sdf)
+                                            is_scene_file, load_scene, read_world,
+                                            save_scene_sdf)
 from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, Box, Cylinder, TriangleMesh, World,
                                       load_world, save_world)
 
@@ -32,7 +33,7 @@ __all__ = [
     "Box", "CYLINDER_SIDES", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_HEIGHT_BAND",
     "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid",
     "SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "StartGoal", "TriangleMesh",
-    "WORLD_FAMILIES", "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf", "load_scene",
-    "load_world", "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
-    "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world",
+    "WORLD_FAMILIES", "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf",
+    "is_scene_file", "load_scene", "load_world", "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
+    "read_world", "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world",
 ]

@@ -45,10 +45,10 @@ from scipy.spatial import ConvexHull, QhullError
 from ikap_drake._files import write_atomic
 from ikap_drake._validation import fail
 from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, MAX_COORDINATE, Box, Cylinder,
-                                      TriangleMesh, World)
+                                      TriangleMesh, World, load_world)
 
-__all__ = ["SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "load_scene",
-           "save_scene_sdf"]
+__all__ = ["SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "is_scene_file",
+           "load_scene", "read_world", "save_scene_sdf"]
 
 SCENE_DIR = Path(__file__).parent / "scenes"
 """Package data: the shipped scenes (``office.sdf`` and its ``chair.obj``)."""
@@ -219,6 +219,17 @@ def _parse(where: str, path: Path) -> tuple[MultibodyPlant, SceneGraph]:
     return plant, scene_graph
 
 
+def is_scene_file(path: str | os.PathLike) -> bool:
+    """``path`` names a scene file (one of :data:`SCENE_SUFFIXES`)."""
+    return any(Path(path).name.endswith(suffix) for suffix in SCENE_SUFFIXES)
+
+
+def read_world(path: str | os.PathLike) -> World:
+    """The world in ``path``: a scene file (:func:`load_scene`, default
+    height band) or a world JSON file (:func:`load_world`)."""
+    return load_scene(path) if is_scene_file(path) else load_world(path)
+
+
 def load_scene(path: str | os.PathLike, *,
                height_band: tuple[float, float] = DEFAULT_HEIGHT_BAND,
                bounds: tuple[float, float, float, float] | None = None,
@@ -240,7 +251,7 @@ def load_scene(path: str | os.PathLike, *,
     """
     path = Path(path)
     where = f"scene file {path}"
-    if not any(path.name.endswith(suffix) for suffix in SCENE_SUFFIXES):
+    if not is_scene_file(path):
         fail(where, f"must be one of {', '.join(SCENE_SUFFIXES)}")
     if not path.is_file():
         fail(where, "not found")
