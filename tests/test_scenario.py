@@ -85,8 +85,11 @@ def test_the_command_line_runs_a_scenario_and_writes_its_three_files(tmp_path):
 
 def test_the_shipped_scenarios_load_and_the_custom_controller_one_runs(tmp_path):
     shipped = {path.name: Scenario.load(path) for path in SCENARIOS.glob("*.yaml")}
-    assert set(shipped) == {"forest_mpc.yaml", "campus_custom_controller.yaml"}
+    assert set(shipped) == {"forest_mpc.yaml", "campus_custom_controller.yaml",
+                            "office_scene_file.yaml"}
     assert shipped["forest_mpc.yaml"].closed_loop.controller == "mpc"
+    office = shipped["office_scene_file.yaml"].world.make(SCENARIOS)
+    assert office == load_scene(SCENE_DIR / "office.sdf")
     scenario = shipped["campus_custom_controller.yaml"]
     brief = scenario.replace(episode=scenario.episode.replace(max_time=2.0))
     path_before = list(sys.path)
