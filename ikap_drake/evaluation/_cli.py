@@ -43,12 +43,17 @@ default to the shipped ikap_drake/checkpoints/{iplanner,ikap}_cpu.pt
 (training seed 0; --seeds picks others, *_cpu_seed<s>.pt); --planners takes
 NAME=PATH (or PATH) items to evaluate your own. Worlds come from
 world_seed(--seed, env, k, split="eval"), disjoint from the training worlds.
+--scenes adds one env per scene file (.sdf, .urdf, .dmd.yaml, .yaml; a
+folder: each such file in it), named by the file, and without --envs the
+scenes are all the envs: a scene env's worlds are the scene itself, each
+with its own draws of pairs (their seeds as a family's worlds').
 
 examples:
   python -m ikap_drake.evaluation all --out results
   python -m ikap_drake.evaluation all --seeds 0 --out /tmp/eval      # seed 0 only
   python -m ikap_drake.evaluation tracking --quick --out /tmp/eval
   python -m ikap_drake.evaluation navigation --pid --planners mine=runs/x/planner.pt iKap=ikap.pt
+  python -m ikap_drake.evaluation navigation-v2 --scenes office.sdf --distance 3,9 --out /tmp/eval
   python -m ikap_drake.evaluation seeds --runs s0=results/evaluation s1=results/evaluation/seed1 \
       --out results/evaluation
 """
@@ -82,7 +87,7 @@ from ikap_drake.evaluation._planners import (SHIPPED_SEEDS, parse_planner_specs,
 from ikap_drake.evaluation._runner import Runner
 from ikap_drake.evaluation._scenarios import SPLITS
 from ikap_drake.evaluation._seeds import SEED_COMMANDS, seed_summary, summarise_seeds
-from ikap_drake.worlds import WORLD_FAMILIES
+from ikap_drake.worlds import SCENE_SUFFIXES, World, load_scene
 
 __all__ = ["COMMANDS", "main"]
 
@@ -118,16 +123,50 @@ def _radii(text: str) -> tuple[float, ...]:
                                          f"meters, e.g. 0.5,1.46,3: {error}") from None
 
 
-def _navigation_pairs(text: str) -> dict[str, int]:
+def _navigation_pairs(text: str, scenes: tuple[World, ...]) -> dict[str, int]:
+    """``--navigation-pairs``: {env: pairs} of the families and ``scenes``."""
+    names = (*ENVS, *(scene.family for scene in scenes))
     pairs = {}
     for item in text.split(","):
         env, separator, count = item.strip().partition("=")
-        if not separator or env not in WORLD_FAMILIES or env in pairs:
-            raise argparse.ArgumentTypeError(
-                f"navigation pairs must be ENV=COUNT items with distinct envs among "
-                f"{', '.join(ENVS)}, e.g. forest=17,garage=23; got {text!r}")
-        pairs[env] = positive_int(count)
+        if not separator or env not in names or env in pairs:
+            raise ValueError(f"navigation pairs must be ENV=COUNT items with distinct envs "
+                             f"among {', '.join(names)}, e.g. forest=17,garage=23; got "
+                             f"{text!r}")
+        try:
+            pairs[env] = positive_int(count)
+        except argparse.ArgumentTypeError as error:
+            raise ValueError(f"--navigation-pairs {env}: {error}") from None
     return pairs
+
+
+def _scenes(paths: list[Path]) -> tuple[World, ...]:
+    """The worlds of the scene files ``paths`` (files as given, folders'
+    scene files sorted by name)."""
+    files = []
+    for path in paths:
+        if path.is_dir():
+            found = sorted(p for p in path.iterdir() if p.is_file()
+                           and p.name.endswith(SCENE_SUFFIXES))
+            if not found:
+                raise ValueError(f"scene folder {path}: holds no scene file "
+                                 f"({', '.join(SCENE_SUFFIXES)})")
+            files += found
+        else:
+            files.append(path)
+    return tuple(load_scene(path) for path in files)
+
+
+def _distance(text: str) -> tuple[float, float]:
+    """``--distance MIN,MAX``: start-goal distances, meters."""
+    try:
+        low, high = (positive_float(item) for item in text.split(","))
+    except (ValueError, argparse.ArgumentTypeError):
+        low = high = math.nan
+    if not low <= high:
+        raise argparse.ArgumentTypeError(f"the distance must be MIN,MAX positive meters with "
+                                         f"MIN <= MAX, e.g. 3,9; got {text!r}")
+    return low, high
 
 
 def _controller(text: str) -> str:
@@ -232,15 +271,24 @@ def _parser() -> argparse.ArgumentParser:
     add("--quick", action="store_true", help="the small CI version (seconds to a minute each)")
     add("--workers", type=positive_int, default=2,
         help="processes, each building its own Diagrams (default 2)")
-    add("--envs", type=env_names, default=ENVS, help="comma-separated subset of the four envs")
+    add("--envs", type=env_names,
+        help="comma-separated subset of the four envs (default: all four; none with --scenes)")
+    add("--scenes", type=Path, nargs="+", default=[], metavar="FILE_OR_FOLDER",
+        help="scene files (.sdf, .urdf, .dmd.yaml, .yaml) or folders of them, one env each, "
+             "named by the file")
     add("--pairs", type=positive_int,
-        help="tracking pairs in total, dealt equally to the envs (default 200; quick 4)")
+        help="tracking pairs in total, dealt equally to the envs (default 50 per env; quick "
+             "1)")
     add("--radii", type=_radii, help="R_min values of the radius sweep, meters (default "
                                      "0.5,0.75,1,R_min,2,3 with the planners' R_min)")
-    add("--navigation-pairs", type=_navigation_pairs,
-        help="pairs per env, e.g. forest=17,garage=23,indoor=31,campus=29 (the default)")
+    add("--navigation-pairs", metavar="ENV=COUNT,...",
+        help="pairs per env, e.g. forest=17,garage=23,indoor=31,campus=29 (the default; a "
+             "scene 25)")
     add("--max-time", type=positive_float,
         help="navigation time limit per episode, simulated seconds (default 40)")
+    add("--distance", type=_distance, metavar="MIN,MAX",
+        help="navigation and navigation-v2: straight-line start-goal distances, meters "
+             "(default 6,12; v2 5,15; quick 2.5,5)")
     add("--v2-pairs", type=positive_int,
         help="navigation-v2: pairs per env (default 25)")
     add("--max-detour", type=_max_detour, default=_UNSET,
@@ -360,9 +408,13 @@ def main(argv: list[str] | None = None) -> int:
         _, _, _, planners, learned, baseline = evaluations[0]
         robot = next((spec for spec in learned if spec.name == baseline),
                      (learned or planners)[0])
-        configs = default_configs(quick=args.quick, envs=args.envs, tracking_pairs=args.pairs,
-                                  turning_radii=args.radii,
-                                  navigation_pairs=args.navigation_pairs,
+        scenes = _scenes(args.scenes)
+        envs = args.envs if args.envs is not None else () if scenes else ENVS
+        navigation_pairs = args.navigation_pairs and _navigation_pairs(args.navigation_pairs,
+                                                                       scenes)
+        configs = default_configs(quick=args.quick, envs=envs, tracking_pairs=args.pairs,
+                                  turning_radii=args.radii, scenes=scenes,
+                                  distance=args.distance, navigation_pairs=navigation_pairs,
                                   max_time=args.max_time, navigation_pid=args.pid,
                                   controllers=args.controllers,
                                   recovery=not args.no_recovery,
@@ -426,6 +478,9 @@ def _evaluate(args: argparse.Namespace, evaluations: list[tuple], configs: dict,
         print(f"interrupted; the finished episodes are in {args.out / 'episodes.jsonl'}: run "
               f"the same command again to resume", file=sys.stderr)
         return 130
+    except ValueError as error:  # pairs that cannot be drawn in a world
+        print(f"error: {error}", file=sys.stderr)
+        return 2
     total = time.perf_counter() - start
     ran = list(timings)
     summary = None

@@ -8,6 +8,7 @@ limits) was fixed beforehand and checked on ``split="dev"`` worlds only.
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field
 
@@ -16,7 +17,7 @@ from ikap_drake.configs import Config
 from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, PlantConfig, is_controller_name
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
-from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES
+from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES, World
 
 __all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "PROTOCOLS", "PROTOCOL_V2", "QualitativeConfig",
            "RadiusConfig", "TrackingConfig", "TrackingPairsConfig", "TransferConfig",
@@ -46,13 +47,40 @@ cannot know the way around walls), 25 pairs per env over 5 worlds, and a
 time limit of 10 s + twice the grid path at the speed limit (at most 60 s)."""
 
 
-def _check_envs(owner: str, envs) -> tuple[str, ...]:
+def _check_envs(owner: str, envs, scenes=()) -> tuple[str, ...]:
+    """``envs`` as a tuple: distinct world families or names of ``scenes``."""
     envs = tuple(envs)
-    unknown = [env for env in envs if env not in WORLD_FAMILIES]
+    unknown = [env for env in envs if env not in (*WORLD_FAMILIES, *scenes)]
     if not envs or unknown or len(set(envs)) != len(envs):
-        fail(owner, f"envs must be distinct names among {sorted(WORLD_FAMILIES)}, got "
+        also = f" or the scenes' {list(scenes)}" if scenes else ""
+        fail(owner, f"envs must be distinct names among {sorted(WORLD_FAMILIES)}{also}, got "
                     f"{list(envs)}")
     return envs
+
+
+def _check_scenes(owner: str, scenes) -> dict[str, World]:
+    """{name: world} of the scene worlds' JSON texts ``scenes``: each names
+    an env (its family), distinct and no procedural family's."""
+    worlds = {}
+    for index, text in enumerate(scenes):
+        world = World.from_json(text if isinstance(text, str) else "",
+                                where=f"{owner}.scenes[{index}]")
+        if world.family in WORLD_FAMILIES or world.family in worlds:
+            fail(owner, f"scene names must be distinct and none of {sorted(WORLD_FAMILIES)}, "
+                        f"got {world.family!r} for scenes[{index}]")
+        worlds[world.family] = world
+    return worlds
+
+
+def scene_names(scenes) -> tuple[str, ...]:
+    """The env names of the scene worlds' JSON texts ``scenes`` (their families)."""
+    return tuple(json.loads(text)["family"] for text in scenes)
+
+
+def _without_scenes(data: dict) -> dict:
+    """A config's plain data without ``scenes`` where there are none (the
+    files of procedural experiments)."""
+    return {name: value for name, value in data.items() if name != "scenes" or value}
 
 
 def _check_profile(owner: str, profile) -> None:
@@ -100,17 +128,21 @@ class TrackingPairsConfig(Config):
     explores ``frames_per_world`` frames (``ikap_drake.data.plan_frames``:
     a frame every 0.5 m of collision-free, kinematically feasible
     trajectories); pairs are drawn from them without replacement, each with
-    either its trajectory goal or its free-space goal (even odds).
+    either its trajectory goal or its free-space goal (even odds). A scene
+    env's worlds are its scene itself, each with its own draws.
 
     Args:
-        envs: environments.
+        envs: environments: world families or names of ``scenes``.
         pairs_per_env: pairs per environment, dealt round-robin to its worlds.
         worlds_per_env: evaluation worlds per environment.
         frames_per_world: exploration frames drawn from (>= pairs per world).
         goal_distance: (min, max) goal distance ahead, meters (the training data's).
         goal_fov_deg: width of the sector ahead of the free-space goals,
             degrees (the default training data's 180).
-        world_size: side of each world, meters.
+        world_size: side of each procedural world, meters.
+        scenes: worlds of scene files (``World.to_json()``,
+            :func:`~ikap_drake.worlds.load_scene`), each an env named by its
+            family; left out of :meth:`to_dict` when empty.
     """
 
     envs: tuple[str, ...] = ENVS
@@ -120,10 +152,13 @@ class TrackingPairsConfig(Config):
     goal_distance: tuple[float, float] = (1.5, 8.0)
     goal_fov_deg: float = 180.0
     world_size: float = DEFAULT_WORLD_SIZE
+    scenes: tuple[str, ...] = ()
 
     def __post_init__(self):
         owner = type(self).__name__
-        object.__setattr__(self, "envs", _check_envs(owner, self.envs))
+        object.__setattr__(self, "scenes", tuple(self.scenes))
+        object.__setattr__(self, "envs", _check_envs(owner, self.envs,
+                                                     tuple(_check_scenes(owner, self.scenes))))
         object.__setattr__(self, "goal_distance", tuple(map(float, self.goal_distance)))
         check_count(owner, pairs_per_env=self.pairs_per_env,
                     worlds_per_env=self.worlds_per_env, frames_per_world=self.frames_per_world)
@@ -139,6 +174,9 @@ class TrackingPairsConfig(Config):
     @property
     def num_pairs(self) -> int:
         return self.pairs_per_env * len(self.envs)
+
+    def to_dict(self) -> dict:
+        return _without_scenes(super().to_dict())
 
 
 def _tracking_loop(controller: str, plant: PlantConfig, pid: PidTrackerConfig,
@@ -273,15 +311,18 @@ class NavigationConfig(_ClosedLoopExperiment):
     ``worlds_per_env`` evaluation worlds per env. The planner replans at
     ``planner_period``; the episode ends as ``EpisodeMonitor`` decides
     (collision, reached_goal, deadlock, untrackable) or times out after
-    ``max_time``.
+    ``max_time``. A scene env's worlds are its scene itself, each with its
+    own draws; its pairs must fit it: the distances of v2 (v1: the minimum)
+    at most its bounds' diagonal.
 
     Args:
-        pairs_per_env: ((env, pairs), ...), the paper's 17/23/31/29 by default.
+        pairs_per_env: ((env, pairs), ...), the paper's 17/23/31/29 by
+            default; an env is a world family or a name of ``scenes``.
         worlds_per_env: evaluation worlds per environment.
         distance: (min, max) straight-line start-goal distance, meters.
         max_time: time limit per episode, simulated seconds.
         controllers: trackers (the paper's Table II: MPC).
-        world_size: side of each world, meters.
+        world_size: side of each procedural world, meters.
         profile, planner_period, pid, mpc,
             recovery: the robot of the plants, the replanning period
             (seconds, 10 Hz), the trackers and the planners' collision-aware
@@ -295,6 +336,7 @@ class NavigationConfig(_ClosedLoopExperiment):
             (the profile's speed limit)
             (at most ``max_time``).
         bin_width, max_detour, time_base, time_factor: v2 only.
+        scenes: worlds of scene files, as in :class:`TrackingPairsConfig`.
     """
 
     pairs_per_env: tuple[tuple[str, int], ...] = _PAPER_NAVIGATION_PAIRS
@@ -308,6 +350,7 @@ class NavigationConfig(_ClosedLoopExperiment):
     max_detour: float | None = None
     time_base: float = 10.0
     time_factor: float = 2.0
+    scenes: tuple[str, ...] = ()
 
     def __post_init__(self):
         owner = type(self).__name__
@@ -322,7 +365,9 @@ class NavigationConfig(_ClosedLoopExperiment):
         if self.protocol == "v2" and self.profile.max_speed is None:
             fail(owner, "protocol v2 scales the time limit by max_speed, which is None")
         pairs = tuple((str(env), count) for env, count in dict(self.pairs_per_env).items())
-        _check_envs(owner, [env for env, _ in pairs])
+        object.__setattr__(self, "scenes", tuple(self.scenes))
+        scenes = _check_scenes(owner, self.scenes)
+        _check_envs(owner, [env for env, _ in pairs], tuple(scenes))
         for env, count in pairs:
             check_count(owner, **{f"pairs for {env}": count})
         object.__setattr__(self, "pairs_per_env", pairs)
@@ -335,6 +380,14 @@ class NavigationConfig(_ClosedLoopExperiment):
         if not 0 < low <= high:
             fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
                         f"{self.distance}")
+        farthest = high if self.protocol == "v2" else low
+        for name, world in scenes.items():
+            x_min, y_min, x_max, y_max = world.bounds
+            diagonal = math.hypot(x_max - x_min, y_max - y_min)
+            if name in self.envs and farthest > diagonal:
+                fail(owner, f"scene {name} is {x_max - x_min:g} x {y_max - y_min:g} m "
+                            f"({diagonal:.1f} m corner to corner): no pairs {farthest:g} m "
+                            f"apart fit; give shorter distances (--distance MIN,MAX)")
 
     @property
     def envs(self) -> tuple[str, ...]:
@@ -356,8 +409,9 @@ class NavigationConfig(_ClosedLoopExperiment):
                    / self.profile.max_speed)
 
     def to_dict(self) -> dict:
-        """Plain data, with ``pairs_per_env`` as a mapping {env: pairs}."""
-        return {**super().to_dict(), "pairs_per_env": dict(self.pairs_per_env)}
+        """Plain data, with ``pairs_per_env`` as a mapping {env: pairs} and
+        without ``scenes`` where there are none."""
+        return _without_scenes({**super().to_dict(), "pairs_per_env": dict(self.pairs_per_env)})
 
 
 @dataclass(frozen=True)
@@ -454,7 +508,8 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
                     turning_radii=None, navigation_pairs=None, max_time: float | None = None,
                     navigation_pid: bool = False, recovery: bool = True,
                     profile: RobotProfile = DEFAULT_PROFILE, v2_pairs: int | None = None,
-                    max_detour=_DEFAULT, controllers=None) -> dict:
+                    max_detour=_DEFAULT, controllers=None, scenes: tuple[World, ...] = (),
+                    distance: tuple[float, float] | None = None) -> dict:
     """The configs of every command (keys ``tracking``, ``radius``,
     ``navigation`` (protocol v1), ``navigation-v2`` (:data:`PROTOCOL_V2`),
     ``transfer``, ``qualitative``).
@@ -465,10 +520,11 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
             small star and U-turn with the PID only, 3 s per leg.
         envs: environments (a subset of :data:`ENVS`).
         tracking_pairs: open-loop pairs in total, dealt equally to the envs
-            (default 200; quick 4).
+            and scenes (default 50 per env; quick 1).
         turning_radii: the radius sweep (default 0.5, 0.75, 1, R_min, 2, 3 m;
             quick R_min, 3).
-        navigation_pairs: {env: pairs} (default the paper's; quick 1 each).
+        navigation_pairs: {env: pairs} (default the paper's, a scene's 25;
+            quick 1 each).
         max_time: navigation time limit, seconds (default 40; quick 6).
         navigation_pid: also run navigation with the PID.
         recovery: the planners' collision-aware recovery in the closed-loop
@@ -480,9 +536,16 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
             tracker factories' import paths); None: both built-ins for
             tracking, radius, transfer and qualitative, the MPC (and the PID
             with ``navigation_pid``) for navigation.
+        scenes: worlds of scene files (:func:`~ikap_drake.worlds.load_scene`),
+            each an env after ``envs`` (which may then be empty), named by
+            its family.
+        distance: (min, max) start-goal distance of both navigation
+            protocols, meters (default v1 6-12, v2 5-15; quick 2.5-5).
     """
     closed_loop = dict(profile=profile, recovery=RecoveryConfig() if recovery else None)
-    envs = _check_envs("default_configs", envs)
+    scene_texts = tuple(world.to_json() for world in scenes)
+    envs = _check_envs("default_configs", (*envs, *scene_names(scene_texts)),
+                       scene_names(scene_texts))
     if tracking_pairs is None:
         tracking_pairs = (1 if quick else 50) * len(envs)
     check_count("default_configs", minimum=len(envs), tracking_pairs=tracking_pairs)
@@ -492,7 +555,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
     per_env = tracking_pairs // len(envs)
     pairs = TrackingPairsConfig(envs=envs, pairs_per_env=per_env,
                                 worlds_per_env=1 if quick else min(5, per_env),
-                                frames_per_world=10 if quick else 100)
+                                frames_per_world=10 if quick else 100, scenes=scene_texts)
     if controllers is not None:
         controllers = _check_controllers("default_configs", controllers)
     navigating = controllers or (CONTROLLERS if navigation_pid else ("mpc",))
@@ -505,25 +568,27 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
                           pairs_per_env=min(per_env, 25))
     if navigation_pairs is None:
         paper = dict(_PAPER_NAVIGATION_PAIRS)
-        navigation_pairs = {env: 1 if quick else paper[env] for env in envs}
+        navigation_pairs = {env: 1 if quick else paper.get(env, PROTOCOL_V2["pairs_per_env"])
+                            for env in envs}
+    short = (2.5, 5.0) if quick else None
     navigation = NavigationConfig(
         pairs_per_env=tuple(dict(navigation_pairs).items()),
         worlds_per_env=1 if quick else NavigationConfig.worlds_per_env,
-        distance=(2.5, 5.0) if quick else NavigationConfig.distance,
+        distance=distance or short or NavigationConfig.distance,
         max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
-        controllers=navigating, **closed_loop)
+        controllers=navigating, **closed_loop, scenes=scene_texts)
     v2 = PROTOCOL_V2
     if v2_pairs is None:
         v2_pairs = 1 if quick else v2["pairs_per_env"]
     navigation_v2 = NavigationConfig(
         pairs_per_env=tuple((env, v2_pairs) for env in envs),
         worlds_per_env=1 if quick else v2["worlds_per_env"],
-        distance=(2.5, 5.0) if quick else v2["distance"], bin_width=v2["bin_width"],
+        distance=distance or short or v2["distance"], bin_width=v2["bin_width"],
         max_detour=v2["max_detour"] if max_detour is _DEFAULT else max_detour,
         max_time=8.0 if quick else v2["max_time"],
         time_base=2.0 if quick else v2["time_base"], time_factor=v2["time_factor"],
         controllers=navigating, protocol="v2",
-        **closed_loop)
+        **closed_loop, scenes=scene_texts)
     transfer = TransferConfig(tracking=tracking, navigation=navigation,
                               tracking_pairs_per_env=min(per_env, 1 if quick else 25),
                               navigation_pairs_per_env=min(

@@ -45,6 +45,16 @@ def _world(spec: dict) -> World:
     return make_world(spec["family"], spec["seed"], size=spec["size"])
 
 
+def _env_world(config: dict, env: str, seed: int) -> World:
+    """The world of ``env`` and ``seed`` of a navigation config: its scene
+    (``config["scenes"]``) or the family's procedural world."""
+    for text in config.get("scenes", ()):
+        scene = World.from_json(text)
+        if scene.family == env:
+            return scene
+    return make_world(env, seed, size=config["world_size"])
+
+
 def _view(axes, points: np.ndarray, margin: float) -> None:
     low, high = points.min(axis=0) - margin, points.max(axis=0) + margin
     axes.set_xlim(low[0], high[0])
@@ -196,7 +206,7 @@ def navigation_paths_figure(result: dict) -> bytes:
     for column, env in enumerate(envs):
         world_pairs = [p for p in result["pairs"] if p["env"] == env and p["world_index"] == 0]
         seed = world_pairs[0]["world_seed"]
-        worlds[env] = make_world(env, seed, size=result["config"]["world_size"])
+        worlds[env] = _env_world(result["config"], env, seed)
         for row, (planner, controller) in enumerate(labels):
             axes = grid[row][column]
             draw_world(axes, worlds[env])

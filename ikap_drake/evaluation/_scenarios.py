@@ -8,7 +8,9 @@ developing a protocol without looking at the evaluation worlds. Every random
 draw of a world comes from its own generator seeded with (world seed,
 purpose), so a world's pairs do not depend on the other worlds, on the
 worker count or on the order of the runs, and fewer pairs are a prefix of
-more.
+more. A scene env (a config's ``scenes``) has the same worlds, seeds and
+draws, but each of its worlds is the scene itself: its ``worlds_per_env``
+worlds are independent draws in the one scene.
 """
 
 from __future__ import annotations
@@ -20,7 +22,8 @@ import numpy as np
 from scipy.sparse import csgraph
 
 from ikap_drake.data import ExplorationConfig, plan_frames, world_seed
-from ikap_drake.evaluation._config import NavigationConfig, QualitativeConfig, TrackingPairsConfig
+from ikap_drake.evaluation._config import (NavigationConfig, QualitativeConfig,
+                                           TrackingPairsConfig, scene_names)
 from ikap_drake.poses import transform_points
 from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, make_planning_grid,
                                make_world, sample_start_goal)
@@ -36,13 +39,13 @@ _START_MARGIN = 0.2  # v2: a start is at least this much farther than the robot 
 @dataclass(frozen=True)
 class WorldSpec:
     """A world as a worker rebuilds it: a procedural family and seed, or a
-    hand-made world's canonical JSON.
+    hand-made world's or scene's canonical JSON (then in the episode keys).
 
     Args:
-        family: generator family (or a hand-made world's name).
-        seed: generator seed.
+        family: generator family (or a hand-made world's or scene's name).
+        seed: generator seed (a scene's: the seed of its draws).
         size: side of the procedural world, meters.
-        world_json: a hand-made world (``World.to_json()``), else None.
+        world_json: a hand-made world or scene (``World.to_json()``), else None.
     """
 
     family: str
@@ -144,6 +147,15 @@ def _check_split(split: str) -> None:
                          f"evaluated), got {split!r}")
 
 
+def _world_spec(config: TrackingPairsConfig | NavigationConfig, env: str, index: int,
+                seed: int, split: str) -> WorldSpec:
+    """World ``index`` of ``env``: the seeded procedural world of the family,
+    or the scene of that name with the same seed (for its draws)."""
+    scenes = dict(zip(scene_names(config.scenes), config.scenes))
+    spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
+    return spec if env not in scenes else WorldSpec(env, spec.seed, 0.0, scenes[env])
+
+
 def _deal(count: int, worlds: int) -> list[int]:
     """Pairs per world when ``count`` pairs are dealt round-robin."""
     return [len(range(w, count, worlds)) for w in range(worlds)]
@@ -165,7 +177,7 @@ def tracking_pairs(config: TrackingPairsConfig, seed: int, split: str = "eval"
     for env in config.envs:
         by_world = []
         for index, count in enumerate(_deal(config.pairs_per_env, config.worlds_per_env)):
-            spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
+            spec = _world_spec(config, env, index, seed, split)
             world = spec.build()
             rng = np.random.default_rng([spec.seed, _TRACKING])
             frames = plan_frames(world, compute_esdf(world), config.frames_per_world, rng,
@@ -216,7 +228,7 @@ def _pairs_by_world(config: NavigationConfig, seed: int, split: str, draw
     for env, total in config.pairs_per_env:
         by_world = []
         for index, count in enumerate(_deal(total, config.worlds_per_env)):
-            spec = WorldSpec(env, world_seed(seed, env, index, split=split), config.world_size)
+            spec = _world_spec(config, env, index, seed, split)
             by_world.append(draw(env, index, spec, spec.build(), count) if count else [])
         pairs += _order(by_world, total)
     return pairs
@@ -256,7 +268,8 @@ def _draw_v2(world, esdf, grid, rng, bin_range, max_detour, max_tries: int = 400
                 return pair
     raise ValueError(f"no start/goal pair {low:g}-{high:g} m apart with a detour <= "
                      f"{max_detour} found in world {world.family}/{world.seed} after "
-                     f"{max_tries} starts")
+                     f"{max_tries} starts; give shorter distances (--distance MIN,MAX) or a "
+                     f"larger detour cap (--max-detour)")
 
 
 def _navigation_pairs_v2(config: NavigationConfig, seed: int, split: str
