@@ -7,8 +7,9 @@ import shutil
 import pytest
 import torch
 
-from ikap_drake.evaluation import (Episode, Runner, TrackTask, default_configs, main,
-                                   navigation_pairs, planner_spec, run_tracking)
+from ikap_drake.evaluation import (Episode, NavigationConfig, Runner, TrackTask,
+                                   default_configs, main, navigation_pairs, planner_spec,
+                                   run_tracking)
 from ikap_drake.evaluation._plots import tracking_examples_figure
 from ikap_drake.evaluation._report import markdown
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
@@ -42,7 +43,8 @@ def test_quick_tracking_runs_in_the_office_as_its_own_env(planner_file, tmp_path
         (error["forest"] + error["office"]) / 2)
     example = next(e for e in result["examples"] if e["pair"]["env"] == "office")
     assert json.loads(example["world"]["world_json"])["family"] == "office"
-    assert "| forest | office | overall |" in markdown("tracking", result)
+    table = markdown("tracking", result)
+    assert "| forest | office | overall |" in table and "Scene envs (office)" in table
     assert tracking_examples_figure(result).startswith(b"\x89PNG")
 
 
@@ -71,6 +73,8 @@ def test_an_edited_scene_runs_its_episodes_again(planner_file, tmp_path):
 
     def first_pair(path):
         config = default_configs(quick=True, envs=(), scenes=(load_scene(path),))
+        assert NavigationConfig.from_dict(config["navigation-v2"].to_dict()) == \
+            config["navigation-v2"]
         return navigation_pairs(config["navigation-v2"], seed=0)[0]
 
     original, again, moved = first_pair(OFFICE), first_pair(OFFICE), first_pair(edited)
@@ -82,6 +86,14 @@ def test_an_edited_scene_runs_its_episodes_again(planner_file, tmp_path):
     procedural = navigation_pairs(default_configs(quick=True, envs=("forest",))["navigation-v2"],
                                   seed=0)[0]
     assert set(procedural.world.to_dict()) == {"family", "seed", "size"}
+
+
+def test_distances_that_do_not_fit_are_refused_where_pairs_are_drawn():
+    configs = default_configs(envs=(), scenes=(load_scene(OFFICE),))  # tracking runs
+    configs["navigation"].check_scenes()  # v1: 6-12 m, its minimum fits
+    with pytest.raises(ValueError, match=r"scene office is 10 x 8 m \(12.8 m corner to "
+                                         r"corner\): no pairs 15 m apart fit"):
+        navigation_pairs(configs["navigation-v2"], seed=0)
 
 
 @pytest.mark.parametrize("arguments, message", [

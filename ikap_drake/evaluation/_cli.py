@@ -421,6 +421,9 @@ def main(argv: list[str] | None = None) -> int:
                                   profile=robot.robot_profile, v2_pairs=args.v2_pairs,
                                   **({} if args.max_detour is _UNSET else
                                      {"max_detour": args.max_detour}))
+        running = {command for _, _, commands, *_ in evaluations for command in commands}
+        for command in running & {"navigation", "navigation-v2", "transfer"}:
+            configs["navigation" if command == "transfer" else command].check_scenes()
         _check_out(args.out)
     except ValueError as error:
         parser.error(str(error))

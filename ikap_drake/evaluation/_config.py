@@ -58,18 +58,18 @@ def _check_envs(owner: str, envs, scenes=()) -> tuple[str, ...]:
     return envs
 
 
-def _check_scenes(owner: str, scenes) -> dict[str, World]:
-    """{name: world} of the scene worlds' JSON texts ``scenes``: each names
-    an env (its family), distinct and no procedural family's."""
-    worlds = {}
+def _check_scenes(owner: str, scenes) -> tuple[str, ...]:
+    """The names of the scene worlds' JSON texts ``scenes`` (their families),
+    checked: valid worlds, distinct names, none a procedural family's."""
+    names = []
     for index, text in enumerate(scenes):
         world = World.from_json(text if isinstance(text, str) else "",
                                 where=f"{owner}.scenes[{index}]")
-        if world.family in WORLD_FAMILIES or world.family in worlds:
+        if world.family in WORLD_FAMILIES or world.family in names:
             fail(owner, f"scene names must be distinct and none of {sorted(WORLD_FAMILIES)}, "
                         f"got {world.family!r} for scenes[{index}]")
-        worlds[world.family] = world
-    return worlds
+        names.append(world.family)
+    return tuple(names)
 
 
 def scene_names(scenes) -> tuple[str, ...]:
@@ -158,7 +158,7 @@ class TrackingPairsConfig(Config):
         owner = type(self).__name__
         object.__setattr__(self, "scenes", tuple(self.scenes))
         object.__setattr__(self, "envs", _check_envs(owner, self.envs,
-                                                     tuple(_check_scenes(owner, self.scenes))))
+                                                     _check_scenes(owner, self.scenes)))
         object.__setattr__(self, "goal_distance", tuple(map(float, self.goal_distance)))
         check_count(owner, pairs_per_env=self.pairs_per_env,
                     worlds_per_env=self.worlds_per_env, frames_per_world=self.frames_per_world)
@@ -312,8 +312,7 @@ class NavigationConfig(_ClosedLoopExperiment):
     ``planner_period``; the episode ends as ``EpisodeMonitor`` decides
     (collision, reached_goal, deadlock, untrackable) or times out after
     ``max_time``. A scene env's worlds are its scene itself, each with its
-    own draws; its pairs must fit it: the distances of v2 (v1: the minimum)
-    at most its bounds' diagonal.
+    own draws; its pairs must fit it (:meth:`check_scenes`).
 
     Args:
         pairs_per_env: ((env, pairs), ...), the paper's 17/23/31/29 by
@@ -366,8 +365,7 @@ class NavigationConfig(_ClosedLoopExperiment):
             fail(owner, "protocol v2 scales the time limit by max_speed, which is None")
         pairs = tuple((str(env), count) for env, count in dict(self.pairs_per_env).items())
         object.__setattr__(self, "scenes", tuple(self.scenes))
-        scenes = _check_scenes(owner, self.scenes)
-        _check_envs(owner, [env for env, _ in pairs], tuple(scenes))
+        _check_envs(owner, [env for env, _ in pairs], _check_scenes(owner, self.scenes))
         for env, count in pairs:
             check_count(owner, **{f"pairs for {env}": count})
         object.__setattr__(self, "pairs_per_env", pairs)
@@ -380,14 +378,19 @@ class NavigationConfig(_ClosedLoopExperiment):
         if not 0 < low <= high:
             fail(owner, f"distance must be (min, max) with 0 < min <= max, got "
                         f"{self.distance}")
-        farthest = high if self.protocol == "v2" else low
-        for name, world in scenes.items():
+
+    def check_scenes(self) -> None:
+        """Raises ValueError naming a scene env whose bounds' diagonal is
+        shorter than the distances (v1: their minimum)."""
+        farthest = self.distance[1] if self.protocol == "v2" else self.distance[0]
+        for text in self.scenes:
+            world = World.from_json(text)
             x_min, y_min, x_max, y_max = world.bounds
             diagonal = math.hypot(x_max - x_min, y_max - y_min)
-            if name in self.envs and farthest > diagonal:
-                fail(owner, f"scene {name} is {x_max - x_min:g} x {y_max - y_min:g} m "
-                            f"({diagonal:.1f} m corner to corner): no pairs {farthest:g} m "
-                            f"apart fit; give shorter distances (--distance MIN,MAX)")
+            if world.family in self.envs and farthest > diagonal:
+                fail(type(self).__name__, f"scene {world.family} is {x_max - x_min:g} x "
+                     f"{y_max - y_min:g} m ({diagonal:.1f} m corner to corner): no pairs "
+                     f"{farthest:g} m apart fit; give shorter distances (--distance MIN,MAX)")
 
     @property
     def envs(self) -> tuple[str, ...]:

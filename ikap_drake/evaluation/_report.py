@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from ikap_drake.diagrams import controller_label
-from ikap_drake.evaluation._config import experiment_profile
+from ikap_drake.evaluation._config import experiment_profile, scene_names
 from ikap_drake.evaluation._experiments import OUTCOMES
 from ikap_drake.profile import RobotProfile
 
@@ -129,6 +129,13 @@ def _reduction_table(result: dict, labels: list[str], label_name) -> str:
                    "pairs with lower error"], rows, "ll" + "r" * (len(envs) + 3))
 
 
+def _scene_note(config: dict) -> str:
+    """A sentence on the scene envs of an experiment's config (none: empty)."""
+    names = scene_names(config.get("scenes", ()))
+    return (f" Scene envs ({', '.join(names)}): each of their worlds is the scene itself, "
+            f"with its own draws." if names else "")
+
+
 def tracking_markdown(result: dict) -> str:
     config = result["config"]
     pairs = config["pairs"]
@@ -140,7 +147,7 @@ def tracking_markdown(result: dict) -> str:
             f"split `{result['split']}`, seed {result['seed']}); each planner plans once per "
             f"pair and each controller tracks that plan open loop. Error `e_time`: mean over "
             f"the plan's poses i = 1..T of the distance from the executed position at t_i to "
-            f"pose i; overall = mean of the env means.\n\n")
+            f"pose i; overall = mean of the env means.{_scene_note(pairs)}\n\n")
     text += _error_table(result, "time", controllers, str.upper)
     if result["baseline"] is not None and result["reduction"]:
         text += (f"\nRelative change of the mean error against **{result['baseline']}** "
@@ -222,7 +229,7 @@ def navigation_markdown(result: dict) -> str:
             f"{'on' if config.get('recovery') else 'off'}. Controls: `straight` drives the "
             f"segment to the goal, `blind-*` is that planner fed an empty world's depth, "
             f"`oracle` follows the cheapest grid path on the map, all at the speed limit "
-            f"with the same tracker and plant.\n\n")
+            f"with the same tracker and plant.{_scene_note(config)}\n\n")
     rows = [[name, controller_label(controller),
              *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]]]
             for controller in result["controllers"] for name in _names(result)]

@@ -203,6 +203,7 @@ def navigation_pairs(config: NavigationConfig, seed: int, split: str = "eval"
     """The start/goal pairs of every env (env-major, then round-robin over
     worlds) under ``config.protocol``."""
     _check_split(split)
+    config.check_scenes()
     if config.protocol == "v2":
         return _navigation_pairs_v2(config, seed, split)
     low, high = config.distance
