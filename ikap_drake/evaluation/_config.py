@@ -547,8 +547,8 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
     """
     closed_loop = dict(profile=profile, recovery=RecoveryConfig() if recovery else None)
     scene_texts = tuple(world.to_json() for world in scenes)
-    envs = _check_envs("default_configs", (*envs, *scene_names(scene_texts)),
-                       scene_names(scene_texts))
+    names = tuple(world.family for world in scenes)
+    envs = _check_envs("default_configs", (*envs, *names), names)
     if tracking_pairs is None:
         tracking_pairs = (1 if quick else 50) * len(envs)
     check_count("default_configs", minimum=len(envs), tracking_pairs=tracking_pairs)
