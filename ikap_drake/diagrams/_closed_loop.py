@@ -59,47 +59,6 @@ MESHCAT_NAMES = ("meshcat_visualizer(visualizer)", "reference_path_visualizer")
 
 
 @dataclass(frozen=True)
-class ClosedLoop:
-    """A built closed loop and handles to its parts.
-
-    Args:
-        diagram: the Diagram (input ``goal``; outputs ``state``,
-            ``actuation``, ``reference_path``, ``collision_probability``,
-            ``outcome``).
-        config: what it was built from.
-        profile: the planner's robot profile (the default one for a
-            scripted planner).
-        world, esdf: the world and its signed distance field.
-        rig: the camera rig (SceneGraph, sensor, pose source).
-        plant, controller, planner, monitor: the blocks.
-        reference_logger, state_logger, actuation_logger: the recordings.
-        simulator: the Simulator (its monitor is the EpisodeMonitor's) that
-            :func:`~ikap_drake.diagrams.run_episode` reuses for every episode.
-        meshcat, visualizer: Meshcat and its visualizer, or None.
-    """
-
-    diagram: Diagram
-    config: ClosedLoopConfig
-    profile: RobotProfile
-    world: World
-    esdf: Esdf
-    rig: DepthCameraRig
-    plant: VehiclePlant
-    controller: System
-    planner: System
-    monitor: EpisodeMonitor
-    reference_logger: ReferencePathLogger
-    state_logger: VectorLogSink
-    actuation_logger: VectorLogSink
-    simulator: Simulator
-    meshcat: Meshcat | None = None
-    visualizer: MeshcatVisualizer | None = None
-
-    def get_goal_input_port(self):
-        return self.diagram.GetInputPort("goal")
-
-
-@dataclass(frozen=True)
 class PlannerParts:
     """What :func:`add_camera_and_planner` added to a builder.
 
@@ -139,9 +98,18 @@ class PlannerParts:
 
 @dataclass(frozen=True)
 class ClosedLoopParts:
-    """What :func:`add_closed_loop` added to a builder: the fields of
-    :class:`ClosedLoop` but the Diagram and the Simulator, and the ports a
-    user connects or exports.
+    """What :func:`add_closed_loop` added to a builder, and the ports a user
+    connects or exports.
+
+    Args:
+        config: what it was built from.
+        profile: the planner's robot profile (the default one for a
+            scripted planner).
+        world, esdf: the world and its signed distance field.
+        rig: the camera rig (SceneGraph, sensor, pose source).
+        plant, controller, planner, monitor: the blocks.
+        reference_logger, state_logger, actuation_logger: the recordings.
+        meshcat, visualizer: Meshcat and its visualizer, or None.
 
     A Simulator of the Diagram ends episodes as :func:`build_closed_loop`'s
     does with ``simulator.set_monitor(parts.monitor.simulator_monitor)``;
@@ -185,6 +153,27 @@ class ClosedLoopParts:
                 "reference_path": self.planner.GetOutputPort("reference_path"),
                 "collision_probability": self.planner.GetOutputPort("collision_probability"),
                 "outcome": self.monitor.get_outcome_output_port()}
+
+
+@dataclass(frozen=True, kw_only=True)
+class ClosedLoop(ClosedLoopParts):
+    """A built closed loop: its parts (:class:`ClosedLoopParts`: config,
+    profile, world, esdf, rig, the blocks, the loggers, Meshcat), the
+    Diagram and its Simulator.
+
+    Args:
+        diagram: the Diagram (input ``goal``; outputs ``state``,
+            ``actuation``, ``reference_path``, ``collision_probability``,
+            ``outcome``).
+        simulator: the Simulator (its monitor is the EpisodeMonitor's) that
+            :func:`~ikap_drake.diagrams.run_episode` reuses for every episode.
+    """
+
+    diagram: Diagram
+    simulator: Simulator
+
+    def get_goal_input_port(self):
+        return self.diagram.GetInputPort("goal")
 
 
 def _planner_block(planner, config: ClosedLoopConfig, owner: str) -> LeafSystem:
@@ -383,5 +372,5 @@ def build_closed_loop(*, world: World, planner=None, controller=None,
     diagram.set_name("closed_loop")
     simulator = Simulator(diagram)
     simulator.set_monitor(parts.monitor.simulator_monitor)
-    return ClosedLoop(diagram, simulator=simulator, **{
+    return ClosedLoop(diagram=diagram, simulator=simulator, **{
         field.name: getattr(parts, field.name) for field in fields(parts)})
