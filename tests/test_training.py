@@ -198,6 +198,8 @@ def test_a_bicycle_profile_trains_through_the_bicycles_mpc_and_is_recorded(tiny_
     planner = load_planner(tmp_path / "run" / "planner.pt")
     assert planner.profile == profile
     assert TrainConfig.from_dict(summary["config"]).profile.model == "bicycle"
+    assert "Robot: bicycle, R_min 0.73 m, wheelbase 0.4 m" in \
+        (tmp_path / "run" / "summary.md").read_text()
 
 
 def test_iplanner_steps_spend_no_time_in_the_mpc(tiny_data, tmp_path):

@@ -435,6 +435,7 @@ def _summary_markdown(summary: dict) -> str:
     lines = [f"# Training run: {config['planner']} ({config['preset']} preset, seed "
              f"{config['seed']})", "",
              f"Command: `{summary['command'] or 'python -m ikap_drake.training'}`", "",
+             f"Robot: {TrainConfig.from_dict(config).profile.describe()}.", "",
              f"{summary['steps']} steps, {summary['epochs_completed']} epochs, "
              f"{summary['seconds'] / 60:.1f} min, {summary['samples_per_second']:.1f} "
              f"samples/s; {summary['train_items']} training and {summary['val_items']} "
