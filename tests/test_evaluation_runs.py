@@ -19,6 +19,8 @@ from ikap_drake.evaluation import (COMMANDS, OUTCOMES, SEED_COMMANDS, Episode, L
 from ikap_drake import _workers
 from ikap_drake.evaluation import _planners
 from ikap_drake.evaluation import _runner as runner_module
+from ikap_drake.evaluation._report import _SPLIT_WORLDS
+from ikap_drake.evaluation._scenarios import SPLITS
 from ikap_drake.evaluation._tasks import record_from_dict
 from ikap_drake.planning import Planner, PlannerNetwork, preset, save_planner
 from ikap_drake.worlds import Cylinder, World
@@ -231,6 +233,8 @@ def test_all_quick_writes_every_result_as_strict_json(quick_run):
     assert [s["scene"]["name"] for s in qualitative["scenes"]] == ["star", "uturn", "obstacles"]
     report = (out / "report.md").read_text()
     assert "Table I" in report and "Table II" in report and "0.2084" in report
+    assert set(_SPLIT_WORLDS) == set(SPLITS)  # the report says what each split's worlds are
+    assert f"split `eval`: {_SPLIT_WORLDS['eval']}" in report
     summary = _strict_json(out / "summary.json")
     assert summary["timings"]["all"]["episodes_run"] > 0
 

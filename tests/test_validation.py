@@ -36,8 +36,10 @@ def test_check_non_negative_names_the_owner_the_setting_and_the_value(value):
      "PidTrackerConfig: kd must be a non-negative number, got -1.0"),
     (lambda: MpcTrackerConfig(tolerance=math.nan),
      "MpcTrackerConfig: tolerance must be a positive number, got nan"),
-    (lambda: QualitativeConfig(wheelbase=-0.5),
-     "QualitativeConfig: wheelbase must be a positive number, got -0.5"),
+    (lambda: QualitativeConfig(planner_period=-0.5),
+     "QualitativeConfig: planner_period must be a positive number, got -0.5"),
+    (lambda: QualitativeConfig.from_dict({"wheelbase": -0.5}),
+     "RobotProfile: wheelbase must be a positive number, got -0.5"),
 ])
 def test_the_configs_report_bad_settings_through_the_checks(config, message):
     with pytest.raises(ValueError) as error:

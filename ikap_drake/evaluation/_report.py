@@ -596,6 +596,10 @@ _FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"]
             "qualitative": []}
 
 
+_SPLIT_WORLDS = {"eval": "the evaluation worlds, disjoint from the training and dev worlds",
+                 "dev": "the dev worlds, disjoint from the training and evaluation worlds"}
+
+
 def report(results: dict[str, dict], *, command_line: str, timings: dict,
            seeds: dict | None = None) -> str:
     """The combined ``report.md``: every table and figure, the paper
@@ -603,8 +607,8 @@ def report(results: dict[str, dict], *, command_line: str, timings: dict,
     training seeds) its Seeds section, the command and wall times."""
     first = next(iter(results.values()))
     text = ["# iKap evaluation report\n",
-            f"Made by `{command_line}` (seed {first['seed']}, split `{first['split']}`: worlds "
-            f"disjoint from the training data's; nothing was tuned on them).\n",
+            f"Made by `{command_line}` (seed {first['seed']}, split `{first['split']}`: "
+            f"{_SPLIT_WORLDS[first['split']]}).\n",
             "## Planners\n", _planner_lines(first)]
     claims = []
     if "tracking" in results:
