@@ -26,7 +26,8 @@ from ikap_drake._validation import check_choice, check_count, check_positive, fa
 from ikap_drake.configs import Config
 from ikap_drake.kinematics import PARAMETER_RANGE, DubinsCar, KinematicBicycle, VehicleModel
 
-__all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MAX_HORIZON", "MODELS", "RobotProfile"]
+__all__ = ["DEFAULT_PROFILE", "LEGACY_PROFILE", "MAX_HORIZON", "MODELS", "RobotProfile",
+           "check_profile", "fold_profile_fields"]
 
 MODELS = ("dubins", "bicycle")
 MAX_HORIZON = 10_000
@@ -134,3 +135,23 @@ DEFAULT_PROFILE = RobotProfile()
 LEGACY_PROFILE = DEFAULT_PROFILE.replace(max_speed=None)
 """What a version-1 planner file implies: the default robot without a speed
 limit (its horizon is the file's ``num_poses - 1``)."""
+
+
+def check_profile(owner: str, profile) -> None:
+    """ValueError naming ``owner`` unless ``profile`` is a :class:`RobotProfile`."""
+    if not isinstance(profile, RobotProfile):
+        fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got {profile!r}")
+
+
+def fold_profile_fields(data: dict, names: dict[str, str], default: RobotProfile) -> dict:
+    """A config's plain ``data`` with the older fields ``names`` (old name ->
+    RobotProfile field) moved into ``data["profile"]``, over its given
+    fields or ``default``'s; ``data`` itself where it has none of them (or
+    a ``profile`` that is not a mapping, for the config's check to name)."""
+    moved = {names[name]: value for name, value in data.items() if name in names}
+    profile = data.get("profile", default)
+    profile = profile.to_dict() if isinstance(profile, RobotProfile) else profile
+    if not moved or not isinstance(profile, dict):
+        return data
+    rest = {name: value for name, value in data.items() if name not in names}
+    return {**rest, "profile": {**profile, **moved}}

@@ -9,7 +9,8 @@ from dataclasses import dataclass, field, replace
 from ikap_drake._validation import check_choice, check_positive, fail
 from ikap_drake.configs import Config
 from ikap_drake.kinematics import DubinsCar, VehicleModel
-from ikap_drake.profile import DEFAULT_PROFILE, MODELS, RobotProfile
+from ikap_drake.profile import (DEFAULT_PROFILE, MODELS, RobotProfile, check_profile,
+                                fold_profile_fields)
 from ikap_drake.systems import (TRACKER, DepthCameraConfig, MonitorConfig, MpcTracker,
                                 MpcTrackerConfig, PidTracker, PidTrackerConfig, RecoveryConfig,
                                 VehiclePlant)
@@ -58,20 +59,10 @@ class PlantConfig(Config):
     def upgrade(cls, data: dict, where: str) -> dict:
         """Reads older files' ``kind``, ``turning_radius``, ``wheelbase`` and
         ``max_speed`` into ``profile`` (the default profile's other fields)."""
-        moved = {name: data[name] for name in _PLANT_FIELDS if name in data}
-        if not moved:
-            return data
-        rest = {name: value for name, value in data.items() if name not in _PLANT_FIELDS}
-        if "kind" in moved:
-            moved["model"] = moved.pop("kind")
-        if "turning_radius" in moved and moved["turning_radius"] is None:
-            del moved["turning_radius"]
-            rest["turning_limit"] = False
-        profile = data.get("profile", cls.profile)
-        profile = profile.to_dict() if isinstance(profile, RobotProfile) else profile
-        if not isinstance(profile, dict):
-            return data  # __post_init__ names the bad profile
-        return {**rest, "profile": {**profile, **moved}}
+        if "turning_radius" in data and data["turning_radius"] is None:
+            data = {**{k: v for k, v in data.items() if k != "turning_radius"},
+                    "turning_limit": False}
+        return fold_profile_fields(data, _PLANT_FIELDS, cls.profile)
 
     def differences(self, profile: RobotProfile) -> dict:
         """{field: (plant's value, profile's)} where this plant is not the
@@ -88,9 +79,7 @@ class PlantConfig(Config):
 
     def __post_init__(self):
         owner = "PlantConfig"
-        if not isinstance(self.profile, RobotProfile):
-            fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got "
-                        f"{self.profile!r}")
+        check_profile(owner, self.profile)
         if not isinstance(self.turning_limit, bool):
             fail(owner, f"turning_limit must be true or false, got {self.turning_limit!r}")
         if not self.turning_limit and self.profile.model != "dubins":
@@ -112,8 +101,9 @@ class PlantConfig(Config):
         return VehiclePlant(self.make_model())
 
 
-_PLANT_FIELDS = ("kind", "turning_radius", "wheelbase", "max_speed")
-"""Older PlantConfig fields, now the profile's (``kind`` is its ``model``)."""
+_PLANT_FIELDS = {"kind": "model", "turning_radius": "turning_radius", "wheelbase": "wheelbase",
+                 "max_speed": "max_speed"}
+"""Older PlantConfig fields -> the profile fields they now are."""
 
 
 @dataclass(frozen=True)

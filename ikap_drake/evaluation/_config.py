@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 from ikap_drake._validation import check_choice, check_count, check_positive, fail
 from ikap_drake.configs import Config
 from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, PlantConfig, is_controller_name
-from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.profile import (DEFAULT_PROFILE, RobotProfile, check_profile,
+                                fold_profile_fields)
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES, World
 
@@ -83,24 +84,13 @@ def _without_scenes(data: dict) -> dict:
     return {name: value for name, value in data.items() if name != "scenes" or value}
 
 
-def _check_profile(owner: str, profile) -> None:
-    if not isinstance(profile, RobotProfile):
-        fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got {profile!r}")
+_ROBOT_FIELDS = {name: name for name in ("turning_radius", "wheelbase", "max_speed")}
+"""Older experiment fields -> the profile fields they now are."""
 
 
 def _upgrade_robot(data: dict) -> dict:
-    """Older experiment files' ``turning_radius``, ``wheelbase`` and
-    ``max_speed``, read into ``profile`` (over its given or default fields)."""
-    moved = {name: data[name] for name in ("turning_radius", "wheelbase", "max_speed")
-             if name in data}
-    if not moved:
-        return data
-    profile = data.get("profile", DEFAULT_PROFILE)
-    profile = profile.to_dict() if isinstance(profile, RobotProfile) else profile
-    if not isinstance(profile, dict):
-        return data  # __post_init__ names the bad profile
-    rest = {name: value for name, value in data.items() if name not in moved}
-    return {**rest, "profile": {**profile, **moved}}
+    """Older experiment files' robot fields, read into ``profile``."""
+    return fold_profile_fields(data, _ROBOT_FIELDS, DEFAULT_PROFILE)
 
 
 def experiment_profile(config: dict) -> RobotProfile:
@@ -212,7 +202,7 @@ class TrackingConfig(Config):
 
     def __post_init__(self):
         owner = type(self).__name__
-        _check_profile(owner, self.profile)
+        check_profile(owner, self.profile)
         object.__setattr__(self, "controllers", _check_controllers(owner, self.controllers))
 
     @classmethod
@@ -288,7 +278,7 @@ class _ClosedLoopExperiment(Config):
         return _upgrade_robot(data)
 
     def _check_loop(self, owner: str) -> None:
-        _check_profile(owner, self.profile)
+        check_profile(owner, self.profile)
         check_positive(owner, planner_period=self.planner_period)
 
     def plant(self, kind: str = "bicycle") -> PlantConfig:

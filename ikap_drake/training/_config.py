@@ -12,7 +12,8 @@ from ikap_drake._validation import (check_choice, check_count, check_non_negativ
                                     check_positive, fail)
 from ikap_drake.configs import Config
 from ikap_drake.planning import PRESETS, PlannerConfig, preset
-from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
+from ikap_drake.profile import (DEFAULT_PROFILE, RobotProfile, check_profile,
+                                fold_profile_fields)
 
 __all__ = ["GOAL_TERMS", "PLANNERS", "PROFILE_FIELDS", "TrainConfig", "default_data_dir"]
 
@@ -28,9 +29,10 @@ class TrainConfig(Config):
     """Everything that determines a training run (serialised with its results).
 
     ``planner="ikap"`` trains through the differentiable MPC of the
-    profile's vehicle model (the paper's bi-level problem); ``planner="iplanner"`` is the baseline: the same network,
-    data and costs, evaluated on the reference itself, without the kinematic
-    model and without the tracking term.
+    profile's vehicle model (the paper's bi-level problem);
+    ``planner="iplanner"`` is the baseline: the same network, data and
+    costs, evaluated on the reference itself, without the kinematic model
+    and without the tracking term.
     """
 
     planner: str = "ikap"
@@ -166,9 +168,7 @@ class TrainConfig(Config):
         check_count(owner, minimum=0, seed=self.seed, data_seed=self.data_seed,
                     workers=self.workers, warmup_steps=self.warmup_steps)
         _check_device(owner, self.device)
-        if not isinstance(self.profile, RobotProfile):
-            fail(owner, f"profile must be a RobotProfile (a mapping of its fields), got "
-                        f"{self.profile!r}")
+        check_profile(owner, self.profile)
         check_count(owner, epochs=self.epochs, batch_size=self.batch_size,
                     mpc_iterations=self.mpc_iterations, val_items=self.val_items,
                     data_frames_per_env=self.data_frames_per_env,
@@ -202,17 +202,7 @@ class TrainConfig(Config):
     def upgrade(cls, data: dict, where: str) -> dict:
         """Reads the robot fields of older files (:data:`PROFILE_FIELDS`)
         into ``profile``; given with ``profile``, they override its values."""
-        moved = {PROFILE_FIELDS[name]: value for name, value in data.items()
-                 if name in PROFILE_FIELDS}
-        if not moved:
-            return data
-        profile = data.get("profile", {})
-        if isinstance(profile, RobotProfile):
-            profile = profile.to_dict()
-        if not isinstance(profile, dict):
-            return data  # __post_init__ names the bad profile
-        rest = {name: value for name, value in data.items() if name not in PROFILE_FIELDS}
-        return {**rest, "profile": {**profile, **moved}}
+        return fold_profile_fields(data, PROFILE_FIELDS, DEFAULT_PROFILE)
 
     @property
     def planner_config(self) -> PlannerConfig:
