@@ -18,14 +18,20 @@ from __future__ import annotations
 
 import argparse
 import math
+import json
 import re
 import tempfile
+import typing
 from pathlib import Path
 
+from ikap_drake.configs import Config
 from ikap_drake.worlds import WORLD_FAMILIES
 
-__all__ = ["env_names", "int_in", "float_in", "non_negative_int", "output_dir",
+__all__ = ["env_names", "int_in", "float_in", "non_negative_int", "output_dir", "parse_value",
            "positive_float", "positive_int", "resolution", "torch_device"]
+
+_NONE = ("none", "null")
+_BOOLS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
 def _number(text: str, kind, what: str):
@@ -137,3 +143,57 @@ def output_dir(text: str) -> Path:
                                          f"({error.strerror or error}); give a writable "
                                          f"folder") from None
     return path
+
+
+def parse_value(text: str, annotation):
+    """One command-line string as a value of the type ``annotation`` (int, float,
+    str, bool, dict or a Config as JSON, tuples comma-separated, Optional with
+    none/null);
+    raises ``argparse.ArgumentTypeError`` saying what is valid."""
+    members = typing.get_args(annotation)
+    if type(None) in members:
+        if text.strip().lower() in _NONE:
+            return None
+        (annotation,) = (member for member in members if member is not type(None))
+        members = typing.get_args(annotation)
+    if typing.get_origin(annotation) is tuple:
+        items = text.split(",") if text.strip() else []
+        kinds = [members[0]] * len(items) if members[-1] is Ellipsis else members
+        if not items or len(items) != len(kinds):
+            count = "one or more" if members[-1] is Ellipsis else len(kinds)
+            raise argparse.ArgumentTypeError(
+                f"expected {count} comma-separated {_what(members[0], plural=True)}, "
+                f"got {text!r}")
+        return tuple(parse_value(item, kind) for item, kind in zip(items, kinds))
+    if annotation is bool:
+        if text.strip().lower() not in _BOOLS:
+            raise argparse.ArgumentTypeError(f"expected true/false, yes/no or 1/0, "
+                                             f"got {text!r}")
+        return _BOOLS[text.strip().lower()]
+    if isinstance(annotation, type) and issubclass(annotation, Config):
+        try:
+            return annotation.from_dict(json.loads(text))
+        except (json.JSONDecodeError, ValueError) as error:
+            raise argparse.ArgumentTypeError(f"expected a JSON object of {annotation.__name__} "
+                                             f"fields ({error}), got {text!r}") from None
+    if annotation is dict:
+        try:
+            value = json.loads(text)
+        except json.JSONDecodeError:
+            value = None
+        if not isinstance(value, dict):
+            raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+        return value
+    if annotation in (int, float):
+        try:
+            return annotation(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {_what(annotation)}, "
+                                             f"got {text!r}") from None
+    return text
+
+
+def _what(kind, plural=False) -> str:
+    if kind is int:
+        return "integers" if plural else "an integer"
+    return "numbers" if plural else "a number"

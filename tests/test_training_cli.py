@@ -15,7 +15,8 @@ import pytest
 from ikap_drake.kinematics import KinematicBicycle
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.training import TrainConfig, UpperLevelObjective, default_data_dir
-from ikap_drake.training._cli import _FLAG_FIELDS, _parser, config_from_args, parse_value
+from ikap_drake.cli_types import parse_value
+from ikap_drake.training._cli import _FLAG_FIELDS, _parser, config_from_args
 
 
 def run_cli(*args):

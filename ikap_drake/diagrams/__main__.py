@@ -36,10 +36,9 @@ from pathlib import Path
 
 import yaml
 
-from ikap_drake.cli_types import output_dir
+from ikap_drake.cli_types import output_dir, parse_value
 from ikap_drake.configs import Config, read_data
 from ikap_drake.diagrams._scenario import Scenario, run_scenario
-from ikap_drake.training._cli import parse_value
 
 __all__ = ["main"]
 

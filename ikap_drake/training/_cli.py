@@ -41,7 +41,7 @@ import sys
 import textwrap
 import typing
 
-from ikap_drake.cli_types import (non_negative_int, positive_float, positive_int,
+from ikap_drake.cli_types import (non_negative_int, parse_value, positive_float, positive_int,
                                   torch_device)
 from ikap_drake.configs import Config, parse_data, read_data
 from ikap_drake.planning import PRESETS, PlannerConfig
@@ -49,7 +49,7 @@ from ikap_drake.profile import RobotProfile
 from ikap_drake.training._config import PLANNERS, PROFILE_FIELDS, TrainConfig
 from ikap_drake.training._loop import TrainingDiverged, train
 
-__all__ = ["config_from_args", "main", "parse_value"]
+__all__ = ["config_from_args", "main"]
 
 # The fields with a dedicated flag, and the flags' argument types (--set
 # checks its values with the same types).
@@ -58,8 +58,6 @@ _FLAG_FIELDS = ("planner", "preset", "data", "out", "epochs", "max_steps", "batc
 _FLAG_TYPES = {"epochs": positive_int, "max_steps": positive_int, "batch_size": int,
                "lr": positive_float, "seed": non_negative_int, "device": torch_device,
                "workers": non_negative_int, "threads": positive_int}
-_NONE = ("none", "null")
-_BOOLS = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -118,60 +116,6 @@ def _show(value) -> str:
     if isinstance(value, Config):
         return json.dumps(value.to_dict())
     return str(value)
-
-
-def parse_value(text: str, annotation):
-    """One command-line string as a value of the type ``annotation`` (int, float,
-    str, bool, dict or a Config as JSON, tuples comma-separated, Optional with
-    none/null);
-    raises ``argparse.ArgumentTypeError`` saying what is valid."""
-    members = typing.get_args(annotation)
-    if type(None) in members:
-        if text.strip().lower() in _NONE:
-            return None
-        (annotation,) = (member for member in members if member is not type(None))
-        members = typing.get_args(annotation)
-    if typing.get_origin(annotation) is tuple:
-        items = text.split(",") if text.strip() else []
-        kinds = [members[0]] * len(items) if members[-1] is Ellipsis else members
-        if not items or len(items) != len(kinds):
-            count = "one or more" if members[-1] is Ellipsis else len(kinds)
-            raise argparse.ArgumentTypeError(
-                f"expected {count} comma-separated {_what(members[0], plural=True)}, "
-                f"got {text!r}")
-        return tuple(parse_value(item, kind) for item, kind in zip(items, kinds))
-    if annotation is bool:
-        if text.strip().lower() not in _BOOLS:
-            raise argparse.ArgumentTypeError(f"expected true/false, yes/no or 1/0, "
-                                             f"got {text!r}")
-        return _BOOLS[text.strip().lower()]
-    if isinstance(annotation, type) and issubclass(annotation, Config):
-        try:
-            return annotation.from_dict(json.loads(text))
-        except (json.JSONDecodeError, ValueError) as error:
-            raise argparse.ArgumentTypeError(f"expected a JSON object of {annotation.__name__} "
-                                             f"fields ({error}), got {text!r}") from None
-    if annotation is dict:
-        try:
-            value = json.loads(text)
-        except json.JSONDecodeError:
-            value = None
-        if not isinstance(value, dict):
-            raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
-        return value
-    if annotation in (int, float):
-        try:
-            return annotation(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {_what(annotation)}, "
-                                             f"got {text!r}") from None
-    return text
-
-
-def _what(kind, plural=False) -> str:
-    if kind is int:
-        return "integers" if plural else "an integer"
-    return "numbers" if plural else "a number"
 
 
 def _fields() -> dict:
