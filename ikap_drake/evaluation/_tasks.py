@@ -317,7 +317,8 @@ class TrackTask:
         return {"kind": self.kind, "X_WB": list(self.X_WB), "p_WG": list(self.p_WG)}
 
     def run(self, loop, planner) -> TrackRecord:
-        duration = loop.planner.reference_dt * (planner.num_poses - 1)
+        num_poses = (planner or loop.planner).num_poses  # a control's block holds its own
+        duration = loop.planner.reference_dt * (num_poses - 1)
         result = _episode(loop, self.X_WB, self.p_WG, duration)
         plan = result.plans[0]
         error = tracking_error(plan, result.times, result.path)
