@@ -33,6 +33,18 @@ commands:
                evaluation folders given with --runs (one per seed, the same
                worlds and pairs) side by side, with means, min-max and pooled
                intervals, into OUT/seeds/ (what all writes for its seeds)
+  freeze       the freeze record of the locked test split into OUT/freeze.json
+               and OUT/FREEZE.md: the code's SHA-256, the planners of --seeds,
+               the configs of tracking, navigation and navigation-v2 (from the
+               same flags as a run), the world draws --draws and the claims
+  claims       the frozen claims judged on the test runs --runs LABEL=DIR (one
+               folder per draw, as all --split test writes it) into
+               OUT/claims.md and OUT/claims.json
+
+The test split is locked: --split test runs only with --freeze FILE, only
+the frozen code, planners, commands, configs and draws (all runs the frozen
+commands). A freeze record is written once per folder; a changed method gets
+a new record, in another folder, on fresh draws.
 
 Each command writes OUT/<command>/ (results.json, table.md, PNGs) and keeps
 every finished episode in OUT/episodes.jsonl: the same command again resumes
@@ -56,6 +68,11 @@ examples:
   python -m ikap_drake.evaluation navigation-v2 --scenes office.sdf --distance 3,9 --out /tmp/eval
   python -m ikap_drake.evaluation seeds --runs s0=results/evaluation s1=results/evaluation/seed1 \
       --out results/evaluation
+  python -m ikap_drake.evaluation freeze --draws 0,1,2 --out results/test
+  python -m ikap_drake.evaluation all --split test --seed 0 --freeze results/test/freeze.json \
+      --out results/test/draw0
+  python -m ikap_drake.evaluation claims --freeze results/test/freeze.json \
+      --runs d0=results/test/draw0 d1=results/test/draw1 d2=results/test/draw2 --out results/test
 """
 
 from __future__ import annotations
@@ -79,6 +96,9 @@ from ikap_drake.cli_types import (env_names, non_negative_int, output_dir, posit
 from ikap_drake.diagrams import CONTROLLERS, controller_factory, is_controller_name
 from ikap_drake.evaluation import _plots, _report
 from ikap_drake.evaluation._config import ENVS, default_configs
+from ikap_drake.evaluation._freeze import (FROZEN_COMMANDS, check_frozen, claims_markdown,
+                                           freeze_markdown, freeze_record, judge_claims,
+                                           load_freeze, read_runs)
 from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
                                                 run_qualitative, run_radius, run_tracking,
                                                 run_transfer)
@@ -94,7 +114,7 @@ __all__ = ["COMMANDS", "main"]
 COMMANDS = ("tracking", "radius", "navigation", "navigation-v2", "transfer", "qualitative")
 WITH_CONTROLS = ("navigation", "navigation-v2")
 """The commands that also run the control planners; the others skip them."""
-WITH_SEEDS = ("all", *SEED_COMMANDS)
+WITH_SEEDS = ("all", "freeze", *SEED_COMMANDS)
 """The commands that take ``--seeds`` (training seeds of the shipped planners)."""
 _RUN = {"tracking": run_tracking, "radius": run_radius, "navigation": run_navigation,
         "navigation-v2": run_navigation, "transfer": run_transfer, "qualitative": run_qualitative}
@@ -220,6 +240,74 @@ def _seed_list(text: str) -> tuple[int, ...]:
     return tuple(sorted(seeds))
 
 
+def _draw_list(text: str) -> tuple[int, ...]:
+    """``--draws 0,1,2``: distinct world draws, sorted."""
+    try:
+        draws = [non_negative_int(item.strip()) for item in text.split(",")]
+    except argparse.ArgumentTypeError:
+        draws = []
+    if not draws or len(set(draws)) != len(draws):
+        raise argparse.ArgumentTypeError(f"world draws must be distinct comma-separated "
+                                         f"non-negative integers, e.g. 0,1,2; got {text!r}")
+    return tuple(sorted(draws))
+
+
+def _claims(parser: argparse.ArgumentParser, args: argparse.Namespace) -> int:
+    """``claims``: the frozen claims judged on the ``--runs`` draws."""
+    if args.freeze is None or not args.runs:
+        parser.error("claims needs --freeze FILE and --runs LABEL=DIR for the test draws")
+    try:
+        record = load_freeze(args.freeze)
+        runs = read_runs([folder for _, folder in args.runs], record)
+        rows = judge_claims(record, runs)
+        _check_out(args.out)
+    except ValueError as error:
+        parser.error(str(error))
+    try:
+        with lock_folder(args.out, "evaluation"):
+            _write_json(args.out / "claims.json", {"freeze": str(args.freeze),
+                                                   "runs": [str(f) for _, f in args.runs],
+                                                   "claims": rows})
+            write_atomic(args.out / "claims.md", claims_markdown(rows, len(runs)).encode())
+    except FolderInUse as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 1
+    print(claims_markdown(rows, len(runs)), end="")
+    return 0
+
+
+def _test_split(args: argparse.Namespace, evaluations: list[tuple], configs: dict) -> None:
+    """Writes the freeze record (``freeze``) or checks a ``--split test`` run
+    against it.
+
+    Raises:
+        ValueError: for a test run that is not the frozen one, in one line.
+    """
+    if any(label is None for label, *_ in evaluations):
+        raise ValueError("the test split evaluates the shipped planners of --seeds, not "
+                         "--planners files")
+    planners = {int(label[1:]): specs for label, _, _, specs, *_ in evaluations}
+    if args.command == "freeze":
+        if args.draws is None:
+            raise ValueError("freeze needs --draws, the world draws of the test split, e.g. "
+                             "0,1,2")
+        if (args.out / "freeze.json").exists():
+            raise ValueError(f"{args.out / 'freeze.json'} exists: a freeze record is written "
+                             f"once; a changed method gets a new folder and fresh --draws")
+        record = freeze_record(planners, configs, args.draws, _git_commit())
+        with lock_folder(args.out, "evaluation"):
+            _write_json(args.out / "freeze.json", record)
+            write_atomic(args.out / "FREEZE.md", freeze_markdown(record).encode())
+        print(json.dumps({"out": str(args.out / "freeze.json"), "draws": record["draws"],
+                          "code_sha256": record["code_sha256"]}))
+        return
+    if args.freeze is None:
+        raise ValueError("the test split is locked: give --freeze FILE, the record that "
+                         "'python -m ikap_drake.evaluation freeze' wrote")
+    commands = {command for _, _, chosen, *_ in evaluations for command in chosen}
+    check_frozen(load_freeze(args.freeze), planners, configs, sorted(commands), args.seed)
+
+
 def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace, command_line: str) -> int:
     """``seeds``: the summary over seeds of the ``--runs`` folders."""
     runs = dict(args.runs or ())
@@ -247,7 +335,8 @@ def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m ikap_drake.evaluation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add = parser.add_argument
-    add("command", choices=[*COMMANDS, "all", "seeds"], help="the experiment (see above)")
+    add("command", choices=[*COMMANDS, "all", "seeds", "freeze", "claims"],
+        help="the experiment (see above)")
     add("--out", type=Path, default=Path("runs/evaluation"),
         help="output folder (default runs/evaluation)")
     add("--planners", nargs="+", metavar="NAME=PATH",
@@ -266,8 +355,13 @@ def _parser() -> argparse.ArgumentParser:
              "seed for all, 0 for the others; not with --planners): seed 0 writes OUT/, seed "
              "s OUT/seed<s>/, two or more the summary OUT/seeds/")
     add("--split", choices=SPLITS, default="eval",
-        help="'eval' (default): the evaluation worlds; 'dev': a third set of worlds for "
-             "developing a protocol without looking at the evaluation worlds")
+        help="'eval' (default): the evaluation worlds, the development record; 'dev': a "
+             "third set of worlds for developing a protocol without looking at the "
+             "evaluation worlds; 'test': the locked split (needs --freeze)")
+    add("--freeze", type=Path, metavar="FILE",
+        help="the freeze record (freeze.json) a --split test run or claims checks against")
+    add("--draws", type=_draw_list, metavar="SEEDS",
+        help="freeze: the world draws (--seed values) of the test split, e.g. 0,1,2")
     add("--quick", action="store_true", help="the small CI version (seconds to a minute each)")
     add("--workers", type=positive_int, default=2,
         help="processes, each building its own Diagrams (default 2)")
@@ -307,7 +401,8 @@ def _parser() -> argparse.ArgumentParser:
         help="run this command's episodes again (of the planners and seeds given), though "
              "OUT/episodes.jsonl holds them; the other cached episodes are kept")
     add("--runs", nargs="+", type=_run_folder, metavar="LABEL=DIR",
-        help="seeds: the evaluation folders of the seeds, e.g. s0=results/evaluation")
+        help="seeds: the evaluation folders of the seeds, e.g. s0=results/evaluation; "
+             "claims: the test draws' folders, e.g. d0=results/test/draw0")
     add("--quiet", action="store_true", help="no progress bars")
     return parser
 
@@ -354,7 +449,8 @@ def _training_seeds(args: argparse.Namespace) -> tuple[int, ...] | None:
             (``all``) without seed 0.
     """
     if args.seeds is None:
-        return None if args.planners else SHIPPED_SEEDS if args.command == "all" else (0,)
+        return None if args.planners else SHIPPED_SEEDS if args.command in ("all", "freeze") \
+            else (0,)
     if args.command not in WITH_SEEDS:
         raise ValueError(f"--seeds (training seeds of the shipped planners) runs with "
                          f"{', '.join(WITH_SEEDS)}, not {args.command}")
@@ -362,8 +458,8 @@ def _training_seeds(args: argparse.Namespace) -> tuple[int, ...] | None:
         raise ValueError("--seeds picks the training seeds of the shipped planners, and "
                          "--planners names other planner files: give one of them (--seed "
                          "draws the evaluation worlds)")
-    if args.command == "all" and 0 not in args.seeds:
-        raise ValueError(f"all --seeds must include 0: seed 0 runs every command into OUT/, "
+    if args.command in ("all", "freeze") and 0 not in args.seeds:
+        raise ValueError(f"{args.command} --seeds must include 0: seed 0 runs every command into OUT/, "
                          f"each other seed {', '.join(SEED_COMMANDS)} into OUT/seed<s>/")
     return args.seeds
 
@@ -373,7 +469,10 @@ def _evaluations(args: argparse.Namespace, seeds: tuple[int, ...] | None) -> lis
     files into OUT/ (label None), or each training seed's shipped planners
     (label ``s<seed>``): seed 0 into OUT/, seed s into OUT/seed<s>/ (only
     :data:`SEED_COMMANDS`)."""
-    commands = COMMANDS if args.command == "all" else (args.command,)
+    if args.command == "freeze" or (args.command == "all" and args.split == "test"):
+        commands = FROZEN_COMMANDS
+    else:
+        commands = COMMANDS if args.command == "all" else (args.command,)
     if seeds is None:
         return [(None, args.out, commands, parse_planner_specs(args.planners))]
     evaluations = []
@@ -395,6 +494,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(error))
     if args.command == "seeds":
         return _seeds(parser, args, command_line)
+    if args.command == "claims":
+        return _claims(parser, args)
     try:
         evaluations = []
         for label, folder, commands, planners in _evaluations(args, seeds):
@@ -425,8 +526,12 @@ def main(argv: list[str] | None = None) -> int:
         for command in running & {"navigation", "navigation-v2", "transfer"}:
             configs["navigation" if command == "transfer" else command].check_scenes()
         _check_out(args.out)
-    except ValueError as error:
+        if args.command == "freeze" or args.split == "test":
+            _test_split(args, evaluations, configs)
+    except ValueError as error:  # also a FolderInUse of freeze
         parser.error(str(error))
+    if args.command == "freeze":
+        return 0
     try:
         with lock_folder(args.out, "evaluation"):
             return _evaluate(args, evaluations, configs, command_line)

@@ -597,7 +597,9 @@ _FIGURES = {"tracking": ["errors.png", "examples.png"], "radius": ["radius.png"]
 
 
 _SPLIT_WORLDS = {"eval": "the evaluation worlds, disjoint from the training and dev worlds",
-                 "dev": "the dev worlds, disjoint from the training and evaluation worlds"}
+                 "dev": "the dev worlds, disjoint from the training and evaluation worlds",
+                 "test": "the locked test worlds, disjoint from the training, dev and "
+                         "evaluation worlds, run once under a freeze record"}
 
 
 def report(results: dict[str, dict], *, command_line: str, timings: dict,

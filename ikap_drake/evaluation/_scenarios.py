@@ -4,7 +4,9 @@ hand-made scenes of the qualitative figures.
 World ``k`` of env ``e`` has the seed ``world_seed(seed, e, k, split)``
 (``ikap_drake.data``); ``split="eval"`` gives seeds disjoint from every
 training world's (``split="train"``), ``split="dev"`` a third set for
-developing a protocol without looking at the evaluation worlds. Every random
+developing a protocol without looking at the evaluation worlds, and
+``split="test"`` a fourth, locked set (:mod:`~ikap_drake.evaluation._freeze`).
+Every random
 draw of a world comes from its own generator seeded with (world seed,
 purpose), so a world's pairs do not depend on the other worlds, on the
 worker count or on the order of the runs, and fewer pairs are a prefix of
@@ -31,7 +33,7 @@ from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, ma
 __all__ = ["NavigationPair", "SPLITS", "Scene", "TrackingPair", "WorldSpec", "navigation_pairs",
            "qualitative_scenes", "tracking_pairs"]
 
-SPLITS = ("eval", "dev")
+SPLITS = ("eval", "dev", "test")
 _TRACKING, _NAVIGATION, _NAVIGATION_V2 = 1, 2, 3  # purposes of the per-world generators
 _START_MARGIN = 0.2  # v2: a start is at least this much farther than the robot radius, m
 
