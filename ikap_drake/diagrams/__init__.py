@@ -12,7 +12,7 @@
   :func:`add_camera_and_planner` -> :class:`PlannerParts`: the same loop, or
   its world + camera + planner, added to a user's own ``DiagramBuilder``
   (system names: :data:`CLOSED_LOOP_NAMES`, :data:`CAMERA_AND_PLANNER_NAMES`,
-  :data:`MESHCAT_NAMES`).
+  :data:`MESHCAT_NAMES`, :data:`SENSOR_MODEL_NAMES`).
 - :func:`run_episode` -> :class:`EpisodeResult` (outcome, time, path, plans,
   inputs, timings); :func:`plan_deviation` for tracking errors.
 - :func:`plot_episode` (top-down PNG, drawn with :func:`draw_world`) and
@@ -24,7 +24,8 @@
 
 from ikap_drake.diagrams._closed_loop import (CAMERA_AND_PLANNER_NAMES, CLOSED_LOOP_NAMES,
                                               MESHCAT_NAMES, ClosedLoop, ClosedLoopParts,
-                                              PlannerParts, add_camera_and_planner,
+                                              PlannerParts, SENSOR_MODEL_NAMES,
+                                              add_camera_and_planner,
                                               add_closed_loop, build_closed_loop)
 from ikap_drake.diagrams._config import (CONTROLLERS, PLANTS, ClosedLoopConfig, PlantConfig,
                                         controller_factory, controller_label,
@@ -44,6 +45,7 @@ __all__ = [
     "ClosedLoopParts",
     "EpisodeResult",
     "MESHCAT_NAMES",
+    "SENSOR_MODEL_NAMES",
     "PLANTS",
     "PlannerParts",
     "PlantConfig",

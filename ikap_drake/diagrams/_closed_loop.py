@@ -11,6 +11,18 @@
                  |
                  +--> [monitor] (state, reference_path, goal[, geometry_query]) --> outcome
 
+With the sensor models of the config (:mod:`ikap_drake.systems`'s
+``DepthNoise``, ``SensorDelay``, ``PlanDelay``, ``OdometryDrift``; all off
+by default) the depth image passes ``depth_noise`` on its way to the
+planner, the planner's image and pose pass ``sensor_delay``, its plan passes
+``plan_delay`` on its way to the controller, the monitor and the logger,
+and the planner and the controller see the pose of ``odometry_drift``; the
+camera, the monitor and the state logger keep the true pose::
+
+    camera --> [depth_noise] --> [sensor_delay] --> planner --> [plan_delay] --> controller
+    plant --> [odometry_drift] --> [sensor_delay] --> planner
+                               +--> controller
+
 plus a :class:`~ikap_drake.systems.ReferencePathLogger`, ``VectorLogSink``
 loggers of the state and the actuation, and optionally Meshcat. Every block
 that closes the loop outputs state (plant: continuous; controller: discrete;
@@ -26,7 +38,7 @@ with the goal input and the loop's outputs exported.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 from pydrake.geometry import Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, SceneGraph
 from pydrake.systems.analysis import Simulator
@@ -37,14 +49,15 @@ from pydrake.systems.primitives import LogVectorOutput, VectorLogSink
 from ikap_drake.diagrams._config import ClosedLoopConfig, build_tracker
 from ikap_drake.planning import Planner
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
-from ikap_drake.systems import (PLANNER, TRACKER, DepthCameraRig, EpisodeMonitor, PlannerSystem,
-                                ReferencePathLogger, ReferencePathVisualizer, ScriptedPlanner,
+from ikap_drake.systems import (PLANNER, TRACKER, DepthCameraRig, DepthNoise, EpisodeMonitor,
+                                OdometryDrift, PlanDelay, PlannerSystem, ReferencePathLogger,
+                                ReferencePathVisualizer, ScriptedPlanner, SensorDelay,
                                 VehiclePlant, add_world_and_depth_camera, update_period)
 from ikap_drake.worlds import Esdf, World, compute_esdf
 
 __all__ = ["CAMERA_AND_PLANNER_NAMES", "CLOSED_LOOP_NAMES", "ClosedLoop", "ClosedLoopParts",
-           "MESHCAT_NAMES", "PlannerParts", "add_camera_and_planner", "add_closed_loop",
-           "build_closed_loop"]
+           "MESHCAT_NAMES", "PlannerParts", "SENSOR_MODEL_NAMES", "add_camera_and_planner",
+           "add_closed_loop", "build_closed_loop"]
 
 CAMERA_AND_PLANNER_NAMES = ("scene_graph", "vehicle_pose_source", "vehicle_depth_camera",
                             "planner")
@@ -56,6 +69,9 @@ CLOSED_LOOP_NAMES = ("scene_graph", "vehicle_pose_source", "vehicle_depth_camera
 """The systems :func:`add_closed_loop` adds, in the order it adds them."""
 MESHCAT_NAMES = ("meshcat_visualizer(visualizer)", "reference_path_visualizer")
 """The systems :func:`add_closed_loop` adds besides, given a Meshcat."""
+SENSOR_MODEL_NAMES = ("depth_noise", "sensor_delay", "plan_delay", "odometry_drift")
+"""The systems :func:`add_closed_loop` adds besides for the sensor models
+its config turns on (:func:`add_camera_and_planner`: ``depth_noise``)."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +126,8 @@ class ClosedLoopParts:
         plant, controller, planner, monitor: the blocks.
         reference_logger, state_logger, actuation_logger: the recordings.
         meshcat, visualizer: Meshcat and its visualizer, or None.
+        sensor_models: {name: block} of the sensor models added (names of
+            :data:`SENSOR_MODEL_NAMES`; empty with them off).
 
     A Simulator of the Diagram ends episodes as :func:`build_closed_loop`'s
     does with ``simulator.set_monitor(parts.monitor.simulator_monitor)``;
@@ -130,6 +148,7 @@ class ClosedLoopParts:
     actuation_logger: VectorLogSink
     meshcat: Meshcat | None = None
     visualizer: MeshcatVisualizer | None = None
+    sensor_models: dict[str, System] = field(default_factory=dict)
 
     def get_goal_input_ports(self) -> tuple[InputPort, InputPort]:
         """The goal p_WG (2, meters) inputs of the planner and the monitor,
@@ -224,10 +243,37 @@ def _check_names_free(builder: DiagramBuilder, names, owner: str) -> None:
                          f"it adds systems named {', '.join(names)}: rename yours")
 
 
-def _add_planner(builder: DiagramBuilder, rig: DepthCameraRig, block: System) -> System:
+def _sensor_model_names(config: ClosedLoopConfig) -> tuple[str, ...]:
+    """The names of :data:`SENSOR_MODEL_NAMES` that ``config`` turns on."""
+    latency = config.latency
+    on = {"depth_noise": config.depth_noise is not None,
+          "sensor_delay": latency is not None and latency.sensor_latency > 0,
+          "plan_delay": latency is not None and latency.compute_latency > 0,
+          "odometry_drift": config.odometry_drift is not None}
+    return tuple(name for name in SENSOR_MODEL_NAMES if on[name])
+
+
+def _add_planner(builder: DiagramBuilder, rig: DepthCameraRig, block: System,
+                 config: ClosedLoopConfig, models: dict) -> tuple[System, InputPort]:
+    """Adds the planner, fed by the camera through ``depth_noise`` and
+    ``sensor_delay`` where ``config`` turns them on (added to ``models``);
+    returns it and the input its pose estimate X_WB goes to."""
     planner = builder.AddNamedSystem("planner", block)
-    builder.Connect(rig.get_depth_image_output_port(), planner.GetInputPort("depth_image"))
-    return planner
+    depth, pose = rig.get_depth_image_output_port(), planner.GetInputPort("state")
+    names = _sensor_model_names(config)
+    if "depth_noise" in names:
+        noise = models["depth_noise"] = builder.AddNamedSystem(
+            "depth_noise", DepthNoise(config.depth_noise))
+        builder.Connect(depth, noise.GetInputPort("depth_image"))
+        depth = noise.GetOutputPort("depth_image")
+    if "sensor_delay" in names:
+        delay = models["sensor_delay"] = builder.AddNamedSystem("sensor_delay", SensorDelay(
+            config.latency.sensor_latency, getattr(block, "period", config.planner_period)))
+        builder.Connect(depth, delay.GetInputPort("depth_image"))
+        builder.Connect(delay.GetOutputPort("X_WB"), pose)
+        depth, pose = delay.GetOutputPort("depth_image"), delay.GetInputPort("X_WB")
+    builder.Connect(depth, planner.GetInputPort("depth_image"))
+    return planner, pose
 
 
 def add_camera_and_planner(builder: DiagramBuilder, *, world: World, planner=None,
@@ -245,8 +291,11 @@ def add_camera_and_planner(builder: DiagramBuilder, *, world: World, planner=Non
         builder: the user's DiagramBuilder.
         world: the world (registered into ``scene_graph``).
         planner: as for :func:`add_closed_loop`.
-        config: the camera, the planning rate, ``reference_dt``, the
-            recovery and ``monitor.robot_radius`` (the vehicle's body).
+        config: the camera, its ``depth_noise`` (a system named
+            ``depth_noise`` between the camera and the planner), the planning
+            rate, ``reference_dt``, the recovery and ``monitor.robot_radius``
+            (the vehicle's body); ``latency`` and ``odometry_drift`` are
+            :func:`add_closed_loop`'s.
         scene_graph: a SceneGraph in ``builder`` (e.g. a MultibodyPlant's);
             None adds one named ``scene_graph``.
 
@@ -255,12 +304,18 @@ def add_camera_and_planner(builder: DiagramBuilder, *, world: World, planner=Non
     """
     owner = "add_camera_and_planner"
     _check_config(config, owner)
-    _check_names_free(builder, CAMERA_AND_PLANNER_NAMES[scene_graph is not None:], owner)
+    if config.latency is not None or config.odometry_drift is not None:
+        raise ValueError(f"{owner}: config.latency and config.odometry_drift act on the "
+                         f"plant and controller that add_closed_loop wires; set them to None "
+                         f"here (depth_noise is supported)")
+    _check_names_free(builder, CAMERA_AND_PLANNER_NAMES[scene_graph is not None:]
+                      + _sensor_model_names(config), owner)
     block = _planner_block(planner, config, owner)
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
                                      scene_graph=scene_graph,
                                      robot_radius=config.monitor.robot_radius)
-    return PlannerParts(_profile(planner), world, rig, _add_planner(builder, rig, block))
+    block, _ = _add_planner(builder, rig, block, config, {})
+    return PlannerParts(_profile(planner), world, rig, block)
 
 
 def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, controller=None,
@@ -274,8 +329,9 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
     and the monitor are left for the user to connect (or
     :meth:`ClosedLoopParts.export_goal`), and every output stays available
     (:meth:`ClosedLoopParts.output_ports`). The systems are named as in
-    :data:`CLOSED_LOOP_NAMES` (and :data:`MESHCAT_NAMES` with Meshcat), so
-    swapping the controller or the plant changes that block only.
+    :data:`CLOSED_LOOP_NAMES` (and :data:`MESHCAT_NAMES` with Meshcat, and
+    those of :data:`SENSOR_MODEL_NAMES` the config turns on), so swapping
+    the controller or the plant changes that block only.
 
     Args:
         builder: the user's DiagramBuilder.
@@ -289,7 +345,8 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
             :data:`~ikap_drake.systems.TRACKER`, a factory ``model -> block``
             called with the plant's :class:`~ikap_drake.kinematics.VehicleModel`,
             or None for ``config.controller``.
-        config: plant, controller, rates, camera and monitor; ``config.plant``
+        config: plant, controller, rates, camera, monitor and sensor
+            models (module docstring); ``config.plant``
             None drives the planner's robot profile (that of a PlannerSystem's
             network; the default profile for a planner without one).
         esdf: the world's ESDF (computed if None).
@@ -302,7 +359,8 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
     """
     owner = "add_closed_loop"
     _check_config(config, owner)
-    names = CLOSED_LOOP_NAMES + (MESHCAT_NAMES if meshcat is not None else ())
+    names = CLOSED_LOOP_NAMES + (MESHCAT_NAMES if meshcat is not None else ()) \
+        + _sensor_model_names(config)
     _check_names_free(builder, names, owner)
     esdf = compute_esdf(world) if esdf is None else esdf
     profile = _profile(planner)
@@ -310,18 +368,31 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
                                      robot_radius=config.monitor.robot_radius)
     plant = builder.AddNamedSystem("plant", config.plant_for(profile).make_plant())
     controller = builder.AddNamedSystem("controller", _controller_block(controller, config, plant))
-    planner = _add_planner(builder, rig, _planner_block(planner, config, owner))
+    models = {}
+    block = _planner_block(planner, config, owner)
+    planner, planner_pose = _add_planner(builder, rig, block, config, models)
     monitor = builder.AddNamedSystem("monitor", EpisodeMonitor(
         config.monitor, esdf if config.collision_check in ("esdf", "both") else None))
     reference_logger = builder.AddNamedSystem("reference_logger", ReferencePathLogger())
 
     state = plant.get_state_output_port()
+    estimate, reference_path = state, planner.GetOutputPort("reference_path")
+    if "plan_delay" in names:
+        delay = models["plan_delay"] = builder.AddNamedSystem("plan_delay", PlanDelay(
+            config.latency.compute_latency, getattr(block, "period", config.planner_period)))
+        builder.Connect(reference_path, delay.GetInputPort("reference_path"))
+        reference_path = delay.GetOutputPort("reference_path")
+    if "odometry_drift" in names:
+        drift = models["odometry_drift"] = builder.AddNamedSystem(
+            "odometry_drift", OdometryDrift(config.odometry_drift))
+        builder.Connect(state, drift.GetInputPort("state"))
+        estimate = drift.GetOutputPort("state")
     actuation = controller.GetOutputPort("actuation")
-    for port in (rig.get_X_WB_input_port(), controller.GetInputPort("state"),
-                 planner.GetInputPort("state"), monitor.get_state_input_port()):
+    for port in (rig.get_X_WB_input_port(), monitor.get_state_input_port()):
         builder.Connect(state, port)
+    for port in (controller.GetInputPort("state"), planner_pose):
+        builder.Connect(estimate, port)
     builder.Connect(actuation, plant.get_actuation_input_port())
-    reference_path = planner.GetOutputPort("reference_path")
     for port in (controller.GetInputPort("reference_path"),
                  monitor.get_reference_path_input_port(),
                  reference_logger.get_reference_path_input_port()):
@@ -348,7 +419,7 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
         builder.Connect(reference_path, drawer.get_reference_path_input_port())
     return ClosedLoopParts(config, profile, world, esdf, rig, plant, controller, planner,
                            monitor, reference_logger, state_logger, actuation_logger, meshcat,
-                           visualizer)
+                           visualizer, models)
 
 
 def build_closed_loop(*, world: World, planner=None, controller=None,

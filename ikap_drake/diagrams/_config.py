@@ -11,9 +11,10 @@ from ikap_drake.configs import Config
 from ikap_drake.kinematics import DubinsCar, VehicleModel
 from ikap_drake.profile import (DEFAULT_PROFILE, MODELS, RobotProfile, check_profile,
                                 fold_profile_fields)
-from ikap_drake.systems import (TRACKER, DepthCameraConfig, MonitorConfig, MpcTracker,
-                                MpcTrackerConfig, PidTracker, PidTrackerConfig, RecoveryConfig,
-                                VehiclePlant)
+from ikap_drake.systems import (TRACKER, DepthCameraConfig, DepthNoiseConfig, LatencyConfig,
+                                MonitorConfig, MpcTracker, MpcTrackerConfig, OdometryDriftConfig,
+                                PidTracker, PidTrackerConfig, RecoveryConfig, VehiclePlant,
+                                sensor_model)
 
 __all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig", "build_tracker",
            "controller_factory", "controller_label", "is_controller_name"]
@@ -131,6 +132,18 @@ class ClosedLoopConfig(Config):
             ``"scene_graph"`` (penetration of the vehicle body), ``"both"``
             or ``"none"`` (e.g. for timing runs).
         log_period: sampling period of the executed path, seconds.
+        depth_noise: the camera's depth errors
+            (:class:`~ikap_drake.systems.DepthNoiseConfig`), None: perfect
+            depth.
+        latency: the planner's input and output delays
+            (:class:`~ikap_drake.systems.LatencyConfig`), None: none.
+        odometry_drift: the drift of the pose the planner and the
+            controller see (:class:`~ikap_drake.systems.OdometryDriftConfig`),
+            None: the true pose.
+
+    Each sensor model may also be given by the name of a preset of
+    :data:`~ikap_drake.systems.SENSOR_PRESETS` (``"realsense_d435i"``,
+    ``"latency_100ms"``, ``"vio_drift"``), in code and in files.
     """
 
     controller: str = "mpc"
@@ -144,9 +157,17 @@ class ClosedLoopConfig(Config):
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
     collision_check: str = "esdf"
     log_period: float = 0.02
+    depth_noise: DepthNoiseConfig | None = None
+    latency: LatencyConfig | None = None
+    odometry_drift: OdometryDriftConfig | None = None
 
     def __post_init__(self):
         owner = "ClosedLoopConfig"
+        for name, kind in (("depth_noise", DepthNoiseConfig), ("latency", LatencyConfig),
+                           ("odometry_drift", OdometryDriftConfig)):
+            if getattr(self, name) is not None:
+                object.__setattr__(self, name, sensor_model(f"{owner}.{name}",
+                                                            getattr(self, name), kind))
         if not is_controller_name(self.controller):
             fail(owner, f"controller must be one of {', '.join(CONTROLLERS)} or the import path "
                         f"of a tracker factory, e.g. mypkg.trackers:PurePursuit; got "

@@ -18,6 +18,10 @@
   :class:`ReferencePathLogger` (its :class:`ReferencePathLog` lives in the
   Context): how an episode ends and what it planned;
   :class:`ReferencePathVisualizer` draws the current plan in Meshcat.
+- :class:`DepthNoise`, :class:`SensorDelay`, :class:`PlanDelay`,
+  :class:`OdometryDrift` (:class:`DepthNoiseConfig`, :class:`LatencyConfig`,
+  :class:`OdometryDriftConfig`, :data:`SENSOR_PRESETS`): seeded sensor and
+  estimation models, off unless configured.
 
 ``compose_poses`` and ``relative_poses`` are :func:`ikap_drake.poses.compose`
 and :func:`ikap_drake.poses.relative` under their former names.
@@ -36,6 +40,10 @@ from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, Re
                                                 ScriptedPlanner, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
 from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_transform
+from ikap_drake.systems._sensor_models import (SENSOR_PRESETS, DepthNoise, DepthNoiseConfig,
+                                               LatencyConfig, OdometryDrift,
+                                               OdometryDriftConfig, PlanDelay, SensorDelay,
+                                               add_depth_noise, depth_frame_rng, sensor_model)
 from ikap_drake.systems._recording import ReferencePathLog, ReferencePathLogger
 from ikap_drake.systems._timing import WallTimer
 from ikap_drake.systems._visualization import ReferencePathVisualizer
@@ -74,6 +82,18 @@ __all__ = [
     "TRACKER",
     "VehiclePlant",
     "WallTimer",
+    # sensor and estimation models
+    "DepthNoise",
+    "DepthNoiseConfig",
+    "LatencyConfig",
+    "OdometryDrift",
+    "OdometryDriftConfig",
+    "PlanDelay",
+    "SENSOR_PRESETS",
+    "SensorDelay",
+    "add_depth_noise",
+    "depth_frame_rng",
+    "sensor_model",
     "compose_poses",
     "point_at_arc_length",
     "project_onto_path",
