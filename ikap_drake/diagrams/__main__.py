@@ -12,17 +12,20 @@ commands:
 A scenario holds world (family, seed, size, or file), planner (ikap, iplanner,
 a planner file or null for a straight line), closed_loop (the
 ClosedLoopConfig: controller pid, mpc or package.module:name; plant, rates,
-camera, monitor), episode (start [x, y, yaw] and goal [x, y], or sample: true
+camera, monitor, sensor models), episode (start [x, y, yaw] and goal [x, y], or sample: true
 with a seed; max_time) and python_path (folders searched first for a
 controller's module). Relative paths are taken from the scenario file's
 folder. --set FIELD=VALUE changes any field after the file is read, with a
 dotted name for nested ones (numbers, none for null, true/false, lists as
-1,2,0.5, a nested config as a JSON object).
+1,2,0.5, a nested config as a JSON object or, for a sensor model, a preset's
+name: realsense_d435i, latency_100ms, vio_drift).
 
 examples:
   python -m ikap_drake.diagrams run examples/scenarios/forest_mpc.yaml --out runs/forest_mpc
   python -m ikap_drake.diagrams run examples/scenarios/forest_mpc.yaml \\
       --set closed_loop.controller=pid --set episode.seed=3 --set world.size=20
+  python -m ikap_drake.diagrams run examples/scenarios/forest_mpc.yaml \\
+      --set closed_loop.depth_noise=realsense_d435i --set closed_loop.latency=latency_100ms
   python -m ikap_drake.diagrams print-scenario > my_scenario.yaml
 """
 
@@ -39,6 +42,7 @@ import yaml
 from ikap_drake.cli_types import output_dir, parse_value
 from ikap_drake.configs import Config, read_data
 from ikap_drake.diagrams._scenario import Scenario, run_scenario
+from ikap_drake.systems import preset_names
 
 __all__ = ["main"]
 
@@ -67,6 +71,8 @@ def _assignment(text: str) -> tuple[tuple[str, ...], object]:
     try:
         if cls is None:
             value = parse_value(value_text, hint)
+        elif value_text.strip() in preset_names(cls):  # a sensor model's preset
+            value = value_text.strip()
         else:  # a nested config: a JSON object (or null where it may be None)
             value = parse_value(value_text, dict | None if type(None) in typing.get_args(hint)
                                 else dict)

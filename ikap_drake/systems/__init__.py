@@ -43,7 +43,8 @@ from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_t
 from ikap_drake.systems._sensor_models import (SENSOR_PRESETS, DepthNoise, DepthNoiseConfig,
                                                LatencyConfig, OdometryDrift,
                                                OdometryDriftConfig, PlanDelay, SensorDelay,
-                                               add_depth_noise, depth_frame_rng, sensor_model)
+                                               add_depth_noise, depth_frame_rng, preset_names,
+                                               sensor_model)
 from ikap_drake.systems._recording import ReferencePathLog, ReferencePathLogger
 from ikap_drake.systems._timing import WallTimer
 from ikap_drake.systems._visualization import ReferencePathVisualizer
@@ -93,6 +94,7 @@ __all__ = [
     "SensorDelay",
     "add_depth_noise",
     "depth_frame_rng",
+    "preset_names",
     "sensor_model",
     "compose_poses",
     "point_at_arc_length",

@@ -89,7 +89,7 @@ from ikap_drake.paths import ReferencePath
 
 __all__ = ["DepthNoise", "DepthNoiseConfig", "LatencyConfig", "OdometryDrift",
            "OdometryDriftConfig", "PlanDelay", "SENSOR_PRESETS", "SensorDelay",
-           "add_depth_noise", "depth_frame_rng", "sensor_model"]
+           "add_depth_noise", "depth_frame_rng", "preset_names", "sensor_model"]
 
 _TIME_TOLERANCE = 1e-9
 """Seconds by which a sample may miss its instant (event times are
@@ -247,11 +247,16 @@ def sensor_model(owner: str, value, kind: type):
     valid presets otherwise."""
     if isinstance(value, kind):
         return value
-    names = [name for name, preset in SENSOR_PRESETS.items() if isinstance(preset, kind)]
+    names = preset_names(kind)
     if isinstance(value, str) and value in names:
         return SENSOR_PRESETS[value]
     fail(owner, f"expected a {kind.__name__} (a mapping of its fields) or a preset name "
                 f"({', '.join(names)}), got {value!r}")
+
+
+def preset_names(kind: type) -> tuple[str, ...]:
+    """The names of :data:`SENSOR_PRESETS` of the config class ``kind``."""
+    return tuple(name for name, preset in SENSOR_PRESETS.items() if isinstance(preset, kind))
 
 
 def depth_frame_rng(seed: int, time: float) -> np.random.Generator:
@@ -486,7 +491,8 @@ class OdometryDrift(LeafSystem):
 
     ``state`` in is the true X_WB (3: x, y, yaw in m, rad); out, the
     estimate. The error, the last position and the step count are discrete
-    state; step n draws from ``default_rng([seed, n])``.
+    state; step n, at time ``(n + 1) period``, draws from
+    ``default_rng([seed, n])``.
     """
 
     def __init__(self, config: OdometryDriftConfig = OdometryDriftConfig()):
@@ -498,11 +504,16 @@ class OdometryDrift(LeafSystem):
         self.DeclareVectorOutputPort("state", 3, self._calc, {
             self._input.ticket(), self.discrete_state_ticket(self._drift_index)})
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.config.period, 0.0, self._step)
+        period = self.config.period
+        self.DeclarePeriodicDiscreteUpdateEvent(period, period, self._step)
 
     def error(self, context) -> np.ndarray:
         """The error (e_x, e_y, e_yaw) in ``context`` (m, m, rad)."""
         return context.get_discrete_state(self._drift_index).value()[:3].copy()
+
+    def steps(self, context) -> int:
+        """The steps the walk has taken in ``context`` (one per period)."""
+        return int(context.get_discrete_state(self._drift_index).value()[5])
 
     def _initialize(self, context, discrete_state):
         x, y, _ = self._input.Eval(context)
