@@ -21,7 +21,7 @@ from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import (SENSOR_PRESETS, DepthCameraConfig, DepthNoise, DepthNoiseConfig,
                                 LatencyConfig, MonitorConfig, OdometryDrift,
                                 OdometryDriftConfig, ScriptedPlanner, add_depth_noise,
-                                depth_frame_rng)
+                                depth_frame_key)
 from ikap_drake.worlds import World
 
 D435I = SENSOR_PRESETS["realsense_d435i"]
@@ -34,7 +34,7 @@ NO_END = MonitorConfig(goal_tolerance=None, deadlock_window=None, untrackable_du
 
 def noisy(depth, config=D435I, time=0.1):
     return add_depth_noise(np.asarray(depth, dtype=np.float32), config,
-                           depth_frame_rng(config.seed, time))
+                           depth_frame_key(config.seed, time))
 
 
 @pytest.mark.parametrize("z", [1.5, 4.0])

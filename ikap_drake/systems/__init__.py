@@ -43,7 +43,7 @@ from ikap_drake.systems._pose_source import VehiclePoseSource, planar_to_rigid_t
 from ikap_drake.systems._sensor_models import (SENSOR_PRESETS, DepthNoise, DepthNoiseConfig,
                                                LatencyConfig, OdometryDrift,
                                                OdometryDriftConfig, PlanDelay, SensorDelay,
-                                               add_depth_noise, depth_frame_rng, preset_names,
+                                               add_depth_noise, depth_frame_key, preset_names,
                                                sensor_model)
 from ikap_drake.systems._recording import ReferencePathLog, ReferencePathLogger
 from ikap_drake.systems._timing import WallTimer
@@ -93,7 +93,7 @@ __all__ = [
     "SENSOR_PRESETS",
     "SensorDelay",
     "add_depth_noise",
-    "depth_frame_rng",
+    "depth_frame_key",
     "preset_names",
     "sensor_model",
     "compose_poses",

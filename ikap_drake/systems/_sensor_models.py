@@ -78,18 +78,19 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import ndimage
+from scipy import special
 from pydrake.common.value import Value
 from pydrake.systems.framework import BasicVector, LeafSystem
 from pydrake.systems.sensors import ImageDepth32F
 
+from ikap_drake._compiled_kinematics import compiled
 from ikap_drake._validation import check_count, check_non_negative, check_positive, fail
 from ikap_drake.configs import Config
 from ikap_drake.paths import ReferencePath
 
 __all__ = ["DepthNoise", "DepthNoiseConfig", "LatencyConfig", "OdometryDrift",
            "OdometryDriftConfig", "PlanDelay", "SENSOR_PRESETS", "SensorDelay",
-           "add_depth_noise", "depth_frame_rng", "preset_names", "sensor_model"]
+           "add_depth_noise", "depth_frame_key", "preset_names", "sensor_model"]
 
 _TIME_TOLERANCE = 1e-9
 """Seconds by which a sample may miss its instant (event times are
@@ -137,7 +138,8 @@ class DepthNoiseConfig(_Preset, Config):
         flying_probability: probability that an edge-band pixel is a
             flying pixel.
         dropout_probability: probability that any pixel drops out.
-        seed: the noise of the frame at time t is a function of (seed, t).
+        seed: the noise of the frame at time t is a function of (seed, t)
+            (:func:`depth_frame_key`).
     """
 
     baseline: float = 0.050
@@ -259,52 +261,128 @@ def preset_names(kind: type) -> tuple[str, ...]:
     return tuple(name for name, preset in SENSOR_PRESETS.items() if isinstance(preset, kind))
 
 
-def depth_frame_rng(seed: int, time: float) -> np.random.Generator:
-    """The generator of the depth noise of the frame rendered at ``time``
+_MASK64 = (1 << 64) - 1
+_GOLDEN = 0x9E3779B97F4A7C15
+
+
+def _mix64(x: int) -> int:
+    """SplitMix64's output function of ``x + golden ratio`` (64-bit ints)."""
+    x = (x + _GOLDEN) & _MASK64
+    x = ((x ^ (x >> 30)) * 0xBF58476D1CE4E5B9) & _MASK64
+    x = ((x ^ (x >> 27)) * 0x94D049BB133111EB) & _MASK64
+    return x ^ (x >> 31)
+
+
+def depth_frame_key(seed: int, time: float) -> int:
+    """The 64-bit key of the depth noise of the frame rendered at ``time``
     seconds: a function of (seed, the time in microseconds)."""
-    return np.random.default_rng([seed, round(time * 1e6)])
+    return _mix64(_mix64(seed) ^ (round(time * 1e6) & _MASK64))
 
 
-def add_depth_noise(depth: np.ndarray, config: DepthNoiseConfig,
-                    rng: np.random.Generator) -> np.ndarray:
+@compiled
+def _hash(key, counter):
+    """SplitMix64 of ``key + counter * golden ratio`` (uint64): 64 random bits."""
+    x = key + (counter + np.uint64(1)) * np.uint64(_GOLDEN)
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+@compiled
+def _row_extremes(depth, fb, min_range):
+    """(disparity, its minimum and maximum over each pixel's row neighbours)
+    (H, W) float32, pixels: ``fb / z``, too close counting as ``min_range``
+    and no return as disparity 0."""
+    height, width = depth.shape
+    disparity = np.empty((height, width), np.float32)
+    for row in range(height):
+        for col in range(width):
+            z = depth[row, col]
+            disparity[row, col] = fb / min_range if z <= 0 else (fb / z if z < np.inf else 0.0)
+    low, high = disparity.copy(), disparity.copy()
+    for row in range(height):
+        for col in range(width - 1):
+            a, b = disparity[row, col], disparity[row, col + 1]
+            low[row, col], high[row, col] = min(low[row, col], b), max(high[row, col], b)
+            low[row, col + 1], high[row, col + 1] = min(low[row, col + 1], a), \
+                max(high[row, col + 1], a)
+    return disparity, low, high
+
+
+@compiled
+def _noise_kernel(depth, out, key, quantiles, fb, sigma, step, min_range, max_range,
+                  edge_px, hole, flying, dropout):
+    """:func:`add_depth_noise` into ``out``; the thresholds ``hole``,
+    ``flying``, ``dropout`` (uint64) are probabilities times 2^16."""
+    height, width = depth.shape
+    disparity, low, high = _row_extremes(depth, fb, min_range)
+    low16 = np.uint64(0xFFFF)
+    for row in range(height):
+        first, last = max(row - 1, 0), min(row + 1, height - 1)
+        for col in range(width):
+            z = depth[row, col]
+            if not (z > 0 and z < np.inf):  # reported invalid: kept
+                out[row, col] = z
+                continue
+            d_near = max(max(high[first, col], high[row, col]), high[last, col])
+            d_far = min(min(low[first, col], low[row, col]), low[last, col])
+            edge = d_near - d_far > edge_px
+            pixel = np.uint64(2 * (row * width + col))
+            bits = _hash(key, pixel)
+            d = np.float64(disparity[row, col])
+            if edge and (bits >> np.uint64(48)) < flying:
+                blend = np.float64(_hash(key, pixel + np.uint64(1)) >> np.uint64(11)) \
+                    * 2.0 ** -53
+                near, far = fb / d_near, (fb / d_far if d_far > 0 else np.inf)
+                d = fb / (near + blend * (min(far, max_range) - near))
+            d += sigma * quantiles[bits & low16]
+            if step > 0:
+                d = np.floor(d / step + 0.5) * step
+            measured = fb / d if d > 0 else np.inf
+            if measured < min_range:
+                measured = 0.0
+            elif measured > max_range:
+                measured = np.inf
+            if (edge and ((bits >> np.uint64(32)) & low16) < hole) \
+                    or ((bits >> np.uint64(16)) & low16) < dropout:
+                measured = 0.0
+            out[row, col] = measured
+
+
+def add_depth_noise(depth: np.ndarray, config: DepthNoiseConfig, key: int) -> np.ndarray:
     """The depth image (H, W) float32 meters as the camera of ``config``
-    would report it (module docstring), drawing from ``rng``.
+    would report it (module docstring), its randomness drawn from ``key``.
+
+    Pixel i's draws come from SplitMix64 of (key, 2i) and (key, 2i + 1):
+    16 bits each pick the hole, the flying pixel and the dropout, and the
+    Gaussian deviate is the normal quantile of 16 more (65,536 levels,
+    scaled to unit variance, cut at 4.3 sigma).
 
     Args:
         depth: clean Z-depth (H, W), meters: 0 too close, +inf no return.
         config: the noise model.
-        rng: the frame's generator (:func:`depth_frame_rng`).
+        key: the frame's key (:func:`depth_frame_key`).
     """
     c = config
-    z = np.asarray(depth, dtype=np.float32)
-    fb = c.focal_length_px * c.baseline
-    valid = np.isfinite(z) & (z > 0)
-    # Too close counts as min_range, no return as infinitely far (disparity 0).
-    filled = np.where(valid | (z > 0), z, np.float32(c.min_range))
-    nearest, farthest = ndimage.minimum_filter(filled, 3), ndimage.maximum_filter(filled, 3)
-    edge = fb / nearest - fb / farthest > c.edge_disparity_px
-    rows, cols = np.nonzero(edge & valid)
-    hole, flying, blend = rng.random((3, len(rows)), dtype=np.float32)
-    noise = rng.standard_normal(z.shape, dtype=np.float32)
-    dropouts = rng.choice(z.size, size=rng.binomial(z.size, c.dropout_probability),
-                          replace=False)
+    depth = np.ascontiguousarray(depth, dtype=np.float32)
+    out = np.empty_like(depth)
+    thresholds = [np.uint64(math.ceil(p * (1 << 16))) for p in (
+        c.hole_probability, c.flying_probability, c.dropout_probability)]
+    _noise_kernel(depth, out, np.uint64(key & _MASK64), _NORMAL_QUANTILES,
+                  c.focal_length_px * c.baseline, float(c.subpixel_std_px),
+                  float(c.disparity_step_px), float(c.min_range), float(c.max_range),
+                  float(c.edge_disparity_px), *thresholds)
+    return out
 
-    z = np.where(valid, z, np.float32(1.0))
-    fly = flying < c.flying_probability
-    near, far = nearest[rows[fly], cols[fly]], np.minimum(farthest[rows[fly], cols[fly]],
-                                                          np.float32(c.max_range))
-    z[rows[fly], cols[fly]] = near + blend[fly] * (far - near)
-    d = fb / z + c.subpixel_std_px * noise
-    if c.disparity_step_px > 0:
-        d = np.round(d / c.disparity_step_px) * c.disparity_step_px
-    with np.errstate(divide="ignore"):
-        measured = np.where(d > 0, fb / d, np.inf)
-    measured[measured < c.min_range] = 0.0
-    measured[measured > c.max_range] = np.inf
-    lost = hole < c.hole_probability
-    measured[rows[lost], cols[lost]] = 0.0
-    measured.flat[dropouts] = 0.0
-    return np.where(valid, measured, depth).astype(np.float32)
+
+def _normal_quantiles() -> np.ndarray:
+    """The 65,536 standard normal quantiles at (i + 1/2) / 65,536, scaled to
+    unit variance: a standard normal deviate per 16 random bits."""
+    quantiles = special.ndtri((np.arange(1 << 16) + 0.5) / (1 << 16))
+    return quantiles / quantiles.std()
+
+
+_NORMAL_QUANTILES = _normal_quantiles()
 
 
 class DepthNoise(LeafSystem):
@@ -320,7 +398,7 @@ class DepthNoise(LeafSystem):
 
     Both ports are ``ImageDepth32F`` in meters (connect RgbdSensor's
     ``depth_image_32f``); the output is a function of the input, the seed
-    and the time (:func:`depth_frame_rng`), so the camera renders only when
+    and the time (:func:`depth_frame_key`), so the camera renders only when
     the output is evaluated.
     """
 
@@ -334,7 +412,7 @@ class DepthNoise(LeafSystem):
     def _calc(self, context, output):
         image = self._input.Eval(context)
         noisy = add_depth_noise(image.data[:, :, 0], self.config,
-                                depth_frame_rng(self.config.seed, context.get_time()))
+                                depth_frame_key(self.config.seed, context.get_time()))
         _write_image(output, noisy)
 
 
