@@ -26,6 +26,7 @@ import argparse
 import json
 import statistics
 import sys
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -108,7 +109,7 @@ def main(argv=None):
 
     print(f"\nSensor models in the closed loop: forest {args.world_size:g} m (seed {args.seed}), "
           f"{args.duration:g} s simulated x {args.repeats}, camera {width}x{height}, MPC, "
-          f"{args.threads} torch thread(s), planner {args.planner}; medians")
+          f"{args.threads} torch thread(s), planner {Path(args.planner).name}; medians")
     print("| loop | episode wall s | / clean | render (+ noise) ms per plan | / clean |")
     print("|" + "---|" * 5)
     for name, row in rows.items():
@@ -118,7 +119,8 @@ def main(argv=None):
               f"| {render[1]} |")
     summary = {"benchmark": "sensor_noise", "world": "forest", "world_size": args.world_size,
                "seed": args.seed, "duration": args.duration, "repeats": args.repeats,
-               "camera": [width, height], "threads": args.threads, "planner": args.planner,
+               "camera": [width, height], "threads": args.threads,
+               "planner": Path(args.planner).name,
                "rows": rows}
     print(json.dumps(summary))
 
