@@ -36,7 +36,7 @@ from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop
 from ikap_drake.evaluation import CHECKPOINT_DIR
 from ikap_drake.planning import load_planner
 from ikap_drake.systems import DepthCameraConfig, MonitorConfig
-from ikap_drake.worlds import make_world, sample_start_goal
+from ikap_drake.worlds import compute_esdf, make_world, sample_start_goal
 
 ROWS = {"clean": {},
         "realsense_d435i": {"depth_noise": "realsense_d435i"},
@@ -86,7 +86,9 @@ def main(argv=None):
                             monitor=MonitorConfig(goal_tolerance=None, deadlock_window=None,
                                                   untrackable_duration=None),
                             collision_check="none")
-    loops = {name: build_closed_loop(world=world, planner=planner, config=base.replace(**models))
+    esdf = compute_esdf(world)
+    loops = {name: build_closed_loop(world=world, planner=planner, esdf=esdf,
+                                     config=base.replace(**models))
              for name, models in ROWS.items()}
     for loop in loops.values():  # untimed: torch's and VTK's first calls are slow
         episode(loop, start_goal, min(0.5, args.duration))

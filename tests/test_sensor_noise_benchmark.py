@@ -8,7 +8,7 @@ BENCHMARK = Path(__file__).resolve().parents[1] / "benchmarks" / "sensor_noise.p
 
 def test_benchmark_times_the_three_rows_in_one_run_and_ends_with_json():
     result = subprocess.run([sys.executable, str(BENCHMARK), "--repeats", "1", "--duration",
-                             "0.5", "--world-size", "12", "--camera", "64x36"],
+                             "0.5", "--world-size", "10", "--camera", "32x18"],
                             capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr
     summary = json.loads(result.stdout.strip().splitlines()[-1])
