@@ -12,7 +12,9 @@
 - :class:`Esdf`, :func:`compute_esdf`, :func:`crop_esdf` (numpy) and
   :func:`sample_esdf` (differentiable torch lookup for training costs).
 - :func:`make_planning_grid`, :func:`astar` and :func:`sample_start_goal` for
-  a round robot of :data:`DEFAULT_ROBOT_RADIUS` meters.
+  a round robot of :data:`DEFAULT_ROBOT_RADIUS` meters; :func:`geodesic_grid`,
+  :func:`shortest_path` and :func:`geodesic_length`: any-angle shortest
+  paths (Theta*) in its free space.
 """
 
 from ikap_drake.worlds._esdf import (DEFAULT_ESDF_RESOLUTION, Esdf, compute_esdf, crop_esdf,
@@ -26,6 +28,7 @@ from ikap_drake.worlds._scene import (CYLINDER_SIDES, WorldGeometry, obstacle_in
 from ikap_drake.worlds._scene_files import (SCENE_CYLINDER_SIDES, SCENE_DIR, SCENE_SUFFIXES,
                                             is_scene_file, load_scene, read_world,
                                             save_scene_sdf)
+from ikap_drake.worlds._shortest_path import geodesic_grid, geodesic_length, shortest_path
 from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, Box, Cylinder, TriangleMesh, World,
                                       load_world, save_world)
 
@@ -34,6 +37,7 @@ __all__ = [
     "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid",
     "SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "StartGoal", "TriangleMesh",
     "WORLD_FAMILIES", "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf",
+    "geodesic_grid", "geodesic_length",
     "is_scene_file", "load_scene", "load_world", "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
-    "read_world", "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world",
+    "read_world", "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world", "shortest_path",
 ]
