@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from ikap_drake.evaluation import (paired_bootstrap_interval, relative_change, tracking_error,
-                                   wilson_interval)
+from ikap_drake.evaluation import (mcnemar, paired_bootstrap_interval, relative_change,
+                                   tracking_error, wilson_interval)
 from ikap_drake.systems import ReferencePath
 
 T, DT = 25, 0.1
@@ -89,16 +89,75 @@ def test_relative_change_and_its_paired_bootstrap_interval():
     rng = np.random.default_rng(0)
     baseline = rng.uniform(0.1, 0.5, size=40)
     groups = np.repeat(["forest", "garage"], 20)
+    worlds = np.tile(np.arange(4), 10)
     # Exactly half the error everywhere: every resample gives -50 %.
-    low, high = paired_bootstrap_interval(baseline, 0.5 * baseline, groups, rng)
+    low, high = paired_bootstrap_interval(baseline, 0.5 * baseline, groups, worlds, rng)
     assert low == pytest.approx(-50.0) and high == pytest.approx(-50.0)
+    low, high = paired_bootstrap_interval(baseline, baseline + 0.1, groups, worlds, rng,
+                                          change="difference")
+    assert low == pytest.approx(0.1) and high == pytest.approx(0.1)
     noisy = 0.8 * baseline + rng.normal(0.0, 0.05, size=40)
     point = relative_change(np.mean([noisy[groups == g].mean() for g in ("forest", "garage")]),
                             np.mean([baseline[groups == g].mean() for g in ("forest", "garage")]))
-    low, high = paired_bootstrap_interval(baseline, noisy, groups, rng)
+    low, high = paired_bootstrap_interval(baseline, noisy, groups, worlds, rng)
     assert low < point < high and high - low < 30.0
     with pytest.raises(ValueError, match="equal-length"):
-        paired_bootstrap_interval(baseline, noisy[:3], groups, rng)
+        paired_bootstrap_interval(baseline, noisy[:3], groups, worlds, rng)
+    with pytest.raises(ValueError, match="change must be"):
+        paired_bootstrap_interval(baseline, noisy, groups, worlds, rng, change="ratio")
+
+
+def _clustered_case(rng, mean=0.2, envs=2, worlds=10, pairs=5):
+    """Paired values whose difference has a world-level effect (sd 0.15)
+    besides the pair's own (sd 0.05): the true mean difference is ``mean``."""
+    n = envs * worlds * pairs
+    env = np.repeat(np.arange(envs), worlds * pairs)
+    world = np.tile(np.repeat(np.arange(worlds), pairs), envs)
+    effect = rng.normal(0.0, 0.15, size=(envs, worlds))[env, world]
+    baseline = rng.normal(1.0, 0.1, size=n)
+    return baseline, baseline + mean + effect + rng.normal(0.0, 0.05, size=n), env, world
+
+
+def test_the_clustered_bootstrap_is_wider_than_pairs_alone_and_covers_the_true_value():
+    rng = np.random.default_rng(1)
+    covered = {"clustered": 0, "pairs": 0}
+    wider = 0
+    runs = 120
+    for _ in range(runs):
+        baseline, candidate, env, world = _clustered_case(rng)
+        intervals = {"clustered": paired_bootstrap_interval(
+            baseline, candidate, env, world, rng, change="difference", weights="pairs",
+            resamples=400),
+            "pairs": paired_bootstrap_interval(  # every pair its own world
+                baseline, candidate, env, np.arange(len(env)), rng, change="difference",
+                weights="pairs", resamples=400)}
+        for name, (low, high) in intervals.items():
+            covered[name] += low <= 0.2 <= high
+        widths = [high - low for low, high in intervals.values()]
+        wider += widths[0] > widths[1]
+    assert wider == runs
+    assert covered["clustered"] / runs >= 0.88  # nominal 0.95, few clusters
+    assert covered["pairs"] / runs <= 0.75  # overstated precision
+
+
+def test_mcnemar_is_the_exact_binomial_test_on_the_discordant_pairs():
+    scipy_stats = pytest.importorskip("scipy.stats")
+    # By hand: b = 1, c = 6: P(X <= 1 | n = 7, 1/2) = 8 / 128, two-sided 0.125.
+    baseline = np.array([1, 1, 0, 0, 0, 0, 0, 0, 1, 0], bool)
+    candidate = np.array([0, 1, 1, 1, 1, 1, 1, 1, 1, 0], bool)
+    assert mcnemar(baseline, candidate) == {"b": 1, "c": 6, "p": pytest.approx(0.125)}
+    assert mcnemar(baseline, baseline) == {"b": 0, "c": 0, "p": 1.0}
+    rng = np.random.default_rng(2)
+    for _ in range(30):
+        n = int(rng.integers(5, 120))
+        baseline, candidate = rng.random(n) < rng.random(), rng.random(n) < rng.random()
+        test = mcnemar(baseline, candidate)
+        assert test["b"] + test["c"] == int(np.sum(baseline != candidate))
+        if test["b"] + test["c"]:
+            expected = scipy_stats.binomtest(test["b"], test["b"] + test["c"], 0.5).pvalue
+            assert test["p"] == pytest.approx(expected, rel=1e-9)
+    with pytest.raises(ValueError, match="equal-length"):
+        mcnemar(baseline, candidate[:-1])
 
 
 def test_wilson_interval_matches_known_values():

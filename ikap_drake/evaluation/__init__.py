@@ -18,8 +18,8 @@
   :func:`run_navigation`, :func:`run_transfer`, :func:`run_qualitative`, each
   returning a JSON-able result.
 - Measures: :func:`tracking_error` (:class:`TrackingError`),
-  :func:`relative_change`, :func:`paired_bootstrap_interval`,
-  :func:`wilson_interval`.
+  :func:`relative_change`, :func:`paired_bootstrap_interval` (clustered by
+  world), :func:`mcnemar`, :func:`wilson_interval`.
 - :func:`seed_summary`: the spread over training seeds of several
   evaluations (the ``seeds`` command).
 - :func:`main`: the command line.
@@ -33,7 +33,7 @@ from ikap_drake.evaluation._config import (ENVS, NavigationConfig,
 from ikap_drake.evaluation._experiments import (OUTCOMES, choose_baseline, run_navigation,
                                                 run_qualitative, run_radius, run_tracking,
                                                 run_transfer)
-from ikap_drake.evaluation._metrics import (TrackingError, paired_bootstrap_interval,
+from ikap_drake.evaluation._metrics import (TrackingError, mcnemar, paired_bootstrap_interval,
                                             relative_change, tracking_error, wilson_interval)
 from ikap_drake.evaluation._planners import (CHECKPOINT_DIR, SHIPPED_SEEDS, PlannerSpec,
                                              default_planner_specs, parse_planner_specs,
@@ -52,7 +52,7 @@ __all__ = [
     "RadiusConfig", "Runner", "SEED_COMMANDS", "SHIPPED_SEEDS", "Scene", "SequenceRecord",
     "SequenceTask", "TrackRecord", "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
     "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",
-    "default_planner_specs", "main", "navigation_pairs", "paired_bootstrap_interval",
+    "default_planner_specs", "main", "mcnemar", "navigation_pairs", "paired_bootstrap_interval",
     "parse_planner_specs", "planner_spec", "qualitative_scenes", "relative_change",
     "run_navigation", "run_qualitative", "run_radius", "run_tracking", "run_transfer",
     "seed_summary", "shipped_planner_specs", "tracking_error", "tracking_pairs",

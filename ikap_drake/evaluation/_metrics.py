@@ -1,4 +1,5 @@
-r"""The evaluation's measures: tracking error, relative change, intervals.
+r"""The evaluation's measures: tracking error, relative change, paired tests
+and intervals.
 
 **Tracking error** of one plan (the paper's Table I measure, made precise).
 A plan made at :math:`t_0` holds poses :math:`p_i` (positions, meters) for
@@ -29,8 +30,8 @@ import numpy as np
 
 from ikap_drake.paths import ReferencePath, project_onto_path
 
-__all__ = ["TrackingError", "paired_bootstrap_interval", "relative_change", "tracking_error",
-           "wilson_interval"]
+__all__ = ["TrackingError", "mcnemar", "paired_bootstrap_interval", "relative_change",
+           "tracking_error", "wilson_interval"]
 
 
 @dataclass(frozen=True)
@@ -90,40 +91,86 @@ def relative_change(candidate: float, baseline: float) -> float:
     return 100.0 * (candidate - baseline) / baseline
 
 
-def paired_bootstrap_interval(baseline, candidate, groups, rng: np.random.Generator, *,
-                              resamples: int = 2000, level: float = 0.95) -> tuple[float, float]:
-    """Percentile bootstrap interval of the relative change (percent) of the
-    mean of group means, resampling pairs with replacement within each group.
+def paired_bootstrap_interval(baseline, candidate, envs, worlds, rng: np.random.Generator, *,
+                              change: str = "relative", weights: str = "envs",
+                              resamples: int = 2000, level: float = 0.95
+                              ) -> tuple[float, float]:
+    """Percentile bootstrap interval of the change of the candidate's mean
+    against the baseline's on the same pairs, clustered by world: each
+    resample draws, within each env, its worlds with replacement and then,
+    within each drawn world, as many of its pairs with replacement (pairs in
+    one world share its layout, so they are not independent).
 
     Args:
-        baseline, candidate: (n,) paired values (the same items).
-        groups: (n,) group labels (e.g. environments), each weighted equally.
+        baseline, candidate: (n,) paired values (the same pairs).
+        envs: (n,) each pair's env; worlds: (n,) its world within the env.
         rng: the random generator (advanced).
+        change: ``"relative"`` (percent of the baseline's mean) or
+            ``"difference"`` (candidate - baseline, the values' units).
+        weights: ``"envs"`` (the mean of the env means) or ``"pairs"``
+            (every pair the same).
         resamples: bootstrap draws.
         level: coverage of the interval.
 
     Returns:
-        (low, high) in percent.
+        (low, high).
     """
     baseline, candidate = np.asarray(baseline, float), np.asarray(candidate, float)
-    groups = np.asarray(groups)
-    if not (baseline.shape == candidate.shape == groups.shape and baseline.ndim == 1
-            and len(baseline)):
-        raise ValueError(f"paired_bootstrap_interval: baseline, candidate and groups must be "
-                         f"equal-length non-empty vectors, got {baseline.shape}, "
-                         f"{candidate.shape}, {groups.shape}")
-    members = [np.flatnonzero(groups == g) for g in dict.fromkeys(groups.tolist())]
-    base_means = np.zeros(resamples)
-    cand_means = np.zeros(resamples)
-    for index in members:
-        draws = index[rng.integers(len(index), size=(resamples, len(index)))]
-        base_means += baseline[draws].mean(axis=1) / len(members)
-        cand_means += candidate[draws].mean(axis=1) / len(members)
+    envs, worlds = np.asarray(envs), np.asarray(worlds)
+    if not (baseline.shape == candidate.shape == envs.shape == worlds.shape
+            and baseline.ndim == 1 and len(baseline)):
+        raise ValueError(f"paired_bootstrap_interval: baseline, candidate, envs and worlds must "
+                         f"be equal-length non-empty vectors, got {baseline.shape}, "
+                         f"{candidate.shape}, {envs.shape}, {worlds.shape}")
+    if change not in ("relative", "difference") or weights not in ("envs", "pairs"):
+        raise ValueError(f"paired_bootstrap_interval: change must be 'relative' or "
+                         f"'difference' and weights 'envs' or 'pairs', got {change!r}, "
+                         f"{weights!r}")
+    values = np.stack([baseline, candidate])
+    means = np.zeros((2, resamples))
+    for env in dict.fromkeys(envs.tolist()):
+        members = [np.flatnonzero((envs == env) & (worlds == world))
+                   for world in dict.fromkeys(worlds[envs == env].tolist())]
+        sizes = np.array([len(index) for index in members])
+        padded = np.zeros((len(members), sizes.max()), dtype=np.int64)
+        for k, index in enumerate(members):
+            padded[k, :len(index)] = index
+        chosen = rng.integers(len(members), size=(resamples, len(members)))
+        drawn = sizes[chosen][..., None]  # (resamples, worlds, 1) pairs of each drawn world
+        local = np.floor(rng.random((*chosen.shape, sizes.max())) * drawn).astype(np.int64)
+        valid = np.arange(sizes.max()) < drawn
+        picks = padded[chosen[..., None], local]
+        sums = (values[:, picks] * valid).sum(axis=(2, 3))
+        if weights == "envs":
+            means += sums / valid.sum(axis=(1, 2)) / len(set(envs.tolist()))
+        else:
+            means += sums / len(envs)
     with np.errstate(divide="ignore", invalid="ignore"):
-        changes = 100.0 * (cand_means - base_means) / base_means
+        changes = (100.0 * (means[1] - means[0]) / means[0] if change == "relative"
+                   else means[1] - means[0])
     tail = 100.0 * (1.0 - level) / 2.0
     low, high = np.nanpercentile(changes, [tail, 100.0 - tail])
     return float(low), float(high)
+
+
+def mcnemar(baseline, candidate) -> dict:
+    """Exact McNemar test of paired successes (two-sided binomial test on the
+    discordant pairs, success probability 1/2).
+
+    Args:
+        baseline, candidate: (n,) bool successes on the same pairs.
+
+    Returns:
+        ``{"b": baseline only, "c": candidate only, "p": p-value}``.
+    """
+    baseline, candidate = np.asarray(baseline, bool), np.asarray(candidate, bool)
+    if baseline.shape != candidate.shape or baseline.ndim != 1:
+        raise ValueError(f"mcnemar: baseline and candidate must be equal-length vectors, got "
+                         f"{baseline.shape} and {candidate.shape}")
+    b, c = int(np.sum(baseline & ~candidate)), int(np.sum(~baseline & candidate))
+    n = b + c
+    tail = sum(math.comb(n, k) for k in range(min(b, c) + 1)) / 2 ** n
+    return {"b": b, "c": c, "p": min(1.0, 2.0 * tail)}
 
 
 def wilson_interval(successes: int, trials: int, z: float = 1.959964) -> tuple[float, float]:
