@@ -4,6 +4,7 @@ cases, and v1 pairs are those of the committed evaluation."""
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -12,7 +13,8 @@ import torch
 
 from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation import NavigationConfig, default_configs, navigation_pairs
-from ikap_drake.evaluation._experiments import navigation_summary, spl
+from ikap_drake.evaluation._experiments import (navigation_summary, reference_length,
+                                                reference_time, sct, spl)
 from ikap_drake.evaluation._planners import (CONTROLS, control_spec, empty_world_depth,
                                              parse_planner_specs, planner_block, planner_spec)
 from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin
@@ -122,20 +124,30 @@ def test_controls_parse_and_name_themselves(planner_file):
         control_spec("random")
 
 
-def test_spl_on_known_cases():
+def test_spl_and_sct_on_known_cases():
     spec = WorldSpec("forest", 1)
-    pairs = [NavigationPair(f"p{k}", "forest", 0, spec, (0.0, 0.0, 0.0), (6.0, 0.0), 8.0)
-             for k in range(4)]
-    rows = [NavigateRecord(outcome, "", 10.0, 1.0, path_length, 0.0, 1, 1.5, 1.0, 0, {}, ())
-            for outcome, path_length in (("reached_goal", 8.0),   # as the grid path: 1
-                                         ("reached_goal", 16.0),  # twice: 0.5
-                                         ("reached_goal", 7.0),   # shorter (cut corners): 1
-                                         ("collision", 3.0))]     # failed: 0
-    assert spl(pairs, rows) == pytest.approx((1 + 0.5 + 1 + 0) / 4)
-    assert math.isnan(spl([], []))
-    cell = navigation_summary(pairs, {("net", "mpc"): rows})["mpc"]["net"]["overall"]
+    # grid path 8 m, geodesic 6.5 m: l = 6.5 - 0.5 (goal tolerance) = 6 m, t_ref = 6 / 1.5 s
+    pairs = [NavigationPair(f"p{k}", "forest", 0, spec, (0.0, 0.0, 0.0), (6.0, 0.0), 8.0,
+                            geodesic_length=6.5) for k in range(4)]
+    profile = replace(DEFAULT_PROFILE, max_speed=1.5)
+    assert reference_length(pairs[0], 0.5) == 6.0 and reference_length(pairs[0], None) == 6.5
+    assert reference_time(pairs[0], profile, 0.5) == pytest.approx(4.0)
+    rows = [NavigateRecord(outcome, "", time, 1.0, path_length, 0.0, 1, 1.5, 1.0, 0, {}, ())
+            for outcome, time, path_length in (("reached_goal", 4.0, 6.0),   # shortest: 1
+                                               ("reached_goal", 8.0, 12.0),  # twice: 0.5
+                                               ("reached_goal", 5.0, 5.8),   # inside: 1
+                                               ("collision", 1.0, 3.0))]     # failed: 0
+    lengths = [reference_length(pair, 0.5) for pair in pairs]
+    times = [reference_time(pair, profile, 0.5) for pair in pairs]
+    assert spl(lengths, rows) == pytest.approx((1 + 0.5 + 1 + 0) / 4)
+    assert sct(times, rows) == pytest.approx((1 + 0.5 + 0.8 + 0) / 4)
+    assert math.isnan(spl([], [])) and math.isnan(sct([], []))
+    cell = navigation_summary(pairs, {("net", "mpc"): rows}, profile,
+                              {"mpc": 0.5})["mpc"]["net"]["overall"]
     assert cell["spl"] == pytest.approx(0.625) and cell["collision_rate"] == 0.25
-    assert cell["driven_over_grid"] == pytest.approx((8 + 16 + 7) / 8 / 3)
+    assert cell["sct"] == pytest.approx(0.575)
+    assert cell["driven_over_shortest"] == pytest.approx((6 + 12 + 5.8) / 6 / 3)
+    assert cell["driven_over_grid"] == pytest.approx((6 + 12 + 5.8) / 8 / 3)
 
 
 V2 = NavigationConfig(pairs_per_env=(("forest", 6), ("indoor", 6)), worlds_per_env=2,

@@ -15,19 +15,21 @@ import numpy as np
 
 from ikap_drake.evaluation._config import (NavigationConfig, QualitativeConfig, RadiusConfig,
                                            TrackingConfig, TransferConfig)
-from ikap_drake.evaluation._metrics import (paired_bootstrap_interval, relative_change,
-                                            wilson_interval)
+from ikap_drake.evaluation._metrics import (mcnemar, paired_bootstrap_interval,
+                                            relative_change, wilson_interval)
 from ikap_drake.evaluation._planners import PlannerSpec
 from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
-                                              tracking_pairs)
+                                              recorded_pairs, tracking_pairs, with_geodesics)
 from ikap_drake.evaluation._tasks import (NavigateRecord, NavigateTask, SequenceTask,
                                           TrackRecord, TrackTask, _lists)
+from ikap_drake.profile import RobotProfile
 
-__all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
-           "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
-           "success_by_distance"]
+__all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "navigation_paired", "reference_length",
+           "reference_time", "run_navigation", "run_qualitative", "run_radius", "run_tracking",
+           "run_transfer", "sct", "spl", "success_by_detour", "success_by_distance",
+           "summarise_again"]
 
 TrackRecords = dict[tuple, list[TrackRecord]]  # {(planner, loop label): [record per pair]}
 NavigateRecords = dict[tuple, list[NavigateRecord]]
@@ -103,6 +105,21 @@ def _mean_by_env(values: np.ndarray, envs: np.ndarray, order) -> dict:
     return means
 
 
+def _reduction_intervals(reduction: dict, errors: dict, pairs, baseline: str, seed: int) -> None:
+    """Sets each ``reduction[label][planner]["overall_ci95"]``: the paired
+    bootstrap interval of the overall change against the baseline, clustered
+    by world (:func:`~ikap_drake.evaluation.paired_bootstrap_interval`), from
+    the errors {(planner, label): (n,) per pair}."""
+    envs = np.array([pair.env for pair in pairs])
+    worlds = np.array([pair.world_index for pair in pairs])
+    rng = np.random.default_rng([seed, 7])
+    for label, planners in reduction.items():
+        for planner, row in planners.items():
+            row["overall_ci95"] = list(paired_bootstrap_interval(
+                errors[baseline, label], errors[planner, label], envs, worlds, rng,
+                resamples=_BOOTSTRAP_RESAMPLES))
+
+
 def tracking_summary(pairs: list[TrackingPair], records: TrackRecords, planners: list[str],
                      labels: list[str], baseline: str | None, seed: int) -> dict:
     """Aggregates of open-loop records {(planner, label): [record per pair]}.
@@ -111,7 +128,8 @@ def tracking_summary(pairs: list[TrackingPair], records: TrackRecords, planners:
         ``mean_error[measure][label][planner][env | "overall"]`` (meters),
         ``reduction[label][planner][env | "overall" | "overall_ci95" |
         "pairs_lower"]`` (percent against the baseline; pairs_lower: the
-        share of pairs where the planner's error is lower), ``plan_clearance``
+        share of pairs where the planner's error is lower; overall_ci95: the
+        paired bootstrap interval clustered by world), ``plan_clearance``
         and ``executed_clearance`` shares below the robot radius.
     """
     envs = np.array([pair.env for pair in pairs])
@@ -126,21 +144,19 @@ def tracking_summary(pairs: list[TrackingPair], records: TrackRecords, planners:
                   for measure in ERROR_MEASURES}
     reduction = {}
     if baseline is not None:
-        rng = np.random.default_rng([seed, 7])
         for label in labels:
-            base = errors[baseline, label]["time"]
             reduction[label] = {}
             for planner in planners:
                 if planner == baseline:
                     continue
-                candidate = errors[planner, label]["time"]
                 row = {env: relative_change(mean_error["time"][label][planner][env],
                                             mean_error["time"][label][baseline][env])
                        for env in [*order, "overall"]}
-                row["overall_ci95"] = list(paired_bootstrap_interval(
-                    base, candidate, envs, rng, resamples=_BOOTSTRAP_RESAMPLES))
-                row["pairs_lower"] = float(np.mean(candidate < base))
+                row["pairs_lower"] = float(np.mean(errors[planner, label]["time"]
+                                                   < errors[baseline, label]["time"]))
                 reduction[label][planner] = row
+        _reduction_intervals(reduction, {key: value["time"] for key, value in errors.items()},
+                             pairs, baseline, seed)
     clearance = {label: {planner: {
         "plan_collides": float(np.mean([r.plan_clearance < 0.3
                                         for r in records[planner, label]])),
@@ -239,19 +255,51 @@ def _navigation_episodes(pairs: list[NavigationPair], planners, loops: dict,
             for spec in planners for label, loop in loops.items()}
 
 
-def spl(pairs: list[NavigationPair], rows: list[NavigateRecord]) -> float:
-    """Success weighted by path length: the mean over episodes of
-    ``S * l / max(p, l)``, with S the success (0/1), l the pair's grid path
-    length and p the driven length (1: every goal reached along paths no
-    longer than the grid's). The grid path is 8-connected, keeps off walls
-    and runs to the goal itself, while an episode ends within the goal
-    tolerance, so p < l is common and SPL stays close to the success rate;
-    ``driven_over_grid`` in :func:`navigation_summary` gives p / l."""
-    if not rows:
+def reference_length(pair: NavigationPair, goal_tolerance: float | None) -> float:
+    """SPL's shortest path length l: the geodesic start-goal distance in the
+    robot's free space (``pair.geodesic_length``) less the goal tolerance, so
+    the shortest path into the success region, the disc of that radius around
+    the goal (exact when the free space within the tolerance is in the
+    goal's sight), meters."""
+    return max(pair.geodesic_length - (goal_tolerance or 0.0), 0.0)
+
+
+def reference_time(pair: NavigationPair, profile: RobotProfile,
+                   goal_tolerance: float | None) -> float:
+    """SCT's reference time t_ref, seconds: the time of the shortest
+    kinematically feasible path into the success region at the speed limit,
+    here bounded below by :func:`reference_length` / ``max_speed`` (a path the
+    robot can drive is no shorter; NaN without a speed limit)."""
+    if profile.max_speed is None:
         return math.nan
-    return float(np.mean([(r.outcome == "reached_goal") * pair.path_length
-                          / max(r.path_length, pair.path_length)
-                          for pair, r in zip(pairs, rows)]))
+    return reference_length(pair, goal_tolerance) / profile.max_speed
+
+
+def _weighted(successes, reference, measured) -> float:
+    """The mean of ``S * r / max(m, r)`` (1 where both are 0); NaN if empty."""
+    if not len(successes):
+        return math.nan
+    return float(np.mean([s * (1.0 if max(m, r) == 0 else r / max(m, r))
+                          for s, r, m in zip(successes, reference, measured)]))
+
+
+def spl(lengths, rows: list[NavigateRecord]) -> float:
+    """Success weighted by path length (Anderson et al. 2018, "On Evaluation
+    of Embodied Navigation Agents"): the mean over episodes of
+    ``S * l / max(p, l)``, with S the success (0/1), l the shortest path
+    length (:func:`reference_length`, meters per episode in ``lengths``) and
+    p the driven length."""
+    return _weighted([r.outcome == "reached_goal" for r in rows], lengths,
+                     [r.path_length for r in rows])
+
+
+def sct(times, rows: list[NavigateRecord]) -> float:
+    """Success weighted by completion time (Yokoyama et al. 2021, "Success
+    Weighted by Completion Time", Habitat's SCT): the mean over episodes of
+    ``S * t_ref / max(t, t_ref)``, with t_ref the reference time
+    (:func:`reference_time`, seconds per episode in ``times``) and t the
+    episode's simulated time."""
+    return _weighted([r.outcome == "reached_goal" for r in rows], times, [r.time for r in rows])
 
 
 def success_by_distance(pairs: list[NavigationPair], records: NavigateRecords) -> dict:
@@ -289,26 +337,37 @@ def success_by_detour(pairs: list[NavigationPair], records: NavigateRecords) -> 
     return summary
 
 
-def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords) -> dict:
+def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords,
+                       profile: RobotProfile, tolerances: dict[str, float | None]) -> dict:
     """Success counts and failure classes per env and overall, per (planner,
-    loop), with SPL, the collision rate and ``driven_over_grid`` (the mean
-    driven length / grid path length of the successes)."""
+    loop), with SPL and SCT (:func:`spl`, :func:`sct`; ``pairs`` with their
+    geodesic lengths, ``tolerances`` {loop label: goal tolerance, m} and the
+    robot ``profile``), the collision rate, ``driven_over_shortest`` (the mean
+    driven length / SPL's l of the successes) and ``driven_over_grid`` (the
+    same against the grid path)."""
     order = list(dict.fromkeys(pair.env for pair in pairs))
     summary = {}
     for (planner, label), rows in records.items():
         table = {}
+        lengths = [reference_length(pair, tolerances[label]) for pair in pairs]
+        times = [reference_time(pair, profile, tolerances[label]) for pair in pairs]
         for env in [*order, "overall"]:
-            members = [(pair, r) for pair, r in zip(pairs, rows) if env in ("overall", pair.env)]
-            chosen = [r for _, r in members]
+            members = [k for k, pair in enumerate(pairs) if env in ("overall", pair.env)]
+            chosen = [rows[k] for k in members]
+            won = [k for k in members if rows[k].outcome == "reached_goal"]
             counts = Counter(r.outcome for r in chosen)
             successes = counts["reached_goal"]
             table[env] = {"episodes": len(chosen), "successes": successes,
                           "success_rate": successes / len(chosen) if chosen else math.nan,
                           "success_ci95": list(wilson_interval(successes, len(chosen))),
-                          "spl": spl([pair for pair, _ in members], chosen),
+                          "spl": spl([lengths[k] for k in members], chosen),
+                          "sct": sct([times[k] for k in members], chosen),
+                          "driven_over_shortest": float(np.mean(
+                              [rows[k].path_length / lengths[k] for k in won]))
+                          if won else math.nan,
                           "driven_over_grid": float(np.mean(
-                              [r.path_length / pair.path_length for pair, r in members
-                               if r.outcome == "reached_goal"])) if successes else math.nan,
+                              [rows[k].path_length / pairs[k].path_length for k in won]))
+                          if won else math.nan,
                           "collision_rate": counts["collision"] / len(chosen) if chosen
                           else math.nan,
                           "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
@@ -326,6 +385,35 @@ def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords) ->
     return summary
 
 
+def navigation_paired(pairs: list[NavigationPair], records: NavigateRecords,
+                      baseline: str | None, seed: int) -> dict:
+    """Each planner against the baseline on the same pairs, per loop:
+    ``{label: {planner: {"b", "c", "p", "difference", "difference_ci95"}}}``
+    with the exact McNemar test of the successes (b: pairs only the baseline
+    reaches, c: only the planner; :func:`~ikap_drake.evaluation.mcnemar`) and
+    the overall success-rate difference (planner - baseline, a fraction)
+    with its paired bootstrap interval clustered by world; empty without a
+    baseline."""
+    if baseline is None:
+        return {}
+    envs = np.array([pair.env for pair in pairs])
+    worlds = np.array([pair.world_index for pair in pairs])
+    rng = np.random.default_rng([seed, 11])
+    success = {key: np.array([r.outcome == "reached_goal" for r in rows])
+               for key, rows in records.items()}
+    paired = {}
+    for (planner, label), wins in success.items():
+        if planner == baseline or (baseline, label) not in success:
+            continue
+        base = success[baseline, label]
+        paired.setdefault(label, {})[planner] = {
+            **mcnemar(base, wins), "difference": float(wins.mean() - base.mean()),
+            "difference_ci95": list(paired_bootstrap_interval(
+                base, wins, envs, worlds, rng, change="difference", weights="pairs",
+                resamples=_BOOTSTRAP_RESAMPLES))}
+    return paired
+
+
 def _episode_rows(pairs, records: NavigateRecords) -> list[dict]:
     rows = []
     for (planner, label), items in records.items():
@@ -338,19 +426,27 @@ def _episode_rows(pairs, records: NavigateRecords) -> list[dict]:
     return rows
 
 
+def _tolerances(loops: dict) -> dict[str, float | None]:
+    """{label: goal tolerance, m} of loops {label: ClosedLoopConfig}."""
+    return {label: loop.monitor.goal_tolerance for label, loop in loops.items()}
+
+
 def run_navigation(runner: Runner, planners: list[PlannerSpec], config: NavigationConfig, *,
                    seed: int, split: str = "eval", baseline: str | None = None) -> dict:
     """Table II: closed-loop episodes with rendered depth and replanning."""
-    pairs = navigation_pairs(config, seed, split)
     loops = {controller: config.loop(controller) for controller in config.controllers}
+    pairs = navigation_pairs(config, seed, split)
     records = _run_grouped(runner, _navigation_episodes(pairs, planners, loops, config),
                            f"navigation {config.protocol}")
+    pairs = with_geodesics(pairs, config.profile.radius)
     walls = [r.wall_time for rows in records.values() for r in rows]
     times = [r.time for rows in records.values() for r in rows]
     return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": config.envs, "controllers": list(config.controllers),
-            "success": navigation_summary(pairs, records),
+            "success": navigation_summary(pairs, records, config.profile,
+                                          _tolerances(loops)),
+            "paired": navigation_paired(pairs, records, baseline, seed),
             "success_by_detour": success_by_detour(pairs, records),
             **({"success_by_distance": success_by_distance(pairs, records)}
                if config.protocol == "v2" else {}),
@@ -394,8 +490,10 @@ def run_transfer(runner: Runner, planners: list[PlannerSpec], config: TransferCo
     names = [spec.name for spec in planners]
     tracking = tracking_summary(track_pairs, {key: rows for (kind, key), rows in records.items()
                                               if kind == "track"}, names, labels, baseline, seed)
+    nav_pairs = with_geodesics(nav_pairs, config.navigation.profile.radius)
     success = navigation_summary(nav_pairs, {key: rows for (kind, key), rows in records.items()
-                                             if kind == "navigate"})
+                                             if kind == "navigate"},
+                                 config.navigation.profile, _tolerances(nav_loops))
     rows = []
     for planner in names:
         for label in labels:
@@ -438,3 +536,62 @@ def run_qualitative(runner: Runner, planners: list[PlannerSpec], config: Qualita
     loops = {controller: config.loop(controller) for controller in config.controllers}
     return {**_header(planners, seed, split, config, baseline, loops), "scenes": results,
             "legs_reached": {key: {"reached": a, "legs": b} for key, (a, b) in legs.items()}}
+
+
+def _recorded_navigation(result: dict) -> tuple[list[NavigationPair], NavigateRecords]:
+    """A navigation result's pairs and records, from its ``pairs`` and
+    ``episodes`` (the records without their timings)."""
+    config = NavigationConfig.from_dict(result["config"])
+    pairs = recorded_pairs(config, result["seed"], result["split"], result["pairs"])
+    index = {pair.id: k for k, pair in enumerate(pairs)}
+    records = {}
+    for row in result["episodes"]:
+        rows = records.setdefault((row["planner"], row["loop"]), [None] * len(pairs))
+        rows[index[row["pair"]]] = NavigateRecord(
+            **{key: row[key] for key in NavigateRecord.FIELDS if key not in ("timings", "path")},
+            timings={}, path=tuple(map(tuple, row["path"])))
+    return pairs, records
+
+
+def summarise_again(command: str, result: dict) -> dict:
+    """``result`` (a ``tracking``, ``navigation`` or ``navigation-v2`` result
+    as written) with its summaries computed again from its own records: the
+    tracking intervals from ``per_pair``; the navigation pairs' geodesic
+    lengths (their worlds rebuilt from the seeds), ``success`` and
+    ``paired`` from ``pairs`` and ``episodes``. Other commands come back as
+    they are.
+
+    Raises:
+        ValueError: if a navigation count computed again differs from the
+            result's.
+    """
+    result = dict(result)
+    if command == "tracking" and result["baseline"] is not None:
+        pairs = [TrackingPair(row["id"], row["env"], row["world_index"], None, (0.0,) * 3,
+                              (0.0,) * 2, (0.0,) * 2, 0) for row in result["pairs"]]
+        errors = defaultdict(list)
+        for row in result["per_pair"]:
+            errors[row["planner"], row["loop"]].append(row["error_time"])
+        reduction = {label: {planner: dict(row) for planner, row in planners.items()}
+                     for label, planners in result["reduction"].items()}
+        _reduction_intervals(reduction, {key: np.array(v) for key, v in errors.items()},
+                             pairs, result["baseline"], result["seed"])
+        result["reduction"] = reduction
+    elif command in ("navigation", "navigation-v2"):
+        config = NavigationConfig.from_dict(result["config"])
+        pairs, records = _recorded_navigation(result)
+        pairs = with_geodesics(pairs, config.profile.radius)
+        loops = {controller: config.loop(controller) for controller in result["controllers"]}
+        success = navigation_summary(pairs, records, config.profile, _tolerances(loops))
+        counts = ("episodes", "successes", "outcomes", "recoveries")
+        for label, planners in result["success"].items():
+            for planner, table in planners.items():
+                for env, cell in table.items():
+                    fresh = success[label][planner][env]
+                    if any(fresh[key] != cell[key] for key in counts):
+                        raise ValueError(f"{command}: the counts of {planner} ({label}, "
+                                         f"{env}) computed again differ from the result's")
+        result.update(pairs=[pair.to_dict() for pair in pairs], success=success,
+                      paired=navigation_paired(pairs, records, result["baseline"],
+                                               result["seed"]))
+    return result

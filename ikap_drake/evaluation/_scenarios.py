@@ -16,7 +16,7 @@ worlds are independent draws in the one scene.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.sparse import csgraph
@@ -25,11 +25,12 @@ from ikap_drake.data import ExplorationConfig, plan_frames, world_seed
 from ikap_drake.evaluation._config import (NavigationConfig, QualitativeConfig,
                                            TrackingPairsConfig, scene_names)
 from ikap_drake.poses import transform_points
-from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, make_planning_grid,
-                               make_world, sample_start_goal)
+from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, geodesic_grid,
+                               geodesic_length, make_planning_grid, make_world,
+                               sample_start_goal)
 
 __all__ = ["NavigationPair", "SPLITS", "Scene", "TrackingPair", "WorldSpec", "navigation_pairs",
-           "qualitative_scenes", "tracking_pairs"]
+           "qualitative_scenes", "recorded_pairs", "tracking_pairs", "with_geodesics"]
 
 SPLITS = ("eval", "dev")
 _TRACKING, _NAVIGATION, _NAVIGATION_V2 = 1, 2, 3  # purposes of the per-world generators
@@ -112,9 +113,12 @@ class NavigationPair(_Pair):
         id, env, world_index, world: where (:class:`_Pair`).
         X_WS: start (x, y, yaw), heading along the grid path's first meter.
         p_WG: goal, meters.
-        path_length: length of the collision-free grid path between them, m.
+        path_length: length of the collision-free grid path between them
+            (it draws the pairs and sets the time limits), m.
         start_clearance: v2: the ESDF at the start, meters (None: v1).
         distance_bin: v2: the [low, high) straight-line distance bin, m.
+        geodesic_length: the shortest path's length in the free space of
+            the robot (:func:`with_geodesics`; None: not computed), m.
     """
 
     X_WS: tuple[float, float, float]
@@ -122,6 +126,7 @@ class NavigationPair(_Pair):
     path_length: float
     start_clearance: float | None = None
     distance_bin: tuple[float, float] | None = None
+    geodesic_length: float | None = None
 
     @property
     def distance(self) -> float:
@@ -138,7 +143,45 @@ class NavigationPair(_Pair):
         if self.start_clearance is not None:
             data.update(start_clearance=self.start_clearance,
                         distance_bin=list(self.distance_bin))
+        if self.geodesic_length is not None:
+            data["geodesic_length"] = self.geodesic_length
         return data
+
+
+def with_geodesics(pairs: list[NavigationPair], robot_radius: float) -> list[NavigationPair]:
+    """The pairs with their ``geodesic_length``: the any-angle shortest path
+    between start and goal where the ESDF is at least ``robot_radius``
+    meters (:func:`ikap_drake.worlds.geodesic_length`), each world built once."""
+    grids = {}
+    chosen = []
+    for pair in pairs:
+        if pair.world not in grids:
+            grids[pair.world] = geodesic_grid(pair.world.build(), robot_radius=robot_radius)
+        length = geodesic_length(grids[pair.world], pair.X_WS[:2], pair.p_WG)
+        chosen.append(replace(pair, geodesic_length=length))
+    return chosen
+
+
+def recorded_pairs(config: NavigationConfig, seed: int, split: str, rows: list[dict]
+                   ) -> list[NavigationPair]:
+    """The navigation pairs of a result's ``pairs`` rows (``to_dict``), in
+    their worlds (``config``'s, of ``seed`` and ``split``).
+
+    Raises:
+        ValueError: if a row's world seed is not that of its world.
+    """
+    pairs = []
+    for row in rows:
+        spec = _world_spec(config, row["env"], row["world_index"], seed, split)
+        if spec.seed != row["world_seed"]:
+            raise ValueError(f"pair {row['id']}: world seed {row['world_seed']} is not world "
+                             f"{row['world_index']} of {row['env']}'s ({spec.seed})")
+        pairs.append(NavigationPair(
+            row["id"], row["env"], row["world_index"], spec, tuple(row["X_WS"]),
+            tuple(row["p_WG"]), row["path_length"], row.get("start_clearance"),
+            tuple(row["distance_bin"]) if "distance_bin" in row else None,
+            row.get("geodesic_length")))
+    return pairs
 
 
 def _check_split(split: str) -> None:
