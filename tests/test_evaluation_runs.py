@@ -3,6 +3,7 @@ each command's --quick run, valid JSON, reproducibility, clear errors."""
 
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -239,6 +240,27 @@ def test_all_quick_writes_every_result_as_strict_json(quick_run):
     assert summary["timings"]["all"]["episodes_run"] > 0
 
 
+def test_report_computes_the_summaries_again_from_the_records_alone(quick_run, tmp_path):
+    out, _ = quick_run
+    copy = tmp_path / "copy"
+    shutil.copytree(out, copy, ignore=shutil.ignore_patterns("episodes.jsonl"))
+    assert main(["report", "--out", str(copy)]) == 0
+    for command in ("navigation", "navigation-v2"):  # the same summaries, bit for bit
+        assert _strict_json(copy / command / "results.json") == \
+            _strict_json(out / command / "results.json")
+        assert (copy / command / "table.md").read_text() == \
+            (out / command / "table.md").read_text()
+    fresh, again = (_strict_json(folder / "tracking" / "results.json") for folder in (out, copy))
+    for label, planners in fresh["reduction"].items():  # from errors rounded to 0.01 mm
+        for planner, row in planners.items():
+            redone = again["reduction"][label][planner]
+            assert redone["overall_ci95"] == pytest.approx(row["overall_ci95"], abs=0.5)
+            assert {k: v for k, v in redone.items() if k != "overall_ci95"} == \
+                {k: v for k, v in row.items() if k != "overall_ci95"}
+    assert "computed again from its records by `python -m ikap_drake.evaluation report" in \
+        (copy / "report.md").read_text()
+
+
 def test_same_seed_same_numbers_and_each_command_resumes(quick_run, tmp_path):
     out, argv = quick_run
     options = argv[argv.index("--envs"):argv.index("--envs") + 2] + \
@@ -293,8 +315,7 @@ def test_all_evaluates_each_training_seed_in_one_cache_and_summarises_them(tmp_p
     assert seeds["runs"] == {"s0": str(out), "s1": str(out / "seed1")}
     assert set(seeds) >= {"tracking", "navigation", "navigation-v2"}
     oracle, ikap = (seeds["navigation-v2"]["mpc"][name]["overall"] for name in ("oracle", "iKap"))
-    assert oracle["same_in_every_run"] and oracle["pooled"][1] == 1  # 1 pair, pooled once
-    assert not ikap["same_in_every_run"] and ikap["pooled"][1] == 2
+    assert oracle["same_in_every_run"] and not ikap["same_in_every_run"]
     assert "| MPC | iKap |" in (out / "seeds" / "table.md").read_text()
     report = (out / "report.md").read_text()
     assert "## Seeds" in report and "Seeds, navigation v2: iKap reaches" in report

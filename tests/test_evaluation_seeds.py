@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from ikap_drake.evaluation import (SHIPPED_SEEDS, default_planner_specs, main, seed_summary,
-                                   shipped_planner_specs, wilson_interval)
+                                   shipped_planner_specs)
 from ikap_drake.evaluation._report import seeds_claims
 from ikap_drake.planning import load_planner
 
@@ -75,14 +75,14 @@ def runs(tmp_path):
             "s1": _run(tmp_path / "s1", (-20.0, 5.0, -10.0), (8, 4))}
 
 
-def test_the_summary_gives_each_seed_the_mean_the_spread_and_the_pooled_interval(runs):
+def test_the_summary_gives_each_seed_the_mean_and_the_spread_and_pools_nothing(runs):
     summary = seed_summary(runs)
     ikap = summary["navigation-v2"]["mpc"]["iKap"]["overall"]
     assert ikap["per_seed"] == {"s0": [16, 20], "s1": [12, 20]}
     assert ikap["rate"] == pytest.approx({"mean": 0.7, "min": 0.6, "max": 0.8})
-    assert ikap["pooled"] == [28, 40]
-    assert ikap["pooled_ci95"] == pytest.approx(list(wilson_interval(28, 40)))
-    assert summary["navigation-v2"]["mpc"]["oracle"]["indoor"]["pooled"] == [18, 20]
+    assert set(ikap) == {"per_seed", "rate", "same_in_every_run"}  # no pooled interval
+    oracle = summary["navigation-v2"]["mpc"]["oracle"]["indoor"]
+    assert oracle["per_seed"] == {"s0": [9, 10], "s1": [9, 10]}
     tracking = summary["tracking"]["mpc"]["iKap"]
     assert tracking["per_seed"] == {"s0": -40.0, "s1": -10.0}
     assert tracking["overall"] == pytest.approx({"mean": -25.0, "min": -40.0, "max": -10.0})
@@ -90,9 +90,9 @@ def test_the_summary_gives_each_seed_the_mean_the_spread_and_the_pooled_interval
     assert "navigation" not in summary  # in neither folder
 
 
-def test_a_planner_with_the_same_episodes_in_every_run_is_pooled_once(tmp_path, capsys):
-    """The oracle of one sha256 and the same successes in both runs counts
-    its 20 episodes once; iKap (a sha256 per seed) counts each run's."""
+def test_a_planner_with_the_same_episodes_in_every_run_is_marked(tmp_path, capsys):
+    """The oracle of one sha256 and the same successes in both runs has the
+    same episodes in each; iKap (a sha256 per seed) does not."""
     one = {"iKap": "a" * 64, "oracle": "o" * 64}
     runs = {"s0": _run(tmp_path / "s0", (-5.0, -5.0, -5.0), (9, 7), digests=one),
             "s1": _run(tmp_path / "s1", (-5.0, -5.0, -5.0), (8, 4),
@@ -101,35 +101,34 @@ def test_a_planner_with_the_same_episodes_in_every_run_is_pooled_once(tmp_path, 
     oracle, ikap = table["oracle"], table["iKap"]
     assert oracle["overall"]["same_in_every_run"] and oracle["indoor"]["same_in_every_run"]
     assert oracle["overall"]["per_seed"] == {"s0": [19, 20], "s1": [19, 20]}
-    assert oracle["overall"]["pooled"] == [19, 20] and oracle["indoor"]["pooled"] == [9, 10]
-    assert oracle["overall"]["pooled_ci95"] == pytest.approx(list(wilson_interval(19, 20)))
-    assert not ikap["overall"]["same_in_every_run"] and ikap["overall"]["pooled"] == [28, 40]
+    assert not ikap["overall"]["same_in_every_run"]
     out = tmp_path / "out"
     assert main(["seeds", "--runs", f"s0={runs['s0']}", f"s1={runs['s1']}",
                  "--out", str(out)]) == 0
     markdown = (out / "seeds" / "table.md").read_text()
-    assert ("| MPC | oracle | 19/20 | 19/20 | 95.0 [95, 95] % | 19/20 [76, 99] % (once) |"
+    assert ("| MPC | oracle | 19/20 | 19/20 | 95.0 % (95.0 to 95.0 %) (same episodes) |"
             in markdown)
-    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 [60, 80] % | 28/40 [55, 82] % |" in markdown
+    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 % (60.0 to 80.0 %) |" in markdown
+    assert "[" not in markdown.split("|", 1)[1]  # no interval-like brackets in the tables
     assert "`oracle`: the same planner (sha256) and successes in every run" in markdown
     assert json.loads((out / "seeds" / "results.json").read_text())["navigation-v2"]["mpc"][
         "oracle"]["overall"]["same_in_every_run"] is True
     # The same sha256 with other successes (another code), another sha256, or
-    # no planners list (an old folder): each run's episodes count.
+    # no planners list (an old folder): not the same episodes.
     for name, oracle, digests in (("changed", (10, 8), one), ("other", (10, 9),
                                    {**one, "oracle": "p" * 64}), ("old", (10, 9), None)):
         runs["s1"] = _run(tmp_path / name, (-5.0, -5.0, -5.0), (8, 4), oracle, digests)
         cell = seed_summary(runs)["navigation-v2"]["mpc"]["oracle"]["overall"]
         assert not cell["same_in_every_run"], name
-        assert cell["pooled"] == [19 + sum(oracle), 40], name
+        assert cell["rate"]["mean"] == pytest.approx((19 + sum(oracle)) / 40), name
 
 
 def test_the_claims_on_the_mean_over_seeds_say_what_holds_with_the_numbers(runs):
     summary = seed_summary(runs)
     assert seeds_claims(summary) == [
         "Seeds, Table I MPC: iKap's error is lower than iPlanner's in 1 of 2 envs in every "
-        "seed (overall change, mean over seeds -25.00 % [-40.00, -10.00]); lower in every env "
-        "for each seed **does not hold**.",
+        "seed (overall change, mean (min-max over seeds) -25.00 % (-40.00 to -10.00 %)); "
+        "lower in every env for each seed **does not hold**.",
         "Seeds, navigation v2: iKap reaches 70.0 % on the mean over seeds (>= 90 % overall and "
         ">= 80 % in every env **does not hold**; below 80 % in indoor 55.0 %).",
         "Seeds, navigation v2: iKap 70.0 % vs oracle 95.0 % on the mean over seeds (-25.0 "
@@ -171,8 +170,8 @@ def test_the_seeds_command_writes_the_summary_and_its_tables(runs, tmp_path, cap
     summary = json.loads((out / "seeds" / "results.json").read_text())
     assert summary["command"] == "seeds" and set(summary["runs"]) == {"s0", "s1"}
     table = (out / "seeds" / "table.md").read_text()
-    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 [60, 80] % | 28/40 [55, 82] % |" in table
-    assert "| MPC | iKap | -40.00 % | -10.00 % | -25.00 [-40.00, -10.00] % | 1 of 2 |" in table
+    assert "| MPC | iKap | 16/20 | 12/20 | 70.0 % (60.0 to 80.0 %) |" in table
+    assert "| MPC | iKap | -40.00 % | -10.00 % | -25.00 % (-40.00 to -10.00 %) | 1 of 2 |" in table
     with pytest.raises(SystemExit) as exit_info:
         main(["seeds", "--out", str(out)])
     assert exit_info.value.code == 2

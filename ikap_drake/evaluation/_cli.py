@@ -31,8 +31,12 @@ commands:
                paper comparison and the claims on the mean over seeds
   seeds        the spread over training seeds: Table I and Table II of the
                evaluation folders given with --runs (one per seed, the same
-               worlds and pairs) side by side, with means, min-max and pooled
-               intervals, into OUT/seeds/ (what all writes for its seeds)
+               worlds and pairs) side by side, with means and min-max, into
+               OUT/seeds/ (what all writes for its seeds)
+  report       the summaries, tables and report.md of an evaluation folder
+               computed again from its results.json files (their records and
+               the worlds rebuilt from the seeds), running no episode: OUT's
+               and its seed<s>/ commands, OUT/seeds/ and OUT/report.md
 
 Each command writes OUT/<command>/ (results.json, table.md, PNGs) and keeps
 every finished episode in OUT/episodes.jsonl: the same command again resumes
@@ -56,6 +60,7 @@ examples:
   python -m ikap_drake.evaluation navigation-v2 --scenes office.sdf --distance 3,9 --out /tmp/eval
   python -m ikap_drake.evaluation seeds --runs s0=results/evaluation s1=results/evaluation/seed1 \
       --out results/evaluation
+  python -m ikap_drake.evaluation report --out results/evaluation
 """
 
 from __future__ import annotations
@@ -81,7 +86,7 @@ from ikap_drake.evaluation import _plots, _report
 from ikap_drake.evaluation._config import ENVS, default_configs
 from ikap_drake.evaluation._experiments import (choose_baseline, run_navigation,
                                                 run_qualitative, run_radius, run_tracking,
-                                                run_transfer)
+                                                run_transfer, summarise_again)
 from ikap_drake.evaluation._planners import (SHIPPED_SEEDS, parse_planner_specs,
                                              shipped_planner_specs)
 from ikap_drake.evaluation._runner import Runner
@@ -243,11 +248,55 @@ def _seeds(parser: argparse.ArgumentParser, args: argparse.Namespace, command_li
     return 0
 
 
+def _read_json(path: Path) -> dict:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as error:
+        raise ValueError(f"cannot read {path}: {error}") from None
+
+
+def _report_again(out: Path, command_line: str) -> list[Path]:
+    """``report``: OUT's results, tables, summary over seeds and report.md
+    computed again from its results.json files; returns the folders written."""
+    folders = [out, *sorted(path for path in out.glob("seed[0-9]*") if path.is_dir())]
+    written, results = [], {}
+    for folder in folders:
+        for command in COMMANDS:
+            path = folder / command / "results.json"
+            if not path.is_file():
+                continue
+            result = summarise_again(command, _read_json(path))
+            _write_json(path, result)
+            write_atomic(path.parent / "table.md", _report.markdown(command, result).encode())
+            results.setdefault(folder.resolve(), {})[command] = result
+            written.append(path.parent)
+    seeds = None
+    if (out / "seeds" / "results.json").is_file():
+        old = _read_json(out / "seeds" / "results.json")
+        runs = old["runs"]
+        chosen = {label: {command: result for command, result in
+                          results.get(Path(folder).resolve(), {}).items()
+                          if command in SEED_COMMANDS} for label, folder in runs.items()}
+        seeds = {"command": "seeds", "command_line": old["command_line"],
+                 **summarise_seeds(chosen, runs)}
+        _write_json(out / "seeds" / "results.json", seeds)
+        write_atomic(out / "seeds" / "table.md", _report.seeds_markdown(seeds).encode())
+        written.append(out / "seeds")
+    if (out / "summary.json").is_file() and results.get(out.resolve()):
+        summary = _read_json(out / "summary.json")
+        write_atomic(out / "report.md", _report.report(
+            results[out.resolve()], command_line=summary["command_line"],
+            timings=summary["timings"], seeds=seeds, summarised_by=command_line).encode())
+        written.append(out / "report.md")
+    return written
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="python -m ikap_drake.evaluation", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     add = parser.add_argument
-    add("command", choices=[*COMMANDS, "all", "seeds"], help="the experiment (see above)")
+    add("command", choices=[*COMMANDS, "all", "seeds", "report"],
+        help="the experiment (see above)")
     add("--out", type=Path, default=Path("runs/evaluation"),
         help="output folder (default runs/evaluation)")
     add("--planners", nargs="+", metavar="NAME=PATH",
@@ -395,6 +444,15 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(str(error))
     if args.command == "seeds":
         return _seeds(parser, args, command_line)
+    if args.command == "report":
+        try:
+            with lock_folder(args.out, "evaluation"):
+                written = _report_again(args.out, command_line)
+        except (FolderInUse, ValueError) as error:
+            print(f"error: {error}", file=sys.stderr)
+            return 1
+        print(json.dumps({"out": str(args.out), "written": [str(path) for path in written]}))
+        return 0
     try:
         evaluations = []
         for label, folder, commands, planners in _evaluations(args, seeds):

@@ -105,13 +105,13 @@ def _mean_by_env(values: np.ndarray, envs: np.ndarray, order) -> dict:
     return means
 
 
-def _reduction_intervals(reduction: dict, errors: dict, pairs, baseline: str, seed: int) -> None:
+def _reduction_intervals(reduction: dict, errors: dict, envs, worlds, baseline: str,
+                         seed: int) -> None:
     """Sets each ``reduction[label][planner]["overall_ci95"]``: the paired
     bootstrap interval of the overall change against the baseline, clustered
     by world (:func:`~ikap_drake.evaluation.paired_bootstrap_interval`), from
-    the errors {(planner, label): (n,) per pair}."""
-    envs = np.array([pair.env for pair in pairs])
-    worlds = np.array([pair.world_index for pair in pairs])
+    the errors {(planner, label): (n,) per pair} and each pair's env and
+    world index."""
     rng = np.random.default_rng([seed, 7])
     for label, planners in reduction.items():
         for planner, row in planners.items():
@@ -156,7 +156,7 @@ def tracking_summary(pairs: list[TrackingPair], records: TrackRecords, planners:
                                                    < errors[baseline, label]["time"]))
                 reduction[label][planner] = row
         _reduction_intervals(reduction, {key: value["time"] for key, value in errors.items()},
-                             pairs, baseline, seed)
+                             envs, [pair.world_index for pair in pairs], baseline, seed)
     clearance = {label: {planner: {
         "plan_collides": float(np.mean([r.plan_clearance < 0.3
                                         for r in records[planner, label]])),
@@ -567,15 +567,15 @@ def summarise_again(command: str, result: dict) -> dict:
     """
     result = dict(result)
     if command == "tracking" and result["baseline"] is not None:
-        pairs = [TrackingPair(row["id"], row["env"], row["world_index"], None, (0.0,) * 3,
-                              (0.0,) * 2, (0.0,) * 2, 0) for row in result["pairs"]]
         errors = defaultdict(list)
         for row in result["per_pair"]:
             errors[row["planner"], row["loop"]].append(row["error_time"])
         reduction = {label: {planner: dict(row) for planner, row in planners.items()}
                      for label, planners in result["reduction"].items()}
         _reduction_intervals(reduction, {key: np.array(v) for key, v in errors.items()},
-                             pairs, result["baseline"], result["seed"])
+                             [row["env"] for row in result["pairs"]],
+                             [row["world_index"] for row in result["pairs"]],
+                             result["baseline"], result["seed"])
         result["reduction"] = reduction
     elif command in ("navigation", "navigation-v2"):
         config = NavigationConfig.from_dict(result["config"])

@@ -125,7 +125,7 @@ def _reduction_table(result: dict, labels: list[str], label_name) -> str:
             rows.append([label_name(label), name, *[_pct(row[env]) for env in
                                                      [*envs, "overall"]],
                          f"[{low:+.1f}, {high:+.1f}] %", f"{100 * row['pairs_lower']:.0f} %"])
-    return _table(["controller", "planner", *envs, "overall", "overall 95 % CI",
+    return _table(["controller", "planner", *envs, "overall", "overall 95 % CI (clustered)",
                    "pairs with lower error"], rows, "ll" + "r" * (len(envs) + 3))
 
 
@@ -151,7 +151,8 @@ def tracking_markdown(result: dict) -> str:
     text += _error_table(result, "time", controllers, str.upper)
     if result["baseline"] is not None and result["reduction"]:
         text += (f"\nRelative change of the mean error against **{result['baseline']}** "
-                 f"(negative: lower error; CI: paired bootstrap over pairs within envs):\n\n")
+                 f"(negative: lower error; CI: paired bootstrap clustered by world, the worlds "
+                 f"resampled within each env and the pairs within each drawn world):\n\n")
         text += _reduction_table(result, controllers, str.upper)
     text += "\nClosest-point variant `e_closest` (distance to the plan's polyline):\n\n"
     text += _error_table(result, "closest", controllers, str.upper)
@@ -215,6 +216,16 @@ def _pairs_protocol(config: dict) -> str:
             f"speed limit (at most {config['max_time']:g} s)")
 
 
+def _paired_cells(test: dict | None) -> list[str]:
+    """The McNemar and difference cells of a planner against the baseline
+    (``-`` for the baseline itself)."""
+    if test is None:
+        return ["-", "-"]
+    low, high = test["difference_ci95"]
+    return [f"{test['b']}, {test['c']}, p = {test['p']:.2g}",
+            f"{100 * test['difference']:+.0f} ({100 * low:+.0f} to {100 * high:+.0f}) points"]
+
+
 def navigation_markdown(result: dict) -> str:
     config = result["config"]
     envs = result["envs"]
@@ -230,11 +241,27 @@ def navigation_markdown(result: dict) -> str:
             f"segment to the goal, `blind-*` is that planner fed an empty world's depth, "
             f"`oracle` follows the cheapest grid path on the map, all at the speed limit "
             f"with the same tracker and plant.{_scene_note(config)}\n\n")
+    baseline = result["baseline"]
+    paired = result.get("paired", {})
+    versus = [f"McNemar vs {baseline} (b, c, p)",
+              "success difference (95 % CI, clustered)"] if paired else []
     rows = [[name, controller_label(controller),
-             *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]]]
+             *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]],
+             *(_paired_cells(paired.get(controller, {}).get(name)) if paired else [])]
             for controller in result["controllers"] for name in _names(result)]
-    text += _table(["planner", "controller", *envs, "overall"], rows, "ll" + "r" * (len(envs) + 1))
-    text += "\nOutcomes (all envs; then per env):\n\n"
+    text += _table(["planner", "controller", *envs, "overall", *versus], rows,
+                   "ll" + "r" * (len(envs) + 1 + len(versus)))
+    text += (f"\nAgainst the baseline **{baseline}** on the same pairs: b pairs only the "
+             f"baseline reaches, c only the planner, p the exact McNemar test (two-sided "
+             f"binomial on the b + c discordant pairs); the difference of the overall success "
+             f"rates (points) with its paired bootstrap interval clustered by world.\n"
+             if paired else "")
+    text += ("\nOutcomes (all envs; then per env). SPL (Anderson et al. 2018) is the mean of "
+             "S l / max(p, l) and SCT (Yokoyama et al. 2021) that of S t_ref / max(t, t_ref): "
+             "S the success, p the driven length, t the time, l the geodesic shortest path "
+             "(any angle, in the free space inflated by the robot radius) less the goal "
+             "tolerance, so the shortest path into the goal's disc, and t_ref = l / v_max (a "
+             "lower bound of the kinematic path's time):\n\n")
     rows = []
     for controller in result["controllers"]:
         for name in _names(result):
@@ -244,11 +271,14 @@ def navigation_markdown(result: dict) -> str:
                 rows.append([name, controller_label(controller), env,
                              *[cell["outcomes"][o] for o in OUTCOMES],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
-                             _f(cell.get("spl"), 3), _f(cell.get("driven_over_grid"), 2),
+                             _f(cell.get("spl"), 3), _f(cell.get("sct"), 3),
+                             _f(cell.get("driven_over_shortest"), 3),
+                             _f(cell.get("driven_over_grid"), 2),
                              _f(cell["mean_time_success"], 1)])
     text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
-                    "SPL", "driven / grid path (successes)", "mean time to goal (s)"], rows,
-                   "lll" + "r" * (len(OUTCOMES) + 4))
+                    "SPL", "SCT", "driven / shortest (successes)",
+                    "driven / grid path (successes)", "mean time to goal (s)"], rows,
+                   "lll" + "r" * (len(OUTCOMES) + 6))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
     rows = [[name, controller_label(controller), env, _f(cell["peak_speed_max"], 2),
@@ -323,6 +353,12 @@ _MARKDOWN = {"tracking": tracking_markdown, "radius": radius_markdown,
              "qualitative": qualitative_markdown}
 
 
+def _over_seeds(spread: dict, number: str) -> str:
+    """``mean % (min to max %)`` of a spread over seeds, each in ``number``'s format."""
+    low, high = (number.format(spread[key]) for key in ("min", "max"))
+    return f"{number.format(spread['mean'])} % ({low} to {high} %)"
+
+
 def seeds_markdown(summary: dict) -> str:
     """The tables of :func:`~ikap_drake.evaluation.seed_summary`'s output."""
     labels = list(summary["runs"])
@@ -336,13 +372,12 @@ def seeds_markdown(summary: dict) -> str:
                 spread = cell["overall"]
                 rows.append([controller_label(controller), planner,
                              *[_pct(cell["per_seed"][label]) for label in labels],
-                             f"{spread['mean']:+.2f} [{spread['min']:+.2f}, "
-                             f"{spread['max']:+.2f}] %",
+                             _over_seeds(spread, "{:+.2f}"),
                              f"{cell['envs_lower_every_seed']} of {cell['envs']}"])
         text += ("Table I: overall change of the mean tracking error against the baseline, "
-                 "per seed; the mean over seeds [min, max]; the envs where it is negative "
-                 "for every seed.\n\n")
-        text += _table(["controller", "planner", *labels, "mean [min, max]",
+                 "per seed; the mean over seeds and their min-max (a spread, not an "
+                 "interval); the envs where it is negative for every seed.\n\n")
+        text += _table(["controller", "planner", *labels, "mean (min-max over seeds)",
                         "lower in every seed"], rows, "ll" + "r" * (len(labels) + 2)) + "\n\n"
     for command, title in (("navigation", "Table II (v1)"), ("navigation-v2", "Table II (v2)")):
         if command not in summary:
@@ -351,27 +386,23 @@ def seeds_markdown(summary: dict) -> str:
         for controller, planners in summary[command].items():
             for planner, envs in planners.items():
                 cell = envs["overall"]
-                successes, episodes = cell["pooled"]
-                low, high = cell["pooled_ci95"]
-                rates = cell["rate"]
                 once = cell.get("same_in_every_run", False)
                 if once and planner not in same:
                     same.append(planner)
+                rates = {key: 100 * value for key, value in cell["rate"].items()}
                 rows.append([controller_label(controller), planner,
                              *["{}/{}".format(*cell["per_seed"][label]) for label in labels],
-                             f"{100 * rates['mean']:.1f} [{100 * rates['min']:.0f}, "
-                             f"{100 * rates['max']:.0f}] %",
-                             f"{successes}/{episodes} [{100 * low:.0f}, {100 * high:.0f}] %"
-                             + (" (once)" if once else "")])
-        text += (f"{title}: goals reached per seed; the success rate's mean over seeds "
-                 f"[min, max]; all seeds' episodes pooled, with the Wilson 95 % interval."
-                 f"\n\n")
-        text += _table(["controller", "planner", *labels, "mean [min, max]", "pooled [95 % CI]"],
-                       rows, "ll" + "r" * (len(labels) + 2))
+                             _over_seeds(rates, "{:.1f}") + (" (same episodes)" if once
+                                                              else "")])
+        text += (f"{title}: goals reached per seed; the success rate's mean over seeds and "
+                 f"their min-max (a spread over {len(labels)} seeds on the same pairs, not an "
+                 f"interval).\n\n")
+        text += _table(["controller", "planner", *labels, "mean (min-max over seeds)"],
+                       rows, "ll" + "r" * (len(labels) + 1))
         if same:
             text += (f"\n{', '.join(f'`{name}`' for name in same)}: the same planner (sha256) "
-                     f"and successes in every run, so the same episodes; marked (once), they "
-                     f"are pooled once, not once per run.\n")
+                     f"and successes in every run: the same episodes in each, marked (same "
+                     f"episodes).\n")
         text += "\n\n"
     return text
 
@@ -409,7 +440,7 @@ def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
         claims.append(
             f"{controller_label(controller)}: iKap's error is lower in {len(lower)} of {len(envs)} envs "
             f"({', '.join(lower) or 'none'}); overall change {_pct(overall)} "
-            + (f"(95 % CI [{ci[0]:+.1f}, {ci[1]:+.1f}] %) " if ci else "")
+            + (f"(95 % CI clustered by world [{ci[0]:+.1f}, {ci[1]:+.1f}] %) " if ci else "")
             + f"against the paper's {PAPER_REDUCTION[controller]:+.2f} %: "
             + ("**met**" if len(lower) == len(envs) and overall is not None
                and overall <= PAPER_REDUCTION[controller] else
@@ -530,8 +561,8 @@ def seeds_claims(summary: dict) -> list[str]:
         baseline = set(cell["baseline"].values())
         claims.append(f"Seeds, Table I {controller_label(controller)}: iKap's error is lower "
                       f"than {' / '.join(sorted(baseline))}'s in {cell['envs_lower_every_seed']} "
-                      f"of {cell['envs']} envs in every seed (overall change, mean over seeds "
-                      f"{spread['mean']:+.2f} % [{spread['min']:+.2f}, {spread['max']:+.2f}]); "
+                      f"of {cell['envs']} envs in every seed (overall change, mean (min-max over "
+                      f"seeds) {_over_seeds(spread, '{:+.2f}')}); "
                       f"lower in every env for each seed "
                       f"{_holds(cell['envs_lower_every_seed'] == cell['envs'])}.")
     for command, protocol in (("navigation", "v1"), ("navigation-v2", "v2")):
@@ -601,14 +632,18 @@ _SPLIT_WORLDS = {"eval": "the evaluation worlds, disjoint from the training and 
 
 
 def report(results: dict[str, dict], *, command_line: str, timings: dict,
-           seeds: dict | None = None) -> str:
+           seeds: dict | None = None, summarised_by: str | None = None) -> str:
     """The combined ``report.md``: every table and figure, the paper
     comparison and the claims met or not, with ``seeds`` (the summary over
-    training seeds) its Seeds section, the command and wall times."""
+    training seeds) its Seeds section, the command and wall times;
+    ``summarised_by``: the command that computed the summaries again from
+    the records (None: the run's own)."""
     first = next(iter(results.values()))
+    again = (f" Summaries, tables and this report computed again from its records by "
+             f"`{summarised_by}`." if summarised_by else "")
     text = ["# iKap evaluation report\n",
             f"Made by `{command_line}` (seed {first['seed']}, split `{first['split']}`: "
-            f"{_SPLIT_WORLDS[first['split']]}).\n",
+            f"{_SPLIT_WORLDS[first['split']]}).{again}\n",
             "## Planners\n", _planner_lines(first)]
     claims = []
     if "tracking" in results:

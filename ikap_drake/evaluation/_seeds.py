@@ -6,16 +6,20 @@
 :func:`summarise_seeds` takes the results themselves (``all --seeds``); both
 give, per planner (matched by name):
 
-- Table II, each protocol: each seed's successes, the mean and the spread
-  (min, max) of the success rate over seeds, and the rate pooled over all
-  seeds' episodes with its Wilson 95 % interval; per env the same. A
+- Table II, each protocol: each seed's successes and the mean and the
+  spread (min, max) of the success rate over seeds; per env the same. A
   planner whose episodes are the same in every run (the same ``sha256`` in
   every run's ``planners`` and the same successes in every env: the
   ``straight`` and ``oracle`` controls, which have no training seed) is
-  pooled once, not once per run, and marked ``"same_in_every_run": true``;
+  marked ``"same_in_every_run": true``;
 - Table I, each controller: each seed's overall error change against the
   baseline, in percent, its mean and spread, and in how many envs it is
   negative for every seed.
+
+A few training seeds on the same pairs are not independent samples of
+anything: the spread is each seed's value, the mean and the min-max, never
+an interval; the episodes of all seeds are not pooled (they share their
+pairs and worlds).
 
 The folders must hold the same evaluation (world seed, split and pairs):
 otherwise a ValueError names the difference.
@@ -27,8 +31,6 @@ import json
 from pathlib import Path
 
 import numpy as np
-
-from ikap_drake.evaluation._metrics import wilson_interval
 
 __all__ = ["SEED_COMMANDS", "seed_summary", "summarise_seeds"]
 
@@ -78,7 +80,7 @@ def _same_in_every_run(results: dict[str, dict], controller: str, planner: str) 
 
 
 def _success(results: dict[str, dict]) -> dict:
-    """{controller: {planner: {env: per seed, mean, spread, pooled}}}."""
+    """{controller: {planner: {env: per seed, mean and spread}}}."""
     first = next(iter(results.values()))
     table = {}
     for controller, planners in first["success"].items():
@@ -89,16 +91,11 @@ def _success(results: dict[str, dict]) -> dict:
             for env in envs:
                 cells = {label: r["success"][controller][planner][env]
                          for label, r in results.items()}
-                pooled = [next(iter(cells.values()))] if same else cells.values()
-                successes = sum(cell["successes"] for cell in pooled)
-                episodes = sum(cell["episodes"] for cell in pooled)
                 rates = [cell["successes"] / cell["episodes"] for cell in cells.values()]
                 table.setdefault(controller, {}).setdefault(planner, {})[env] = {
                     "per_seed": {label: [cell["successes"], cell["episodes"]]
                                  for label, cell in cells.items()},
-                    "rate": _spread(rates), "pooled": [successes, episodes],
-                    "pooled_ci95": list(wilson_interval(successes, episodes)),
-                    "same_in_every_run": same}
+                    "rate": _spread(rates), "same_in_every_run": same}
     return table
 
 
