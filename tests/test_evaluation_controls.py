@@ -17,7 +17,7 @@ from ikap_drake.evaluation._experiments import (navigation_summary, reference_le
                                                 reference_time, sct, spl)
 from ikap_drake.evaluation._planners import (CONTROLS, control_spec, empty_world_depth,
                                              parse_planner_specs, planner_block, planner_spec)
-from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin
+from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin, with_geodesics
 from ikap_drake.evaluation._tasks import NavigateRecord
 from ikap_drake.planning import PlannerNetwork, preset, save_planner
 from ikap_drake.profile import DEFAULT_PROFILE
@@ -205,14 +205,15 @@ def _fields(config):
     return {name: getattr(config, name) for name in config.__dataclass_fields__}
 
 
-def test_v1_pairs_are_those_of_the_committed_evaluation():
+def test_v1_pairs_and_their_geodesics_are_those_of_the_committed_evaluation():
     committed = json.loads((ROOT / "results/evaluation/navigation/results.json").read_text())
     assert committed["seed"] == 0 and committed["split"] == "eval"
     counts = committed["config"]["pairs_per_env"]
     config = default_configs()["navigation"]
     assert config.protocol == "v1" and dict(config.pairs_per_env) == counts
     small = NavigationConfig(**{**_fields(config), "pairs_per_env": (("forest", counts["forest"]),)})
-    pairs = [p.to_dict() for p in navigation_pairs(small, seed=0)]
+    pairs = [p.to_dict() for p in with_geodesics(navigation_pairs(small, seed=0),
+                                                 config.profile.radius)]
     expected = [p for p in committed["pairs"] if p["env"] == "forest"]
     assert len(pairs) == len(expected) == counts["forest"]
     for ours, theirs in zip(pairs, expected):
