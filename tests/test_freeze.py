@@ -24,20 +24,20 @@ def test_the_test_split_draws_worlds_of_its_own():
                 assert not seeds[split] & seeds[other]
 
 
-def test_code_fingerprint_follows_the_sources_and_skips_caches_and_planners(tmp_path):
+def test_package_digest_follows_the_sources_and_skips_caches_and_planners(tmp_path):
     root = tmp_path / "package"
     shutil.copytree(_freeze._PACKAGE / "worlds", root / "worlds",
                     ignore=shutil.ignore_patterns("__pycache__"))
-    before = _freeze.code_fingerprint(root)
+    before = _freeze.package_digest(root)
     (root / "__pycache__").mkdir()
     (root / "__pycache__" / "x.pyc").write_bytes(b"cache")
     (root / "checkpoints").mkdir()
     (root / "checkpoints" / "planner.pt").write_bytes(b"weights")
-    assert _freeze.code_fingerprint(root) == before
+    assert _freeze.package_digest(root) == before
     source = root / "worlds" / "_families.py"
     source.write_text(source.read_text() + "\n")
-    assert _freeze.code_fingerprint(root) != before
-    assert _freeze.code_fingerprint() == _freeze.code_fingerprint()
+    assert _freeze.package_digest(root) != before
+    assert _freeze.package_digest() == _freeze.package_digest()
 
 
 def _record(draws=(0, 2)):
@@ -59,7 +59,7 @@ def test_a_test_run_is_checked_against_every_frozen_item(monkeypatch):
         _freeze.check_frozen(record, planners, changed, commands, 0)
     with pytest.raises(ValueError, match="planners of training seed 1 differ"):
         _freeze.check_frozen(record, {1: shipped_planner_specs(1)}, configs, commands, 0)
-    monkeypatch.setattr(_freeze, "code_fingerprint", lambda: "0" * 64)
+    monkeypatch.setattr(_freeze, "package_digest", lambda: "0" * 64)
     with pytest.raises(ValueError, match="code differs"):
         _freeze.check_frozen(record, planners, configs, commands, 0)
 
@@ -70,7 +70,7 @@ def test_freeze_writes_once_and_a_test_run_needs_the_record(tmp_path, capsys):
                  "--out", str(out)]) == 0
     record = _freeze.load_freeze(out / "freeze.json")
     assert record["draws"] == [0, 3] and record["training_seeds"] == [0]
-    assert record["code_sha256"] == _freeze.code_fingerprint()
+    assert record["code_sha256"] == _freeze.package_digest()
     assert [c["name"] for c in record["claims"]] == [c.name for c in _freeze.CLAIMS]
     assert "Claims, each judged once" in (out / "FREEZE.md").read_text()
     for argv, message in (

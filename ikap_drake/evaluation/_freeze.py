@@ -28,8 +28,8 @@ import numpy as np
 import ikap_drake
 
 __all__ = ["CLAIMS", "Claim", "FROZEN_COMMANDS", "check_frozen", "claims_markdown",
-           "code_fingerprint", "freeze_markdown", "freeze_record", "judge_claims",
-           "load_freeze", "read_runs"]
+           "freeze_markdown", "freeze_record", "judge_claims", "load_freeze", "package_digest",
+           "read_runs"]
 
 FROZEN_COMMANDS = ("tracking", "navigation", "navigation-v2")
 """The commands a test split runs (those of every training seed)."""
@@ -37,7 +37,7 @@ _PACKAGE = Path(ikap_drake.__file__).resolve().parent
 _FORMAT = 1
 
 
-def code_fingerprint(root: Path = _PACKAGE) -> str:
+def package_digest(root: Path = _PACKAGE) -> str:
     """SHA-256 over the package's files (relative path and bytes, sorted),
     leaving out ``__pycache__`` and the shipped planner files (the record
     lists those by their own SHA-256)."""
@@ -162,7 +162,7 @@ def freeze_record(planners_by_seed: dict[int, list], configs: dict, draws: tuple
     """
     return {"format": _FORMAT, "split": "test",
             "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-            "git_commit": git_commit, "code_sha256": code_fingerprint(),
+            "git_commit": git_commit, "code_sha256": package_digest(),
             "libraries": _library_versions(), "draws": list(draws),
             "training_seeds": sorted(planners_by_seed),
             "planners": {str(seed): [{"name": spec.name, "path": spec.path,
@@ -201,7 +201,7 @@ def check_frozen(record: dict, planners_by_seed: dict[int, list], configs: dict,
         ValueError: naming the first difference (code, libraries, draw,
             command, planner or config).
     """
-    if record["code_sha256"] != code_fingerprint():
+    if record["code_sha256"] != package_digest():
         raise ValueError("the package's code differs from the freeze record's (code_sha256): "
                          "a changed method is evaluated on a fresh draw under a new freeze "
                          "record")
