@@ -252,8 +252,8 @@ def _parser() -> argparse.ArgumentParser:
         help="output folder (default runs/evaluation)")
     add("--planners", nargs="+", metavar="NAME=PATH",
         help="planner files to compare (NAME=PATH or PATH) and controls for the navigation "
-             "tables: 'straight', 'oracle', 'blind:NAME' or 'blind:PATH' (default: the "
-             "shipped iPlanner and iKap, straight, blind:iKap, oracle)")
+             "tables: 'straight', 'oracle', 'grid-oracle', 'blind:NAME' or 'blind:PATH' "
+             "(default: the shipped iPlanner and iKap, straight, blind:iKap, oracle)")
     add("--baseline", metavar="NAME",
         help="the planner the others are compared with (default: the one of kind "
              "'iplanner', else the first)")

@@ -6,11 +6,15 @@ the navigation experiments:
   network (:class:`~ikap_drake.systems.ScriptedPlanner`);
 - ``blind:NAME`` / ``blind:PATH``: a planner fed the depth image of an empty
   world (ground only) instead of the rendered one;
-- ``oracle``: the cheapest collision-free grid path on the world's map at the
-  speed limit (:class:`~ikap_drake.systems.OraclePlanner`).
+- ``oracle``: the shortest forward path of curvature at most 1/R_min on the
+  world's map that keeps the robot radius plus 0.15 m from every obstacle,
+  at the speed limit (:class:`~ikap_drake.systems.KinematicOraclePlanner`);
+- ``grid-oracle``: the cheapest collision-free 8-connected grid path on the
+  map, smoothed, whatever the turning radius, at the speed limit
+  (:class:`~ikap_drake.systems.OraclePlanner`).
 
 Controls run with the same plant, tracker, recovery settings and monitor as
-the learned planners; straight and oracle predict no collision, so their
+the learned planners; straight and the oracles predict no collision, so their
 recovery never triggers. They take the robot profile of the first planner
 file listed (the default profile if none).
 """
@@ -29,15 +33,15 @@ import ikap_drake
 from ikap_drake.diagrams import ClosedLoopConfig
 from ikap_drake.planning import Planner, load_planner
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
-from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, OraclePlanner, PlannerSystem,
-                                ScriptedPlanner)
-from ikap_drake.worlds import Esdf, World, make_planning_grid
+from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, KinematicOraclePlanner,
+                                OraclePlanner, PlannerSystem, ScriptedPlanner)
+from ikap_drake.worlds import Esdf, KinematicPlanner, World, make_planning_grid
 
 __all__ = ["CHECKPOINT_DIR", "CONTROLS", "PlannerSpec", "SHIPPED", "SHIPPED_SEEDS", "control_spec",
            "default_planner_specs", "parse_planner_specs", "planner_block", "planner_spec",
            "shipped_planner_specs"]
 
-CONTROLS = ("straight", "blind", "oracle")
+CONTROLS = ("straight", "blind", "oracle", "grid-oracle")
 """The control planners (module docstring)."""
 
 CHECKPOINT_DIR = Path(ikap_drake.__file__).resolve().parent / "checkpoints"
@@ -51,6 +55,10 @@ planners, each seed's baseline first as in the paper's tables; the seed is
 the training's ``--seed`` (the file's ``metadata["config"]["seed"]``)."""
 SHIPPED_SEEDS = tuple(dict.fromkeys(seed for seed, _, _ in SHIPPED))
 """The training seeds shipped, (0, 1, 2); seed 0 is the default."""
+
+_ORACLE_PLANNER = {"margin": 0.15}
+"""The ``oracle`` control's :class:`~ikap_drake.worlds.KinematicPlanner`
+settings beyond the profile (part of its identity)."""
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
@@ -186,7 +194,8 @@ def control_spec(control: str, profile: RobotProfile = DEFAULT_PROFILE,
     if profile.max_speed is None:
         raise ValueError(f"the {control} control drives at the profile's max_speed, which is "
                          f"None; give a planner file whose profile has a speed limit")
-    identity = {"control": control, "profile": profile.to_dict()}
+    identity = {"control": control, "profile": profile.to_dict(),
+                **({"kinematic": _ORACLE_PLANNER} if control == "oracle" else {})}
     return PlannerSpec(control, None, _digest(identity), None, {}, profile.to_dict(), control)
 
 
@@ -230,13 +239,13 @@ def default_planner_specs(controls: bool = True) -> list[PlannerSpec]:
 
 
 def _is_control(item: str) -> bool:
-    return item in ("straight", "oracle") or item.startswith("blind:")
+    return item in ("straight", "oracle", "grid-oracle") or item.startswith("blind:")
 
 
 def parse_planner_specs(items: list[str] | None) -> list[PlannerSpec]:
     """``NAME=PATH`` or ``PATH`` items (the name then is the file's stem) and
-    controls (``straight``, ``oracle``, ``blind:NAME`` for a planner listed by
-    name or ``blind:PATH``); None or empty: :func:`default_planner_specs`.
+    controls (``straight``, ``oracle``, ``grid-oracle``, ``blind:NAME`` for a
+    planner listed by name or ``blind:PATH``); None or empty: :func:`default_planner_specs`.
 
     Raises:
         ValueError: for an invalid or repeated name, or an unreadable file.
@@ -252,7 +261,7 @@ def parse_planner_specs(items: list[str] | None) -> list[PlannerSpec]:
             name, path = Path(item).stem, item
         if not path:
             raise ValueError(f"--planners item {item!r} has no path: use NAME=PATH or PATH "
-                             f"(or a control: {', '.join(['straight', 'oracle', 'blind:NAME'])})")
+                             f"(or a control: straight, oracle, grid-oracle, blind:NAME)")
         specs.append(planner_spec(name, path))
     profile = specs[0].robot_profile if specs else DEFAULT_PROFILE
     by_name = {spec.name: spec for spec in specs}
@@ -303,5 +312,8 @@ def planner_block(spec: PlannerSpec, planner: Planner | None, world: World, esdf
                    period=loop.planner_period, reference_dt=loop.reference_dt or profile.dt)
     if spec.control == "straight":
         return ScriptedPlanner(**options)
+    if spec.control == "oracle":
+        return KinematicOraclePlanner(KinematicPlanner.for_world(
+            world, esdf, profile.turning_radius, profile.radius, **_ORACLE_PLANNER), **options)
     grid = make_planning_grid(world, esdf, robot_radius=profile.radius)
     return OraclePlanner(grid, **options)

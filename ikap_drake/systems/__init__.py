@@ -7,9 +7,10 @@
 - :class:`DubinsPlant`, :class:`BicyclePlant` (:class:`VehiclePlant`): the
   shared kinematics as continuous-time plants.
 - :class:`PlannerSystem` (a trained network), :class:`ScriptedPlanner` (a
-  straight line or a given path) and :class:`OraclePlanner` (the cheapest
-  grid path on the map): fixed-rate planners writing a :class:`ReferencePath`
-  in the world frame.
+  straight line or a given path), :class:`OraclePlanner` (the cheapest
+  grid path on the map) and :class:`KinematicOraclePlanner` (the shortest
+  path of bounded curvature on the map): fixed-rate planners writing a
+  :class:`ReferencePath` in the world frame.
 - :class:`PidTracker`, :class:`MpcTracker`: fixed-rate trackers with the
   same ports.
 - :data:`PLANNER`, :data:`TRACKER` (:class:`PortContract`): the ports a
@@ -31,6 +32,7 @@ from ikap_drake.systems._camera import (RENDER_ENGINES, SMALL_FRAME_PIXELS, Dept
 from ikap_drake.systems._contracts import PLANNER, TRACKER, PortContract, update_period
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
                                              PidTrackerConfig)
+from ikap_drake.systems._kinematic_oracle import KinematicOraclePlanner
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
 from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, RecoveryConfig,
                                                 ScriptedPlanner, reverse_arc)
@@ -54,6 +56,7 @@ __all__ = [
     "BicyclePlant",
     "DubinsPlant",
     "EpisodeMonitor",
+    "KinematicOraclePlanner",
     "MonitorConfig",
     "MpcTracker",
     "MpcTrackerConfig",

@@ -13,12 +13,16 @@
   :func:`sample_esdf` (differentiable torch lookup for training costs).
 - :func:`make_planning_grid`, :func:`astar` and :func:`sample_start_goal` for
   a round robot of :data:`DEFAULT_ROBOT_RADIUS` meters.
+- :class:`KinematicPlanner` (:class:`KinematicPath`, :func:`dubins_to_point`):
+  shortest forward paths of bounded curvature on the ESDF (hybrid A*).
 """
 
 from ikap_drake.worlds._esdf import (DEFAULT_ESDF_RESOLUTION, Esdf, compute_esdf, crop_esdf,
                                      sample_esdf)
 from ikap_drake.worlds._families import (DEFAULT_WORLD_SIZE, MAX_WORLD_SIZE, WORLD_FAMILIES,
                                          make_world)
+from ikap_drake.worlds._kinematic_planning import (KinematicPath, KinematicPlanner,
+                                                   dubins_to_point)
 from ikap_drake.worlds._planning import (DEFAULT_ROBOT_RADIUS, PlanningGrid, StartGoal, astar,
                                          make_planning_grid, sample_start_goal)
 from ikap_drake.worlds._scene import (CYLINDER_SIDES, WorldGeometry, obstacle_instances,
@@ -31,9 +35,11 @@ from ikap_drake.worlds._world import (DEFAULT_HEIGHT_BAND, Box, Cylinder, Triang
 
 __all__ = [
     "Box", "CYLINDER_SIDES", "Cylinder", "DEFAULT_ESDF_RESOLUTION", "DEFAULT_HEIGHT_BAND",
-    "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE", "Esdf", "MAX_WORLD_SIZE", "PlanningGrid",
+    "DEFAULT_ROBOT_RADIUS", "DEFAULT_WORLD_SIZE", "Esdf", "KinematicPath", "KinematicPlanner",
+    "MAX_WORLD_SIZE", "PlanningGrid",
     "SCENE_CYLINDER_SIDES", "SCENE_DIR", "SCENE_SUFFIXES", "StartGoal", "TriangleMesh",
     "WORLD_FAMILIES", "World", "WorldGeometry", "astar", "compute_esdf", "crop_esdf",
+    "dubins_to_point",
     "is_scene_file", "load_scene", "load_world", "make_planning_grid", "make_world", "obstacle_instances", "perception_instances",
     "read_world", "register_world", "sample_esdf", "sample_start_goal", "save_scene_sdf", "save_world",
 ]
