@@ -1,4 +1,4 @@
-"""The navigation controls (straight, blind, oracle) and protocol v2: each
+"""The navigation controls (straight, blind, oracle, grid-oracle) and protocol v2: each
 control on a hand-made world, v2 pairs honour their protocol, SPL on known
 cases, and v1 pairs are those of the committed evaluation."""
 
@@ -19,8 +19,8 @@ from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bi
 from ikap_drake.evaluation._tasks import NavigateRecord
 from ikap_drake.planning import PlannerNetwork, preset, save_planner
 from ikap_drake.profile import DEFAULT_PROFILE
-from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, OraclePlanner, Outcome,
-                                PlannerSystem)
+from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, KinematicOraclePlanner,
+                                OraclePlanner, Outcome, PlannerSystem)
 from ikap_drake.worlds import Box, World, astar, compute_esdf, make_planning_grid
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,9 +46,12 @@ def _block(spec, world, loop=LOOP):
                              config=loop, esdf=esdf)
 
 
-def test_the_oracle_reaches_a_goal_behind_a_wall_that_the_straight_line_hits():
-    oracle = run_episode(_block(control_spec("oracle"), WALL), X_WB_start=[0.0, 0.0, 0.0],
-                         p_WG=[6.0, 0.0], max_time=30.0)
+@pytest.mark.parametrize("control", ["oracle", "grid-oracle"])
+def test_the_oracles_reach_a_goal_behind_a_wall_that_the_straight_line_hits(control):
+    loop = _block(control_spec(control), WALL)
+    assert isinstance(loop.planner, KinematicOraclePlanner if control == "oracle"
+                      else OraclePlanner)
+    oracle = run_episode(loop, X_WB_start=[0.0, 0.0, 0.0], p_WG=[6.0, 0.0], max_time=30.0)
     assert oracle.outcome is Outcome.REACHED_GOAL, oracle.reason
     assert oracle.path[:, 1].max() > 3.0  # around the wall's open end
     assert DEFAULT_PROFILE.max_speed * 0.8 < oracle.peak_speed() <= DEFAULT_PROFILE.max_speed
@@ -108,10 +111,13 @@ def test_blind_feeds_the_empty_world_image_whatever_is_rendered(planner_file):
 
 def test_controls_parse_and_name_themselves(planner_file):
     specs = parse_planner_specs([f"net={planner_file}", "straight", "blind:net", "oracle",
-                                 f"blind:{planner_file}"])
-    assert [s.name for s in specs] == ["net", "straight", "blind-net", "oracle", "blind-untrained"]
-    assert [s.control for s in specs] == [None, "straight", "blind", "oracle", "blind"]
-    assert set(CONTROLS) == {"straight", "blind", "oracle"}
+                                 f"blind:{planner_file}", "grid-oracle"])
+    assert [s.name for s in specs] == ["net", "straight", "blind-net", "oracle", "blind-untrained",
+                                       "grid-oracle"]
+    assert [s.control for s in specs] == [None, "straight", "blind", "oracle", "blind",
+                                          "grid-oracle"]
+    assert set(CONTROLS) == {"straight", "blind", "oracle", "grid-oracle"}
+    assert len({specs[k].sha256 for k in (1, 3, 5)}) == 3  # straight and the two oracles
     assert specs[0].identity() == {"name": "net", "sha256": specs[0].sha256}  # v1 cache keys
     assert specs[1].path is None and specs[1].robot_profile == specs[0].robot_profile
     with pytest.raises(ValueError, match="no planner file"):
