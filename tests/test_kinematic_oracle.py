@@ -31,8 +31,8 @@ DEAD_END = World("dead-end", 0, (-5.0, -1.1, 5.0, 1.1), (
     Box((-5.1, 0.0), 0.0, (0.2, 2.6, 2.0), "wall"), Box((5.1, 0.0), 0.0, (0.2, 2.6, 2.0), "wall")))
 
 
-def _planner(world):
-    return KinematicPlanner.for_world(world, compute_esdf(world), R, RADIUS, margin=MARGIN)
+def _planner(world, margin=MARGIN):
+    return KinematicPlanner.for_world(world, compute_esdf(world), R, RADIUS, margin=margin)
 
 
 def _scan_dubins(u: float, v: float) -> float:
@@ -172,18 +172,17 @@ def test_a_u_turn_in_a_dead_end_narrower_than_two_turning_radii_is_unreachable()
     assert planner.plan([0.0, 0.0, 0.0], [0.0, 1.0]) is None  # the goal is too close to a wall
 
 
-def _loop(world):
-    esdf = compute_esdf(world)
-    loop = ClosedLoopConfig(controller="mpc")
-    oracle = KinematicOraclePlanner(KinematicPlanner.for_world(world, esdf, R, RADIUS,
-                                                               margin=MARGIN),
-                                    speed=DEFAULT_PROFILE.max_speed)
-    return build_closed_loop(world=world, planner=oracle, config=loop, esdf=esdf)
+def _loop(world, planner, fallback=None):
+    oracle = KinematicOraclePlanner(planner, speed=DEFAULT_PROFILE.max_speed, fallback=fallback)
+    return build_closed_loop(world=world, planner=oracle, config=ClosedLoopConfig(
+        controller="mpc"), esdf=planner.esdf)
 
 
 def test_the_system_drives_the_dubins_plant_through_the_door_and_repeats_itself():
-    loop = _loop(DOOR)
     start, goal = [0.0, -1.0, 0.0], [0.0, 2.0]
+    wide = _planner(DOOR, margin=0.4)  # 0.7 m from both jambs: more than half the door
+    assert wide.plan(start, goal) is None
+    loop = _loop(DOOR, wide, fallback=_planner(DOOR))  # the fallback finds the path
     result = run_episode(loop, X_WB_start=start, p_WG=goal, max_time=30.0)
     assert result.outcome is Outcome.REACHED_GOAL, result.reason
     assert _analytic_distance(DOOR, result.path[:, :2]).min() > RADIUS
@@ -193,7 +192,7 @@ def test_the_system_drives_the_dubins_plant_through_the_door_and_repeats_itself(
 
 
 def test_an_unreachable_goal_holds_the_vehicle_without_an_exception():
-    result = run_episode(_loop(DEAD_END), X_WB_start=[2.0, 0.0, 0.0], p_WG=[-2.0, 0.0],
-                         max_time=4.0)
+    result = run_episode(_loop(DEAD_END, _planner(DEAD_END)), X_WB_start=[2.0, 0.0, 0.0],
+                         p_WG=[-2.0, 0.0], max_time=4.0)
     assert result.outcome in (Outcome.TIMEOUT, Outcome.DEADLOCK)
     assert np.abs(result.path[:, :2] - [2.0, 0.0]).max() < 0.05

@@ -7,8 +7,9 @@ the navigation experiments:
 - ``blind:NAME`` / ``blind:PATH``: a planner fed the depth image of an empty
   world (ground only) instead of the rendered one;
 - ``oracle``: the shortest forward path of curvature at most 1/R_min on the
-  world's map that keeps the robot radius plus 0.15 m from every obstacle,
-  at the speed limit (:class:`~ikap_drake.systems.KinematicOraclePlanner`);
+  world's map that keeps the robot radius plus 0.15 m from every obstacle
+  (plus 0.1 m where no such path exists), at the speed limit
+  (:class:`~ikap_drake.systems.KinematicOraclePlanner`);
 - ``grid-oracle``: the cheapest collision-free 8-connected grid path on the
   map, smoothed, whatever the turning radius, at the speed limit
   (:class:`~ikap_drake.systems.OraclePlanner`).
@@ -56,9 +57,10 @@ the training's ``--seed`` (the file's ``metadata["config"]["seed"]``)."""
 SHIPPED_SEEDS = tuple(dict.fromkeys(seed for seed, _, _ in SHIPPED))
 """The training seeds shipped, (0, 1, 2); seed 0 is the default."""
 
-_ORACLE_PLANNER = {"margin": 0.15}
+_ORACLE_MARGINS = (0.15, 0.1)
 """The ``oracle`` control's :class:`~ikap_drake.worlds.KinematicPlanner`
-settings beyond the profile (part of its identity)."""
+margins, meters: the first, and the second where the first finds no path
+(part of its identity)."""
 
 _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.+-]*")
 
@@ -195,7 +197,7 @@ def control_spec(control: str, profile: RobotProfile = DEFAULT_PROFILE,
         raise ValueError(f"the {control} control drives at the profile's max_speed, which is "
                          f"None; give a planner file whose profile has a speed limit")
     identity = {"control": control, "profile": profile.to_dict(),
-                **({"kinematic": _ORACLE_PLANNER} if control == "oracle" else {})}
+                **({"margins": list(_ORACLE_MARGINS)} if control == "oracle" else {})}
     return PlannerSpec(control, None, _digest(identity), None, {}, profile.to_dict(), control)
 
 
@@ -313,7 +315,9 @@ def planner_block(spec: PlannerSpec, planner: Planner | None, world: World, esdf
     if spec.control == "straight":
         return ScriptedPlanner(**options)
     if spec.control == "oracle":
-        return KinematicOraclePlanner(KinematicPlanner.for_world(
-            world, esdf, profile.turning_radius, profile.radius, **_ORACLE_PLANNER), **options)
+        planner, fallback = (KinematicPlanner.for_world(world, esdf, profile.turning_radius,
+                                                        profile.radius, margin=margin)
+                             for margin in _ORACLE_MARGINS)
+        return KinematicOraclePlanner(planner, fallback=fallback, **options)
     grid = make_planning_grid(world, esdf, robot_radius=profile.radius)
     return OraclePlanner(grid, **options)

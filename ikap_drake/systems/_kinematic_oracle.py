@@ -52,7 +52,9 @@ class KinematicOraclePlanner(_PathPlanner):
     the vehicle's pose once the vehicle is more than ``replan_distance``
     from the path. Where no path exists (the goal is unreachable for the
     kinematics) it holds the pose it planned from, until the vehicle moves
-    ``replan_distance`` away. The path in force lives in the Context.
+    ``replan_distance`` away. With a ``fallback`` planner (e.g. of a smaller
+    margin), that one plans where ``planner`` finds no path. The path in
+    force lives in the Context.
 
     Args:
         planner: the world's :class:`~ikap_drake.worlds.KinematicPlanner`.
@@ -62,20 +64,27 @@ class KinematicOraclePlanner(_PathPlanner):
         reference_dt: time between poses, seconds.
         replan_distance: how far the vehicle may stray from the path before
             it plans again, meters.
+        fallback: a :class:`~ikap_drake.worlds.KinematicPlanner` tried where
+            ``planner`` finds no path, or None.
     """
 
     def __init__(self, planner: KinematicPlanner, speed: float = 1.0,
                  num_poses: int = DEFAULT_PROFILE.num_poses, period: float | None = 0.1,
-                 reference_dt: float = DEFAULT_PROFILE.dt, replan_distance: float = 0.3):
+                 reference_dt: float = DEFAULT_PROFILE.dt, replan_distance: float = 0.3,
+                 fallback: KinematicPlanner | None = None):
         super().__init__(speed, num_poses, period, reference_dt)
-        if not isinstance(planner, KinematicPlanner):
-            raise ValueError(f"KinematicOraclePlanner: planner must be a KinematicPlanner "
-                             f"(KinematicPlanner.for_world), got {type(planner).__name__}")
+        if not isinstance(planner, KinematicPlanner) or not (
+                fallback is None or isinstance(fallback, KinematicPlanner)):
+            raise ValueError(f"KinematicOraclePlanner: planner and fallback must be "
+                             f"KinematicPlanners (KinematicPlanner.for_world; fallback may be "
+                             f"None), got {type(planner).__name__} and "
+                             f"{type(fallback).__name__}")
         if isinstance(replan_distance, bool) or not isinstance(replan_distance, (int, float)) \
                 or not (math.isfinite(replan_distance) and replan_distance > 0):
             raise ValueError(f"KinematicOraclePlanner: replan_distance must be a finite number "
                              f"> 0 meters, got {replan_distance!r}")
-        self.planner, self.replan_distance = planner, float(replan_distance)
+        self.planner, self.fallback = planner, fallback
+        self.replan_distance = float(replan_distance)
         self._route_index = self.DeclareAbstractState(Value(_NO_ROUTE))
         self._routes: dict = {}  # (pose, goal) bytes -> _Route: a memo
 
@@ -83,6 +92,8 @@ class KinematicOraclePlanner(_PathPlanner):
         key = (X_WB.tobytes(), p_WG.tobytes())
         if key not in self._routes:
             path = self.planner.plan(X_WB, p_WG)
+            if path is None and self.fallback is not None:
+                path = self.fallback.plan(X_WB, p_WG)
             if path is None:
                 route = _Route(X_WB[None, :2].copy(), np.zeros(1), p_WG.copy(), X_WB.copy())
             else:
