@@ -89,6 +89,7 @@ class KinematicOraclePlanner(_PathPlanner):
         self._routes: dict = {}  # (pose, goal) bytes -> _Route: a memo
 
     def _planned(self, X_WB: np.ndarray, p_WG: np.ndarray) -> _Route:
+        X_WB, p_WG = np.asarray(X_WB, dtype=np.float64), np.asarray(p_WG, dtype=np.float64)
         key = (X_WB.tobytes(), p_WG.tobytes())
         if key not in self._routes:
             path = self.planner.plan(X_WB, p_WG)
@@ -115,17 +116,14 @@ class KinematicOraclePlanner(_PathPlanner):
         route = self._planned(X_WB, p_WG)
         return route, project_onto_path(route.points, X_WB[:2], route.arc_lengths).arc_length
 
-    def _inputs(self, context):
-        return (np.array(self.get_state_input_port().Eval(context), dtype=np.float64),
-                np.array(self.get_goal_input_port().Eval(context), dtype=np.float64))
-
     def _update(self, context, state):
-        route, _ = self._route(context, *self._inputs(context))
+        route, _ = self._route(context, self.get_state_input_port().Eval(context),
+                               self.get_goal_input_port().Eval(context))
         state.get_mutable_abstract_state(self._route_index).set_value(route)
-        super()._update(context, state)
+        super()._update(context, state)  # its _plan finds the same route
 
     def _plan(self, context, X_WB, p_WG):
-        route, start = self._route(context, *self._inputs(context))
+        route, start = self._route(context, X_WB, p_WG)
         if route.hold is not None:
             return np.repeat(route.hold[None], self.num_poses, axis=0), 0.0
         if len(route.points) < 2:  # planned at the goal: hold it
