@@ -6,7 +6,7 @@ the navigation experiments:
   network (:class:`~ikap_drake.systems.ScriptedPlanner`);
 - ``blind:NAME`` / ``blind:PATH``: a planner fed the depth image of an empty
   world (ground only) instead of the rendered one;
-- ``oracle``: the shortest forward path of curvature at most 1/R_min on the
+- ``oracle``: a near-shortest forward path of curvature at most 1/R_min on the
   world's map that keeps the robot radius plus 0.15 m from every obstacle
   (plus 0.1 m where no such path exists), at the speed limit
   (:class:`~ikap_drake.systems.KinematicOraclePlanner`);
@@ -105,7 +105,7 @@ class PlannerSpec:
         """The planner of the file (checks that it did not change since the spec).
 
         Raises:
-            ValueError: for the straight and oracle controls, which have none.
+            ValueError: for the straight and the two oracle controls, which have none.
         """
         if self.path is None:
             raise ValueError(f"planner {self.name!r} ({self.control}) has no planner file")
@@ -247,7 +247,8 @@ def _is_control(item: str) -> bool:
 def parse_planner_specs(items: list[str] | None) -> list[PlannerSpec]:
     """``NAME=PATH`` or ``PATH`` items (the name then is the file's stem) and
     controls (``straight``, ``oracle``, ``grid-oracle``, ``blind:NAME`` for a
-    planner listed by name or ``blind:PATH``); None or empty: :func:`default_planner_specs`.
+    planner listed by name or ``blind:PATH``); None or empty:
+    :func:`default_planner_specs`.
 
     Raises:
         ValueError: for an invalid or repeated name, or an unreadable file.
@@ -263,7 +264,7 @@ def parse_planner_specs(items: list[str] | None) -> list[PlannerSpec]:
             name, path = Path(item).stem, item
         if not path:
             raise ValueError(f"--planners item {item!r} has no path: use NAME=PATH or PATH "
-                             f"(or a control: straight, oracle, grid-oracle, blind:NAME)")
+                             "(or a control: straight, oracle, grid-oracle, blind:NAME)")
         specs.append(planner_spec(name, path))
     profile = specs[0].robot_profile if specs else DEFAULT_PROFILE
     by_name = {spec.name: spec for spec in specs}
@@ -315,9 +316,9 @@ def planner_block(spec: PlannerSpec, planner: Planner | None, world: World, esdf
     if spec.control == "straight":
         return ScriptedPlanner(**options)
     if spec.control == "oracle":
-        planner, fallback = (KinematicPlanner.for_world(world, esdf, profile.turning_radius,
-                                                        profile.radius, margin=margin)
-                             for margin in _ORACLE_MARGINS)
-        return KinematicOraclePlanner(planner, fallback=fallback, **options)
+        kinematic, fallback = (KinematicPlanner.for_world(world, esdf, profile.turning_radius,
+                                                          profile.radius, margin=margin)
+                               for margin in _ORACLE_MARGINS)
+        return KinematicOraclePlanner(kinematic, fallback=fallback, **options)
     grid = make_planning_grid(world, esdf, robot_radius=profile.radius)
     return OraclePlanner(grid, **options)
