@@ -15,8 +15,9 @@ from ikap_drake.diagrams import ClosedLoopConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation import NavigationConfig, default_configs, navigation_pairs
 from ikap_drake.evaluation._experiments import (navigation_summary, reference_length,
                                                 reference_time, sct, spl)
-from ikap_drake.evaluation._planners import (CONTROLS, control_spec, empty_world_depth,
-                                             parse_planner_specs, planner_block, planner_spec)
+from ikap_drake.evaluation._planners import (CONTROLS, _digest, control_spec, empty_world_depth,
+                                             is_grid_oracle, parse_planner_specs, planner_block,
+                                             planner_spec)
 from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin, with_geodesics
 from ikap_drake.evaluation._tasks import NavigateRecord
 from ikap_drake.planning import PlannerNetwork, preset, save_planner
@@ -226,3 +227,12 @@ def test_v1_pairs_and_their_geodesics_are_those_of_the_committed_evaluation():
         assert ours.keys() == theirs.keys()
         for key in ours:
             assert ours[key] == pytest.approx(theirs[key], abs=1e-9), key
+
+
+def test_a_recorded_oracle_is_known_as_the_grid_oracle_it_was_or_the_kinematic_one():
+    legacy = {"control": "oracle", "profile": DEFAULT_PROFILE.to_dict(),
+              "sha256": _digest({"control": "oracle", "profile": DEFAULT_PROFILE.to_dict()})}
+    assert is_grid_oracle(legacy)
+    assert is_grid_oracle(control_spec("grid-oracle").to_dict())
+    assert not is_grid_oracle(control_spec("oracle").to_dict())
+    assert not is_grid_oracle(control_spec("straight").to_dict())

@@ -10,6 +10,7 @@ import pytest
 from ikap_drake.evaluation import (SHIPPED_SEEDS, default_planner_specs, main, seed_summary,
                                    shipped_planner_specs)
 from ikap_drake.evaluation._report import seeds_claims
+from ikap_drake.evaluation._planners import is_grid_oracle
 from ikap_drake.planning import load_planner
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +33,11 @@ def test_each_shipped_seed_is_the_file_its_committed_evaluation_used():
         controls[seed] = [specs[2].sha256, specs[4].sha256]
         folder = ROOT / "results/evaluation" / ("" if seed == 0 else f"seed{seed}")
         committed = json.loads((folder / "navigation-v2/results.json").read_text())
-        assert [p["sha256"] for p in committed["planners"]] == [s.sha256 for s in specs]
+        recorded = {p["name"]: p for p in committed["planners"]}
+        assert list(recorded) == [s.name for s in specs]
+        assert [recorded[s.name]["sha256"] for s in specs[:4]] == [s.sha256 for s in specs[:4]]
+        oracle = recorded["oracle"]  # today's, or the grid oracle it was when recorded
+        assert oracle["sha256"] == specs[4].sha256 or is_grid_oracle(oracle)
     assert controls[0] == controls[1] == controls[2]  # straight and oracle: one identity
     assert [s.name for s in shipped_planner_specs(1, controls=False)] == ["iPlanner", "iKap"]
     with pytest.raises(ValueError, match="training seeds 0, 1, 2, got 3"):

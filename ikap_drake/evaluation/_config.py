@@ -1,9 +1,8 @@
 """The settings of each experiment, one frozen dataclass each, JSON-able.
 
 :func:`default_configs` gives the paper-size defaults or, with
-``quick=True``, the small versions CI runs. Nothing here was chosen by
-looking at evaluation worlds: the protocol (distances, time limits, speed
-limits) was fixed beforehand and checked on ``split="dev"`` worlds only.
+``quick=True``, the small versions CI runs. Which split's results informed
+each setting is listed in ``results/evaluation/DECISIONS.md``.
 """
 
 from __future__ import annotations
@@ -14,15 +13,16 @@ from dataclasses import dataclass, field
 
 from ikap_drake._validation import check_choice, check_count, check_positive, fail
 from ikap_drake.configs import Config
-from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, PlantConfig, is_controller_name
+from ikap_drake.diagrams import (CONTROLLERS, ClosedLoopConfig, PlantConfig, controller_label,
+                                 is_controller_name)
 from ikap_drake.profile import (DEFAULT_PROFILE, RobotProfile, check_profile,
                                 fold_profile_fields)
 from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES, World
 
-__all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "PROTOCOLS", "PROTOCOL_V2", "QualitativeConfig",
-           "RadiusConfig", "TrackingConfig", "TrackingPairsConfig", "TransferConfig",
-           "default_configs"]
+__all__ = ["CONTROLLERS", "DEV_TUNED_LABEL", "DEV_TUNED_MPC", "ENVS", "NavigationConfig",
+           "PROTOCOLS", "PROTOCOL_V2", "QualitativeConfig", "RadiusConfig", "TrackingConfig",
+           "TrackingPairsConfig", "TransferConfig", "default_configs", "loop_label"]
 
 ENVS = ("forest", "garage", "indoor", "campus")
 """The paper's four environments, in its column order (campus = Matterport)."""
@@ -40,8 +40,8 @@ PROTOCOLS = ("v1", "v2")
 
 PROTOCOL_V2 = dict(pairs_per_env=25, worlds_per_env=5, distance=(5.0, 15.0), bin_width=1.0,
                    max_detour=1.25, max_time=60.0, time_base=10.0, time_factor=2.0)
-"""The navigation protocol v2, fixed on ``split="dev"`` worlds before its
-first run on the evaluation worlds (see the evaluation notes): straight-line
+"""The navigation protocol v2, set by a rule checked on ``split="dev"``
+worlds (``results/evaluation/dev/protocol_v2_rule.md``): straight-line
 distances of 5-15 m in 1 m bins as ViPlanner's evaluator draws them, goals
 whose grid path is at most 1.25x the straight line (a mapless local planner
 cannot know the way around walls), 25 pairs per env over 5 worlds, and a
@@ -169,6 +169,21 @@ class TrackingPairsConfig(Config):
         return _without_scenes(super().to_dict())
 
 
+DEV_TUNED_MPC = MpcTrackerConfig(Q=(1.0, 1.0, 0.1), R=(0.001, 0.001))
+"""The MPC of Table I's second tuning: the weights ``python -m
+ikap_drake.evaluation.tune_mpc`` chose on dev pairs by the tracking error of
+the ``straight`` and grid-oracle references (rule and record in
+``results/evaluation/dev/mpc_tuning_rule.md`` and ``mpc_tuning/``); the
+rest as the evaluation MPC."""
+DEV_TUNED_LABEL = "mpc-dev"
+
+
+def loop_label(name: str) -> str:
+    """How tables and plots name a loop: :func:`~ikap_drake.diagrams.controller_label`,
+    and ``"MPC (dev-tuned)"`` for :data:`DEV_TUNED_LABEL`."""
+    return "MPC (dev-tuned)" if name == DEV_TUNED_LABEL else controller_label(name)
+
+
 def _tracking_loop(controller: str, plant: PlantConfig, pid: PidTrackerConfig,
                    mpc: MpcTrackerConfig) -> ClosedLoopConfig:
     """Plan once at t = 0 (open loop) and track that plan to its end."""
@@ -186,7 +201,11 @@ class TrackingConfig(Config):
         profile: the robot whose R_min, wheelbase and speed limit (and so
             the PID's) the plants take, on the bicycle unless told.
         controllers: trackers compared.
-        pid, mpc: their settings.
+        pid, mpc: their settings (``mpc``: the weights of iKap's training MPC).
+        mpc_dev: a second MPC tuning tracked beside the controllers (the loop
+            ``"mpc-dev"``) when the MPC is among them; None: none. Its
+            default, :data:`DEV_TUNED_MPC`, was chosen on dev worlds from
+            references no learned planner made.
 
     The profile defaults to :data:`~ikap_drake.profile.DEFAULT_PROFILE`
     (the shipped planners'); :func:`default_configs` takes a planner's.
@@ -199,6 +218,7 @@ class TrackingConfig(Config):
     controllers: tuple[str, ...] = CONTROLLERS
     pid: PidTrackerConfig = field(default_factory=PidTrackerConfig)
     mpc: MpcTrackerConfig = field(default_factory=MpcTrackerConfig)
+    mpc_dev: MpcTrackerConfig | None = DEV_TUNED_MPC
 
     def __post_init__(self):
         owner = type(self).__name__
@@ -218,6 +238,14 @@ class TrackingConfig(Config):
     def loop(self, controller: str, plant: str = "bicycle",
              turning_radius: float | None = None) -> ClosedLoopConfig:
         return _tracking_loop(controller, self.plant(plant, turning_radius), self.pid, self.mpc)
+
+    def loops(self) -> dict[str, ClosedLoopConfig]:
+        """Table I's loops by label: one per controller, then ``"mpc-dev"``
+        (the MPC with ``mpc_dev``'s settings) when the MPC is among them."""
+        loops = {controller: self.loop(controller) for controller in self.controllers}
+        if "mpc" in self.controllers and self.mpc_dev is not None:
+            loops[DEV_TUNED_LABEL] = _tracking_loop("mpc", self.plant(), self.pid, self.mpc_dev)
+        return loops
 
 
 @dataclass(frozen=True)

@@ -202,7 +202,7 @@ def run_tracking(runner: Runner, planners: list[PlannerSpec], config: TrackingCo
     """Table I: each planner's single plan per pair, tracked open loop by
     each controller on the bicycle of ``config.profile``."""
     pairs = tracking_pairs(config.pairs, seed, split)
-    loops = {controller: config.loop(controller) for controller in config.controllers}
+    loops = config.loops()
     records = _run_grouped(runner, _tracking_episodes(pairs, planners, loops), "tracking")
     names = [spec.name for spec in planners]
     return {**_header(planners, seed, split, config, baseline, loops),

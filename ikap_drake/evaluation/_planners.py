@@ -39,7 +39,7 @@ from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, KinematicOracl
 from ikap_drake.worlds import Esdf, KinematicPlanner, World, make_planning_grid
 
 __all__ = ["CHECKPOINT_DIR", "CONTROLS", "PlannerSpec", "SHIPPED", "SHIPPED_SEEDS", "control_spec",
-           "default_planner_specs", "parse_planner_specs", "planner_block", "planner_spec",
+           "default_planner_specs", "is_grid_oracle", "parse_planner_specs", "planner_block", "planner_spec",
            "shipped_planner_specs"]
 
 CONTROLS = ("straight", "blind", "oracle", "grid-oracle")
@@ -203,6 +203,15 @@ def control_spec(control: str, profile: RobotProfile = DEFAULT_PROFILE,
 
 def _digest(data: dict) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
+
+
+def is_grid_oracle(planner: dict) -> bool:
+    """True for a results file's planner entry that followed the grid path:
+    ``grid-oracle``, or an ``oracle`` recorded while ``oracle`` was the grid
+    oracle (its SHA-256 then the digest of its control and profile alone)."""
+    control = planner.get("control")
+    return control == "grid-oracle" or (control == "oracle" and planner.get("sha256") == _digest(
+        {"control": "oracle", "profile": planner.get("profile")}))
 
 
 def shipped_planner_specs(seed: int = 0, controls: bool = True) -> list[PlannerSpec]:

@@ -9,8 +9,8 @@ import math
 import numpy as np
 from matplotlib.figure import Figure
 
-from ikap_drake.diagrams import controller_label, draw_world
-from ikap_drake.evaluation._config import experiment_profile
+from ikap_drake.diagrams import draw_world
+from ikap_drake.evaluation._config import experiment_profile, loop_label
 from ikap_drake.evaluation._experiments import OUTCOMES
 from ikap_drake.worlds import World, make_world
 
@@ -75,10 +75,11 @@ def _grouped_bars(axes, groups: list[str], series: dict, colours: dict, ylabel: 
 
 
 def tracking_figure(result: dict) -> bytes:
-    """Mean tracking error per env and overall, one panel per controller
-    (error bars: 95 % normal intervals of the pair mean)."""
+    """Mean tracking error per env and overall, one panel per loop (each
+    controller, then the dev-tuned MPC if run; error bars: 95 % normal
+    intervals of the pair mean)."""
     names = _planner_names(result)
-    controllers = result["config"]["controllers"]
+    controllers = list(result["mean_error"]["time"])
     envs = result["envs"]
     rows = result["per_pair"]
     figure = Figure(figsize=(4.2 * len(controllers), 3.4))
@@ -99,7 +100,7 @@ def tracking_figure(result: dict) -> bytes:
         _grouped_bars(axes, [*envs, "overall"], series,
                       {name: _colour(names, name) for name in names},
                       "mean tracking error (m)", errors)
-        axes.set_title(f"{controller_label(controller)}, bicycle R_min = "
+        axes.set_title(f"{loop_label(controller)}, bicycle R_min = "
                        f"{experiment_profile(result['config']).turning_radius:g} m")
         axes.legend(fontsize=8)
     return _png(figure)
@@ -128,7 +129,7 @@ def tracking_examples_figure(result: dict) -> bytes:
             executed = np.array(run["executed"])
             style, _ = _CONTROLLER_STYLES.get(run["loop"], ("-", "o"))
             axes.plot(executed[:, 0], executed[:, 1], style, color=colour, linewidth=1.2,
-                      label=f"{run['planner']} + {controller_label(run['loop'])} ({run['error']:.2f} m)")
+                      label=f"{run['planner']} + {loop_label(run['loop'])} ({run['error']:.2f} m)")
             points += [plan[:, :2], executed]
         axes.plot(*pair["X_WB"][:2], "ko", markersize=4)
         axes.plot(*pair["p_WG"], "*", color="gold", markeredgecolor="k", markersize=12)
@@ -151,7 +152,7 @@ def radius_figure(result: dict) -> bytes:
             style, marker = _CONTROLLER_STYLES.get(controller, ("-", "o"))
             for name in names:
                 axes.plot(radii, result["curves"][controller][name][env], style, marker=marker,
-                          color=_colour(names, name), label=f"{name} + {controller_label(controller)}")
+                          color=_colour(names, name), label=f"{name} + {loop_label(controller)}")
         axes.set_xlabel("minimum turning radius R_min (m)")
         axes.set_ylabel("mean tracking error (m)")
         axes.set_title("garage" if env == "garage" else f"all envs ({', '.join(result['envs'])})",
@@ -222,7 +223,7 @@ def navigation_paths_figure(result: dict) -> bytes:
                 axes.plot(*pair["p_WG"], "*", color="gold", markeredgecolor="k",
                           markersize=8)
             successes = sum(e["outcome"] == "reached_goal" for e in episodes)
-            axes.set_title(f"{env} world 0: {planner} + {controller_label(controller)} "
+            axes.set_title(f"{env} world 0: {planner} + {loop_label(controller)} "
                            f"({successes}/{len(episodes)})", fontsize=8)
             x0, y0, x1, y1 = worlds[env].bounds
             axes.set_xlim(x0 - 0.5, x1 + 0.5)
@@ -295,7 +296,7 @@ def scene_figure(scene_result: dict) -> bytes:
                       start[:2], arrowprops={"arrowstyle": "->", "linewidth": 1.5})
         failures = [f"{k + 1}: {leg['outcome']}" for k, leg in enumerate(run["legs"])
                     if leg["outcome"] != "reached_goal"]
-        axes.set_title(f"{run['planner']} + {controller_label(run['controller'])}: "
+        axes.set_title(f"{run['planner']} + {loop_label(run['controller'])}: "
                        f"{run['reached']}/{len(run['legs'])} goals"
                        + (f"\n({', '.join(failures)})" if failures else ""), fontsize=8)
         _view(axes, np.vstack([*scene_points, path]), 2.0)

@@ -7,9 +7,10 @@ import functools
 import math
 from pathlib import Path
 
-from ikap_drake.diagrams import controller_label
-from ikap_drake.evaluation._config import experiment_profile, scene_names
+from ikap_drake.evaluation._config import (DEV_TUNED_LABEL, experiment_profile, loop_label,
+                                           scene_names)
 from ikap_drake.evaluation._experiments import OUTCOMES
+from ikap_drake.evaluation._planners import is_grid_oracle
 from ikap_drake.profile import RobotProfile
 
 __all__ = ["PAPER_NAVIGATION", "PAPER_REDUCTION", "PAPER_TRACKING", "markdown", "paper_rows",
@@ -76,7 +77,7 @@ def _planner_lines(result: dict) -> str:
     lines = []
     for p in result["planners"]:
         robot = RobotProfile.from_dict(p["profile"]).describe()
-        if p.get("control") in ("straight", "oracle"):
+        if p.get("control") in ("straight", "oracle", "grid-oracle"):
             lines.append(f"- **{p['name']}**: control, no network (robot: {robot})")
             continue
         training = p["training"]
@@ -139,7 +140,7 @@ def _scene_note(config: dict) -> str:
 def tracking_markdown(result: dict) -> str:
     config = result["config"]
     pairs = config["pairs"]
-    controllers = config["controllers"]
+    loops = list(result["mean_error"]["time"])  # the controllers, then mpc-dev if run
     text = (f"### Table I: mean tracking error (m), bicycle R_min = "
             f"{experiment_profile(config).turning_radius:g} m\n\n"
             f"{pairs['pairs_per_env'] * len(pairs['envs'])} depth/goal pairs "
@@ -147,23 +148,25 @@ def tracking_markdown(result: dict) -> str:
             f"split `{result['split']}`, seed {result['seed']}); each planner plans once per "
             f"pair and each controller tracks that plan open loop. Error `e_time`: mean over "
             f"the plan's poses i = 1..T of the distance from the executed position at t_i to "
-            f"pose i; overall = mean of the env means.{_scene_note(pairs)}\n\n")
-    text += _error_table(result, "time", controllers, str.upper)
+            f"pose i; overall = mean of the env means. MPC has the weights of iKap's training "
+            f"MPC; MPC (dev-tuned), where run, weights chosen on dev pairs from plans no "
+            f"learned planner made.{_scene_note(pairs)}\n\n")
+    text += _error_table(result, "time", loops, loop_label)
     if result["baseline"] is not None and result["reduction"]:
         text += (f"\nRelative change of the mean error against **{result['baseline']}** "
                  f"(negative: lower error; CI: paired bootstrap clustered by world, the worlds "
                  f"resampled within each env and the pairs within each drawn world):\n\n")
-        text += _reduction_table(result, controllers, str.upper)
+        text += _reduction_table(result, loops, loop_label)
     text += "\nClosest-point variant `e_closest` (distance to the plan's polyline):\n\n"
-    text += _error_table(result, "closest", controllers, str.upper)
+    text += _error_table(result, "closest", loops, loop_label)
     text += "\nRoot mean square `e_rms`:\n\n"
-    text += _error_table(result, "rms", controllers, str.upper)
+    text += _error_table(result, "rms", loops, loop_label)
     text += (f"\nPlans (over all pairs): mean length, share of plans or executed paths "
              f"that come closer than the robot radius ({_robot_radius(result):g} m) to an "
              f"obstacle, and the highest executed speed:\n\n")
-    rows = [[controller_label(c), name, _f(v["plan_length"], 2), f"{100 * v['plan_collides']:.1f} %",
+    rows = [[loop_label(c), name, _f(v["plan_length"], 2), f"{100 * v['plan_collides']:.1f} %",
              f"{100 * v['executed_collides']:.1f} %", _f(v["peak_speed"], 2)]
-            for c in controllers for name, v in result["paths"][c].items()]
+            for c in loops for name, v in result["paths"][c].items()]
     text += _table(["controller", "planner", "plan length (m)", "plans in collision",
                     "executed in collision", "peak speed (m/s)"], rows, "llrrrr")
     return text + "\n" + mismatch_lines(result)
@@ -177,7 +180,7 @@ def radius_markdown(result: dict) -> str:
     for env in [*result["envs"], "overall"]:
         for controller in result["controllers"]:
             for name in _names(result):
-                rows.append([env, controller_label(controller), name,
+                rows.append([env, loop_label(controller), name,
                              *[_f(v) for v in result["curves"][controller][name][env]]])
     per_env = len(result["pairs"]) // len(result["envs"])
     text = ("### Tracking error (m) against the minimum turning radius\n\n"
@@ -187,7 +190,7 @@ def radius_markdown(result: dict) -> str:
             f"loop as in Table I.\n\n" + _table(header, rows, "lll" + "r" * len(radii)))
     if result["reductions"]:
         text += f"\nRelative change against **{result['baseline']}** (all envs):\n\n"
-        rows = [[controller_label(controller), name, *[_pct(v) for v in values["overall"]]]
+        rows = [[loop_label(controller), name, *[_pct(v) for v in values["overall"]]]
                 for controller, by_name in result["reductions"].items()
                 for name, values in by_name.items()]
         text += _table(["controller", "planner", *[f"{r:g} m" for r in radii]], rows,
@@ -239,13 +242,13 @@ def navigation_markdown(result: dict) -> str:
             f"{_speed(experiment_profile(config).max_speed)}, recovery "
             f"{'on' if config.get('recovery') else 'off'}. Controls: `straight` drives the "
             f"segment to the goal, `blind-*` is that planner fed an empty world's depth, "
-            f"`oracle` follows the cheapest grid path on the map, all at the speed limit "
-            f"with the same tracker and plant.{_scene_note(config)}\n\n")
+            f"{_oracle_text(result)}, all at the speed limit with the same tracker and "
+            f"plant.{_scene_note(config)}\n\n")
     baseline = result["baseline"]
     paired = result.get("paired", {})
     versus = [f"McNemar vs {baseline} (b, c, p)",
               "success difference (95 % CI, clustered)"] if paired else []
-    rows = [[name, controller_label(controller),
+    rows = [[name, loop_label(controller),
              *[_rate(result["success"][controller][name][env]) for env in [*envs, "overall"]],
              *(_paired_cells(paired.get(controller, {}).get(name)) if paired else [])]
             for controller in result["controllers"] for name in _names(result)]
@@ -268,7 +271,7 @@ def navigation_markdown(result: dict) -> str:
             for env in ["overall", *envs]:
                 cell = result["success"][controller][name][env]
                 low_ci, high_ci = cell["success_ci95"]
-                rows.append([name, controller_label(controller), env,
+                rows.append([name, loop_label(controller), env,
                              *[cell["outcomes"][o] for o in OUTCOMES],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
                              _f(cell.get("spl"), 3), _f(cell.get("sct"), 3),
@@ -281,7 +284,7 @@ def navigation_markdown(result: dict) -> str:
                    "lll" + "r" * (len(OUTCOMES) + 6))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
-    rows = [[name, controller_label(controller), env, _f(cell["peak_speed_max"], 2),
+    rows = [[name, loop_label(controller), env, _f(cell["peak_speed_max"], 2),
              _f(cell["peak_speed_median"], 2), _f(cell["mean_speed"], 2), cell["recoveries"]]
             for controller in result["controllers"] for name in _names(result)
             for env in ["overall", *envs]
@@ -291,7 +294,7 @@ def navigation_markdown(result: dict) -> str:
     text += ("\nSuccess by detour (grid path length / straight-line distance; above ~1.25 "
              "the goal lies around walls, and the planner has no map):\n\n")
     bins = list(next(iter(next(iter(result["success_by_detour"].values())).values())))
-    rows = [[name, controller_label(controller),
+    rows = [[name, loop_label(controller),
              *[f"{cell['successes']}/{cell['episodes']}" for cell in
                result["success_by_detour"][controller][name].values()]]
             for controller in result["controllers"] for name in _names(result)]
@@ -300,7 +303,7 @@ def navigation_markdown(result: dict) -> str:
     if "success_by_distance" in result:
         text += "\nSuccess by straight-line distance (m):\n\n"
         bins = list(next(iter(next(iter(result["success_by_distance"].values())).values())))
-        rows = [[name, controller_label(controller),
+        rows = [[name, loop_label(controller),
                  *[f"{cell['successes']}/{cell['episodes']}" for cell in
                    result["success_by_distance"][controller][name].values()]]
                 for controller in result["controllers"] for name in _names(result)]
@@ -325,7 +328,7 @@ def transfer_markdown(result: dict) -> str:
             f"drive the same set of paths (curvature at most 1/R_min); they differ in their "
             f"inputs (turn rate vs steering angle) and how those saturate, which is what the "
             f"controllers see.\n\n")
-    rows = [[r["planner"], r["plant"], controller_label(r["controller"]),
+    rows = [[r["planner"], r["plant"], loop_label(r["controller"]),
              _f(r["tracking_error"]["overall"]), _f(r["tracking_error_closest"]),
              _rate(r["success"])] for r in result["rows"]]
     text += _table(["planner", "plant", "controller", "tracking error e_time (m)",
@@ -339,7 +342,7 @@ def qualitative_markdown(result: dict) -> str:
     for scene in result["scenes"]:
         for run in scene["runs"]:
             legs = ", ".join(f"{leg['outcome']} ({leg['time']:.1f} s)" for leg in run["legs"])
-            rows.append([scene["scene"]["name"], run["planner"], controller_label(run["controller"]),
+            rows.append([scene["scene"]["name"], run["planner"], loop_label(run["controller"]),
                          f"{run['reached']}/{len(run['legs'])}", legs])
     text += _table(["scene", "planner", "controller", "goals reached", "legs"], rows, "lllrl")
     text += "\n" + "\n".join(f"![{s['scene']['name']}]({s['scene']['name']}.png)"
@@ -370,7 +373,7 @@ def seeds_markdown(summary: dict) -> str:
         for controller, planners in summary["tracking"].items():
             for planner, cell in planners.items():
                 spread = cell["overall"]
-                rows.append([controller_label(controller), planner,
+                rows.append([loop_label(controller), planner,
                              *[_pct(cell["per_seed"][label]) for label in labels],
                              _over_seeds(spread, "{:+.2f}"),
                              f"{cell['envs_lower_every_seed']} of {cell['envs']}"])
@@ -390,7 +393,7 @@ def seeds_markdown(summary: dict) -> str:
                 if once and planner not in same:
                     same.append(planner)
                 rates = {key: 100 * value for key, value in cell["rate"].items()}
-                rows.append([controller_label(controller), planner,
+                rows.append([loop_label(controller), planner,
                              *["{}/{}".format(*cell["per_seed"][label]) for label in labels],
                              _over_seeds(rates, "{:.1f}") + (" (same episodes)" if once
                                                               else "")])
@@ -412,6 +415,41 @@ def markdown(command: str, result: dict) -> str:
     return (f"## {command}\n\n" + _planner_lines(result) + "\n" + _MARKDOWN[command](result))
 
 
+def _oracle_text(result: dict) -> str:
+    """What the result's oracle controls follow, in words."""
+    parts = []
+    for planner in result["planners"]:
+        if planner.get("control") in ("oracle", "grid-oracle"):
+            follows = ("the cheapest grid path on the map, whatever the turning radius"
+                       if is_grid_oracle(planner) else
+                       "the shortest path on the map of curvature at most 1/R_min that keeps "
+                       "the robot radius plus 0.15 m from obstacles (hybrid A*)")
+            parts.append(f"`{planner['name']}` follows {follows}")
+    return "; ".join(parts) or "no oracle"
+
+
+def _order_of_effects(result: dict, by_row: dict) -> list[str]:
+    """Whether the PID or the MPC gains more from iKap, in both measures,
+    against the paper's order (its MPC reduction is the larger)."""
+    lines = []
+    for measure in ("time", "rms"):
+        errors = result["mean_error"][measure]
+        changes = {loop: 100.0 * (errors[loop][by_row["iKap"]]["overall"]
+                                  / errors[loop][by_row["iPlanner"]]["overall"] - 1.0)
+                   for loop in ("pid", "mpc", DEV_TUNED_LABEL) if loop in errors}
+        if "pid" not in changes or len(changes) < 2:
+            continue
+        listed = ", ".join(f"{loop_label(loop)} {value:+.1f} %" for loop, value in changes.items())
+        orders = [f"{loop_label(loop)}'s reduction is "
+                  f"{'larger' if changes[loop] < changes['pid'] else 'smaller'} than the PID's"
+                  for loop in changes if loop != "pid"]
+        lines.append(f"Order of effects, `e_{measure}` (iKap against iPlanner, overall): "
+                     f"{listed}; the {'; the '.join(orders)} (the paper's MPC reduction, "
+                     f"{PAPER_REDUCTION['mpc']:+.2f} %, is larger than its PID's, "
+                     f"{PAPER_REDUCTION['pid']:+.2f} %).")
+    return lines
+
+
 def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
     rows_by_name = paper_rows(result)
     envs = [env for env in result["envs"] if env in ("forest", "garage", "indoor", "campus")]
@@ -419,16 +457,17 @@ def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
     if set(by_row) != {"iPlanner", "iKap"}:
         return "(no iPlanner/iKap pair among the planners: no comparison)\n", []
     text_rows, claims = [], []
-    for controller in ("pid", "mpc"):
+    for controller in ("pid", "mpc", DEV_TUNED_LABEL):
         if controller not in result["mean_error"]["time"]:
             continue
+        reference = "mpc" if controller == DEV_TUNED_LABEL else controller  # the paper's row
         means = result["mean_error"]["time"][controller]
         for row in ("iPlanner", "iKap"):
             ours = means[by_row[row]]
-            paper = PAPER_TRACKING[controller][row]
-            text_rows.append([controller_label(controller), f"{row} (ours: {by_row[row]})",
+            paper = PAPER_TRACKING[reference][row]
+            text_rows.append([loop_label(controller), f"{row} (ours: {by_row[row]})",
                               *[_f(ours[env]) for env in envs], _f(ours["overall"])])
-            text_rows.append([controller_label(controller), f"{row} (paper)",
+            text_rows.append([loop_label(controller), f"{row} (paper)",
                               *[_f(paper[env]) for env in envs],
                               _f(sum(paper[env] for env in envs) / len(envs))])
         ikap, base = means[by_row["iKap"]], means[by_row["iPlanner"]]
@@ -438,18 +477,19 @@ def _tracking_comparison(result: dict) -> tuple[str, list[str]]:
         overall = change["overall"] if change else None
         ci = change["overall_ci95"] if change else None
         claims.append(
-            f"{controller_label(controller)}: iKap's error is lower in {len(lower)} of {len(envs)} envs "
+            f"{loop_label(controller)}: iKap's error is lower in {len(lower)} of {len(envs)} envs "
             f"({', '.join(lower) or 'none'}); overall change {_pct(overall)} "
             + (f"(95 % CI clustered by world [{ci[0]:+.1f}, {ci[1]:+.1f}] %) " if ci else "")
-            + f"against the paper's {PAPER_REDUCTION[controller]:+.2f} %: "
+            + f"against the paper's {PAPER_REDUCTION[reference]:+.2f} %: "
             + ("**met**" if len(lower) == len(envs) and overall is not None
-               and overall <= PAPER_REDUCTION[controller] else
+               and overall <= PAPER_REDUCTION[reference] else
                "**met in direction, smaller than the paper's**" if len(lower) == len(envs)
                else "**not met**") + ".")
+    claims += _order_of_effects(result, by_row)
     cells = [(controller, row, env) for controller in ("pid", "mpc")
              if controller in result["mean_error"]["time"] for row in ("iPlanner", "iKap")
              for env in envs]
-    above = [f"{c.upper()} {row} {env}" for c, row, env in cells
+    above = [f"{loop_label(c)} {row} {env}" for c, row, env in cells
              if result["mean_error"]["time"][c][by_row[row]][env] > PAPER_TRACKING[c][row][env]]
     claims.append(f"Absolute tracking errors (different simulator, worlds and robot): ours are "
                   f"below the paper's in {len(cells) - len(above)} of {len(cells)} cells"
@@ -559,7 +599,7 @@ def seeds_claims(summary: dict) -> list[str]:
         cell = planners["iKap"]
         spread = cell["overall"]
         baseline = set(cell["baseline"].values())
-        claims.append(f"Seeds, Table I {controller_label(controller)}: iKap's error is lower "
+        claims.append(f"Seeds, Table I {loop_label(controller)}: iKap's error is lower "
                       f"than {' / '.join(sorted(baseline))}'s in {cell['envs_lower_every_seed']} "
                       f"of {cell['envs']} envs in every seed (overall change, mean (min-max over "
                       f"seeds) {_over_seeds(spread, '{:+.2f}')}); "

@@ -1,7 +1,7 @@
 """Choose MPC weights on dev worlds from references no learned planner made.
 
 ``python -m ikap_drake.evaluation.tune_mpc --out DIR`` tracks the plans of
-the ``straight`` control and the grid-path oracle, planned once at each of
+the ``straight`` control and the ``grid-oracle``, planned once at each of
 Table I's dev pairs, open loop on the bicycle of the default profile, with
 MPC weights Q = (1, 1, q_yaw), R = (r, r) over a grid of (q_yaw, r), and
 picks the weights of the lowest objective: the mean over the references of
@@ -38,7 +38,8 @@ R_INPUT = (0.001, 0.01, 0.1, 1.0)
 """Input weights tried: R = (r, r)."""
 TIE_TOLERANCE = 0.005
 """Objectives within this fraction of the lowest tie; the larger r wins."""
-REFERENCES = ("straight", "oracle")
+REFERENCES = ("straight", "grid-oracle")
+"""The reference planners (controls, no learned planner)."""
 
 
 def candidate_label(q_yaw: float, r: float) -> str:
