@@ -102,6 +102,9 @@ class WorkerPool:
     Use as a context manager (the processes end on exit).
     """
 
+    shares_files = True
+    """The workers see this machine's files (:mod:`ikap_drake._backends`)."""
+
     def __init__(self, workers: int, initializer: str | None = None, initargs: tuple = (),
                  jobs_per_worker: int | None = None):
         self.workers, self.initializer, self.initargs = workers, initializer, tuple(initargs)

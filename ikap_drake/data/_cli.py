@@ -2,7 +2,7 @@
 
   python -m ikap_drake.data generate --envs forest,garage,indoor,campus \\
       --frames 1000 --seed 0 --out data/ikap [--workers 2] [--worlds-per-env 4] \\
-      [--resolution 160x90] [--scenes office.sdf scenes/]
+      [--resolution 160x90] [--scenes office.sdf scenes/] [--backend ray [--address ADDR]]
   python -m ikap_drake.data info data/ikap [--json]
 
 `generate` builds --worlds-per-env seeded worlds of each env, drives a Dubins
@@ -12,7 +12,10 @@ ESDF maps (format: docs/worlds-and-data.md, "On disk"). --scenes adds one env pe
 scene file (.sdf, .urdf, .dmd.yaml; a folder: each such file in it), named by
 the file, and without --envs the scenes are all the envs. --frames counts frames PER ENV. An
 interrupted run resumes when the same command is run again: finished files
-are kept, and missing, corrupted or foreign ones are made again.
+are kept, and missing, corrupted or foreign ones are made again. --backend ray
+runs the worlds as Ray tasks (a local Ray instance, or the cluster at
+--address; docs/cluster.md) and gives the same bytes; a run resumes on either
+backend.
 
 `info` checks every file against the manifest (present, SHA-256, identity),
 lists each one that is not finished and verified, and exits with status 0
@@ -29,6 +32,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from ikap_drake._backends import BACKENDS
 from ikap_drake.cli_types import (env_names, float_in, int_in, non_negative_int, positive_int,
                                   resolution)
 from ikap_drake.data._generate import DEFAULT_ENVS, MAX_FRAMES_PER_ENV, generate
@@ -64,6 +68,11 @@ def _parser() -> argparse.ArgumentParser:
                           f"(default {DEFAULT_WORLD_SIZE:g})")
     gen.add_argument("--shard-size", type=positive_int, default=256,
                      help="frames per shard (default 256)")
+    gen.add_argument("--backend", choices=BACKENDS, default="local",
+                     help="where the worlds run: this machine's processes (default) or Ray "
+                          "tasks (pip install -e \".[ray]\")")
+    gen.add_argument("--address", help="with --backend ray: the Ray cluster to join "
+                                       "(default: a local Ray instance on 127.0.0.1)")
     gen.add_argument("--quiet", action="store_true", help="no progress bar")
     info = commands.add_parser("info", help="summarise a dataset")
     info.add_argument("dir", type=Path, help="dataset directory")
@@ -161,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
                             worlds_per_env=args.worlds_per_env,
                             camera=DepthCameraConfig(width=width, height=height),
                             world_size=args.world_size, shard_size=args.shard_size,
-                            progress=not args.quiet)
+                            progress=not args.quiet, backend=args.backend,
+                            address=args.address)
     except ValueError as error:
         parser.error(str(error))
     except KeyboardInterrupt:

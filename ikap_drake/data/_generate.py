@@ -2,11 +2,12 @@
 
 The unit of work is one world: a process builds the world from its seed, its
 ESDF, the frame plan (:func:`plan_frames`) and its own rendering Diagram
-(:class:`DepthRenderer`), then renders and writes the world's shards that
-are not finished yet. Everything a world produces depends only on the
-settings and its seed, so worker count and interruptions do not change a
-single byte. The parent process owns the manifest and rewrites it
-(atomically) after every finished file.
+(:class:`DepthRenderer`), then renders the world's shards that are not
+finished yet. A local worker writes each file itself; a Ray task returns the
+files' bytes and the driver writes them. Everything a world produces depends
+only on the settings and its seed, so the backend, the worker count and
+interruptions do not change a single byte. The parent process owns the
+manifest and rewrites it (atomically) after every finished file.
 """
 
 from __future__ import annotations
@@ -19,13 +20,15 @@ import queue
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
+from ikap_drake._backends import BACKENDS, RayBackend, import_ray
 from ikap_drake._files import LOCK_NAME, lock_folder, remove_stale_temporaries
+from ikap_drake._validation import check_choice
 from ikap_drake._workers import WorkerPool, exit_if_orphaned
 from ikap_drake.data._exploration import ExplorationConfig, plan_frames
 from ikap_drake.data._format import (MANIFEST, DatasetError, encode_depth, npz_bytes,
@@ -114,18 +117,28 @@ def _write(path: Path, data: bytes) -> str:
 
 def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> None:
     """Produces a world's files and unfinished shards, reporting each one."""
-    root = Path(root)
+    for file, data in _world_files(task, report):
+        report(("file", file, _write(Path(root) / file, data)))
+
+
+def _world_bytes(task: _WorldTask) -> list[tuple[str, bytes]]:
+    """A Ray task: the world's files and unfinished shards, (file, bytes)."""
+    return list(_world_files(task, lambda message: None))
+
+
+def _world_files(task: _WorldTask,
+                 report: Callable[[tuple], None]) -> Iterator[tuple[str, bytes]]:
+    """Yields (file, bytes) of the world's files and unfinished shards as each
+    is made, reporting the frames rendered."""
     settings = task.settings
     world = settings.world(task.env, task.seed)
     esdf = compute_esdf(world, resolution=settings.esdf_resolution)
     if task.write_world:
-        file = f"worlds/{task.name}.json"
-        report(("file", file, _write(root / file, world.to_json().encode())))
+        yield f"worlds/{task.name}.json", world.to_json().encode()
     if task.write_esdf:
-        file = f"worlds/{task.name}_esdf.npz"
-        report(("file", file, _write(root / file, npz_bytes(
+        yield f"worlds/{task.name}_esdf.npz", npz_bytes(
             {"values": esdf.values, "origin_W": esdf.origin_W,
-             "resolution": np.float64(esdf.resolution)}))))
+             "resolution": np.float64(esdf.resolution)})
     if not task.shards:
         return
     rng = np.random.default_rng([task.seed, 1])
@@ -140,13 +153,12 @@ def _run_world(task: _WorldTask, root: str, report: Callable[[tuple], None]) -> 
                 report(("frames", 16))
         report(("frames", count % 16))
         frames = slice(start, start + count)
-        sha = _write(root / file, npz_bytes({
+        yield file, npz_bytes({
             "depth": encode_depth(depth), "X_WB": plan.X_WB[frames],
             "goals_B": plan.goals_B[frames],
             "goal_kind": plan.goal_kind[frames],
             "world_id": np.full(count, task.world_id, np.int32),
-            "trajectory_id": plan.trajectory_id[frames]}))
-        report(("file", file, sha))
+            "trajectory_id": plan.trajectory_id[frames]})
 
 
 _renderers: dict[DepthCameraConfig, DepthRenderer] = {}
@@ -164,7 +176,9 @@ _report_queue = None
 
 def _init_worker(report_queue) -> None:
     """Run by :func:`~ikap_drake._workers.start_worker` once the worker dies
-    with its parent (a killed parent leaves no orphan writing shards)."""
+    with its parent (a killed parent leaves no orphan writing shards), or
+    before a Ray worker's first task (``report_queue`` None: it reports
+    nothing)."""
     global _report_queue
     _report_queue = report_queue
     # Each worker is one of several processes on few cores.
@@ -183,7 +197,8 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
              exploration: ExplorationConfig | None = None,
              world_size: float = DEFAULT_WORLD_SIZE, shard_size: int = 256,
              esdf_resolution: float = DEFAULT_ESDF_RESOLUTION, progress: bool = True,
-             scenes: tuple[World, ...] = ()) -> dict:
+             scenes: tuple[World, ...] = (), backend: str = "local",
+             address: str | None = None) -> dict:
     """Generates (or resumes) a dataset in directory ``out``.
 
     Args:
@@ -194,7 +209,8 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
             a comma-separated string.
         frames_per_env: frames per family (total = frames_per_env * len(envs)).
         seed: base seed of the world seeds.
-        workers: processes (spawned; each builds its own Drake Diagram).
+        workers: processes (spawned; each builds its own Drake Diagram), or
+            Ray tasks at once.
         worlds_per_env: distinct worlds per family (validation splits by world).
         camera: the depth camera (default :class:`DepthCameraConfig`, 160x90).
         exploration: trajectories and goals (default :class:`ExplorationConfig`).
@@ -205,13 +221,18 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
         scenes: worlds of scene files (:func:`~ikap_drake.worlds.load_scene`),
             one env each after ``envs``, named by its family, with
             ``worlds_per_env`` worlds (trajectories) each.
+        backend: ``"local"`` (this machine's processes) or ``"ray"`` (Ray
+            tasks; :mod:`ikap_drake._backends`), the same bytes either way.
+        address: the Ray cluster to join (None: a local Ray instance on
+            127.0.0.1); ray backend only.
 
     Returns:
         the final manifest (a dict, as in ``out/manifest.json``).
 
     Raises:
         ValueError (DatasetError): bad settings, an unusable directory, a
-            damaged manifest (left as it is).
+            damaged manifest (left as it is); ValueError: the ray backend
+            without ray installed.
     """
     settings = GenerationSettings(tuple(envs), frames_per_env, seed, worlds_per_env, world_size,
                                   shard_size, esdf_resolution, camera or DepthCameraConfig(),
@@ -219,6 +240,11 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
                                   tuple(scene.to_json() for scene in scenes))
     if not (isinstance(workers, (int, np.integer)) and workers >= 1):
         raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    check_choice("generate", "backend", backend, BACKENDS)
+    if backend == "ray":
+        import_ray()
+    elif address is not None:
+        raise ValueError(f"generate: address {address!r} is for the ray backend")
     root = Path(out)
     _check_writable(root)
     with contextlib.ExitStack() as lock:
@@ -226,7 +252,7 @@ def generate(out: str | os.PathLike, *, envs=DEFAULT_ENVS, frames_per_env: int =
             lock.enter_context(lock_folder(root, "data generate"))
         except ValueError as error:  # in use, or cannot be locked
             raise DatasetError(str(error)) from None
-        return _generate(root, settings, workers, progress)
+        return _generate(root, settings, workers, progress, backend, address)
 
 
 def _check_writable(root: Path) -> None:
@@ -242,7 +268,8 @@ def _check_writable(root: Path) -> None:
         raise DatasetError(f"cannot write to output directory {root}: {error}") from error
 
 
-def _generate(root: Path, settings: GenerationSettings, workers: int, progress: bool) -> dict:
+def _generate(root: Path, settings: GenerationSettings, workers: int, progress: bool,
+              backend: str, address: str | None) -> dict:
     """:func:`generate` into ``root``, whose lock the caller holds."""
     stored = _open_directory(root, settings)
     digest = settings_digest(settings)
@@ -264,7 +291,9 @@ def _generate(root: Path, settings: GenerationSettings, workers: int, progress: 
             write_manifest(root, manifest)
 
     try:
-        if workers == 1 or len(tasks) <= 1:
+        if backend == "ray":
+            _run_ray(tasks, root, workers, address, handle)
+        elif workers == 1 or len(tasks) <= 1:
             for task in tasks:
                 _run_world(task, str(root), handle)
         else:
@@ -298,3 +327,17 @@ def _run_pool(tasks: list[_WorldTask], root: Path, workers: int,
                                           idle=handle_report):
             while task.world_id not in finished:
                 handle_report()
+
+
+def _run_ray(tasks: list[_WorldTask], root: Path, workers: int, address: str | None,
+             handle: Callable[[tuple], None]) -> None:
+    """Runs the tasks as Ray tasks; the driver writes each world's files as
+    its task returns them (the progress bar moves a world at a time)."""
+    if not tasks:
+        return
+    with RayBackend(min(workers, len(tasks)), f"{__name__}:_init_worker", (None,),
+                    address=address) as backend:
+        for task, files in backend.map_unordered(_world_bytes, tasks):
+            for file, data in files:
+                handle(("file", file, write_file(root / file, data)))
+            handle(("frames", sum(count for _, count, _ in task.shards)))

@@ -47,6 +47,9 @@ world_seed(--seed, env, k, split="eval"), disjoint from the training worlds.
 folder: each such file in it), named by the file, and without --envs the
 scenes are all the envs: a scene env's worlds are the scene itself, each
 with its own draws of pairs (their seeds as a family's worlds').
+--backend ray runs the episodes as Ray tasks (a local Ray instance, or the
+cluster at --address; docs/cluster.md) with the same records, and shares
+OUT/episodes.jsonl with the local backend.
 
 examples:
   python -m ikap_drake.evaluation all --out results
@@ -73,6 +76,7 @@ from pathlib import Path
 import torch
 
 import ikap_drake
+from ikap_drake._backends import BACKENDS, import_ray
 from ikap_drake._files import FolderInUse, lock_folder, write_atomic
 from ikap_drake.cli_types import (env_names, non_negative_int, output_dir, positive_float,
                                   positive_int)
@@ -270,7 +274,12 @@ def _parser() -> argparse.ArgumentParser:
              "developing a protocol without looking at the evaluation worlds")
     add("--quick", action="store_true", help="the small CI version (seconds to a minute each)")
     add("--workers", type=positive_int, default=2,
-        help="processes, each building its own Diagrams (default 2)")
+        help="processes, each building its own Diagrams, or Ray tasks at once (default 2)")
+    add("--backend", choices=BACKENDS, default="local",
+        help="where the episodes run: this machine's processes (default) or Ray tasks "
+             "(pip install -e \".[ray]\")")
+    add("--address", help="with --backend ray: the Ray cluster to join (default: a local "
+                          "Ray instance on 127.0.0.1)")
     add("--envs", type=env_names,
         help="comma-separated subset of the four envs (default: all four; none with --scenes)")
     add("--scenes", type=Path, nargs="+", default=[], metavar="FILE_OR_FOLDER",
@@ -425,6 +434,10 @@ def main(argv: list[str] | None = None) -> int:
         for command in running & {"navigation", "navigation-v2", "transfer"}:
             configs["navigation" if command == "transfer" else command].check_scenes()
         _check_out(args.out)
+        if args.backend == "ray":
+            import_ray()
+        elif args.address is not None:
+            raise ValueError(f"--address {args.address} is for --backend ray")
     except ValueError as error:
         parser.error(str(error))
     try:
@@ -446,7 +459,8 @@ def _evaluate(args: argparse.Namespace, evaluations: list[tuple], configs: dict,
     start = time.perf_counter()
     try:
         with Runner(workers=args.workers, cache=args.out / "episodes.jsonl",
-                    restart=args.restart, progress=not args.quiet) as runner:
+                    restart=args.restart, progress=not args.quiet, backend=args.backend,
+                    address=args.address) as runner:
             for label, root, commands, planners, learned, baseline in evaluations:
                 seed_began, seed_run = time.perf_counter(), runner.stats.run
                 seed_cached = runner.stats.cached

@@ -10,7 +10,9 @@ is done. Episodes of the same world, planner and loop are grouped into jobs;
 a job builds its loop once and runs each episode with
 :func:`~ikap_drake.diagrams.run_episode`, which resets the loop's Context and
 integrator, so each episode is bit-identical to one run on a fresh loop (the
-worker count and the grouping do not change any number).
+backend, the worker count and the grouping do not change any number). On the
+ray backend (:mod:`ikap_drake._backends`) each planner file travels once, by
+content, through Ray's object store, and the driver appends the records.
 
 The cache is a JSON-lines file appended (and fsynced) after each job; a
 line cut short by a kill, or one that does not hold a valid record, is
@@ -53,15 +55,17 @@ import importlib
 import importlib.metadata
 import json
 import os
+import tempfile
 from collections import defaultdict
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from ikap_drake._workers import WorkerPool
+from ikap_drake._backends import BACKENDS, fetch, make_backend
+from ikap_drake._validation import check_choice
 from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, build_closed_loop
 from ikap_drake.evaluation._planners import PlannerSpec, planner_block
 from ikap_drake.evaluation._scenarios import WorldSpec
@@ -217,6 +221,27 @@ def _run_job(job: _Job) -> list[tuple[str, Record]]:
     return [(key, task.run(loop, planner)) for key, task in job.tasks]
 
 
+@dataclass(frozen=True)
+class _RemoteJob:
+    """A job for a worker without the driver's files: ``planner_file`` is
+    the handle of its planner file's bytes (None for a control without one)."""
+
+    job: _Job
+    planner_file: object
+
+
+def _run_remote_job(remote: _RemoteJob) -> list[tuple[str, Record]]:
+    """:func:`_run_job`, the planner loaded from the bytes of its file."""
+    spec = remote.job.planner
+    key = spec.file_sha256 or spec.sha256
+    if spec.path is not None and key not in _PLANNERS:
+        with tempfile.TemporaryDirectory() as folder:
+            path = Path(folder) / Path(spec.path).name
+            path.write_bytes(fetch(remote.planner_file))
+            _PLANNERS[key] = replace(spec, path=str(path)).load()  # checks the SHA-256
+    return _run_job(remote.job)
+
+
 @dataclass
 class RunStats:
     """What a :class:`Runner` did: episodes run and found in the cache, and
@@ -240,27 +265,33 @@ class Runner:
 
     Args:
         workers: processes (1: everything in this process; more: spawned
-            workers, each building its own Diagrams).
+            workers, each building its own Diagrams), or Ray tasks at once.
         cache: the JSON-lines cache file, or None for none.
         restart: run every episode asked for again, though it is cached
             (other cached episodes are kept and still served).
         progress: show tqdm bars.
+        backend: ``"local"`` (this machine's processes) or ``"ray"`` (Ray
+            tasks, even with one worker); the same records either way.
+        address: the Ray cluster to join (None: a local Ray instance on
+            127.0.0.1); ray backend only.
 
     Use as a context manager (the pool is closed on exit).
     """
 
     def __init__(self, *, workers: int = 1, cache: Path | None = None, restart: bool = False,
-                 progress: bool = True):
+                 progress: bool = True, backend: str = "local", address: str | None = None):
         if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
             raise ValueError(f"workers must be an integer >= 1, got {workers!r}")
+        check_choice("Runner", "backend", backend, BACKENDS)
         self.workers, self.progress = workers, progress
         self.cache = None if cache is None else Path(cache)
         self.records: dict[str, Record] = {}
         self.stats = RunStats()
         self._restart = restart
         self._fresh: set[str] = set()  # the keys run by this runner
-        self._pool = WorkerPool(workers, f"{__name__}:_init_worker",
-                                jobs_per_worker=JOBS_PER_WORKER)
+        self._pool = make_backend(backend, workers, f"{__name__}:_init_worker",
+                                  jobs_per_worker=JOBS_PER_WORKER, address=address)
+        self._planner_files: dict[str, object] = {}  # file digest -> handle (ray)
         if self.cache is not None and self.cache.exists():
             if not self.cache.is_file():
                 raise ValueError(f"the episode cache {self.cache} is not a file")
@@ -275,6 +306,7 @@ class Runner:
 
     def close(self) -> None:
         self._pool.close()
+        self._planner_files.clear()
 
     def run(self, episodes: list[Episode], description: str = "episodes") -> list[Record]:
         """The record of each episode, in order (running the missing ones)."""
@@ -309,11 +341,27 @@ class Runner:
         return jobs
 
     def _execute(self, jobs: list[_Job]):
-        if self.workers == 1 or len(jobs) <= 1:
+        if not self._pool.shares_files:
+            remote = [_RemoteJob(job, self._planner_file(job.planner)) for job in jobs]
+            for each, records in self._pool.map_unordered(_run_remote_job, remote):
+                yield each.job, records
+        elif self.workers == 1 or len(jobs) <= 1:
             for job in jobs:
                 yield job, _run_job(job)
-            return
-        yield from self._pool.map_unordered(_run_job, jobs)
+        else:
+            yield from self._pool.map_unordered(_run_job, jobs)
+
+    def _planner_file(self, spec: PlannerSpec):
+        """The handle of the planner file's bytes, put once (None: no file)."""
+        if spec.path is None:
+            return None
+        key = spec.file_sha256 or spec.sha256
+        if key not in self._planner_files:
+            data = Path(spec.path).read_bytes()
+            if hashlib.sha256(data).hexdigest() != key:
+                raise ValueError(f"planner file {spec.path} changed during the evaluation")
+            self._planner_files[key] = self._pool.put(data)
+        return self._planner_files[key]
 
     def _store(self, job: _Job, records: list[tuple[str, Record]]) -> None:
         lines = []
