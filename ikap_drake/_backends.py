@@ -24,6 +24,7 @@ differ from the driver's (:func:`environment`) refuses its first task.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import importlib
@@ -47,7 +48,6 @@ MAX_RETRIES = 3
 """Runs more of a Ray task whose worker process died."""
 LOOPBACK = "127.0.0.1"
 _INSTALL = 'the ray backend needs ray: pip install -e ".[ray]"'
-_POLL_SECONDS = 0.2
 _started: set[str] = set()  # the initializers this Ray worker process has run
 
 
@@ -140,30 +140,36 @@ class RayBackend:
         self.close()
 
     def close(self) -> None:
-        """Ends the local Ray instance this backend started (if it did)."""
+        """Ends the local Ray instance this backend started, or leaves the
+        cluster it joined (a Ray it found initialised stays)."""
         if self._owner:
             import_ray().shutdown()
         self._task, self._owner = None, False
 
-    def _start(self):
+    def start(self) -> None:
+        """Starts the local Ray instance (or joins the cluster) now, not at
+        the first job."""
         if self._task is not None:
             return
         ray = import_ray()
         if not ray.is_initialized():
             if self.address is None:
                 _start_local(ray, self.workers)
-                self._owner = True
+            elif self.address.partition(":")[0] in (LOOPBACK, "localhost"):
+                with _single_machine(ray):  # an instance on this machine's loopback
+                    ray.init(address=self.address, log_to_driver=False,
+                             logging_level=logging.ERROR)
             else:
                 ray.init(address=self.address, log_to_driver=False,
                          logging_level=logging.ERROR)
-                self._owner = True
+            self._owner = True
         self._task = ray.remote(num_cpus=1, max_retries=MAX_RETRIES, retry_exceptions=False,
                                 max_calls=self.jobs_per_worker or 0)(_call)
 
     def put(self, data):
         """Stores ``data`` in Ray's object store once; a job holding the
         returned handle reads it with :func:`fetch`."""
-        self._start()
+        self.start()
         return import_ray().put(data)
 
     def map_unordered(self, function: Callable, jobs: Iterable, *,
@@ -182,7 +188,7 @@ class RayBackend:
         queued, pending = list(jobs)[::-1], {}
         if not queued:
             return
-        self._start()
+        self.start()
         ray = import_ray()
         driver = environment()
         try:
@@ -204,22 +210,26 @@ class RayBackend:
                 ray.cancel(ref)
 
 
-def _start_local(ray, workers: int) -> None:
-    """Starts a local Ray instance that listens on 127.0.0.1 only.
-
-    Ray turns the node address 127.0.0.1 into this machine's, and its servers
-    listen on every interface, unless its single-machine switch is off (the
-    one Windows and macOS use): it is, while the instance starts. An instance
-    on another address is ended and refused.
-    """
-    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+@contextlib.contextmanager
+def _single_machine(ray):
+    """Ray's single-machine switch (the one Windows and macOS use) in the
+    block: Ray then keeps the node address 127.0.0.1 (it otherwise turns it
+    into this machine's, and its servers listen on every interface)."""
     constants = ray._private.ray_constants
     clusters, constants.ENABLE_RAY_CLUSTER = constants.ENABLE_RAY_CLUSTER, False
     try:
-        ray.init(_node_ip_address=LOOPBACK, include_dashboard=False, num_cpus=workers,
-                 log_to_driver=False, logging_level=logging.ERROR)
+        yield
     finally:
         constants.ENABLE_RAY_CLUSTER = clusters
+
+
+def _start_local(ray, workers: int) -> None:
+    """Starts a local Ray instance that listens on 127.0.0.1 only (an
+    instance on another address is ended and refused)."""
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    with _single_machine(ray):
+        ray.init(_node_ip_address=LOOPBACK, include_dashboard=False, num_cpus=workers,
+                 log_to_driver=False, logging_level=logging.ERROR)
     address = ray.util.get_node_ip_address()
     if address != LOOPBACK:
         ray.shutdown()
