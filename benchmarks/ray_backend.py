@@ -27,14 +27,14 @@ independent: perfect scaling but for the last round), plus the driver's
 appends of the episode cache (measured here per job) and Ray's start. The
 dataset: 100,000 frames at 250 frames per world (the default density,
 1,000 frames per env over 4 worlds), 400 world tasks whose time is this
-run's local 1-worker seconds per world scaled by frames (world set-up
-counted per frame, a slight overestimate), plus the driver's writes (each
+run's local 1-worker seconds per world (at the default ``--frames``; other
+sizes are scaled by frames), plus the driver's writes (each
 shard file and a manifest rewrite after each of the 1,200 files, measured
 here on the 100,000-frame manifest, counted one after the other: an
 overestimate where they overlap the tasks). Each node receives a planner file
 (6 MB) once through the object store: at 1 Gbit/s, 0.05 s per file and node.
 
-    python benchmarks/ray_backend.py [--pairs 8] [--worlds 4] [--frames 40] [--scale-out]
+    python benchmarks/ray_backend.py [--pairs 8] [--worlds 4] [--frames 250] [--scale-out]
     python benchmarks/ray_backend.py --quick             # the smallest size (smoke test)
 """
 
@@ -175,10 +175,10 @@ def main() -> None:
                         help="navigation pairs (default 8: 4 jobs)")
     parser.add_argument("--worlds", type=positive_int, default=4,
                         help="worlds per env, 2 envs (default 4: 8 tasks)")
-    parser.add_argument("--frames", type=positive_int, default=40,
-                        help="frames per world (default 40)")
-    parser.add_argument("--shard-size", type=positive_int, default=20,
-                        help="frames per shard (default 20)")
+    parser.add_argument("--frames", type=positive_int, default=250,
+                        help="frames per world (default 250, the default dataset's)")
+    parser.add_argument("--shard-size", type=positive_int, default=50,
+                        help="frames per shard (default 50)")
     parser.add_argument("--workers", type=positive_int, nargs="+", default=[1, 2],
                         help="worker counts (default 1 2)")
     parser.add_argument("--jobs", nargs="+", choices=("evaluation", "data"),

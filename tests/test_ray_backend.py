@@ -15,6 +15,7 @@ import pytest
 
 ray = pytest.importorskip("ray")
 
+from ikap_drake import _backends  # noqa: E402
 from ikap_drake._backends import LOOPBACK, RayBackend  # noqa: E402
 from ikap_drake.data import _cli as data_cli  # noqa: E402
 from ikap_drake.data import _generate, generate  # noqa: E402
@@ -221,6 +222,16 @@ def test_a_driver_killed_with_sigkill_resumes_from_what_it_wrote(address, refere
     generate(out, workers=2, backend="ray", **DATASET)  # the same command, in this process
     assert _files(out) == _files(reference)
     assert {file: (out / file).stat().st_mtime_ns for file in kept} == kept
+
+
+def test_a_worker_with_other_versions_refuses_in_one_line():
+    driver = {**_backends.environment(), "torch": "0.0.1"}
+    with pytest.raises(ValueError) as refused:
+        _backends._check_environment(driver)
+    message = str(refused.value)
+    assert "\n" not in message and "torch" in message and "(driver 0.0.1)" in message
+    assert 'pip install -e ".[ray]"' in message
+    _backends._check_environment(_backends.environment())
 
 
 @pytest.mark.parametrize("main, args", [
