@@ -18,13 +18,14 @@ from ikap_drake.evaluation._experiments import (navigation_summary, reference_le
 from ikap_drake.evaluation._planners import (CONTROLS, _digest, control_spec, empty_world_depth,
                                              is_grid_oracle, parse_planner_specs, planner_block,
                                              planner_spec)
-from ikap_drake.evaluation._scenarios import NavigationPair, WorldSpec, _pair_bin, with_geodesics
+from ikap_drake.evaluation._scenarios import (NavigationPair, WorldSpec, _pair_bin,
+                                              with_shortest_paths)
 from ikap_drake.evaluation._tasks import NavigateRecord
 from ikap_drake.planning import PlannerNetwork, preset, save_planner
 from ikap_drake.profile import DEFAULT_PROFILE
 from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, KinematicOraclePlanner,
                                 OraclePlanner, Outcome, PlannerSystem)
-from ikap_drake.worlds import Box, World, astar, compute_esdf, make_planning_grid
+from ikap_drake.worlds import Box, World, astar, compute_esdf, dubins_to_point, make_planning_grid
 
 ROOT = Path(__file__).resolve().parents[1]
 # A wall across the straight line from (0, 0) to (6, 0), open above y = 3.
@@ -155,6 +156,20 @@ def test_spl_and_sct_on_known_cases():
     assert cell["sct"] == pytest.approx(0.575)
     assert cell["driven_over_shortest"] == pytest.approx((6 + 12 + 5.8) / 6 / 3)
     assert cell["driven_over_grid"] == pytest.approx((6 + 12 + 5.8) / 8 / 3)
+    kinematic = replace(pairs[0], kinematic_length=7.25)  # t_ref = (7.25 - 0.5) / 1.5 s
+    assert reference_time(kinematic, profile, 0.5) == pytest.approx(4.5)
+
+
+def test_the_kinematic_reference_is_the_oracle_path_and_no_shorter_than_the_geodesic():
+    profile = replace(DEFAULT_PROFILE, max_speed=1.5)
+    start, goal = (0.0, 0.0, math.pi / 2), (6.0, 0.0)  # the goal to the side: a turn first
+    pair = NavigationPair("p", "empty", 0, WorldSpec.of(EMPTY), start, goal, 6.0)
+    (measured,) = with_shortest_paths([pair], profile)
+    closed_form, _ = dubins_to_point(start, goal, profile.turning_radius)
+    assert measured.kinematic_length == pytest.approx(closed_form, abs=0.05)
+    assert measured.geodesic_length == pytest.approx(6.0, abs=1e-6)
+    assert measured.kinematic_length > measured.geodesic_length
+    assert measured.to_dict()["kinematic_length"] == measured.kinematic_length
 
 
 V2 = NavigationConfig(pairs_per_env=(("forest", 6), ("indoor", 6)), worlds_per_env=2,
@@ -219,8 +234,8 @@ def test_v1_pairs_and_their_geodesics_are_those_of_the_committed_evaluation():
     config = default_configs()["navigation"]
     assert config.protocol == "v1" and dict(config.pairs_per_env) == counts
     small = NavigationConfig(**{**_fields(config), "pairs_per_env": (("forest", counts["forest"]),)})
-    pairs = [p.to_dict() for p in with_geodesics(navigation_pairs(small, seed=0),
-                                                 config.profile.radius)]
+    pairs = [p.to_dict() for p in with_shortest_paths(navigation_pairs(small, seed=0),
+                                                      config.profile)]
     expected = [p for p in committed["pairs"] if p["env"] == "forest"]
     assert len(pairs) == len(expected) == counts["forest"]
     for ours, theirs in zip(pairs, expected):

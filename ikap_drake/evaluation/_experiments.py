@@ -21,7 +21,7 @@ from ikap_drake.evaluation._planners import PlannerSpec
 from ikap_drake.evaluation._runner import Episode, Runner
 from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, WorldSpec,
                                               navigation_pairs, qualitative_scenes,
-                                              recorded_pairs, tracking_pairs, with_geodesics)
+                                              recorded_pairs, tracking_pairs, with_shortest_paths)
 from ikap_drake.evaluation._tasks import (NavigateRecord, NavigateTask, SequenceTask,
                                           TrackRecord, TrackTask, _lists)
 from ikap_drake.profile import RobotProfile
@@ -266,13 +266,16 @@ def reference_length(pair: NavigationPair, goal_tolerance: float | None) -> floa
 
 def reference_time(pair: NavigationPair, profile: RobotProfile,
                    goal_tolerance: float | None) -> float:
-    """SCT's reference time t_ref, seconds: the time of the shortest
-    kinematically feasible path into the success region at the speed limit,
-    here bounded below by :func:`reference_length` / ``max_speed`` (a path the
-    robot can drive is no shorter; NaN without a speed limit)."""
+    """SCT's reference time t_ref, seconds: the kinematic oracle's path
+    (``pair.kinematic_length``, the ``oracle`` control's shortest forward path
+    of curvature at most 1/R_min) less the goal tolerance, at the speed
+    limit; where it found none (or was not computed), the lower bound
+    :func:`reference_length` / ``max_speed``; NaN without a speed limit."""
     if profile.max_speed is None:
         return math.nan
-    return reference_length(pair, goal_tolerance) / profile.max_speed
+    if pair.kinematic_length is None:
+        return reference_length(pair, goal_tolerance) / profile.max_speed
+    return max(pair.kinematic_length - (goal_tolerance or 0.0), 0.0) / profile.max_speed
 
 
 def _weighted(successes, reference, measured) -> float:
@@ -438,7 +441,7 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
     pairs = navigation_pairs(config, seed, split)
     records = _run_grouped(runner, _navigation_episodes(pairs, planners, loops, config),
                            f"navigation {config.protocol}")
-    pairs = with_geodesics(pairs, config.profile.radius)
+    pairs = with_shortest_paths(pairs, config.profile)
     walls = [r.wall_time for rows in records.values() for r in rows]
     times = [r.time for rows in records.values() for r in rows]
     return {**_header(planners, seed, split, config, baseline, loops),
@@ -490,7 +493,7 @@ def run_transfer(runner: Runner, planners: list[PlannerSpec], config: TransferCo
     names = [spec.name for spec in planners]
     tracking = tracking_summary(track_pairs, {key: rows for (kind, key), rows in records.items()
                                               if kind == "track"}, names, labels, baseline, seed)
-    nav_pairs = with_geodesics(nav_pairs, config.navigation.profile.radius)
+    nav_pairs = with_shortest_paths(nav_pairs, config.navigation.profile)
     success = navigation_summary(nav_pairs, {key: rows for (kind, key), rows in records.items()
                                              if kind == "navigate"},
                                  config.navigation.profile, _tolerances(nav_loops))
@@ -580,7 +583,7 @@ def summarise_again(command: str, result: dict) -> dict:
     elif command in ("navigation", "navigation-v2"):
         config = NavigationConfig.from_dict(result["config"])
         pairs, records = _recorded_navigation(result)
-        pairs = with_geodesics(pairs, config.profile.radius)
+        pairs = with_shortest_paths(pairs, config.profile)
         loops = {controller: config.loop(controller) for controller in result["controllers"]}
         success = navigation_summary(pairs, records, config.profile, _tolerances(loops))
         counts = ("episodes", "successes", "outcomes", "recoveries")

@@ -39,8 +39,8 @@ from ikap_drake.systems import (DepthCameraConfig, DepthRenderer, KinematicOracl
 from ikap_drake.worlds import Esdf, KinematicPlanner, World, make_planning_grid
 
 __all__ = ["CHECKPOINT_DIR", "CONTROLS", "PlannerSpec", "SHIPPED", "SHIPPED_SEEDS", "control_spec",
-           "default_planner_specs", "is_grid_oracle", "parse_planner_specs", "planner_block", "planner_spec",
-           "shipped_planner_specs"]
+           "default_planner_specs", "is_grid_oracle", "oracle_path_length", "oracle_planners",
+           "parse_planner_specs", "planner_block", "planner_spec", "shipped_planner_specs"]
 
 CONTROLS = ("straight", "blind", "oracle", "grid-oracle")
 """The control planners (module docstring)."""
@@ -205,6 +205,28 @@ def _digest(data: dict) -> str:
     return hashlib.sha256(json.dumps(data, sort_keys=True).encode()).hexdigest()
 
 
+def oracle_planners(world: World, esdf: Esdf, profile: RobotProfile
+                    ) -> tuple[KinematicPlanner, KinematicPlanner]:
+    """The ``oracle`` control's planners on ``world`` for ``profile``'s
+    robot: the first margin of :data:`_ORACLE_MARGINS`, then its fallback."""
+    first, fallback = (KinematicPlanner.for_world(world, esdf, profile.turning_radius,
+                                                  profile.radius, margin=margin)
+                       for margin in _ORACLE_MARGINS)
+    return first, fallback
+
+
+def oracle_path_length(planners: tuple[KinematicPlanner, KinematicPlanner], X_WS, p_WG
+                       ) -> float | None:
+    """The length of the path the ``oracle`` control plans from the pose
+    X_WS (3,) to p_WG (2,) with ``planners`` (:func:`oracle_planners`),
+    meters; None where neither finds one."""
+    for planner in planners:
+        path = planner.plan(X_WS, p_WG)
+        if path is not None:
+            return float(path.length)
+    return None
+
+
 def is_grid_oracle(planner: dict) -> bool:
     """True for a results file's planner entry that followed the grid path:
     ``grid-oracle``, or an ``oracle`` recorded while ``oracle`` was the grid
@@ -325,9 +347,7 @@ def planner_block(spec: PlannerSpec, planner: Planner | None, world: World, esdf
     if spec.control == "straight":
         return ScriptedPlanner(**options)
     if spec.control == "oracle":
-        kinematic, fallback = (KinematicPlanner.for_world(world, esdf, profile.turning_radius,
-                                                          profile.radius, margin=margin)
-                               for margin in _ORACLE_MARGINS)
-        return KinematicOraclePlanner(kinematic, fallback=fallback, **options)
+        first, fallback = oracle_planners(world, esdf, profile)
+        return KinematicOraclePlanner(first, fallback=fallback, **options)
     grid = make_planning_grid(world, esdf, robot_radius=profile.radius)
     return OraclePlanner(grid, **options)

@@ -26,13 +26,15 @@ from scipy.sparse import csgraph
 from ikap_drake.data import ExplorationConfig, plan_frames, world_seed
 from ikap_drake.evaluation._config import (NavigationConfig, QualitativeConfig,
                                            TrackingPairsConfig, scene_names)
+from ikap_drake.evaluation._planners import oracle_path_length, oracle_planners
 from ikap_drake.poses import transform_points
+from ikap_drake.profile import RobotProfile
 from ikap_drake.worlds import (Box, Cylinder, StartGoal, World, compute_esdf, geodesic_grid,
                                geodesic_length, make_planning_grid, make_world,
                                sample_start_goal)
 
 __all__ = ["NavigationPair", "SPLITS", "Scene", "TrackingPair", "WorldSpec", "navigation_pairs",
-           "qualitative_scenes", "recorded_pairs", "tracking_pairs", "with_geodesics"]
+           "qualitative_scenes", "recorded_pairs", "tracking_pairs", "with_shortest_paths"]
 
 SPLITS = ("eval", "dev", "test")
 _TRACKING, _NAVIGATION, _NAVIGATION_V2 = 1, 2, 3  # purposes of the per-world generators
@@ -120,7 +122,10 @@ class NavigationPair(_Pair):
         start_clearance: v2: the ESDF at the start, meters (None: v1).
         distance_bin: v2: the [low, high) straight-line distance bin, m.
         geodesic_length: the shortest path's length in the free space of
-            the robot (:func:`with_geodesics`; None: not computed), m.
+            the robot (:func:`with_shortest_paths`; None: not computed), m.
+        kinematic_length: the length of the ``oracle`` control's path, the
+            shortest forward path of curvature at most 1/R_min it plans
+            (:func:`with_shortest_paths`; None: not computed or none found), m.
     """
 
     X_WS: tuple[float, float, float]
@@ -129,6 +134,7 @@ class NavigationPair(_Pair):
     start_clearance: float | None = None
     distance_bin: tuple[float, float] | None = None
     geodesic_length: float | None = None
+    kinematic_length: float | None = None
 
     @property
     def distance(self) -> float:
@@ -147,20 +153,31 @@ class NavigationPair(_Pair):
                         distance_bin=list(self.distance_bin))
         if self.geodesic_length is not None:
             data["geodesic_length"] = self.geodesic_length
+        if self.kinematic_length is not None:
+            data["kinematic_length"] = self.kinematic_length
         return data
 
 
-def with_geodesics(pairs: list[NavigationPair], robot_radius: float) -> list[NavigationPair]:
-    """The pairs with their ``geodesic_length``: the any-angle shortest path
-    between start and goal where the ESDF is at least ``robot_radius``
-    meters (:func:`ikap_drake.worlds.geodesic_length`), each world built once."""
-    grids = {}
+def with_shortest_paths(pairs: list[NavigationPair], profile: RobotProfile
+                        ) -> list[NavigationPair]:
+    """The pairs with their ``geodesic_length`` (the any-angle shortest path
+    between start and goal where the ESDF is at least the robot radius:
+    :func:`ikap_drake.worlds.geodesic_length`) and ``kinematic_length`` (the
+    ``oracle`` control's path from the start pose for ``profile``'s robot:
+    :func:`~ikap_drake.evaluation._planners.oracle_path_length`), each world
+    built once."""
+    worlds = {}
     chosen = []
     for pair in pairs:
-        if pair.world not in grids:
-            grids[pair.world] = geodesic_grid(pair.world.build(), robot_radius=robot_radius)
-        length = geodesic_length(grids[pair.world], pair.X_WS[:2], pair.p_WG)
-        chosen.append(replace(pair, geodesic_length=length))
+        if pair.world not in worlds:
+            world = pair.world.build()
+            worlds[pair.world] = (geodesic_grid(world, robot_radius=profile.radius),
+                                  oracle_planners(world, compute_esdf(world), profile))
+        grid, planners = worlds[pair.world]
+        chosen.append(replace(pair, geodesic_length=geodesic_length(grid, pair.X_WS[:2],
+                                                                    pair.p_WG),
+                              kinematic_length=oracle_path_length(planners, pair.X_WS,
+                                                                  pair.p_WG)))
     return chosen
 
 
@@ -182,7 +199,7 @@ def recorded_pairs(config: NavigationConfig, seed: int, split: str, rows: list[d
             row["id"], row["env"], row["world_index"], spec, tuple(row["X_WS"]),
             tuple(row["p_WG"]), row["path_length"], row.get("start_clearance"),
             tuple(row["distance_bin"]) if "distance_bin" in row else None,
-            row.get("geodesic_length")))
+            row.get("geodesic_length"), row.get("kinematic_length")))
     return pairs
 
 
