@@ -107,6 +107,9 @@ _PLANT_FIELDS = {"kind": "model", "turning_radius": "turning_radius", "wheelbase
 """Older PlantConfig fields -> the profile fields they now are."""
 
 
+_SENSOR_FIELDS = ("depth_noise", "latency", "odometry_drift")
+
+
 @dataclass(frozen=True)
 class ClosedLoopConfig(Config):
     """Everything that fixes a closed loop except the world and the planner.
@@ -163,8 +166,8 @@ class ClosedLoopConfig(Config):
 
     def __post_init__(self):
         owner = "ClosedLoopConfig"
-        for name, kind in (("depth_noise", DepthNoiseConfig), ("latency", LatencyConfig),
-                           ("odometry_drift", OdometryDriftConfig)):
+        for name, kind in zip(_SENSOR_FIELDS, (DepthNoiseConfig, LatencyConfig,
+                                               OdometryDriftConfig)):
             if getattr(self, name) is not None:
                 object.__setattr__(self, name, sensor_model(f"{owner}.{name}",
                                                             getattr(self, name), kind))
@@ -176,6 +179,13 @@ class ClosedLoopConfig(Config):
         check_positive(owner, log_period=self.log_period)
         check_positive(owner, optional=True, reference_dt=self.reference_dt,
                        planner_period=self.planner_period)
+
+    def to_dict(self) -> dict:
+        """Plain data, without the sensor models that are off (None), so a
+        loop without them has the data, files and episode keys it had
+        before they existed."""
+        return {name: value for name, value in super().to_dict().items()
+                if name not in _SENSOR_FIELDS or value is not None}
 
     def make_controller(self, model: VehicleModel):
         """The configured tracker for the plant ``model``, its ports checked.
