@@ -12,7 +12,7 @@
   :func:`add_camera_and_planner` -> :class:`PlannerParts`: the same loop, or
   its world + camera + planner, added to a user's own ``DiagramBuilder``
   (system names: :data:`CLOSED_LOOP_NAMES`, :data:`CAMERA_AND_PLANNER_NAMES`,
-  :data:`MESHCAT_NAMES`, :data:`SENSOR_MODEL_NAMES`).
+  :data:`MESHCAT_NAMES`, :data:`SENSOR_MODEL_NAMES`, :data:`PEOPLE_NAME`).
 - :func:`run_episode` -> :class:`EpisodeResult` (outcome, time, path, plans,
   inputs, timings); :func:`plan_deviation` for tracking errors.
 - :func:`plot_episode` (top-down PNG, drawn with :func:`draw_world`) and
@@ -23,7 +23,8 @@
 """
 
 from ikap_drake.diagrams._closed_loop import (CAMERA_AND_PLANNER_NAMES, CLOSED_LOOP_NAMES,
-                                              MESHCAT_NAMES, ClosedLoop, ClosedLoopParts,
+                                              MESHCAT_NAMES, PEOPLE_NAME, ClosedLoop,
+                                              ClosedLoopParts,
                                               PlannerParts, SENSOR_MODEL_NAMES,
                                               add_camera_and_planner,
                                               add_closed_loop, build_closed_loop)
@@ -45,6 +46,7 @@ __all__ = [
     "ClosedLoopParts",
     "EpisodeResult",
     "MESHCAT_NAMES",
+    "PEOPLE_NAME",
     "SENSOR_MODEL_NAMES",
     "PLANTS",
     "PlannerParts",

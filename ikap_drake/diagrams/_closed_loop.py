@@ -23,6 +23,15 @@ camera, the monitor and the state logger keep the true pose::
     plant --> [odometry_drift] --> [sensor_delay] --> planner
                                +--> controller
 
+With ``config.people`` a :class:`~ikap_drake.systems.People` system named
+``people`` moves walking people in the SceneGraph (the camera sees them)
+and feeds their true positions to the monitor; it reads the start pose and
+the goal when the simulation initializes::
+
+    plant --state--> [people] <--goal
+                        +--geometry_pose--> scene_graph
+                        +--p_WP--> monitor
+
 plus a :class:`~ikap_drake.systems.ReferencePathLogger`, ``VectorLogSink``
 loggers of the state and the actuation, and optionally Meshcat. Every block
 that closes the loop outputs state (plant: continuous; controller: discrete;
@@ -50,14 +59,15 @@ from ikap_drake.diagrams._config import ClosedLoopConfig, build_tracker
 from ikap_drake.planning import Planner
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import (PLANNER, TRACKER, DepthCameraRig, DepthNoise, EpisodeMonitor,
-                                OdometryDrift, PlanDelay, PlannerSystem, ReferencePathLogger,
+                                OdometryDrift, People, PlanDelay, PlannerSystem, ReferencePathLogger,
                                 ReferencePathVisualizer, ScriptedPlanner, SensorDelay,
-                                VehiclePlant, add_world_and_depth_camera, update_period)
+                                VehiclePlant, add_people, add_world_and_depth_camera,
+                                update_period)
 from ikap_drake.worlds import Esdf, World, compute_esdf
 
 __all__ = ["CAMERA_AND_PLANNER_NAMES", "CLOSED_LOOP_NAMES", "ClosedLoop", "ClosedLoopParts",
-           "MESHCAT_NAMES", "PlannerParts", "SENSOR_MODEL_NAMES", "add_camera_and_planner",
-           "add_closed_loop", "build_closed_loop"]
+           "MESHCAT_NAMES", "PEOPLE_NAME", "PlannerParts", "SENSOR_MODEL_NAMES",
+           "add_camera_and_planner", "add_closed_loop", "build_closed_loop"]
 
 CAMERA_AND_PLANNER_NAMES = ("scene_graph", "vehicle_pose_source", "vehicle_depth_camera",
                             "planner")
@@ -72,6 +82,8 @@ MESHCAT_NAMES = ("meshcat_visualizer(visualizer)", "reference_path_visualizer")
 SENSOR_MODEL_NAMES = ("depth_noise", "sensor_delay", "plan_delay", "odometry_drift")
 """The systems :func:`add_closed_loop` adds besides for the sensor models
 its config turns on (:func:`add_camera_and_planner`: ``depth_noise``)."""
+PEOPLE_NAME = "people"
+"""The system :func:`add_closed_loop` adds besides with ``config.people``."""
 
 
 @dataclass(frozen=True)
@@ -128,6 +140,7 @@ class ClosedLoopParts:
         meshcat, visualizer: Meshcat and its visualizer, or None.
         sensor_models: {name: block} of the sensor models added (names of
             :data:`SENSOR_MODEL_NAMES`; empty with them off).
+        people: the :class:`~ikap_drake.systems.People` system, or None.
 
     A Simulator of the Diagram ends episodes as :func:`build_closed_loop`'s
     does with ``simulator.set_monitor(parts.monitor.simulator_monitor)``;
@@ -149,18 +162,22 @@ class ClosedLoopParts:
     meshcat: Meshcat | None = None
     visualizer: MeshcatVisualizer | None = None
     sensor_models: dict[str, System] = field(default_factory=dict)
+    people: People | None = None
 
-    def get_goal_input_ports(self) -> tuple[InputPort, InputPort]:
-        """The goal p_WG (2, meters) inputs of the planner and the monitor,
-        to connect to one source (or :meth:`export_goal`)."""
-        return self.planner.GetInputPort("goal"), self.monitor.get_goal_input_port()
+    def get_goal_input_ports(self) -> tuple[InputPort, ...]:
+        """The goal p_WG (2, meters) inputs of the planner, the monitor and
+        (with people) the people, to connect to one source (or
+        :meth:`export_goal`)."""
+        people = () if self.people is None else (self.people.get_goal_input_port(),)
+        return self.planner.GetInputPort("goal"), self.monitor.get_goal_input_port(), *people
 
     def export_goal(self, builder: DiagramBuilder, name: str = "goal"):
         """Exports the planner's goal input as the Diagram input ``name``
-        and feeds the monitor's from it; returns the input's index."""
-        planner_goal, monitor_goal = self.get_goal_input_ports()
+        and feeds the others' from it; returns the input's index."""
+        planner_goal, *others = self.get_goal_input_ports()
         index = builder.ExportInput(planner_goal, name)
-        builder.ConnectInput(name, monitor_goal)
+        for port in others:
+            builder.ConnectInput(name, port)
         return index
 
     def output_ports(self) -> dict[str, OutputPort]:
@@ -294,8 +311,9 @@ def add_camera_and_planner(builder: DiagramBuilder, *, world: World, planner=Non
         config: the camera, its ``depth_noise`` (a system named
             ``depth_noise`` between the camera and the planner), the planning
             rate, ``reference_dt``, the recovery and ``monitor.robot_radius``
-            (the vehicle's body); ``latency`` and ``odometry_drift`` are
-            :func:`add_closed_loop`'s.
+            (the vehicle's body); ``latency``, ``odometry_drift`` and
+            ``people`` are :func:`add_closed_loop`'s (for people with a
+            user's own plant, see :func:`~ikap_drake.systems.add_people`).
         scene_graph: a SceneGraph in ``builder`` (e.g. a MultibodyPlant's);
             None adds one named ``scene_graph``.
 
@@ -308,6 +326,9 @@ def add_camera_and_planner(builder: DiagramBuilder, *, world: World, planner=Non
         raise ValueError(f"{owner}: config.latency and config.odometry_drift act on the "
                          f"plant and controller that add_closed_loop wires; set them to None "
                          f"here (depth_noise is supported)")
+    if config.people is not None:
+        raise ValueError(f"{owner}: config.people is add_closed_loop's; set it to None here "
+                         f"and add people with ikap_drake.systems.add_people")
     _check_names_free(builder, CAMERA_AND_PLANNER_NAMES[scene_graph is not None:]
                       + _sensor_model_names(config), owner)
     block = _planner_block(planner, config, owner)
@@ -329,8 +350,9 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
     and the monitor are left for the user to connect (or
     :meth:`ClosedLoopParts.export_goal`), and every output stays available
     (:meth:`ClosedLoopParts.output_ports`). The systems are named as in
-    :data:`CLOSED_LOOP_NAMES` (and :data:`MESHCAT_NAMES` with Meshcat, and
-    those of :data:`SENSOR_MODEL_NAMES` the config turns on), so swapping
+    :data:`CLOSED_LOOP_NAMES` (and :data:`MESHCAT_NAMES` with Meshcat,
+    those of :data:`SENSOR_MODEL_NAMES` the config turns on and
+    :data:`PEOPLE_NAME` with people), so swapping
     the controller or the plant changes that block only.
 
     Args:
@@ -345,8 +367,8 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
             :data:`~ikap_drake.systems.TRACKER`, a factory ``model -> block``
             called with the plant's :class:`~ikap_drake.kinematics.VehicleModel`,
             or None for ``config.controller``.
-        config: plant, controller, rates, camera, monitor and sensor
-            models (module docstring); ``config.plant``
+        config: plant, controller, rates, camera, monitor, sensor
+            models and people (module docstring); ``config.plant``
             None drives the planner's robot profile (that of a PlannerSystem's
             network; the default profile for a planner without one).
         esdf: the world's ESDF (computed if None).
@@ -360,19 +382,21 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
     owner = "add_closed_loop"
     _check_config(config, owner)
     names = CLOSED_LOOP_NAMES + (MESHCAT_NAMES if meshcat is not None else ()) \
-        + _sensor_model_names(config)
+        + _sensor_model_names(config) + ((PEOPLE_NAME,) if config.people is not None else ())
     _check_names_free(builder, names, owner)
     esdf = compute_esdf(world) if esdf is None else esdf
     profile = _profile(planner)
     rig = add_world_and_depth_camera(builder, world=world, camera=config.camera,
                                      robot_radius=config.monitor.robot_radius)
-    plant = builder.AddNamedSystem("plant", config.plant_for(profile).make_plant())
+    plant_config = config.plant_for(profile)
+    plant = builder.AddNamedSystem("plant", plant_config.make_plant())
     controller = builder.AddNamedSystem("controller", _controller_block(controller, config, plant))
     models = {}
     block = _planner_block(planner, config, owner)
     planner, planner_pose = _add_planner(builder, rig, block, config, models)
     monitor = builder.AddNamedSystem("monitor", EpisodeMonitor(
-        config.monitor, esdf if config.collision_check in ("esdf", "both") else None))
+        config.monitor, esdf if config.collision_check in ("esdf", "both") else None,
+        people=config.people))
     reference_logger = builder.AddNamedSystem("reference_logger", ReferencePathLogger())
 
     state = plant.get_state_output_port()
@@ -399,6 +423,12 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
         builder.Connect(reference_path, port)
     builder.Connect(planner.GetOutputPort("collision_probability"),
                     reference_logger.get_collision_probability_input_port())
+    people = None
+    if config.people is not None:
+        people = add_people(builder, rig.scene_graph, config.people, world, esdf,
+                            max_speed=plant_config.profile.max_speed, name=PEOPLE_NAME)
+        builder.Connect(state, people.get_state_input_port())
+        builder.Connect(people.get_positions_output_port(), monitor.get_people_input_port())
     if config.collision_check in ("scene_graph", "both"):
         builder.Connect(rig.scene_graph.get_query_output_port(),
                         monitor.get_geometry_query_input_port())
@@ -419,7 +449,7 @@ def add_closed_loop(builder: DiagramBuilder, *, world: World, planner=None, cont
         builder.Connect(reference_path, drawer.get_reference_path_input_port())
     return ClosedLoopParts(config, profile, world, esdf, rig, plant, controller, planner,
                            monitor, reference_logger, state_logger, actuation_logger, meshcat,
-                           visualizer, models)
+                           visualizer, models, people)
 
 
 def build_closed_loop(*, world: World, planner=None, controller=None,

@@ -13,7 +13,7 @@ from ikap_drake.profile import (DEFAULT_PROFILE, MODELS, RobotProfile, check_pro
                                 fold_profile_fields)
 from ikap_drake.systems import (TRACKER, DepthCameraConfig, DepthNoiseConfig, LatencyConfig,
                                 MonitorConfig, MpcTracker, MpcTrackerConfig, OdometryDriftConfig,
-                                PidTracker, PidTrackerConfig, RecoveryConfig, VehiclePlant,
+                                PeopleConfig, PidTracker, PidTrackerConfig, RecoveryConfig, VehiclePlant,
                                 sensor_model)
 
 __all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig", "build_tracker",
@@ -143,6 +143,8 @@ class ClosedLoopConfig(Config):
         odometry_drift: the drift of the pose the planner and the
             controller see (:class:`~ikap_drake.systems.OdometryDriftConfig`),
             None: the true pose.
+        people: walking people (:class:`~ikap_drake.systems.PeopleConfig`),
+            None: a static world; left out of :meth:`to_dict` when None.
 
     Each sensor model may also be given by the name of a preset of
     :data:`~ikap_drake.systems.SENSOR_PRESETS` (``"realsense_d435i"``,
@@ -163,6 +165,7 @@ class ClosedLoopConfig(Config):
     depth_noise: DepthNoiseConfig | None = None
     latency: LatencyConfig | None = None
     odometry_drift: OdometryDriftConfig | None = None
+    people: PeopleConfig | None = None
 
     def __post_init__(self):
         owner = "ClosedLoopConfig"
@@ -186,6 +189,11 @@ class ClosedLoopConfig(Config):
         before they existed."""
         return {name: value for name, value in super().to_dict().items()
                 if name not in _SENSOR_FIELDS or value is not None}
+
+    def to_dict(self) -> dict:
+        """Plain data, without ``people`` when there are none."""
+        return {name: value for name, value in super().to_dict().items()
+                if name != "people" or value is not None}
 
     def make_controller(self, model: VehicleModel):
         """The configured tracker for the plant ``model``, its ports checked.

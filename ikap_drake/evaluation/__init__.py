@@ -30,7 +30,8 @@ from ikap_drake.evaluation._config import (ENVS, NavigationConfig,
                                            QualitativeConfig, RadiusConfig, TrackingConfig,
                                            TrackingPairsConfig, TransferConfig,
                                            default_configs)
-from ikap_drake.evaluation._experiments import (OUTCOMES, choose_baseline, run_navigation,
+from ikap_drake.evaluation._experiments import (OUTCOMES, PERSON_OUTCOMES, choose_baseline,
+                                                run_navigation,
                                                 run_qualitative, run_radius, run_tracking,
                                                 run_transfer)
 from ikap_drake.evaluation._metrics import (TrackingError, paired_bootstrap_interval,
@@ -48,7 +49,7 @@ from ikap_drake.evaluation._tasks import (Leg, NavigateRecord, NavigateTask, Seq
 
 __all__ = [
     "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "Leg", "NavigateRecord", "NavigateTask",
-    "NavigationConfig", "NavigationPair", "OUTCOMES", "PlannerSpec", "QualitativeConfig",
+    "NavigationConfig", "NavigationPair", "OUTCOMES", "PERSON_OUTCOMES", "PlannerSpec", "QualitativeConfig",
     "RadiusConfig", "Runner", "SEED_COMMANDS", "SHIPPED_SEEDS", "Scene", "SequenceRecord",
     "SequenceTask", "TrackRecord", "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
     "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",

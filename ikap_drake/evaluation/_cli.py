@@ -388,6 +388,9 @@ def _parser() -> argparse.ArgumentParser:
     add("--max-detour", type=_max_detour, default=_UNSET,
         help="navigation-v2: the cap on grid path / straight line, >= 1 or 'none' "
              "(default 1.25)")
+    add("--people", type=non_negative_int, default=0, metavar="N",
+        help="navigation and navigation-v2: N walking people in every episode, the first "
+             "crossing the start-goal segment, on the same pairs (default 0: static)")
     add("--pid", action="store_true", help="navigation: also run the PID")
     add("--controllers", nargs="+", type=_controller, metavar="CONTROLLER",
         help="the controllers of every experiment: pid, mpc or a tracker factory's import "
@@ -520,6 +523,7 @@ def main(argv: list[str] | None = None) -> int:
                                   controllers=args.controllers,
                                   recovery=not args.no_recovery,
                                   profile=robot.robot_profile, v2_pairs=args.v2_pairs,
+                                  people=args.people,
                                   **({} if args.max_detour is _UNSET else
                                      {"max_detour": args.max_detour}))
         running = {command for _, _, commands, *_ in evaluations for command in commands}

@@ -17,7 +17,8 @@ from ikap_drake.configs import Config
 from ikap_drake.diagrams import CONTROLLERS, ClosedLoopConfig, PlantConfig, is_controller_name
 from ikap_drake.profile import (DEFAULT_PROFILE, RobotProfile, check_profile,
                                 fold_profile_fields)
-from ikap_drake.systems import MonitorConfig, MpcTrackerConfig, PidTrackerConfig, RecoveryConfig
+from ikap_drake.systems import (MonitorConfig, MpcTrackerConfig, PeopleConfig, PidTrackerConfig,
+                                RecoveryConfig)
 from ikap_drake.worlds import DEFAULT_WORLD_SIZE, WORLD_FAMILIES, World
 
 __all__ = ["CONTROLLERS", "ENVS", "NavigationConfig", "PROTOCOLS", "PROTOCOL_V2", "QualitativeConfig",
@@ -326,6 +327,10 @@ class NavigationConfig(_ClosedLoopExperiment):
             (at most ``max_time``).
         bin_width, max_detour, time_base, time_factor: v2 only.
         scenes: worlds of scene files, as in :class:`TrackingPairsConfig`.
+        people: walking people in every episode (the dynamic protocol, on
+            the same pairs): ``PeopleConfig(count=people, crossing=1)``, the
+            first crossing the start-goal segment; 0: a static world. Left
+            out of :meth:`to_dict` when 0.
     """
 
     pairs_per_env: tuple[tuple[str, int], ...] = _PAPER_NAVIGATION_PAIRS
@@ -340,10 +345,12 @@ class NavigationConfig(_ClosedLoopExperiment):
     time_base: float = 10.0
     time_factor: float = 2.0
     scenes: tuple[str, ...] = ()
+    people: int = 0
 
     def __post_init__(self):
         owner = type(self).__name__
         check_choice(owner, "protocol", self.protocol, PROTOCOLS)
+        check_count(owner, minimum=0, people=self.people)
         check_positive(owner, bin_width=self.bin_width, time_base=self.time_base,
                        time_factor=self.time_factor)
         if self.max_detour is not None:
@@ -401,10 +408,17 @@ class NavigationConfig(_ClosedLoopExperiment):
         return min(self.max_time, self.time_base + self.time_factor * path_length
                    / self.profile.max_speed)
 
+    def loop(self, controller: str, plant: str = "bicycle") -> ClosedLoopConfig:
+        loop = super().loop(controller, plant)
+        if self.people:
+            loop = loop.replace(people=PeopleConfig(count=self.people, crossing=1))
+        return loop
+
     def to_dict(self) -> dict:
         """Plain data, with ``pairs_per_env`` as a mapping {env: pairs} and
-        without ``scenes`` where there are none."""
-        return _without_scenes({**super().to_dict(), "pairs_per_env": dict(self.pairs_per_env)})
+        without ``scenes`` where there are none nor ``people`` when 0."""
+        data = _without_scenes({**super().to_dict(), "pairs_per_env": dict(self.pairs_per_env)})
+        return {name: value for name, value in data.items() if name != "people" or value}
 
 
 @dataclass(frozen=True)
@@ -502,7 +516,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
                     navigation_pid: bool = False, recovery: bool = True,
                     profile: RobotProfile = DEFAULT_PROFILE, v2_pairs: int | None = None,
                     max_detour=_DEFAULT, controllers=None, scenes: tuple[World, ...] = (),
-                    distance: tuple[float, float] | None = None) -> dict:
+                    distance: tuple[float, float] | None = None, people: int = 0) -> dict:
     """The configs of every command (keys ``tracking``, ``radius``,
     ``navigation`` (protocol v1), ``navigation-v2`` (:data:`PROTOCOL_V2`),
     ``transfer``, ``qualitative``).
@@ -534,6 +548,8 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
             its family.
         distance: (min, max) start-goal distance of both navigation
             protocols, meters (default v1 6-12, v2 5-15; quick 2.5-5).
+        people: walking people in both navigation protocols
+            (:attr:`NavigationConfig.people`; 0: none; transfer stays static).
     """
     closed_loop = dict(profile=profile, recovery=RecoveryConfig() if recovery else None)
     scene_texts = tuple(world.to_json() for world in scenes)
@@ -569,7 +585,7 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         worlds_per_env=1 if quick else NavigationConfig.worlds_per_env,
         distance=distance or short or NavigationConfig.distance,
         max_time=max_time if max_time is not None else (6.0 if quick else 40.0),
-        controllers=navigating, **closed_loop, scenes=scene_texts)
+        controllers=navigating, **closed_loop, scenes=scene_texts, people=people)
     v2 = PROTOCOL_V2
     if v2_pairs is None:
         v2_pairs = 1 if quick else v2["pairs_per_env"]
@@ -581,8 +597,8 @@ def default_configs(*, quick: bool = False, envs=ENVS, tracking_pairs: int | Non
         max_time=8.0 if quick else v2["max_time"],
         time_base=2.0 if quick else v2["time_base"], time_factor=v2["time_factor"],
         controllers=navigating, protocol="v2",
-        **closed_loop, scenes=scene_texts)
-    transfer = TransferConfig(tracking=tracking, navigation=navigation,
+        **closed_loop, scenes=scene_texts, people=people)
+    transfer = TransferConfig(tracking=tracking, navigation=navigation.replace(people=0),
                               tracking_pairs_per_env=min(per_env, 1 if quick else 25),
                               navigation_pairs_per_env=min(
                                   1 if quick else 5, min(dict(navigation_pairs).values())))

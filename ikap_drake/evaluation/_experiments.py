@@ -25,7 +25,7 @@ from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, Worl
 from ikap_drake.evaluation._tasks import (NavigateRecord, NavigateTask, SequenceTask,
                                           TrackRecord, TrackTask, _lists)
 
-__all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
+__all__ = ["DETOUR_BINS", "OUTCOMES", "PERSON_OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
            "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
            "success_by_distance"]
 
@@ -33,6 +33,9 @@ TrackRecords = dict[tuple, list[TrackRecord]]  # {(planner, loop label): [record
 NavigateRecords = dict[tuple, list[NavigateRecord]]
 
 OUTCOMES = ("reached_goal", "collision", "deadlock", "untrackable", "timeout")
+PERSON_OUTCOMES = ("reached_goal", "collision", "collision_person", "deadlock", "untrackable",
+                   "timeout")
+"""The outcome classes of navigation runs with walking people (``OUTCOMES``: without)."""
 ERROR_MEASURES = ("time", "closest", "rms")
 _BOOTSTRAP_RESAMPLES = 2000
 
@@ -289,10 +292,12 @@ def success_by_detour(pairs: list[NavigationPair], records: NavigateRecords) -> 
     return summary
 
 
-def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords) -> dict:
-    """Success counts and failure classes per env and overall, per (planner,
-    loop), with SPL, the collision rate and ``driven_over_grid`` (the mean
-    driven length / grid path length of the successes)."""
+def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords,
+                       outcomes: tuple[str, ...] = OUTCOMES) -> dict:
+    """Success counts and the failure classes ``outcomes`` per env and
+    overall, per (planner, loop), with SPL, the collision rate (with the
+    world or a person) and ``driven_over_grid`` (the mean driven length /
+    grid path length of the successes)."""
     order = list(dict.fromkeys(pair.env for pair in pairs))
     summary = {}
     for (planner, label), rows in records.items():
@@ -309,9 +314,9 @@ def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords) ->
                           "driven_over_grid": float(np.mean(
                               [r.path_length / pair.path_length for pair, r in members
                                if r.outcome == "reached_goal"])) if successes else math.nan,
-                          "collision_rate": counts["collision"] / len(chosen) if chosen
-                          else math.nan,
-                          "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
+                          "collision_rate": (counts["collision"] + counts["collision_person"])
+                          / len(chosen) if chosen else math.nan,
+                          "outcomes": {outcome: counts[outcome] for outcome in outcomes},
                           "mean_time_success": float(np.mean(
                               [r.time for r in chosen if r.outcome == "reached_goal"]))
                           if successes else math.nan,
@@ -350,7 +355,8 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
     return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": config.envs, "controllers": list(config.controllers),
-            "success": navigation_summary(pairs, records),
+            "success": navigation_summary(pairs, records,
+                                          PERSON_OUTCOMES if config.people else OUTCOMES),
             "success_by_detour": success_by_detour(pairs, records),
             **({"success_by_distance": success_by_distance(pairs, records)}
                if config.protocol == "v2" else {}),

@@ -11,7 +11,7 @@ from matplotlib.figure import Figure
 
 from ikap_drake.diagrams import controller_label, draw_world
 from ikap_drake.evaluation._config import experiment_profile
-from ikap_drake.evaluation._experiments import OUTCOMES
+from ikap_drake.evaluation._experiments import OUTCOMES, PERSON_OUTCOMES
 from ikap_drake.worlds import World, make_world
 
 __all__ = ["navigation_outcomes_figure", "navigation_paths_figure", "radius_figure",
@@ -22,6 +22,7 @@ _PLANNER_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purpl
                     "tab:brown")
 _CONTROLLER_STYLES = {"pid": ("--", "s"), "mpc": ("-", "o")}
 OUTCOME_COLOURS = {"reached_goal": "tab:green", "collision": "tab:red",
+                   "collision_person": "tab:pink",
                    "deadlock": "tab:orange", "untrackable": "tab:purple", "timeout": "tab:gray"}
 
 
@@ -177,7 +178,7 @@ def navigation_outcomes_figure(result: dict) -> bytes:
         x = np.arange(len(groups)) + (k - (len(labels) - 1) / 2) * width
         bottom = np.zeros(len(groups))
         table = result["success"][controller][planner]
-        for outcome in OUTCOMES:
+        for outcome in PERSON_OUTCOMES if result["config"].get("people") else OUTCOMES:
             share = np.array([table[g]["outcomes"][outcome] / table[g]["episodes"]
                               for g in groups])
             axes.bar(x, share, width * 0.95, bottom=bottom, color=OUTCOME_COLOURS[outcome],

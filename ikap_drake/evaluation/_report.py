@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ikap_drake.diagrams import controller_label
 from ikap_drake.evaluation._config import experiment_profile, scene_names
-from ikap_drake.evaluation._experiments import OUTCOMES
+from ikap_drake.evaluation._experiments import OUTCOMES, PERSON_OUTCOMES
 from ikap_drake.profile import RobotProfile
 
 __all__ = ["PAPER_NAVIGATION", "PAPER_REDUCTION", "PAPER_TRACKING", "markdown", "paper_rows",
@@ -198,6 +198,11 @@ def _speed(value) -> str:
     return "none" if value is None else f"{value:g} m/s"
 
 
+def _outcomes(result: dict) -> tuple[str, ...]:
+    """The outcome classes of a navigation result (with people: ``collision_person`` too)."""
+    return PERSON_OUTCOMES if result["config"].get("people") else OUTCOMES
+
+
 def _rate(cell: dict) -> str:
     return f"{cell['successes']}/{cell['episodes']} ({100 * cell['success_rate']:.1f} %)"
 
@@ -236,19 +241,20 @@ def navigation_markdown(result: dict) -> str:
     text += _table(["planner", "controller", *envs, "overall"], rows, "ll" + "r" * (len(envs) + 1))
     text += "\nOutcomes (all envs; then per env):\n\n"
     rows = []
+    outcomes = _outcomes(result)
     for controller in result["controllers"]:
         for name in _names(result):
             for env in ["overall", *envs]:
                 cell = result["success"][controller][name][env]
                 low_ci, high_ci = cell["success_ci95"]
                 rows.append([name, controller_label(controller), env,
-                             *[cell["outcomes"][o] for o in OUTCOMES],
+                             *[cell["outcomes"][o] for o in outcomes],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
                              _f(cell.get("spl"), 3), _f(cell.get("driven_over_grid"), 2),
                              _f(cell["mean_time_success"], 1)])
-    text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
+    text += _table(["planner", "controller", "env", *outcomes, "success 95 % CI (Wilson)",
                     "SPL", "driven / grid path (successes)", "mean time to goal (s)"], rows,
-                   "lll" + "r" * (len(OUTCOMES) + 4))
+                   "lll" + "r" * (len(outcomes) + 4))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
     rows = [[name, controller_label(controller), env, _f(cell["peak_speed_max"], 2),

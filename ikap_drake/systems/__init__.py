@@ -22,6 +22,9 @@
   :class:`OdometryDrift` (:class:`DepthNoiseConfig`, :class:`LatencyConfig`,
   :class:`OdometryDriftConfig`, :data:`SENSOR_PRESETS`): seeded sensor and
   estimation models, off unless configured.
+- :class:`People` (:class:`PeopleConfig`, :func:`add_people`,
+  :func:`walk_people`): walking people, seen by the cameras and checked by
+  the monitor.
 
 ``compose_poses`` and ``relative_poses`` are :func:`ikap_drake.poses.compose`
 and :func:`ikap_drake.poses.relative` under their former names.
@@ -36,6 +39,8 @@ from ikap_drake.systems._contracts import PLANNER, TRACKER, PortContract, update
 from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTracker,
                                              PidTrackerConfig)
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
+from ikap_drake.systems._people import (PERSON_LABEL, People, PeopleConfig, Walks, add_people,
+                                        walk_people)
 from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, RecoveryConfig,
                                                 ScriptedPlanner, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
@@ -96,6 +101,13 @@ __all__ = [
     "depth_frame_key",
     "preset_names",
     "sensor_model",
+    # walking people
+    "PERSON_LABEL",
+    "People",
+    "PeopleConfig",
+    "Walks",
+    "add_people",
+    "walk_people",
     "compose_poses",
     "point_at_arc_length",
     "project_onto_path",

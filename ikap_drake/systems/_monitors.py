@@ -8,6 +8,8 @@ vehicle at :math:`p_{WB}(t)` and the goal at :math:`p_{WG}`, in this order
   radius (the robot's disc overlaps an obstacle footprint), or, with
   ``geometry_query`` connected, SceneGraph reports a penetration between the
   vehicle body and the world.
+- **collision_person** (with ``people``): the robot's disc overlaps a
+  walking person's, at the people's true positions ``p_WP`` at t.
 - **reached_goal**: :math:`\|p_{WB} - p_{WG}\| \le` ``goal_tolerance``.
 - **untrackable**: the vehicle has stayed more than ``untrackable_distance``
   meters, for at least ``untrackable_duration`` seconds, from where the plan
@@ -46,6 +48,7 @@ from pydrake.systems.framework import EventStatus, LeafSystem
 
 from ikap_drake.configs import Config
 from ikap_drake.paths import ReferencePath
+from ikap_drake.systems._people import PeopleConfig
 from ikap_drake.worlds import DEFAULT_ROBOT_RADIUS, Esdf
 
 __all__ = ["EpisodeMonitor", "MonitorConfig", "Outcome"]
@@ -57,6 +60,7 @@ class Outcome(str, enum.Enum):
     RUNNING = "running"
     REACHED_GOAL = "reached_goal"
     COLLISION = "collision"
+    COLLISION_PERSON = "collision_person"
     DEADLOCK = "deadlock"
     UNTRACKABLE = "untrackable"
     TIMEOUT = "timeout"
@@ -71,6 +75,7 @@ class _Code(enum.IntEnum):
     COLLISION = 2
     DEADLOCK = 3
     UNTRACKABLE = 4
+    COLLISION_PERSON = 5
 
     @property
     def outcome(self) -> Outcome:
@@ -148,14 +153,17 @@ class EpisodeMonitor(LeafSystem):
         - reference_path
         - goal
         - geometry_query (optional)
+        - p_WP (with people)
         output_ports:
         - outcome
 
     ``state`` is X_WB, ``reference_path`` the planner's output, ``goal`` is
-    p_WG (2) in meters and ``geometry_query`` SceneGraph's query object.
+    p_WG (2) in meters, ``geometry_query`` SceneGraph's query object and
+    ``p_WP`` (2N: x_0, y_0, x_1, ...) the people's positions, meters.
     ``outcome`` (2) holds the outcome code (0 running, 1 reached_goal,
-    2 collision, 3 deadlock, 4 untrackable) and the measure that decided it,
-    in meters: the distance to the nearest obstacle, to the goal, the
+    2 collision, 3 deadlock, 4 untrackable, 5 collision_person) and the
+    measure that decided it, in meters: the distance to the nearest
+    obstacle (or person's surface), to the goal, the
     deadlock window's spread about its centroid, or the distance from the
     lagged plan. Pass :meth:`simulator_monitor` to ``Simulator.set_monitor``
     to stop the simulation when the outcome is decided.
@@ -164,17 +172,22 @@ class EpisodeMonitor(LeafSystem):
         config: the thresholds.
         esdf: the world's signed distance field for the collision check
             (None: only ``geometry_query``, if connected).
+        people: the walking people (their ``count`` and ``radius``), or
+            None: no ``p_WP`` input and no person check.
     """
 
-    def __init__(self, config: MonitorConfig = MonitorConfig(), esdf: Esdf | None = None):
+    def __init__(self, config: MonitorConfig = MonitorConfig(), esdf: Esdf | None = None, *,
+                 people: PeopleConfig | None = None):
         super().__init__()
-        self.config, self.esdf = config, esdf
+        self.config, self.esdf, self.people = config, esdf, people
         self._state_port = self.DeclareVectorInputPort("state", 3)
         self._reference_path_port = self.DeclareAbstractInputPort(
             "reference_path", Value(ReferencePath.empty()))
         self._goal_port = self.DeclareVectorInputPort("goal", 2)
         self._geometry_query_port = self.DeclareAbstractInputPort(
             "geometry_query", Value(QueryObject()))
+        self._people_port = None if people is None else self.DeclareVectorInputPort(
+            "p_WP", 2 * people.count)
         self._outcome_index = self.DeclareDiscreteState(2)  # code, measure
         self._off_track_index = self.DeclareDiscreteState([math.nan])  # off track since
         # Ring of the last samples: (samples taken, x_0..x_n-1, y_0.., distance_0..).
@@ -199,6 +212,10 @@ class EpisodeMonitor(LeafSystem):
     def get_geometry_query_input_port(self):
         return self._geometry_query_port
 
+    def get_people_input_port(self):
+        """The people's positions p_WP (2N), with ``people``."""
+        return self._people_port
+
     def get_outcome_output_port(self):
         return self._outcome_port
 
@@ -220,6 +237,8 @@ class EpisodeMonitor(LeafSystem):
                                   f"(tolerance {c.goal_tolerance} m)",
             Outcome.COLLISION: f"collision: {measure:.3f} m from the nearest obstacle, "
                                f"less than the robot radius {c.robot_radius} m",
+            Outcome.COLLISION_PERSON: f"collision_person: {measure:.3f} m from the nearest "
+                                      f"person, less than the robot radius {c.robot_radius} m",
             Outcome.DEADLOCK: f"deadlock: within {measure:.2f} m of one spot and no "
                               f"{c.deadlock_progress} m progress toward the goal for "
                               f"{c.deadlock_window} s",
@@ -246,6 +265,14 @@ class EpisodeMonitor(LeafSystem):
                 clearance = min(clearance, 0.0) - 1e-9
         return clearance
 
+    def _person_distance(self, context, p_WB) -> float:
+        """Distance from the robot's centre to the nearest person's surface, m
+        (+inf without people)."""
+        if self._people_port is None:
+            return math.inf
+        p_WP = self._people_port.Eval(context).reshape(-1, 2)
+        return float(np.hypot(*(p_WP - p_WB).T).min()) - self.people.radius
+
     def _update(self, context, state):
         if context.get_discrete_state(self._outcome_index).value()[0] != _Code.RUNNING:
             return
@@ -271,6 +298,8 @@ class EpisodeMonitor(LeafSystem):
         clearance = self._clearance(context, p_WB)
         if clearance < 0:
             outcome = (_Code.COLLISION, clearance + c.robot_radius)
+        elif (person := self._person_distance(context, p_WB)) < c.robot_radius:
+            outcome = (_Code.COLLISION_PERSON, person)
         elif c.goal_tolerance is not None and distance <= c.goal_tolerance:
             outcome = (_Code.REACHED_GOAL, distance)
         elif c.untrackable_duration is not None and t - off_track_since >= c.untrackable_duration:
