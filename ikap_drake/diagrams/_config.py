@@ -184,16 +184,11 @@ class ClosedLoopConfig(Config):
                        planner_period=self.planner_period)
 
     def to_dict(self) -> dict:
-        """Plain data, without the sensor models that are off (None), so a
-        loop without them has the data, files and episode keys it had
-        before they existed."""
+        """Plain data, without the sensor models that are off (None) nor
+        ``people`` when None, so a loop without them has the data, files
+        and episode keys it had before they existed."""
         return {name: value for name, value in super().to_dict().items()
-                if name not in _SENSOR_FIELDS or value is not None}
-
-    def to_dict(self) -> dict:
-        """Plain data, without ``people`` when there are none."""
-        return {name: value for name, value in super().to_dict().items()
-                if name != "people" or value is not None}
+                if name not in (*_SENSOR_FIELDS, "people") or value is not None}
 
     def make_controller(self, model: VehicleModel):
         """The configured tracker for the plant ``model``, its ports checked.
