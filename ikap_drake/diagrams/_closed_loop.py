@@ -59,8 +59,9 @@ from ikap_drake.diagrams._config import ClosedLoopConfig, build_tracker
 from ikap_drake.planning import Planner
 from ikap_drake.profile import DEFAULT_PROFILE, RobotProfile
 from ikap_drake.systems import (PLANNER, TRACKER, DepthCameraRig, DepthNoise, EpisodeMonitor,
-                                OdometryDrift, People, PlanDelay, PlannerSystem, ReferencePathLogger,
-                                ReferencePathVisualizer, ScriptedPlanner, SensorDelay,
+                                OdometryDrift, People, PlanDelay, PlannerSystem,
+                                ReferencePathLogger, ReferencePathVisualizer, ScriptedPlanner,
+                                SensorDelay,
                                 VehiclePlant, add_people, add_world_and_depth_camera,
                                 update_period)
 from ikap_drake.worlds import Esdf, World, compute_esdf

@@ -13,8 +13,8 @@ from ikap_drake.profile import (DEFAULT_PROFILE, MODELS, RobotProfile, check_pro
                                 fold_profile_fields)
 from ikap_drake.systems import (TRACKER, DepthCameraConfig, DepthNoiseConfig, LatencyConfig,
                                 MonitorConfig, MpcTracker, MpcTrackerConfig, OdometryDriftConfig,
-                                PeopleConfig, PidTracker, PidTrackerConfig, RecoveryConfig, VehiclePlant,
-                                sensor_model)
+                                PeopleConfig, PidTracker, PidTrackerConfig, RecoveryConfig,
+                                VehiclePlant, sensor_model)
 
 __all__ = ["CONTROLLERS", "ClosedLoopConfig", "PLANTS", "PlantConfig", "build_tracker",
            "controller_factory", "controller_label", "is_controller_name"]

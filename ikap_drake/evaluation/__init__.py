@@ -31,9 +31,8 @@ from ikap_drake.evaluation._config import (ENVS, NavigationConfig,
                                            TrackingPairsConfig, TransferConfig,
                                            default_configs)
 from ikap_drake.evaluation._experiments import (OUTCOMES, PERSON_OUTCOMES, choose_baseline,
-                                                run_navigation,
-                                                run_qualitative, run_radius, run_tracking,
-                                                run_transfer)
+                                                run_navigation, run_qualitative, run_radius,
+                                                run_tracking, run_transfer)
 from ikap_drake.evaluation._metrics import (TrackingError, paired_bootstrap_interval,
                                             relative_change, tracking_error, wilson_interval)
 from ikap_drake.evaluation._planners import (CHECKPOINT_DIR, SHIPPED_SEEDS, PlannerSpec,
@@ -49,7 +48,8 @@ from ikap_drake.evaluation._tasks import (Leg, NavigateRecord, NavigateTask, Seq
 
 __all__ = [
     "CHECKPOINT_DIR", "COMMANDS", "ENVS", "Episode", "Leg", "NavigateRecord", "NavigateTask",
-    "NavigationConfig", "NavigationPair", "OUTCOMES", "PERSON_OUTCOMES", "PlannerSpec", "QualitativeConfig",
+    "NavigationConfig", "NavigationPair", "OUTCOMES", "PERSON_OUTCOMES", "PlannerSpec",
+    "QualitativeConfig",
     "RadiusConfig", "Runner", "SEED_COMMANDS", "SHIPPED_SEEDS", "Scene", "SequenceRecord",
     "SequenceTask", "TrackRecord", "TrackTask", "TrackingConfig", "TrackingError", "TrackingPair",
     "TrackingPairsConfig", "TransferConfig", "WorldSpec", "choose_baseline", "default_configs",

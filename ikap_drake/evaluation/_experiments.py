@@ -25,8 +25,8 @@ from ikap_drake.evaluation._scenarios import (NavigationPair, TrackingPair, Worl
 from ikap_drake.evaluation._tasks import (NavigateRecord, NavigateTask, SequenceTask,
                                           TrackRecord, TrackTask, _lists)
 
-__all__ = ["DETOUR_BINS", "OUTCOMES", "PERSON_OUTCOMES", "choose_baseline", "run_navigation", "run_qualitative",
-           "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
+__all__ = ["DETOUR_BINS", "OUTCOMES", "PERSON_OUTCOMES", "choose_baseline", "run_navigation",
+           "run_qualitative", "run_radius", "run_tracking", "run_transfer", "spl", "success_by_detour",
            "success_by_distance"]
 
 TrackRecords = dict[tuple, list[TrackRecord]]  # {(planner, loop label): [record per pair]}

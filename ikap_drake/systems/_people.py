@@ -193,7 +193,8 @@ def _crossing_point(space: _FreeSpace, start, goal, fraction: float):
 
 def _cross(space: _FreeSpace, rng, config: PeopleConfig, start, goal, fraction: float,
            max_speed: float) -> tuple[list, list] | None:
-    """The first legs of a crossing person (module docstring), or None."""
+    """The first legs of a crossing person (module docstring), or None
+    where no free point of the segment or no way across it is found."""
     c = _crossing_point(space, start, goal, fraction)
     if c is None:
         return None
@@ -208,6 +209,8 @@ def _cross(space: _FreeSpace, rng, config: PeopleConfig, start, goal, fraction: 
         after = space.reach(c, u, _EXIT)
         if before > 0 or after > 0:
             break
+    else:
+        return None
     departure = c - before * u
     times, points = [0.0], [departure]
     leave = t_c - before / speed
