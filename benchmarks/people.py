@@ -6,9 +6,13 @@ in a seeded forest world with the shipped ``cpu`` iKap planner at 10 Hz and
 the MPC at 50 Hz: ``static`` and ``people`` (``ClosedLoopConfig.people``:
 ``--people`` of them, the first crossing the start-goal segment). The end
 conditions and the collision check are off, so every episode simulates the
-full duration (the robot's path differs: the planner sees the people). The
+full duration. The planner sees the people, so the robot's path, and with
+it the MPC's work, differ between the rows; ``render`` (the wall time per
+plan of evaluating the planner's depth input, the people's poses
+included) and ``walk`` (drawing the paths as an episode initializes,
+:func:`~ikap_drake.systems.walk_people`) are the people's own costs. The
 rows alternate episode by episode (the machine is shared: each row is
-repeated and the medians are reported), and their ratio comes from the
+repeated and the medians are reported), and their ratios come from the
 same run. Prints a table and a final JSON line.
 
 Example:
@@ -21,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import statistics
+import time
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +35,7 @@ from ikap_drake.cli_types import non_negative_int, positive_float, positive_int,
 from ikap_drake.diagrams import ClosedLoopConfig, PlantConfig, build_closed_loop, run_episode
 from ikap_drake.evaluation import CHECKPOINT_DIR
 from ikap_drake.planning import load_planner
-from ikap_drake.systems import DepthCameraConfig, MonitorConfig, PeopleConfig
+from ikap_drake.systems import DepthCameraConfig, MonitorConfig, PeopleConfig, walk_people
 from ikap_drake.worlds import compute_esdf, make_world, sample_start_goal
 
 
@@ -72,28 +77,44 @@ def main(argv=None):
              for name, config in (("static", base), ("people", base.replace(people=people)))}
 
     def episode(loop, duration):
-        return run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG,
+        wall = run_episode(loop, X_WB_start=start_goal.X_WS, p_WG=start_goal.p_WG,
                            max_time=duration).wall_time
+        timer = loop.planner.render_timer
+        return wall, 1e3 * timer.seconds / max(timer.count, 1)
+
+    def walk():
+        began = time.perf_counter()
+        walk_people(people, world, esdf, start=start_goal.X_WS, goal=start_goal.p_WG,
+                    max_speed=base.plant.profile.max_speed)
+        return 1e3 * (time.perf_counter() - began)
 
     for loop in loops.values():  # untimed: torch's and VTK's first calls are slow
         episode(loop, min(0.5, args.duration))
-    walls = {name: [] for name in loops}
+    runs = {name: [] for name in loops}
+    walks = []
     for _ in range(args.repeats):
         for name, loop in loops.items():
-            walls[name].append(episode(loop, args.duration))
-    medians = {name: statistics.median(values) for name, values in walls.items()}
-    ratio = medians["people"] / medians["static"]
+            runs[name].append(episode(loop, args.duration))
+        walks.append(walk())
+    walls = {name: [wall for wall, _ in values] for name, values in runs.items()}
+    renders = {name: [render for _, render in values] for name, values in runs.items()}
+    wall = {name: statistics.median(values) for name, values in walls.items()}
+    render = {name: statistics.median(values) for name, values in renders.items()}
     print(f"\nWalking people in the closed loop: forest {args.world_size:g} m (seed {args.seed}), "
           f"{args.duration:g} s simulated x {args.repeats}, camera {width}x{height}, MPC, "
           f"planner {Path(args.planner).name}; medians")
-    print("| loop | episode wall s | / static |")
-    print("|---|---|---|")
-    for name, wall in medians.items():
+    print("| loop | episode wall s | / static | render ms per plan | / static |")
+    print("|---|---|---|---|---|")
+    for name in loops:
         label = name if name == "static" else f"{args.people} people (1 crossing)"
-        print(f"| {label} | {wall:.2f} | {wall / medians['static']:.3f} |")
+        print(f"| {label} | {wall[name]:.2f} | {wall[name] / wall['static']:.3f} | "
+              f"{render[name]:.2f} | {render[name] / render['static']:.3f} |")
+    print(f"walk_people at initialization: {statistics.median(walks):.1f} ms per episode")
     print(json.dumps({"people": args.people, "duration_s": args.duration,
                       "repeats": args.repeats, "camera": [width, height],
-                      "wall_s": walls, "median_wall_s": medians, "ratio": ratio}))
+                      "wall_s": walls, "render_ms": renders, "walk_ms": walks,
+                      "wall_ratio": wall["people"] / wall["static"],
+                      "render_ratio": render["people"] / render["static"]}))
     return 0
 
 

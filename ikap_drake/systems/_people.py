@@ -85,7 +85,7 @@ class PeopleConfig(Config):
     height: float = 1.7
     crossing: int = 0
     seed: int = 0
-    horizon: float = 120.0
+    horizon: float = 60.0
 
     def __post_init__(self):
         owner = "PeopleConfig"
