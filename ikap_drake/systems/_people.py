@@ -217,8 +217,9 @@ def _cross(space: _FreeSpace, rng, config: PeopleConfig, start, goal, fraction: 
     if leave > 0:
         times.append(leave)
         points.append(departure)
-    times.append(t_c)
-    points.append(c)
+    if before > 0:  # else it waited at c itself
+        times.append(t_c)
+        points.append(c)
     if after > 0:
         times.append(t_c + after / speed)
         points.append(c + after * u)
