@@ -20,7 +20,7 @@ __all__ = ["draw_world", "plot_episode", "replay_camera", "save_meshcat_replay",
            "write_bytes_atomic"]
 
 _OUTCOME_COLOURS = {"reached_goal": "tab:green", "collision": "tab:red",
-                    "deadlock": "tab:orange", "untrackable": "tab:purple",
+                    "collision_person": "tab:pink", "deadlock": "tab:orange", "untrackable": "tab:purple",
                     "timeout": "tab:gray"}
 
 
