@@ -26,15 +26,18 @@ from ikap_drake.evaluation._tasks import (NavigateRecord, NavigateTask, Sequence
                                           TrackRecord, TrackTask, _lists)
 from ikap_drake.profile import RobotProfile
 
-__all__ = ["DETOUR_BINS", "OUTCOMES", "choose_baseline", "navigation_paired", "reference_length",
-           "reference_time", "run_navigation", "run_qualitative", "run_radius", "run_tracking",
-           "run_transfer", "sct", "spl", "success_by_detour", "success_by_distance",
-           "summarise_again"]
+__all__ = ["DETOUR_BINS", "OUTCOMES", "PERSON_OUTCOMES", "choose_baseline", "navigation_paired",
+           "reference_length", "reference_time", "run_navigation", "run_qualitative",
+           "run_radius", "run_tracking", "run_transfer", "sct", "spl", "success_by_detour",
+           "success_by_distance", "summarise_again"]
 
 TrackRecords = dict[tuple, list[TrackRecord]]  # {(planner, loop label): [record per pair]}
 NavigateRecords = dict[tuple, list[NavigateRecord]]
 
 OUTCOMES = ("reached_goal", "collision", "deadlock", "untrackable", "timeout")
+PERSON_OUTCOMES = ("reached_goal", "collision", "collision_person", "deadlock", "untrackable",
+                   "timeout")
+"""The outcome classes of navigation runs with walking people (``OUTCOMES``: without)."""
 ERROR_MEASURES = ("time", "closest", "rms")
 _BOOTSTRAP_RESAMPLES = 2000
 
@@ -341,13 +344,15 @@ def success_by_detour(pairs: list[NavigationPair], records: NavigateRecords) -> 
 
 
 def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords,
-                       profile: RobotProfile, tolerances: dict[str, float | None]) -> dict:
-    """Success counts and failure classes per env and overall, per (planner,
-    loop), with SPL and SCT (:func:`spl`, :func:`sct`; ``pairs`` with their
-    geodesic lengths, ``tolerances`` {loop label: goal tolerance, m} and the
-    robot ``profile``), the collision rate, ``driven_over_shortest`` (the mean
-    driven length / SPL's l of the successes) and ``driven_over_grid`` (the
-    same against the grid path)."""
+                       profile: RobotProfile, tolerances: dict[str, float | None],
+                       outcomes: tuple[str, ...] = OUTCOMES) -> dict:
+    """Success counts and the failure classes ``outcomes`` per env and
+    overall, per (planner, loop), with SPL and SCT (:func:`spl`, :func:`sct`;
+    ``pairs`` with their shortest paths, ``tolerances`` {loop label: goal
+    tolerance, m} and the robot ``profile``), the collision rate (with the
+    world or a person), ``driven_over_shortest`` (the mean driven length /
+    SPL's l of the successes) and ``driven_over_grid`` (the same against the
+    grid path)."""
     order = list(dict.fromkeys(pair.env for pair in pairs))
     summary = {}
     for (planner, label), rows in records.items():
@@ -371,9 +376,9 @@ def navigation_summary(pairs: list[NavigationPair], records: NavigateRecords,
                           "driven_over_grid": float(np.mean(
                               [rows[k].path_length / pairs[k].path_length for k in won]))
                           if won else math.nan,
-                          "collision_rate": counts["collision"] / len(chosen) if chosen
-                          else math.nan,
-                          "outcomes": {outcome: counts[outcome] for outcome in OUTCOMES},
+                          "collision_rate": (counts["collision"] + counts["collision_person"])
+                          / len(chosen) if chosen else math.nan,
+                          "outcomes": {outcome: counts[outcome] for outcome in outcomes},
                           "mean_time_success": float(np.mean(
                               [r.time for r in chosen if r.outcome == "reached_goal"]))
                           if successes else math.nan,
@@ -447,8 +452,8 @@ def run_navigation(runner: Runner, planners: list[PlannerSpec], config: Navigati
     return {**_header(planners, seed, split, config, baseline, loops),
             "worlds": _worlds(pairs), "pairs": [pair.to_dict() for pair in pairs],
             "envs": config.envs, "controllers": list(config.controllers),
-            "success": navigation_summary(pairs, records, config.profile,
-                                          _tolerances(loops)),
+            "success": navigation_summary(pairs, records, config.profile, _tolerances(loops),
+                                          PERSON_OUTCOMES if config.people else OUTCOMES),
             "paired": navigation_paired(pairs, records, baseline, seed),
             "success_by_detour": success_by_detour(pairs, records),
             **({"success_by_distance": success_by_distance(pairs, records)}
@@ -585,7 +590,8 @@ def summarise_again(command: str, result: dict) -> dict:
         pairs, records = _recorded_navigation(result)
         pairs = with_shortest_paths(pairs, config.profile)
         loops = {controller: config.loop(controller) for controller in result["controllers"]}
-        success = navigation_summary(pairs, records, config.profile, _tolerances(loops))
+        success = navigation_summary(pairs, records, config.profile, _tolerances(loops),
+                                     PERSON_OUTCOMES if config.people else OUTCOMES)
         counts = ("episodes", "successes", "outcomes", "recoveries")
         for label, planners in result["success"].items():
             for planner, table in planners.items():

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from ikap_drake.evaluation._config import (DEV_TUNED_LABEL, experiment_profile, loop_label,
                                            scene_names)
-from ikap_drake.evaluation._experiments import OUTCOMES
+from ikap_drake.evaluation._experiments import OUTCOMES, PERSON_OUTCOMES
 from ikap_drake.evaluation._planners import is_grid_oracle
 from ikap_drake.profile import RobotProfile
 
@@ -202,6 +202,11 @@ def _speed(value) -> str:
     return "none" if value is None else f"{value:g} m/s"
 
 
+def _outcomes(result: dict) -> tuple[str, ...]:
+    """The outcome classes of a navigation result (with people: ``collision_person`` too)."""
+    return PERSON_OUTCOMES if result["config"].get("people") else OUTCOMES
+
+
 def _rate(cell: dict) -> str:
     return f"{cell['successes']}/{cell['episodes']} ({100 * cell['success_rate']:.1f} %)"
 
@@ -266,22 +271,23 @@ def navigation_markdown(result: dict) -> str:
              "tolerance, so the shortest path into the goal's disc, and t_ref = l / v_max (a "
              "lower bound of the kinematic path's time):\n\n")
     rows = []
+    outcomes = _outcomes(result)
     for controller in result["controllers"]:
         for name in _names(result):
             for env in ["overall", *envs]:
                 cell = result["success"][controller][name][env]
                 low_ci, high_ci = cell["success_ci95"]
                 rows.append([name, loop_label(controller), env,
-                             *[cell["outcomes"][o] for o in OUTCOMES],
+                             *[cell["outcomes"][o] for o in outcomes],
                              f"[{100 * low_ci:.0f}, {100 * high_ci:.0f}] %",
                              _f(cell.get("spl"), 3), _f(cell.get("sct"), 3),
                              _f(cell.get("driven_over_shortest"), 3),
                              _f(cell.get("driven_over_grid"), 2),
                              _f(cell["mean_time_success"], 1)])
-    text += _table(["planner", "controller", "env", *OUTCOMES, "success 95 % CI (Wilson)",
+    text += _table(["planner", "controller", "env", *outcomes, "success 95 % CI (Wilson)",
                     "SPL", "SCT", "driven / shortest (successes)",
                     "driven / grid path (successes)", "mean time to goal (s)"], rows,
-                   "lll" + "r" * (len(OUTCOMES) + 6))
+                   "lll" + "r" * (len(outcomes) + 6))
     text += ("\nExecuted speed (m/s; peak = highest over 0.02 s log steps) and recovery "
              "manoeuvres:\n\n")
     rows = [[name, loop_label(controller), env, _f(cell["peak_speed_max"], 2),

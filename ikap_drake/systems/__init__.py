@@ -23,6 +23,9 @@
   :class:`OdometryDrift` (:class:`DepthNoiseConfig`, :class:`LatencyConfig`,
   :class:`OdometryDriftConfig`, :data:`SENSOR_PRESETS`): seeded sensor and
   estimation models, off unless configured.
+- :class:`People` (:class:`PeopleConfig`, :func:`add_people`,
+  :func:`walk_people`): walking people, seen by the cameras and checked by
+  the monitor.
 
 ``compose_poses`` and ``relative_poses`` are :func:`ikap_drake.poses.compose`
 and :func:`ikap_drake.poses.relative` under their former names.
@@ -38,6 +41,8 @@ from ikap_drake.systems._controllers import (MpcTracker, MpcTrackerConfig, PidTr
                                              PidTrackerConfig)
 from ikap_drake.systems._kinematic_oracle import KinematicOraclePlanner
 from ikap_drake.systems._monitors import EpisodeMonitor, MonitorConfig, Outcome
+from ikap_drake.systems._people import (PERSON_LABEL, People, PeopleConfig, Walks, add_people,
+                                        walk_people)
 from ikap_drake.systems._planner_system import (OraclePlanner, PlannerSystem, RecoveryConfig,
                                                 ScriptedPlanner, reverse_arc)
 from ikap_drake.systems._plants import BicyclePlant, DubinsPlant, VehiclePlant
@@ -99,6 +104,13 @@ __all__ = [
     "depth_frame_key",
     "preset_names",
     "sensor_model",
+    # walking people
+    "PERSON_LABEL",
+    "People",
+    "PeopleConfig",
+    "Walks",
+    "add_people",
+    "walk_people",
     "compose_poses",
     "point_at_arc_length",
     "project_onto_path",
