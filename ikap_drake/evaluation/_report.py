@@ -268,8 +268,10 @@ def navigation_markdown(result: dict) -> str:
              "S l / max(p, l) and SCT (Yokoyama et al. 2021) that of S t_ref / max(t, t_ref): "
              "S the success, p the driven length, t the time, l the geodesic shortest path "
              "(any angle, in the free space inflated by the robot radius) less the goal "
-             "tolerance, so the shortest path into the goal's disc, and t_ref = l / v_max (a "
-             "lower bound of the kinematic path's time):\n\n")
+             "tolerance, so the shortest path into the goal's disc, and t_ref the kinematic "
+             "oracle's path (the shortest forward path of curvature at most 1/R_min that the "
+             "`oracle` control plans) less the goal tolerance, at v_max (l / v_max where it "
+             "finds none):\n\n")
     rows = []
     outcomes = _outcomes(result)
     for controller in result["controllers"]:
