@@ -201,9 +201,9 @@ def test_all_quick_writes_every_result_as_strict_json(quick_run):
         assert (out / command / "table.md").read_text().startswith(f"## {command}")
         assert all(png.read_bytes()[:4] == b"\x89PNG" for png in (out / command).glob("*.png"))
     tracking = _strict_json(out / "tracking" / "results.json")
-    assert len(tracking["pairs"]) == 2 and len(tracking["per_pair"]) == 2 * 2 * 2
+    assert len(tracking["pairs"]) == 2 and len(tracking["per_pair"]) == 2 * 2 * 3
     assert [p["env"] for p in tracking["pairs"]] == ["forest", "indoor"]
-    for controller in ("pid", "mpc"):
+    for controller in ("pid", "mpc", "mpc-dev"):  # mpc-dev: the dev-tuned MPC
         means = tracking["mean_error"]["time"][controller]
         for name in ("iPlanner", "iKap"):
             rows = [r["error_time"] for r in tracking["per_pair"]
@@ -271,7 +271,7 @@ def test_same_seed_same_numbers_and_each_command_resumes(quick_run, tmp_path):
     first = _strict_json(out / "tracking" / "results.json")
     again = _strict_json(fresh / "tracking" / "results.json")
     assert again["per_pair"] == first["per_pair"] and again["pairs"] == first["pairs"]
-    assert again["timing"]["episodes_run"] == 8
+    assert again["timing"]["episodes_run"] == 12  # 2 envs x 2 planners x PID, MPC, MPC (dev)
     for command in COMMANDS:  # every episode is in the shared cache now
         assert main([command, "--quick", "--workers", "1", "--quiet", "--out", str(out),
                      *options]) == 0
@@ -334,7 +334,7 @@ def test_all_evaluates_each_training_seed_in_one_cache_and_summarises_them(tmp_p
     (["tracking", "--seeds", "0,3"], "among 0,1,2"),
     (["tracking", "--seeds", "1,1"], "distinct"),
     (["radius", "--seeds", "0"], "--seeds (training seeds of the shipped planners) runs with "
-                                 "all, tracking, navigation, navigation-v2, not radius"),
+                                 "all, freeze, tracking, navigation, navigation-v2, not radius"),
 ])
 def test_seeds_take_the_shipped_planners_of_the_seed_commands_only(arguments, message,
                                                                      planner_files, tmp_path,
